@@ -1,0 +1,28 @@
+# make run:  set up .venv (when missing or stale) and run the main job, the twelve-strategy latency budget.
+# make test: the same set-up, then the whole test suite.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.m2p-installed
+
+.PHONY: run test setup bench clean
+
+run: setup
+	$(BIN)/vr-latency budget
+
+test: setup
+	$(BIN)/python -m pytest
+
+bench: setup
+	$(BIN)/python -m bench
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml scripts/ensure-egl
+	scripts/ensure-egl
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	touch $(STAMP)
+
+clean:
+	rm -rf $(VENV) *.egg-info

@@ -1,0 +1,65 @@
+"""Locates and reads the TOML configs shipped with m2p (headsets, pipelines).
+
+A config is named either by a path to a file, or by its name inside ``configs/<kind>/``
+(``find("headsets", "dk2")``, ``find("pipelines", "carmack/vsync")``, or just ``"vsync"``:
+names are searched recursively). The files are installed with the package, so names work
+from any folder.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from devices.errors import M2PError
+
+__all__ = ["ConfigError", "find", "load", "names", "config_root"]
+
+
+class ConfigError(M2PError):
+    """A config that is missing, malformed, or holds a bad key; ``where`` is ``FILE: key.path``."""
+
+
+def config_root() -> Path:
+    """The folder holding the shipped configs."""
+    return Path(str(resources.files(__name__)))
+
+
+def names(kind: str) -> list[str]:
+    """Every shipped config name of a kind, like ``["carmack/afr", ...]``, sorted."""
+    root = config_root() / kind
+    return sorted(p.relative_to(root).with_suffix("").as_posix() for p in root.rglob("*.toml"))
+
+
+def find(kind: str, name: str) -> Path:
+    """The path of config ``name`` of ``kind``: an existing file path, or a shipped name."""
+    path = Path(name)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ConfigError(str(path), "no such file")
+        return path
+    root = config_root() / kind
+    exact = root / f"{name}.toml"
+    if exact.is_file():
+        return exact
+    matches = sorted(root.rglob(f"{Path(name).name}.toml"))
+    if len(matches) == 1:
+        return matches[0]
+    known = ", ".join(names(kind)) or "none"
+    if matches:
+        raise ConfigError(name, f"ambiguous {kind[:-1]} name; one of: {known}")
+    raise ConfigError(name, f"unknown {kind[:-1]}; known: {known}")
+
+
+def load(kind: str, name: str) -> tuple[Path, dict[str, Any]]:
+    """Find and parse a config; returns its path and its table. Malformed TOML is a ConfigError."""
+    path = find(kind, name)
+    try:
+        with path.open("rb") as f:
+            return path, tomllib.load(f)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(str(path), f"malformed TOML: {err}") from None
+    except OSError as err:
+        raise ConfigError(str(path), err.strerror or str(err)) from None

@@ -1,0 +1,55 @@
+"""The project's one error base, and the one way a command line reports it.
+
+Every package derives its own base from :class:`M2PError` (``DeviceError`` here,
+``warp.errors.WarpError``, ``latency.errors.LatencyError``). An error carries *where*
+(a file and key, a file and line, a peer and field) and *what* went wrong; command lines
+print it as one line, ``error: <where>: <what>``, and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+
+__all__ = ["M2PError", "DeviceError", "run_command", "EXIT_USAGE"]
+
+EXIT_USAGE = 2
+
+
+class M2PError(Exception):
+    """An error a user can act on: ``where`` names the place, ``what`` says what is wrong."""
+
+    def __init__(self, where: str | None, what: str) -> None:
+        self.where = where
+        self.what = what
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        return f"{self.where}: {self.what}" if self.where else self.what
+
+
+class DeviceError(M2PError):
+    """Base of every error raised by devices/ (drivers, traces, fusion, prediction)."""
+
+
+def run_command(main: Callable[[Sequence[str] | None], int | None], argv: Sequence[str] | None = None) -> int:
+    """Run a command-line ``main`` and turn project errors into one line on stderr.
+
+    ``--debug`` anywhere in argv shows the traceback as well. Ctrl-C exits 130 quietly.
+    Returns the exit status; the console-script wrappers pass it to ``sys.exit``.
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    try:
+        return int(main(args) or 0)
+    except M2PError as err:
+        if debug:
+            traceback.print_exc()
+        print(f"error: {err.line()}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
