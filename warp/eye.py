@@ -1,0 +1,107 @@
+"""What the compositor takes and targets: fields of view, eye buffers and the display.
+
+Angles are radians inside (degrees only at config and command-line edges). Images are
+numpy arrays addressed as displayed: row 0 is the top scanline.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import configs
+from devices.pose import Pose
+from warp.errors import WarpError
+
+__all__ = ["Fov", "EyeBuffer", "DisplaySpec", "SCAN_DIRECTIONS"]
+
+SCAN_DIRECTIONS = ("top-to-bottom", "bottom-to-top", "left-to-right", "right-to-left")
+
+
+@dataclass(frozen=True, slots=True)
+class Fov:
+    """Four tangent-space angles like ``XrFovf``, radians: left < 0 < right, down < 0 < up."""
+
+    left: float
+    right: float
+    up: float
+    down: float
+
+    def __post_init__(self) -> None:
+        lim = math.pi / 2
+        if not (-lim < self.left < self.right < lim and -lim < self.down < self.up < lim):
+            raise WarpError("fov", f"need -90 < left < right < 90 and -90 < down < up < 90 degrees, got {self.degrees()}")
+
+    @classmethod
+    def from_degrees(cls, left: float, right: float, up: float, down: float) -> "Fov":
+        return cls(*(math.radians(v) for v in (left, right, up, down)))
+
+    def degrees(self) -> tuple[float, float, float, float]:
+        return tuple(math.degrees(v) for v in (self.left, self.right, self.up, self.down))
+
+    def tangents(self) -> tuple[float, float, float, float]:
+        """tan of (left, right, up, down); left and down negative."""
+        return tuple(math.tan(v) for v in (self.left, self.right, self.up, self.down))
+
+
+@dataclass(frozen=True)
+class EyeBuffer:
+    """One rendered eye: colour (H, W, 4) uint8 RGBA, sRGB-encoded, row 0 top; optional depth
+    (H, W) float32 linear metres along -Z of the eye (view-space distance to the image plane);
+    the world-from-eye pose it was rendered at; its field of view."""
+
+    color: np.ndarray
+    pose: Pose
+    fov: Fov
+    depth: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        c = self.color
+        if c.ndim != 3 or c.shape[2] != 4 or c.dtype != np.uint8:
+            raise WarpError("eye buffer", f"colour must be (H, W, 4) uint8, got {c.shape} {c.dtype}")
+        if self.depth is not None and self.depth.shape != c.shape[:2]:
+            raise WarpError("eye buffer", f"depth {self.depth.shape} does not match colour {c.shape[:2]}")
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return self.color.shape[1], self.color.shape[0]
+
+
+@dataclass(frozen=True)
+class DisplaySpec:
+    """The panel one eye is shown on: resolution (px), field of view, scan direction,
+    and the refresh rate (Hz) that sets its frame period."""
+
+    width_px: int
+    height_px: int
+    fov: Fov
+    scan_direction: str = "top-to-bottom"
+    refresh_hz: float = 60.0
+    name: str = field(default="custom", compare=False)
+
+    def __post_init__(self) -> None:
+        if self.width_px <= 0 or self.height_px <= 0:
+            raise WarpError("display", f"size must be positive, got {self.width_px}x{self.height_px}")
+        if self.scan_direction not in SCAN_DIRECTIONS:
+            raise WarpError("display", f"scan direction must be one of {', '.join(SCAN_DIRECTIONS)}, got {self.scan_direction!r}")
+
+    @classmethod
+    def from_headset(cls, name: str) -> "DisplaySpec":
+        """The display of a shipped headset config (``dk2``) or a headset TOML file."""
+        path, table = configs.load("headsets", name)
+        try:
+            d, s = table["display"], table["scanout"]
+            fov = d["fov_deg"]
+            return cls(
+                width_px=int(d["width_px"]),
+                height_px=int(d["height_px"]),
+                fov=Fov.from_degrees(fov["left"], fov["right"], fov["up"], fov["down"]),
+                scan_direction=str(s.get("direction", "top-to-bottom")),
+                refresh_hz=float(d["refresh_hz"]),
+                name=str(table.get("name", path.stem)),
+            )
+        except KeyError as err:
+            raise configs.ConfigError(str(path), f"missing key {err.args[0]!r} (display.width_px, display.height_px, display.fov_deg, display.refresh_hz)") from None
