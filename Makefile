@@ -1,5 +1,6 @@
 # make run:  set up .venv (when missing or stale) and run the main job, the twelve-strategy latency budget.
 # make test: the same set-up, then the whole test suite.
+# make bench: every benchmark in bench/ (figures are recorded in bench/RESULTS.md).
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
@@ -14,7 +15,7 @@ test: setup
 	$(BIN)/python -m pytest
 
 bench: setup
-	$(BIN)/python -m bench
+	for script in bench/*.py; do $(BIN)/python $$script || exit 1; done
 
 setup: $(STAMP)
 
