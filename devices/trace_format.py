@@ -1,0 +1,304 @@
+"""m2p's own trace format (CSV and .npz), the in-memory :class:`Trace`, and timestamp checks.
+
+CSV: optional metadata lines ``# key: value`` (source, units, device, ...), then one header
+line, then one row per sample. IMU traces have the columns ``t_ns,gx,gy,gz,ax,ay,az`` and
+optionally ``mx,my,mz``; pose traces ``t_ns,qx,qy,qz,qw`` and optionally ``px,py,pz``.
+Units: ns, rad/s (body), m/s² (body), µT (body), quaternion world-from-head (x,y,z,w), metres.
+``.npz``: the same rows as one structured array ``data`` (IMU_DTYPE or POSE_DTYPE) plus
+``kind`` and ``meta`` (JSON) strings.
+
+Every error names the file and line: ``TraceError("FILE:LINE", "what")``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from devices.errors import DeviceError
+from devices.samples import IMU_DTYPE, POSE_DTYPE, IMUSample, PoseSample
+
+__all__ = [
+    "TraceError", "TimeOrderError", "Trace", "TraceKind",
+    "IMU_COLUMNS", "IMU_MAG_COLUMNS", "POSE_COLUMNS", "POSE_POS_COLUMNS",
+    "read_m2p_csv", "read_npz", "write_trace", "check_time_order", "atomic_write",
+    "parse_float_rows",
+]
+
+TraceKind = Literal["imu", "pose"]
+
+IMU_COLUMNS = ("t_ns", "gx", "gy", "gz", "ax", "ay", "az")
+IMU_MAG_COLUMNS = IMU_COLUMNS + ("mx", "my", "mz")
+POSE_COLUMNS = ("t_ns", "qx", "qy", "qz", "qw")
+POSE_POS_COLUMNS = POSE_COLUMNS + ("px", "py", "pz")
+
+
+class TraceError(DeviceError):
+    """A trace file that cannot be read as it stands (where = "FILE:LINE" or "FILE")."""
+
+
+class TimeOrderError(TraceError):
+    """Timestamps that go backwards or repeat."""
+
+
+@dataclass
+class Trace:
+    """A whole trace in memory.
+
+    kind: "imu" (rows of IMU_DTYPE) or "pose" (rows of POSE_DTYPE). data: the structured
+    array, time-ordered, NaN in optional columns a trace lacks. meta: free-form metadata
+    (source, device, units, format, repairs). lines: the file line number of each row
+    (for error messages; None for traces not read from a text file).
+    """
+
+    kind: TraceKind
+    data: np.ndarray
+    meta: dict[str, str] = field(default_factory=dict)
+    path: str = "<memory>"
+    lines: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    @property
+    def t_ns(self) -> np.ndarray:
+        return self.data["t_ns"]
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_ns[-1] - self.t_ns[0]) / 1e9 if len(self) > 1 else 0.0
+
+    @property
+    def has_mag(self) -> bool:
+        return self.kind == "imu" and bool(np.isfinite(self.data["mx"]).any())
+
+    @property
+    def has_position(self) -> bool:
+        return self.kind == "pose" and bool(np.isfinite(self.data["px"]).any())
+
+    def columns(self) -> tuple[str, ...]:
+        if self.kind == "imu":
+            return IMU_MAG_COLUMNS if self.has_mag else IMU_COLUMNS
+        return POSE_POS_COLUMNS if self.has_position else POSE_COLUMNS
+
+    def sample(self, i: int, t_ns: int | None = None) -> IMUSample | PoseSample:
+        """Row i as a sample dataclass (t_ns overrides the row's time when given)."""
+        r = self.data[i]
+        t = int(r["t_ns"]) if t_ns is None else int(t_ns)
+        if self.kind == "imu":
+            mag = (float(r["mx"]), float(r["my"]), float(r["mz"])) if np.isfinite(r["mx"]) else None
+            return IMUSample(t, (float(r["gx"]), float(r["gy"]), float(r["gz"])),
+                             (float(r["ax"]), float(r["ay"]), float(r["az"])), mag)
+        pos = (float(r["px"]), float(r["py"]), float(r["pz"])) if np.isfinite(r["px"]) else None
+        return PoseSample(t, (float(r["qx"]), float(r["qy"]), float(r["qz"]), float(r["qw"])), pos)
+
+    def where(self, i: int) -> str:
+        """"FILE:LINE" of row i (or "FILE" when line numbers are unknown)."""
+        if self.lines is not None and 0 <= i < len(self.lines):
+            return f"{self.path}:{int(self.lines[i])}"
+        return self.path
+
+    def quaternions(self) -> np.ndarray:
+        """(N, 4) x,y,z,w (pose traces only)."""
+        d = self.data
+        return np.stack([d["qx"], d["qy"], d["qz"], d["qw"]], axis=1)
+
+    def gyro(self) -> np.ndarray:
+        d = self.data
+        return np.stack([d["gx"], d["gy"], d["gz"]], axis=1)
+
+    def accel(self) -> np.ndarray:
+        d = self.data
+        return np.stack([d["ax"], d["ay"], d["az"]], axis=1)
+
+    def mag(self) -> np.ndarray:
+        d = self.data
+        return np.stack([d["mx"], d["my"], d["mz"]], axis=1)
+
+
+def empty_rows(kind: TraceKind, n: int) -> np.ndarray:
+    """n rows of the kind's dtype, optional columns NaN."""
+    a = np.zeros(n, dtype=IMU_DTYPE if kind == "imu" else POSE_DTYPE)
+    for name in ("mx", "my", "mz") if kind == "imu" else ("px", "py", "pz"):
+        a[name] = np.nan
+    return a
+
+
+def parse_float_rows(path: str, body: list[tuple[int, str]], ncols: int, sep: str | None,
+                     time_col: int = 0, int_time: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Parse text rows into (times, values (N, ncols-1), line numbers); bad rows name FILE:LINE.
+
+    sep None splits on whitespace. int_time parses the time column as an integer (ns).
+    """
+    times = np.empty(len(body), dtype=np.int64 if int_time else np.float64)
+    vals = np.empty((len(body), ncols - 1), dtype=np.float64)
+    lines = np.empty(len(body), dtype=np.int64)
+    for k, (lineno, text) in enumerate(body):
+        parts = text.split(sep) if sep else text.split()
+        if len(parts) != ncols:
+            raise TraceError(f"{path}:{lineno}", f"expected {ncols} fields, found {len(parts)}")
+        try:
+            tv = parts[time_col].strip()
+            times[k] = int(tv) if int_time else float(tv)
+        except ValueError:
+            raise TraceError(f"{path}:{lineno}", f"timestamp is not a number: {parts[time_col].strip()!r}") from None
+        rest = parts[:time_col] + parts[time_col + 1:]
+        for j, p in enumerate(rest):
+            try:
+                vals[k, j] = float(p)
+            except ValueError:
+                raise TraceError(f"{path}:{lineno}", f"field {j + 2} is not a number: {p.strip()!r}") from None
+        if not np.isfinite(vals[k]).all() or (not int_time and not np.isfinite(times[k])):
+            raise TraceError(f"{path}:{lineno}", "non-finite value (nan or inf)")
+        lines[k] = lineno
+    return times, vals, lines
+
+
+def _body_lines(text: str, skip: int) -> list[tuple[int, str]]:
+    """(line number, text) of the non-empty lines after the first `skip` lines."""
+    out = []
+    for i, line in enumerate(text.splitlines()[skip:], start=skip + 1):
+        if line.strip():
+            out.append((i, line))
+    return out
+
+
+def read_m2p_csv(path: str, text: str) -> Trace:
+    """Parse m2p's CSV trace format (see the module docstring)."""
+    meta: dict[str, str] = {}
+    lines = text.splitlines()
+    header_at = None
+    for i, line in enumerate(lines):
+        if line.startswith("#"):
+            key, sep, value = line[1:].partition(":")
+            if sep:
+                meta[key.strip()] = value.strip()
+            continue
+        if line.strip():
+            header_at = i
+            break
+    if header_at is None:
+        raise TraceError(path, "no header line (expected t_ns,... )")
+    cols = tuple(c.strip() for c in lines[header_at].split(","))
+    if cols in (IMU_COLUMNS, IMU_MAG_COLUMNS):
+        kind: TraceKind = "imu"
+    elif cols in (POSE_COLUMNS, POSE_POS_COLUMNS):
+        kind = "pose"
+    else:
+        raise TraceError(f"{path}:{header_at + 1}",
+                         f"unknown header {','.join(cols)!r}; expected {','.join(IMU_COLUMNS)}[,mx,my,mz] "
+                         f"or {','.join(POSE_COLUMNS)}[,px,py,pz]")
+    body = [(n, s) for n, s in _body_lines(text, header_at + 1) if not s.startswith("#")]
+    t, v, ln = parse_float_rows(path, body, len(cols), ",", int_time=True)
+    rows = empty_rows(kind, len(t))
+    rows["t_ns"] = t
+    for j, c in enumerate(cols[1:]):
+        rows[c] = v[:, j]
+    if kind == "pose":
+        _normalise_quaternions(path, rows, ln)
+    return Trace(kind, rows, meta, path, ln)
+
+
+def _normalise_quaternions(path: str, rows: np.ndarray, lines: np.ndarray) -> None:
+    q = np.stack([rows["qx"], rows["qy"], rows["qz"], rows["qw"]], axis=1)
+    n = np.linalg.norm(q, axis=1)
+    bad = np.flatnonzero(n < 1e-6)
+    if len(bad):
+        raise TraceError(f"{path}:{int(lines[bad[0]])}", "quaternion has zero length")
+    for j, c in enumerate(("qx", "qy", "qz", "qw")):
+        rows[c] = q[:, j] / n
+
+
+def read_npz(path: str) -> Trace:
+    """Read m2p's .npz trace (arrays data, kind, meta)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            kind = str(z["kind"])
+            data = z["data"]
+            meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
+    except (OSError, ValueError, KeyError) as err:
+        raise TraceError(path, f"not an m2p .npz trace ({err})") from None
+    want = IMU_DTYPE if kind == "imu" else POSE_DTYPE if kind == "pose" else None
+    if want is None or data.dtype != want:
+        raise TraceError(path, f"not an m2p .npz trace (kind {kind!r}, dtype {data.dtype})")
+    return Trace(kind, data, {str(k): str(v) for k, v in meta.items()}, path, None)  # type: ignore[arg-type]
+
+
+def check_time_order(trace: Trace, repair: bool = False) -> Trace:
+    """Raise TimeOrderError at the first timestamp that repeats or goes backwards.
+
+    With repair=True instead drop every sample whose time is not later than the last kept
+    one, record what was dropped in ``meta["repaired"]`` and return the repaired trace.
+    """
+    t = trace.t_ns
+    if len(t) < 2 or bool(np.all(np.diff(t) > 0)):
+        return trace
+    if not repair:
+        i = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
+        how = "repeats" if t[i] == t[i - 1] else "goes backwards"
+        raise TimeOrderError(trace.where(i),
+                             f"timestamp {how} ({int(t[i])} ns after {int(t[i - 1])} ns); "
+                             "use --repair-time to drop such samples")
+    keep = t > np.concatenate([[np.iinfo(np.int64).min], np.maximum.accumulate(t)[:-1]])
+    dropped = np.flatnonzero(~keep)
+    where = [trace.where(int(i)) for i in dropped[:5]]
+    note = f"dropped {len(dropped)} samples whose timestamp repeated or went backwards (first: {', '.join(where)})"
+    meta = dict(trace.meta)
+    meta["repaired"] = note if "repaired" not in meta else meta["repaired"] + "; " + note
+    lines = trace.lines[keep] if trace.lines is not None else None
+    return Trace(trace.kind, trace.data[keep], meta, trace.path, lines)
+
+
+def atomic_write(path: str | os.PathLike[str], write, binary: bool = False) -> None:
+    """Call write(fileobj) on a temporary file beside path, then rename it over path."""
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent or ".")
+    try:
+        with os.fdopen(fd, "wb" if binary else "w", newline=None if binary else "") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def format_row(kind: TraceKind, cols: tuple[str, ...], row) -> str:
+    """One CSV line (no newline) for a row; floats as repr (round-trips exactly)."""
+    return ",".join([str(int(row["t_ns"]))] + [repr(float(row[c])) for c in cols[1:]])
+
+
+def csv_preamble(kind: TraceKind, cols: tuple[str, ...], meta: dict[str, str]) -> str:
+    """The metadata lines and header line of an m2p CSV trace."""
+    units = ("t_ns ns; gyro rad/s body; accel m/s^2 body; mag uT body" if kind == "imu"
+             else "t_ns ns; quaternion x,y,z,w world-from-head (OpenXR, +Y up); position m")
+    lines = [f"# format: m2p-trace-1 {kind}", f"# units: {units}"]
+    lines += [f"# {k}: {v}" for k, v in meta.items() if k not in ("format", "units") and "\n" not in str(v)]
+    return "\n".join(lines) + "\n" + ",".join(cols) + "\n"
+
+
+def write_trace(trace: Trace, path: str | os.PathLike[str]) -> None:
+    """Write a trace atomically as m2p CSV, or .npz when path ends in .npz."""
+    p = str(path)
+    if p.endswith(".npz"):
+        def write_npz(f) -> None:
+            np.savez(f, data=trace.data, kind=np.array(trace.kind), meta=np.array(json.dumps(trace.meta)))
+        atomic_write(p, write_npz, binary=True)
+        return
+    cols = trace.columns()
+
+    def write_csv(f) -> None:
+        f.write(csv_preamble(trace.kind, cols, trace.meta))
+        for row in trace.data:
+            f.write(format_row(trace.kind, cols, row) + "\n")
+    atomic_write(p, write_csv)
