@@ -22,7 +22,7 @@ from devices.errors import DeviceError
 from devices.samples import IMUSample, Quat, Vec3
 from devices.trace_format import Trace, empty_rows
 
-__all__ = ["FusionSettings", "Fusion", "FusionError", "fuse_trace", "GRAVITY"]
+__all__ = ["FusionSettings", "Fusion", "FusionError", "fuse_trace", "fuse_arrays", "GRAVITY"]
 
 GRAVITY = 9.80665  # m/s²
 
@@ -210,8 +210,9 @@ class Fusion:
                 self._q = [c * qx + s_ * qz, c * qy + s_ * qw, c * qz - s_ * qx, c * qw - s_ * qy]
 
 
-def fuse_trace(trace: Trace, settings: FusionSettings | None = None) -> Trace:
-    """Run the filter over an IMU trace; returns a pose trace (same timestamps, no position)."""
+def fuse_arrays(trace: Trace, settings: FusionSettings | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Run the filter over an IMU trace: (N, 4) world-from-body quaternions and (N, 3)
+    bias-corrected body angular velocity, rad/s."""
     if trace.kind != "imu":
         raise FusionError(trace.path, "fusion needs an IMU trace, this is a pose trace")
     f = Fusion(settings)
@@ -221,12 +222,21 @@ def fuse_trace(trace: Trace, settings: FusionSettings | None = None) -> Trace:
     has_mag = f.settings.use_mag and trace.has_mag
     m = np.stack([d["mx"], d["my"], d["mz"]], axis=1).tolist() if has_mag else None
     t = d["t_ns"].tolist()
-    out = empty_rows("pose", len(t))
     q = np.empty((len(t), 4))
+    w = np.empty((len(t), 3))
     for i in range(len(t)):
         q[i] = f.step(t[i], g[i], a[i], m[i] if m is not None else None)
-    out["t_ns"] = d["t_ns"]
+        w[i] = f.angular_velocity
+    return q, w
+
+
+def fuse_trace(trace: Trace, settings: FusionSettings | None = None) -> Trace:
+    """Run the filter over an IMU trace; returns a pose trace (same timestamps, no position)."""
+    q, _ = fuse_arrays(trace, settings)
+    out = empty_rows("pose", len(q))
+    out["t_ns"] = trace.data["t_ns"]
     out["qx"], out["qy"], out["qz"], out["qw"] = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    meta = {"source": f"fused from {trace.path}", "fusion": "m2p complementary filter"
-            + (" with magnetometer" if has_mag else "")}
+    with_mag = (settings or FusionSettings()).use_mag and trace.has_mag
+    meta = {"source": f"fused from {trace.path}",
+            "fusion": "m2p complementary filter" + (" with magnetometer" if with_mag else "")}
     return Trace("pose", out, meta, trace.path, trace.lines)

@@ -1,0 +1,262 @@
+"""``vr-trace``: inspect, convert, fuse, plot and record head-tracking traces; measure
+prediction error; list trackers. Status goes to stderr, results to stdout."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from devices.errors import DeviceError, run_command
+from devices.readers import FORMATS, load_trace
+from devices.trace_format import Trace, atomic_write, write_trace
+
+__all__ = ["main", "trace_info"]
+
+EPILOG = """examples:
+  vr-trace info ../shared/data/imu/xio-fusion-sensor_data.csv --json
+  vr-trace fuse imu.csv --out poses.csv
+  vr-trace predict-error poses.csv --horizon-ms 20 --json
+  vr-trace record serial:/dev/ttyUSB0?framing=teapot --out head.csv --duration 10
+"""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_command(_main, argv)
+
+
+def _add_input(p: argparse.ArgumentParser, name: str = "trace", help_: str = "trace file") -> None:
+    p.add_argument(name, help=f"{help_} (m2p CSV/.npz, x-io CSV, EuRoC IMU CSV, Corbillon log)")
+    p.add_argument("--format", choices=FORMATS, help="input format (default: from the header line)")
+    p.add_argument("--repair-time", action="store_true",
+                   help="drop samples whose timestamp repeats or goes backwards (reported on stderr) "
+                        "instead of failing")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="vr-trace", description=__doc__, epilog=EPILOG,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("info", help="samples, duration, rate, gaps, angular velocity of a trace")
+    _add_input(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("fuse", help="fuse an IMU trace into a pose trace")
+    _add_input(p, help_="IMU trace")
+    p.add_argument("--out", required=True, help="pose trace to write (.csv or .npz)")
+    p.add_argument("--mag", action="store_true", help="use the magnetometer for yaw when the trace has one")
+
+    p = sub.add_parser("convert", help="convert any readable trace to m2p CSV or .npz (by OUT's extension)")
+    _add_input(p, "input", "trace to read")
+    p.add_argument("output", help="file to write: .npz, else m2p CSV")
+
+    p = sub.add_parser("plot", help="plot a trace to a PNG")
+    _add_input(p)
+    p.add_argument("--out", required=True, help="PNG file to write")
+
+    p = sub.add_parser("predict-error", help="angular error of holding vs predicting the pose H ms ahead")
+    _add_input(p, help_="pose or IMU trace")
+    p.add_argument("--horizon-ms", type=float, required=True, help="prediction horizon, ms")
+    p.add_argument("--method", choices=("velocity", "acceleration"), default="velocity",
+                   help="constant angular velocity (default) or constant angular acceleration")
+    p.add_argument("--smooth-ms", type=float, default=20.0,
+                   help="time constant of the angular-velocity smoothing, ms (default 20)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("record", help="record a tracker or a replayed trace to a trace file")
+    p.add_argument("source", help="dk1 | dk2 | serial:URL?framing=teapot|hatire | a trace file (replayed)")
+    p.add_argument("--out", required=True, help="trace file to write (.csv or .npz); written as FILE.partial until done")
+    p.add_argument("--duration", type=float, help="stop after this many seconds of samples")
+    p.add_argument("--samples", type=int, help="stop after this many samples")
+    g = p.add_argument_group("replaying a trace")
+    g.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
+    g.add_argument("--fast", action="store_true", help="as fast as possible, no pacing")
+    g.add_argument("--loop", action="store_true", help="loop the trace (stop with --duration/--samples/Ctrl-C)")
+    g.add_argument("--format", choices=FORMATS, help="input format of a trace source")
+
+    p = sub.add_parser("devices", help="list recognised HID trackers and serial ports")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    return ap
+
+
+def _main(args: list[str]) -> int:
+    try:
+        ns = _parser().parse_args(args)
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    return {"info": _info, "fuse": _fuse, "convert": _convert, "plot": _plot,
+            "predict-error": _predict_error, "record": _record, "devices": _devices}[ns.cmd](ns)
+
+
+def _load(ns: argparse.Namespace, attr: str = "trace") -> Trace:
+    trace = load_trace(getattr(ns, attr), format=ns.format, repair_time=ns.repair_time)
+    if "repaired" in trace.meta:
+        print(f"repaired: {trace.meta['repaired']}", file=sys.stderr)
+    return trace
+
+
+def _angular_speed_deg_s(trace: Trace) -> np.ndarray:
+    if trace.kind == "imu":
+        return np.degrees(np.linalg.norm(trace.gyro(), axis=1))
+    from devices.predict import angular_velocity_from_poses
+    from devices.readers import hemisphere_align
+
+    return np.degrees(np.linalg.norm(angular_velocity_from_poses(trace.t_ns, hemisphere_align(trace.quaternions())), axis=1))
+
+
+def trace_info(trace: Trace) -> dict:
+    """The figures `vr-trace info` shows (see docs/traces.md for each key)."""
+    t = trace.t_ns
+    dt = np.diff(t) * 1e-9
+    info: dict = {"path": trace.path, "format": trace.meta.get("format", ""), "kind": trace.kind,
+                  "samples": int(len(trace)), "duration_s": round(trace.duration_s, 6)}
+    if len(dt):
+        rate = 1.0 / dt
+        med = float(np.median(dt))
+        p5, p95 = np.percentile(rate, [5, 95])
+        thr = 3.0 * med
+        gaps = dt[dt > thr]
+        info["rate_hz"] = {"median": round(1.0 / med, 3), "spread": round(float(p95 - p5), 3),
+                           "p5": round(float(p5), 3), "p95": round(float(p95), 3)}
+        info["gaps"] = {"count": int(len(gaps)), "longest_s": round(float(gaps.max()) if len(gaps) else 0.0, 6),
+                        "threshold_s": round(thr, 6)}
+    else:
+        info["rate_hz"] = {"median": 0.0, "spread": 0.0, "p5": 0.0, "p95": 0.0}
+        info["gaps"] = {"count": 0, "longest_s": 0.0, "threshold_s": 0.0}
+    w = _angular_speed_deg_s(trace)
+    info["angular_velocity_deg_s"] = {"peak": round(float(w.max()), 3), "p99": round(float(np.percentile(w, 99)), 3)}
+    info["meta"] = trace.meta
+    return info
+
+
+def _info(ns: argparse.Namespace) -> int:
+    info = trace_info(_load(ns))
+    if ns.json:
+        print(json.dumps(info))
+        return 0
+    r, g, w = info["rate_hz"], info["gaps"], info["angular_velocity_deg_s"]
+    print(f"{info['path']}: {info['kind']} trace ({info['format']})")
+    print(f"  samples      {info['samples']}")
+    print(f"  duration     {info['duration_s']:.3f} s")
+    print(f"  rate         {r['median']:.2f} Hz median, {r['p5']:.2f}..{r['p95']:.2f} Hz (p5..p95)")
+    print(f"  gaps         {g['count']} longer than {g['threshold_s'] * 1e3:.1f} ms, longest {g['longest_s'] * 1e3:.1f} ms")
+    print(f"  angular vel. {w['peak']:.1f} deg/s peak, {w['p99']:.1f} deg/s p99")
+    for k, v in info["meta"].items():
+        print(f"  {k}: {v}")
+    return 0
+
+
+def _fuse(ns: argparse.Namespace) -> int:
+    from devices.fusion import FusionSettings, fuse_trace
+
+    poses = fuse_trace(_load(ns), FusionSettings(use_mag=ns.mag))
+    write_trace(poses, ns.out)
+    print(f"wrote {len(poses)} poses to {ns.out}", file=sys.stderr)
+    return 0
+
+
+def _convert(ns: argparse.Namespace) -> int:
+    trace = _load(ns, "input")
+    write_trace(trace, ns.output)
+    print(f"wrote {len(trace)} {trace.kind} samples to {ns.output}", file=sys.stderr)
+    return 0
+
+
+def _plot(ns: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trace = _load(ns)
+    t = (trace.t_ns - trace.t_ns[0]) * 1e-9
+    if trace.kind == "imu":
+        panels = [("gyro (deg/s)", np.degrees(trace.gyro()), "xyz"), ("accel (m/s²)", trace.accel(), "xyz")]
+        if trace.has_mag:
+            panels.append(("mag (µT)", trace.mag(), "xyz"))
+    else:
+        from scipy.spatial.transform import Rotation
+
+        eul = np.degrees(Rotation.from_quat(trace.quaternions()).as_euler("YXZ"))
+        panels = [("orientation (deg)", eul, ("yaw", "pitch", "roll")),
+                  ("angular speed (deg/s)", _angular_speed_deg_s(trace)[:, None], ("|ω|",))]
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(10, 2.6 * len(panels)), squeeze=False)
+    for ax, (label, vals, names) in zip(axes[:, 0], panels):
+        for j, name in enumerate(names):
+            ax.plot(t, vals[:, j], lw=0.7, label=name)
+        ax.set_ylabel(label)
+        ax.legend(loc="upper right", fontsize="small")
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(trace.path, fontsize="small")
+    fig.tight_layout()
+    try:
+        atomic_write(ns.out, lambda f: fig.savefig(f, format="png", dpi=100), binary=True)
+    except OSError as err:
+        raise DeviceError(ns.out, err.strerror or str(err)) from None
+    finally:
+        plt.close(fig)
+    print(f"wrote {ns.out}", file=sys.stderr)
+    return 0
+
+
+def _predict_error(ns: argparse.Namespace) -> int:
+    from devices.predict import prediction_error
+
+    res = prediction_error(_load(ns), ns.horizon_ms, ns.method, ns.smooth_ms / 1e3)
+    if ns.json:
+        print(json.dumps({"horizon_ms": res["horizon_ms"], "hold": res["hold"], "predicted": res["predicted"]}))
+        return 0
+    print(f"horizon {res['horizon_ms']:g} ms, {res['samples']} samples, method {res['method']}")
+    print(f"{'':10}{'p50':>9}{'p95':>9}{'p99':>9}  (degrees)")
+    for name in ("hold", "predicted"):
+        r = res[name]
+        print(f"{name:10}{r['p50']:9.3f}{r['p95']:9.3f}{r['p99']:9.3f}")
+    return 0
+
+
+def _record(ns: argparse.Namespace) -> int:
+    from devices.recorder import record
+    from devices.sources import open_source
+
+    src = open_source(ns.source, speed=ns.speed, fast=ns.fast, loop=ns.loop, format=ns.format)
+    if ns.loop and ns.duration is None and ns.samples is None:
+        print("looping until Ctrl-C", file=sys.stderr)
+    n = record(src, ns.out, duration_s=ns.duration, max_samples=ns.samples, meta={"source": ns.source})
+    print(f"recorded {n} samples to {ns.out}", file=sys.stderr)
+    return 0
+
+
+def _devices(ns: argparse.Namespace) -> int:
+    hid: list[dict] = []
+    hid_note = ""
+    try:
+        from devices import rift
+
+        hid = list(rift.enumerate_trackers())
+    except ImportError as err:
+        hid_note = f"HID driver unavailable ({err})"
+    except DeviceError as err:
+        hid_note = err.line()
+    ports = []
+    try:
+        from serial.tools import list_ports
+
+        ports = [{"device": p.device, "description": p.description, "hwid": p.hwid} for p in list_ports.comports()]
+    except ImportError as err:  # pragma: no cover - pyserial is a dependency
+        hid_note += f"; serial ports unavailable ({err})"
+    if ns.json:
+        print(json.dumps({"hid": hid, "serial": ports, **({"note": hid_note} if hid_note else {})}, default=str))
+        return 0
+    print("HID trackers:" + ("" if hid else " none found" + (f" ({hid_note})" if hid_note else "")))
+    for d in hid:
+        print("  " + "  ".join(f"{k}={v}" for k, v in d.items()))
+    print("serial ports:" + ("" if ports else " none found"))
+    for p in ports:
+        print(f"  {p['device']}  {p['description']}")
+    return 0

@@ -1,0 +1,175 @@
+"""Head-orientation prediction: constant angular velocity (smoothed) and constant angular
+acceleration, streaming and vectorised, and the prediction-error measurement behind
+``vr-trace predict-error``.
+
+Angular velocity and acceleration are world frame (rad/s, rad/s²). A prediction over a
+horizon h applies the world rotation exp(ω h + ½ α h²) to the current orientation.
+Smoothing is an exponential moving average with time constant ``time_constant_s`` that takes
+irregular sample spacing into account (weight 1 - exp(-dt / τ)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from devices.errors import DeviceError
+from devices.fusion import FusionSettings, fuse_arrays
+from devices.readers import hemisphere_align
+from devices.samples import Quat, Vec3
+from devices.trace_format import Trace
+
+__all__ = ["Method", "Predictor", "PredictError", "ema", "angular_velocity_from_poses",
+           "predict_orientations", "trace_motion", "prediction_error", "angles_between_deg"]
+
+Method = Literal["velocity", "acceleration"]
+
+
+class PredictError(DeviceError):
+    """A horizon or trace the prediction cannot work with."""
+
+
+def ema(values: np.ndarray, t_ns: np.ndarray, time_constant_s: float) -> np.ndarray:
+    """Exponential moving average along axis 0 with irregular spacing (τ in seconds; 0 = none)."""
+    if time_constant_s <= 0 or len(values) == 0:
+        return values.copy()
+    dt = np.diff(t_ns, prepend=t_ns[0]) * 1e-9
+    k = (1.0 - np.exp(-dt / time_constant_s)).tolist()
+    v = values.tolist()
+    out = np.empty_like(values)
+    acc = v[0]
+    for i, row in enumerate(v):
+        ki = k[i]
+        acc = [a + ki * (r - a) for a, r in zip(acc, row)]
+        out[i] = acc
+    return out
+
+
+def angular_velocity_from_poses(t_ns: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """World-frame angular velocity (N, 3), rad/s, from successive orientations (backward
+    differences; the first row copies the second)."""
+    if len(q) < 2:
+        return np.zeros((len(q), 3))
+    r = Rotation.from_quat(q)
+    dt = np.maximum(np.diff(t_ns) * 1e-9, 1e-9)
+    w = (r[1:] * r[:-1].inv()).as_rotvec() / dt[:, None]
+    return np.vstack([w[:1], w])
+
+
+def predict_orientations(q: np.ndarray, omega: np.ndarray, horizon_s: float,
+                         alpha: np.ndarray | None = None) -> np.ndarray:
+    """(N, 4) orientations rotated on by exp(ω h + ½ α h²) (world frame)."""
+    step = omega * horizon_s
+    if alpha is not None:
+        step = step + 0.5 * alpha * horizon_s * horizon_s
+    return (Rotation.from_rotvec(step) * Rotation.from_quat(q)).as_quat()
+
+
+def angles_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise rotation angle between two (N, 4) orientation arrays, degrees."""
+    return np.degrees((Rotation.from_quat(a).inv() * Rotation.from_quat(b)).magnitude())
+
+
+def trace_motion(trace: Trace, time_constant_s: float = 0.02,
+                 fusion: FusionSettings | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(orientations (N, 4), smoothed world angular velocity (N, 3), world angular
+    acceleration (N, 3)) of any trace: IMU traces are fused and use their gyro, pose traces
+    differentiate their orientations."""
+    t = trace.t_ns
+    if trace.kind == "imu":
+        q, w_body = fuse_arrays(trace, fusion)
+        w = Rotation.from_quat(q).apply(w_body)
+    else:
+        q = hemisphere_align(trace.quaternions())
+        w = angular_velocity_from_poses(t, q)
+    w_s = ema(w, t, time_constant_s)
+    dt = np.maximum(np.diff(t) * 1e-9, 1e-9)
+    acc = np.diff(w_s, axis=0) / dt[:, None] if len(t) > 1 else np.zeros((0, 3))
+    acc = np.vstack([np.zeros((1, 3)), acc])[: len(t)]
+    return q, w_s, ema(acc, t, time_constant_s)
+
+
+def prediction_error(trace: Trace, horizon_ms: float, method: Method = "velocity",
+                     time_constant_s: float = 0.02, fusion: FusionSettings | None = None) -> dict:
+    """Angular error (degrees) of holding the last pose and of predicting, H ms ahead,
+    against the trace itself H ms later (slerp between its samples).
+
+    Returns {"horizon_ms", "hold": {"p50", "p95", "p99"}, "predicted": {...}, "samples"}.
+    """
+    if not (horizon_ms > 0 and math.isfinite(horizon_ms)):
+        raise PredictError(None, f"--horizon-ms must be a positive number, not {horizon_ms}")
+    t = trace.t_ns
+    h_ns = int(round(horizon_ms * 1e6))
+    usable = np.flatnonzero(t + h_ns <= t[-1])
+    if len(usable) == 0:
+        raise PredictError(trace.path, f"trace ({trace.duration_s:.3f} s) is shorter than the horizon")
+    q, w, a = trace_motion(trace, time_constant_s, fusion)
+    truth = Slerp(t.astype(np.float64), Rotation.from_quat(q))(t[usable].astype(np.float64) + h_ns).as_quat()
+    hold = angles_between_deg(q[usable], truth)
+    pred = predict_orientations(q[usable], w[usable], h_ns * 1e-9,
+                                a[usable] if method == "acceleration" else None)
+    err = angles_between_deg(pred, truth)
+
+    def pct(x: np.ndarray) -> dict:
+        p = np.percentile(x, [50, 95, 99])
+        return {"p50": round(float(p[0]), 4), "p95": round(float(p[1]), 4), "p99": round(float(p[2]), 4)}
+
+    return {"horizon_ms": horizon_ms, "hold": pct(hold), "predicted": pct(err),
+            "method": method, "samples": int(len(usable))}
+
+
+@dataclass
+class _State:
+    t_ns: int
+    q: Rotation
+    omega: np.ndarray
+    alpha: np.ndarray
+
+
+class Predictor:
+    """Streaming predictor: feed orientations (and optionally world angular velocity),
+    ask for the orientation ``horizon_ns`` after the newest sample.
+
+    method "velocity" holds the smoothed angular velocity; "acceleration" adds the smoothed
+    angular acceleration. Without a measured angular velocity it is differentiated from
+    successive orientations.
+    """
+
+    def __init__(self, method: Method = "velocity", time_constant_s: float = 0.02) -> None:
+        if method not in ("velocity", "acceleration"):
+            raise PredictError(None, f"unknown prediction method {method!r}")
+        self.method = method
+        self.time_constant_s = time_constant_s
+        self._s: _State | None = None
+
+    def update(self, t_ns: int, orientation: Quat, angular_velocity: Vec3 | None = None) -> None:
+        q = Rotation.from_quat(orientation)
+        s = self._s
+        if s is None:
+            w = np.asarray(angular_velocity if angular_velocity is not None else (0.0, 0.0, 0.0), float)
+            self._s = _State(int(t_ns), q, w, np.zeros(3))
+            return
+        dt = (t_ns - s.t_ns) * 1e-9
+        if dt <= 0:
+            raise PredictError(None, f"time must increase ({t_ns} ns after {s.t_ns} ns)")
+        w_raw = (np.asarray(angular_velocity, float) if angular_velocity is not None
+                 else (q * s.q.inv()).as_rotvec() / dt)
+        k = 1.0 - math.exp(-dt / self.time_constant_s) if self.time_constant_s > 0 else 1.0
+        w = s.omega + k * (w_raw - s.omega)
+        alpha = s.alpha + k * ((w - s.omega) / dt - s.alpha)
+        self._s = _State(int(t_ns), q, w, alpha)
+
+    def predict(self, horizon_ns: int) -> Quat:
+        """Orientation (x, y, z, w) horizon_ns after the newest sample."""
+        if self._s is None:
+            raise PredictError(None, "no sample yet")
+        h = horizon_ns * 1e-9
+        step = self._s.omega * h
+        if self.method == "acceleration":
+            step = step + 0.5 * self._s.alpha * h * h
+        x, y, z, w = (Rotation.from_rotvec(step) * self._s.q).as_quat()
+        return (float(x), float(y), float(z), float(w))

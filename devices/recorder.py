@@ -1,0 +1,147 @@
+"""Record any source to a trace file, safely.
+
+Rows are streamed to a temporary file beside the destination (``FILE.partial``, or
+``FILE.partial.csv`` when recording to ``.npz``), flushed and fsync'ed at least every
+``flush_interval_s`` (1 s), and renamed to FILE only on close. A crash therefore loses at most
+the last second, and leaves a readable m2p CSV trace under the partial name; FILE itself is
+never half-written.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from devices.errors import DeviceError
+from devices.samples import IMUSample, PoseSample
+from devices.source import Sample
+from devices.trace_format import (
+    IMU_COLUMNS, IMU_MAG_COLUMNS, POSE_COLUMNS, POSE_POS_COLUMNS, Trace, TraceKind, csv_preamble,
+    read_m2p_csv, write_trace,
+)
+
+__all__ = ["TraceRecorder", "RecorderError", "record"]
+
+
+class RecorderError(DeviceError):
+    """A recording that cannot be written (mixed sample kinds, unwritable path)."""
+
+
+class TraceRecorder:
+    """Append samples to a trace file; ``close()`` (or leaving the ``with`` block) publishes it.
+
+    The columns are fixed by the first sample: IMU or pose, with magnetometer / position
+    columns when that first sample has them (later samples without them get NaN).
+    clock: a seconds clock for the flush interval (default time.monotonic).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], meta: dict[str, str] | None = None,
+                 flush_interval_s: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.path = Path(path)
+        self.npz = self.path.suffix == ".npz"
+        self.partial = self.path.with_name(self.path.name + (".partial.csv" if self.npz else ".partial"))
+        self.meta = dict(meta or {})
+        self.flush_interval_s = flush_interval_s
+        self._clock = clock
+        self._kind: TraceKind | None = None
+        self._cols: tuple[str, ...] = ()
+        self._f = None
+        self._last_flush = clock()
+        self.count = 0
+        self.flushes = 0
+        try:
+            self._f = open(self.partial, "w", newline="")
+        except OSError as err:
+            raise RecorderError(str(self.partial), err.strerror or str(err)) from None
+
+    def write(self, s: Sample) -> None:
+        """Append one sample (the first one fixes the columns)."""
+        if self._f is None:
+            raise RecorderError(str(self.path), "recorder is closed")
+        kind: TraceKind = "imu" if isinstance(s, IMUSample) else "pose"
+        if self._kind is None:
+            self._kind = kind
+            if kind == "imu":
+                self._cols = IMU_MAG_COLUMNS if s.mag is not None else IMU_COLUMNS  # type: ignore[union-attr]
+            else:
+                self._cols = POSE_POS_COLUMNS if s.position is not None else POSE_COLUMNS  # type: ignore[union-attr]
+            self._f.write(csv_preamble(kind, self._cols, self.meta))
+        elif kind != self._kind:
+            raise RecorderError(str(self.path), f"sample {self.count + 1} is {kind}, the recording is {self._kind}")
+        if isinstance(s, IMUSample):
+            vals = list(s.gyro) + list(s.accel)
+            if len(self._cols) == 10:
+                vals += list(s.mag) if s.mag is not None else [float("nan")] * 3
+        else:
+            assert isinstance(s, PoseSample)
+            vals = list(s.orientation)
+            if len(self._cols) == 8:
+                vals += list(s.position) if s.position is not None else [float("nan")] * 3
+        self._f.write(",".join([str(int(s.t_ns))] + [repr(float(v)) for v in vals]) + "\n")
+        self.count += 1
+        now = self._clock()
+        if now - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Push everything written so far to disk (flush + fsync)."""
+        if self._f is not None:
+            self._f.flush()
+            os.fsync(self._f.fileno())
+            self._last_flush = self._clock()
+            self.flushes += 1
+
+    def close(self) -> Path:
+        """Finish the file and rename it to its final name; returns that path."""
+        if self._f is None:
+            return self.path
+        self.flush()
+        self._f.close()
+        self._f = None
+        if self._kind is None:
+            os.unlink(self.partial)
+            raise RecorderError(str(self.path), "no samples were recorded; nothing written")
+        if self.npz:
+            trace = read_m2p_csv(str(self.partial), self.partial.read_text())
+            trace = Trace(trace.kind, trace.data, trace.meta, str(self.path))
+            write_trace(trace, self.path)
+            os.unlink(self.partial)
+        else:
+            os.replace(self.partial, self.path)
+        return self.path
+
+    def __enter__(self) -> "TraceRecorder":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def record(source: Iterable[Sample], path: str | os.PathLike[str], *, duration_s: float | None = None,
+           max_samples: int | None = None, meta: dict[str, str] | None = None,
+           on_sample: Callable[[int], None] | None = None) -> int:
+    """Record samples from source into path until it ends, duration_s of sample time has
+    passed, max_samples were written, or Ctrl-C; returns the number written."""
+    rec = TraceRecorder(path, meta)
+    first: int | None = None
+    try:
+        for s in source:
+            if first is None:
+                first = s.t_ns
+            if duration_s is not None and s.t_ns - first > duration_s * 1e9:
+                break
+            rec.write(s)
+            if on_sample is not None:
+                on_sample(rec.count)
+            if max_samples is not None and rec.count >= max_samples:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        close = getattr(source, "close", None)
+        if close is not None:
+            close()
+        rec.close()
+    return rec.count
