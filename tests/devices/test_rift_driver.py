@@ -1,0 +1,226 @@
+"""The Rift driver end to end through a fake hidapi device: samples, feature reports,
+keep-alives from the driver's thread, unplug and re-plug, prompt close."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices import rift
+from devices.rift import TrackerNotFound, open_tracker
+from devices.source import SampleSource
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from hid_fake import FakeRiftBus, RawSample, encode_dk1, encode_dk2  # noqa: E402
+
+MS = 1_000_000
+FAST = dict(keepalive_period_s=0.05, read_timeout_s=0.01, reopen_interval_s=0.01, anchor_reports=4)
+SLOTS = {"dk1": 3, "dk2": 2}
+
+
+def _raw(k: int) -> RawSample:
+    return RawSample((k, -2 * k, 98_100 - k), (-k, 3 * k, 1_048_575 - k))
+
+
+def _reports(model: str, n: int, start: int = 0, per_report: int = 1) -> list[bytes]:
+    """n reports of per_report samples each; sample number k carries _raw(k)."""
+    out = []
+    for r in range(n):
+        ks = range(start + r * per_report, start + (r + 1) * per_report)
+        newest = ks[-1]
+        if model == "dk1":
+            out.append(encode_dk1([_raw(k) for k in ks], timestamp=newest % 65536, temperature=2500,
+                                  mag=(100, 200, 300)))
+        else:
+            out.append(encode_dk2([_raw(k) for k in ks], timestamp=newest * 1000, running=newest % 65536,
+                                  temperature=2500, mag=(100, 200, 300)))
+    return out
+
+
+def _collect(src, n: int, timeout_s: float = 5.0) -> list:
+    """Take n samples from src; a watchdog closes it so a bug fails the test instead of hanging."""
+    watchdog = threading.Timer(timeout_s, src.close)
+    watchdog.start()
+    out = []
+    try:
+        for s in src:
+            out.append(s)
+            if len(out) == n:
+                break
+    finally:
+        watchdog.cancel()
+    return out
+
+
+def _wait_for(cond, timeout_s: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return cond()
+
+
+@pytest.mark.parametrize("model, per_report", [("dk1", 1), ("dk1", 3), ("dk2", 1), ("dk2", 2)])
+def test_samples_end_to_end(model, per_report):
+    bus = FakeRiftBus(model)
+    n_reports = 40
+    bus.push(*_reports(model, n_reports, per_report=per_report), period_s=per_report / 1000)
+    with open_tracker(model, device_factory=bus.device, **FAST) as src:
+        assert isinstance(src, SampleSource)
+        samples = _collect(src, n_reports * per_report)
+        stats = src.stats
+        latency = src.transport_latency()
+    assert len(samples) == n_reports * per_report
+    t = np.array([s.t_ns for s in samples])
+    np.testing.assert_array_equal(np.diff(t), np.full(len(t) - 1, MS))
+    accel = np.array([s.accel for s in samples])
+    gyro = np.array([s.gyro for s in samples])
+    expected = [_raw(k) for k in range(len(samples))]
+    np.testing.assert_allclose(accel, np.array([r.accel for r in expected]) * 1e-4)
+    np.testing.assert_allclose(gyro, np.array([r.gyro for r in expected]) * 1e-4)
+    assert all(s.temperature_c == pytest.approx(25.0) for s in samples)
+    assert all(s.host_ns is not None and s.host_ns >= s.t_ns - 50 * MS for s in samples)
+    assert stats["reports"] == n_reports and stats["lost_samples"] == 0
+    assert latency is not None and latency.count == n_reports
+
+
+@pytest.mark.parametrize("model, expected", [
+    ("dk1", bytes([8, 0, 0, 0x10, 0x27])),
+    ("dk2", bytes([17, 0, 0, 11, 0x10, 0x27])),
+], ids=["dk1", "dk2"])
+def test_keepalives_sent_from_driver_thread(model, expected):
+    bus = FakeRiftBus(model)
+    period = 0.05
+    with open_tracker(model, device_factory=bus.device, **{**FAST, "keepalive_period_s": period}) as src:
+        assert _wait_for(lambda: len(bus.keepalives) >= 5)
+        sent = src.stats["keepalives_sent"]
+    kas = bus.keepalives
+    assert all(data == expected for _, data in kas)  # 10 s interval, right report id
+    assert sent >= 5
+    gaps = np.diff([t for t, _ in kas]) / 1e9
+    assert gaps.min() >= 0.9 * period  # never sent more often than the period
+
+
+def test_configuration_requests_hmd_frame_and_calibration():
+    bus = FakeRiftBus("dk1", config_flags=0x40 | 0x01, packet_interval=3)
+    with open_tracker("dk1", device_factory=bus.device, **FAST) as src:
+        configs = [d for _, d in bus.feature_writes if d[0] == 2]
+        assert len(configs) == 1
+        flags = configs[0][3]
+        assert flags & 0x40 == 0 and flags & 0x01 == 0 and flags & 0x0C == 0x0C
+        assert configs[0][4] == 3 and configs[0][5:7] == (1000).to_bytes(2, "little")
+        assert src.sensor_config.flags == flags
+        assert (src.sensor_range.accel_g, src.sensor_range.gyro_dps, src.sensor_range.mag_mgauss) == (4, 2000, 2500)
+        assert src.events() == []
+
+
+def test_firmware_that_keeps_sensor_coordinates_is_reported():
+    bus = FakeRiftBus("dk2", sticky_sensor_coordinates=True)
+    with open_tracker("dk2", device_factory=bus.device, **FAST) as src:
+        events = src.events()
+    assert [e.kind for e in events] == ["info"]
+    assert "sensor coordinates" in events[0].detail
+
+
+@pytest.mark.parametrize("model", ["dk1", "dk2"])
+def test_unplug_is_an_event_and_replug_resumes(model):
+    bus = FakeRiftBus(model)
+    seen = []
+    src = open_tracker(model, device_factory=bus.device, on_event=seen.append, **FAST)
+    try:
+        bus.push(*_reports(model, 10), period_s=0.001)
+        first = _collect(src, 10)
+        bus.unplug()
+        assert _wait_for(lambda: any(e.kind == "unplugged" for e in seen))
+        time.sleep(0.05)  # several failed re-open attempts while it is away
+        bus.replug()
+        assert _wait_for(lambda: any(e.kind == "reconnected" for e in seen))
+        bus.push(*_reports(model, 10, start=5000), period_s=0.001)
+        second = _collect(src, 10)
+        kinds = [e.kind for e in src.events()]
+    finally:
+        src.close()
+    assert kinds == ["unplugged", "reconnected"]
+    assert len(first) == 10 and len(second) == 10
+    assert second[0].t_ns > first[-1].t_ns
+    np.testing.assert_array_equal(np.diff([s.t_ns for s in second]), np.full(9, MS))
+    np.testing.assert_allclose(second[0].gyro, np.array(_raw(5000).gyro) * 1e-4)
+    assert bus.opens == 2 and src.stats["reconnects"] == 1
+    # The re-opened device is configured again and kept alive again.
+    assert sum(1 for _, d in bus.feature_writes if d[0] == 2) == 2
+    assert len(bus.keepalives) >= 2
+
+
+def test_absent_tracker_is_a_one_line_error():
+    bus = FakeRiftBus("dk1")
+    bus.unplug()
+    with pytest.raises(TrackerNotFound) as info:
+        open_tracker("dk1", device_factory=bus.device, **FAST)
+    line = info.value.line()
+    assert "\n" not in line and "0x2833" in line and "0x0001" in line
+
+
+def test_open_by_path():
+    bus = FakeRiftBus("dk2")
+    with open_tracker("dk2", "fake:rift", device_factory=bus.device, **FAST):
+        assert bus.opens == 1
+    with pytest.raises(TrackerNotFound):
+        open_tracker("dk2", "fake:other", device_factory=bus.device, **FAST)
+
+
+def test_close_stops_the_thread_and_ends_iteration_promptly():
+    bus = FakeRiftBus("dk1")
+    src = open_tracker("dk1", device_factory=bus.device, **{**FAST, "read_timeout_s": 0.1})
+    done = threading.Event()
+
+    def consume():
+        for _ in src:
+            pass
+        done.set()
+
+    consumer = threading.Thread(target=consume)
+    consumer.start()
+    time.sleep(0.02)
+    t0 = time.monotonic()
+    src.close()
+    consumer.join(timeout=2.0)
+    assert done.is_set()
+    assert not src._thread.is_alive()
+    assert time.monotonic() - t0 < 1.0
+    assert bus.closes == 1
+    src.close()  # idempotent
+
+
+def test_bad_and_lossy_reports_are_counted_not_fatal():
+    bus = FakeRiftBus("dk1")
+    good = _reports("dk1", 3)
+    lossy = encode_dk1([_raw(9)] * 3, count=6, timestamp=8)  # 3 samples overflowed
+    bus.push(b"\x05" + bytes(61), *good, lossy, period_s=0.001)
+    with open_tracker("dk1", device_factory=bus.device, **{**FAST, "anchor_reports": 1}) as src:
+        samples = _collect(src, 6)
+        stats = src.stats
+        events = src.events()
+    assert len(samples) == 6
+    assert stats["bad_reports"] == 1 and stats["lost_samples"] == 3
+    kinds = [e.kind for e in events]
+    assert kinds == ["info", "dropped"]
+    assert events[1].count == 3
+
+
+def test_enumerate_trackers(monkeypatch):
+    import hid
+
+    table = {(0x2833, 0x0001): [{"path": b"/dev/hidraw3", "vendor_id": 0x2833, "product_id": 1,
+                                 "serial_number": "ABC", "product_string": "Tracker DK",
+                                 "interface_number": 0}],
+             (0x2833, 0x0021): []}
+    monkeypatch.setattr(hid, "enumerate", lambda vid=0, pid=0: table[(vid, pid)])
+    found = rift.enumerate_trackers()
+    assert found == [{"model": "dk1", "path": b"/dev/hidraw3", "vendor_id": 0x2833, "product_id": 1,
+                      "serial_number": "ABC", "product_string": "Tracker DK", "interface_number": 0}]
