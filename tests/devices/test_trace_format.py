@@ -1,0 +1,123 @@
+"""m2p's own trace format: round trips, malformed files, time-order checks and repair."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.readers import load_trace
+from devices.trace_format import (
+    IMU_COLUMNS, Trace, TimeOrderError, TraceError, check_time_order, empty_rows, write_trace,
+)
+
+
+def _imu_trace(n: int = 50, mag: bool = True) -> Trace:
+    rng = np.random.default_rng(1)
+    rows = empty_rows("imu", n)
+    rows["t_ns"] = 1_000_000_000 + np.arange(n) * 1_000_000
+    for c in ("gx", "gy", "gz", "ax", "ay", "az") + (("mx", "my", "mz") if mag else ()):
+        rows[c] = rng.normal(size=n)
+    return Trace("imu", rows, {"device": "test rig"})
+
+
+def _pose_trace(n: int = 50, pos: bool = True) -> Trace:
+    rng = np.random.default_rng(2)
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    rows = empty_rows("pose", n)
+    rows["t_ns"] = np.arange(n) * 11_111_111
+    for j, c in enumerate(("qx", "qy", "qz", "qw")):
+        rows[c] = q[:, j]
+    if pos:
+        rows["px"], rows["py"], rows["pz"] = rng.normal(size=(3, n))
+    return Trace("pose", rows, {})
+
+
+@pytest.mark.parametrize("make", [lambda: _imu_trace(mag=True), lambda: _imu_trace(mag=False),
+                                  lambda: _pose_trace(pos=True), lambda: _pose_trace(pos=False)])
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_round_trip_is_exact(tmp_path: Path, make, suffix: str) -> None:
+    trace = make()
+    out = tmp_path / f"t{suffix}"
+    write_trace(trace, out)
+    back = load_trace(out)
+    assert back.kind == trace.kind
+    np.testing.assert_array_equal(back.t_ns, trace.t_ns)
+    for c in trace.data.dtype.names:
+        np.testing.assert_allclose(back.data[c], trace.data[c], rtol=0, atol=1e-15, equal_nan=True)
+    assert back.meta.get("device", "") == trace.meta.get("device", "")
+    assert not list(tmp_path.glob(".*tmp")), "temporary file left behind"
+
+
+def test_csv_has_metadata_and_header(tmp_path: Path) -> None:
+    write_trace(_imu_trace(3, mag=False), tmp_path / "a.csv")
+    lines = (tmp_path / "a.csv").read_text().splitlines()
+    meta = [ln for ln in lines if ln.startswith("#")]
+    assert any(ln.startswith("# units:") for ln in meta)
+    assert "# device: test rig" in meta
+    assert lines[len(meta)] == ",".join(IMU_COLUMNS)
+    assert len(lines) == len(meta) + 1 + 3
+
+
+HEADER = "t_ns,gx,gy,gz,ax,ay,az"
+GOOD = "1000,0,0,0,0,9.8,0"
+
+
+@pytest.mark.parametrize("text, line, what", [
+    ("# only metadata\n", None, "no header"),
+    ("t_ns,foo,bar\n1,2,3\n", 1, "unknown header"),
+    (f"# m\n{HEADER}\n{GOOD}\n2000,0,0,0,0,9.8\n", 4, "expected 7 fields, found 6"),
+    (f"{HEADER}\n{GOOD}\n2000,0,x,0,0,9.8,0\n", 3, "not a number: 'x'"),
+    (f"{HEADER}\n{GOOD}\n2000.5,0,0,0,0,9.8,0\n", 3, "timestamp is not a number"),
+    (f"{HEADER}\n{GOOD}\n2000,0,nan,0,0,9.8,0\n", 3, "non-finite"),
+    (f"{HEADER}\n{GOOD}\n1000,0,0,0,0,9.8,0\n", 3, "timestamp repeats"),
+    (f"{HEADER}\n{GOOD}\n\n999,0,0,0,0,9.8,0\n", 4, "timestamp goes backwards"),
+    ("t_ns,qx,qy,qz,qw\n1,0,0,0,0\n", 2, "zero length"),
+    (f"{HEADER}\n", None, "no samples"),
+])
+def test_malformed_files_name_file_and_line(tmp_path: Path, text: str, line: int | None, what: str) -> None:
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(TraceError) as exc:
+        load_trace(p)
+    where = f"{p}:{line}" if line is not None else str(p)
+    assert exc.value.where == where
+    assert what in exc.value.what
+
+
+def test_time_order_error_is_specific(tmp_path: Path) -> None:
+    p = tmp_path / "t.csv"
+    p.write_text(f"{HEADER}\n{GOOD}\n1000,0,0,0,0,9.8,0\n")
+    with pytest.raises(TimeOrderError):
+        load_trace(p)
+
+
+def test_repair_drops_and_reports(tmp_path: Path) -> None:
+    p = tmp_path / "t.csv"
+    rows = ["1000", "2000", "2000", "1500", "3000", "2500", "4000"]
+    p.write_text(HEADER + "\n" + "".join(f"{t},0,0,0,0,9.8,0\n" for t in rows))
+    trace = load_trace(p, repair_time=True)
+    np.testing.assert_array_equal(trace.t_ns, [1000, 2000, 3000, 4000])
+    assert trace.meta["repaired"].startswith("dropped 3 samples")
+    assert f"{p}:4" in trace.meta["repaired"]  # the repeated 2000 is on file line 4
+
+
+def test_check_time_order_keeps_good_trace_unchanged() -> None:
+    trace = _imu_trace(5)
+    assert check_time_order(trace, repair=True) is trace
+
+
+def test_npz_that_is_not_a_trace(tmp_path: Path) -> None:
+    p = tmp_path / "x.npz"
+    np.savez(p, data=np.arange(3))
+    with pytest.raises(TraceError) as exc:
+        load_trace(p)
+    assert exc.value.where == str(p)
+
+
+def test_binary_garbage_is_one_line_error(tmp_path: Path) -> None:
+    p = tmp_path / "x.csv"
+    p.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(TraceError) as exc:
+        load_trace(p)
+    assert "not a text trace" in exc.value.what
