@@ -75,22 +75,25 @@ def angles_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def trace_motion(trace: Trace, time_constant_s: float = 0.02,
-                 fusion: FusionSettings | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 fusion: FusionSettings | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(orientations (N, 4), smoothed world angular velocity (N, 3), world angular
-    acceleration (N, 3)) of any trace: IMU traces are fused and use their gyro, pose traces
-    differentiate their orientations."""
+    acceleration (N, 3), lag (N,) s) of any trace: IMU traces are fused and use their gyro,
+    pose traces differentiate their orientations. lag: how far behind each sample the
+    velocity estimate is (τ of the smoothing, plus half a sample for a backward difference)."""
     t = trace.t_ns
+    dt = np.maximum(np.diff(t) * 1e-9, 1e-9)
     if trace.kind == "imu":
         q, w_body = fuse_arrays(trace, fusion)
         w = Rotation.from_quat(q).apply(w_body)
+        lag = np.full(len(t), max(time_constant_s, 0.0))
     else:
         q = hemisphere_align(trace.quaternions())
         w = angular_velocity_from_poses(t, q)
+        lag = max(time_constant_s, 0.0) + 0.5 * np.concatenate([dt[:1], dt]) if len(t) > 1 else np.zeros(len(t))
     w_s = ema(w, t, time_constant_s)
-    dt = np.maximum(np.diff(t) * 1e-9, 1e-9)
     acc = np.diff(w_s, axis=0) / dt[:, None] if len(t) > 1 else np.zeros((0, 3))
     acc = np.vstack([np.zeros((1, 3)), acc])[: len(t)]
-    return q, w_s, ema(acc, t, time_constant_s)
+    return q, w_s, ema(acc, t, time_constant_s), lag
 
 
 def prediction_error(trace: Trace, horizon_ms: float, method: Method = "velocity",
@@ -107,7 +110,9 @@ def prediction_error(trace: Trace, horizon_ms: float, method: Method = "velocity
     usable = np.flatnonzero(t + h_ns <= t[-1])
     if len(usable) == 0:
         raise PredictError(trace.path, f"trace ({trace.duration_s:.3f} s) is shorter than the horizon")
-    q, w, a = trace_motion(trace, time_constant_s, fusion)
+    q, w, a, lag = trace_motion(trace, time_constant_s, fusion)
+    if method == "acceleration":
+        w = w + a * lag[:, None]  # the constant-acceleration model also undoes the estimate's lag
     truth = Slerp(t.astype(np.float64), Rotation.from_quat(q))(t[usable].astype(np.float64) + h_ns).as_quat()
     hold = angles_between_deg(q[usable], truth)
     pred = predict_orientations(q[usable], w[usable], h_ns * 1e-9,
@@ -128,6 +133,7 @@ class _State:
     q: Rotation
     omega: np.ndarray
     alpha: np.ndarray
+    lag_s: float
 
 
 class Predictor:
@@ -135,8 +141,8 @@ class Predictor:
     ask for the orientation ``horizon_ns`` after the newest sample.
 
     method "velocity" holds the smoothed angular velocity; "acceleration" adds the smoothed
-    angular acceleration. Without a measured angular velocity it is differentiated from
-    successive orientations.
+    angular acceleration (and uses it to undo the lag of the velocity estimate). Without a
+    measured angular velocity it is differentiated from successive orientations.
     """
 
     def __init__(self, method: Method = "velocity", time_constant_s: float = 0.02) -> None:
@@ -151,7 +157,7 @@ class Predictor:
         s = self._s
         if s is None:
             w = np.asarray(angular_velocity if angular_velocity is not None else (0.0, 0.0, 0.0), float)
-            self._s = _State(int(t_ns), q, w, np.zeros(3))
+            self._s = _State(int(t_ns), q, w, np.zeros(3), 0.0)
             return
         dt = (t_ns - s.t_ns) * 1e-9
         if dt <= 0:
@@ -161,7 +167,8 @@ class Predictor:
         k = 1.0 - math.exp(-dt / self.time_constant_s) if self.time_constant_s > 0 else 1.0
         w = s.omega + k * (w_raw - s.omega)
         alpha = s.alpha + k * ((w - s.omega) / dt - s.alpha)
-        self._s = _State(int(t_ns), q, w, alpha)
+        lag = max(self.time_constant_s, 0.0) + (0.0 if angular_velocity is not None else 0.5 * dt)
+        self._s = _State(int(t_ns), q, w, alpha, lag)
 
     def predict(self, horizon_ns: int) -> Quat:
         """Orientation (x, y, z, w) horizon_ns after the newest sample."""
@@ -170,6 +177,6 @@ class Predictor:
         h = horizon_ns * 1e-9
         step = self._s.omega * h
         if self.method == "acceleration":
-            step = step + 0.5 * self._s.alpha * h * h
+            step = step + self._s.alpha * (self._s.lag_s * h + 0.5 * h * h)
         x, y, z, w = (Rotation.from_rotvec(step) * self._s.q).as_quat()
         return (float(x), float(y), float(z), float(w))
