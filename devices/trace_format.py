@@ -131,11 +131,14 @@ def empty_rows(kind: TraceKind, n: int) -> np.ndarray:
 
 
 def parse_float_rows(path: str, body: list[tuple[int, str]], ncols: int, sep: str | None,
-                     time_col: int = 0, int_time: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     time_col: int = 0, int_time: bool = False,
+                     nan_from: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Parse text rows into (times, values (N, ncols-1), line numbers); bad rows name FILE:LINE.
 
     sep None splits on whitespace. int_time parses the time column as an integer (ns).
+    nan_from: value columns from this index on may be NaN (optional data missing in that row).
     """
+    req = ncols - 1 if nan_from is None else nan_from
     times = np.empty(len(body), dtype=np.int64 if int_time else np.float64)
     vals = np.empty((len(body), ncols - 1), dtype=np.float64)
     lines = np.empty(len(body), dtype=np.int64)
@@ -154,7 +157,8 @@ def parse_float_rows(path: str, body: list[tuple[int, str]], ncols: int, sep: st
                 vals[k, j] = float(p)
             except ValueError:
                 raise TraceError(f"{path}:{lineno}", f"field {j + 2} is not a number: {p.strip()!r}") from None
-        if not np.isfinite(vals[k]).all() or (not int_time and not np.isfinite(times[k])):
+        if (not np.isfinite(vals[k, :req]).all() or np.isinf(vals[k, req:]).any()
+                or (not int_time and not np.isfinite(times[k]))):
             raise TraceError(f"{path}:{lineno}", "non-finite value (nan or inf)")
         lines[k] = lineno
     return times, vals, lines
@@ -195,7 +199,8 @@ def read_m2p_csv(path: str, text: str) -> Trace:
                          f"unknown header {','.join(cols)!r}; expected {','.join(IMU_COLUMNS)}[,mx,my,mz] "
                          f"or {','.join(POSE_COLUMNS)}[,px,py,pz]")
     body = [(n, s) for n, s in _body_lines(text, header_at + 1) if not s.startswith("#")]
-    t, v, ln = parse_float_rows(path, body, len(cols), ",", int_time=True)
+    t, v, ln = parse_float_rows(path, body, len(cols), ",", int_time=True,
+                                nan_from=6 if kind == "imu" else 4)  # mag / position may be nan
     rows = empty_rows(kind, len(t))
     rows["t_ns"] = t
     for j, c in enumerate(cols[1:]):

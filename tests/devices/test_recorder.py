@@ -1,0 +1,107 @@
+"""Recorder: temporary name until close, flushed at least every second (what a crash keeps),
+.npz output, mixed sample kinds, nothing recorded."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.readers import load_trace
+from devices.recorder import RecorderError, TraceRecorder, record
+from devices.replay import ReplaySource
+from devices.samples import IMUSample, PoseSample
+
+
+class Seconds:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _imu(i: int, mag: bool = False) -> IMUSample:
+    return IMUSample(i * 1_000_000, (0.1 * i, 0.0, 0.0), (0.0, 9.8, 0.0), (1.0, 2.0, 3.0) if mag else None)
+
+
+def test_partial_until_close_then_renamed(tmp_path: Path) -> None:
+    out = tmp_path / "rec.csv"
+    rec = TraceRecorder(out, {"device": "fake"})
+    for i in range(5):
+        rec.write(_imu(i))
+    assert not out.exists() and rec.partial.exists()
+    assert rec.close() == out
+    assert out.exists() and not rec.partial.exists()
+    trace = load_trace(out)
+    assert len(trace) == 5 and trace.meta["device"] == "fake"
+    np.testing.assert_allclose(trace.data["gx"], 0.1 * np.arange(5))
+
+
+def test_a_crash_loses_at_most_the_last_second(tmp_path: Path) -> None:
+    clock = Seconds()
+    rec = TraceRecorder(tmp_path / "rec.csv", flush_interval_s=1.0, clock=clock)
+    for i in range(100):  # 100 samples over 2.5 s of host time
+        clock.now = i * 0.025
+        rec.write(_imu(i))
+    # "crash": read what is on disk without closing (the buffer may still hold the rest)
+    on_disk = load_trace(rec.partial, format="m2p")
+    assert rec.flushes == 2
+    assert len(on_disk) >= 81  # flushed at 1.0 s and 2.0 s: everything up to sample 80 is safe
+    rec.close()
+
+
+def test_npz_output(tmp_path: Path) -> None:
+    out = tmp_path / "rec.npz"
+    with TraceRecorder(out) as rec:
+        for i in range(4):
+            rec.write(_imu(i, mag=True))
+        assert rec.partial.name == "rec.npz.partial.csv"
+    trace = load_trace(out)
+    assert trace.has_mag and len(trace) == 4
+
+
+def test_pose_samples_with_and_without_position(tmp_path: Path) -> None:
+    out = tmp_path / "p.csv"
+    with TraceRecorder(out) as rec:
+        rec.write(PoseSample(0, (0.0, 0.0, 0.0, 1.0), (1.0, 2.0, 3.0)))
+        rec.write(PoseSample(1, (0.0, 0.0, 0.0, 1.0), None))
+    trace = load_trace(out)
+    np.testing.assert_allclose(trace.data["px"], [1.0, np.nan])
+
+
+def test_mixed_kinds_are_refused(tmp_path: Path) -> None:
+    rec = TraceRecorder(tmp_path / "m.csv")
+    rec.write(_imu(0))
+    with pytest.raises(RecorderError) as exc:
+        rec.write(PoseSample(1, (0.0, 0.0, 0.0, 1.0)))
+    assert "sample 2 is pose" in exc.value.what
+    rec.close()
+
+
+def test_nothing_recorded_writes_nothing(tmp_path: Path) -> None:
+    rec = TraceRecorder(tmp_path / "e.csv")
+    with pytest.raises(RecorderError):
+        rec.close()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unwritable_destination(tmp_path: Path) -> None:
+    with pytest.raises(RecorderError) as exc:
+        TraceRecorder(tmp_path / "missing-dir" / "x.csv")
+    assert "missing-dir" in exc.value.where
+
+
+def test_record_a_replayed_trace(tmp_path: Path, data_dir: Path) -> None:
+    src = ReplaySource(load_trace(data_dir / "xio-excerpt.csv"), fast=True)
+    n = record(src, tmp_path / "r.csv", max_samples=120)
+    assert n == 120 and src.closed
+    back = load_trace(tmp_path / "r.csv")
+    orig = load_trace(data_dir / "xio-excerpt.csv")
+    np.testing.assert_array_equal(np.diff(back.t_ns), np.diff(orig.t_ns[:120]))
+    np.testing.assert_allclose(back.gyro(), orig.gyro()[:120])
+
+
+def test_record_duration_counts_sample_time(tmp_path: Path, data_dir: Path) -> None:
+    src = ReplaySource(load_trace(data_dir / "xio-excerpt.csv"), fast=True)
+    n = record(src, tmp_path / "r.csv", duration_s=1.0)
+    assert n == 100  # 100 Hz: samples at 0 .. 0.998 s (the next is past 1 s)
