@@ -86,7 +86,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def _main(args: list[str]) -> int:
     try:
-        ns = _parser().parse_args(args)
+        # --debug may come anywhere (run_command has already seen it)
+        ns = _parser().parse_args([a for a in args if a != "--debug"])
     except SystemExit as exit_:
         return int(exit_.code or 0)
     return {"info": _info, "fuse": _fuse, "convert": _convert, "plot": _plot,

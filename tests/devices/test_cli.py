@@ -1,0 +1,199 @@
+"""vr-trace: every subcommand end to end on real files, --help, JSON shapes, one-line errors."""
+
+import json
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import devices
+from devices.cli import main
+from devices.readers import load_trace
+from devices.sources import SourceSpecError, open_source, parse_serial_spec
+from devices.trace_format import empty_rows
+
+SUBCOMMANDS = ["info", "fuse", "convert", "plot", "predict-error", "record", "devices"]
+
+
+@pytest.mark.parametrize("cmd", SUBCOMMANDS)
+def test_help(cmd: str, capsys) -> None:
+    assert main([cmd, "--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: vr-trace {cmd}") and "options:" in out
+
+
+def test_top_level_help_lists_commands(capsys) -> None:
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(c in out for c in SUBCOMMANDS)
+
+
+def test_info_json_keys(data_dir: Path, capsys) -> None:
+    assert main(["info", str(data_dir / "corbillon-synthetic.txt"), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert {"samples", "duration_s", "rate_hz", "gaps", "angular_velocity_deg_s"} <= set(info)
+    assert set(info["rate_hz"]) >= {"median", "spread"}
+    assert info["gaps"]["count"] == 2 and info["gaps"]["longest_s"] > 0.25
+    assert info["rate_hz"]["median"] == pytest.approx(30.0, rel=0.05)
+    assert info["angular_velocity_deg_s"]["p99"] == pytest.approx(60.0, rel=0.05)
+    assert set(info["angular_velocity_deg_s"]) == {"peak", "p99"}
+
+
+def test_info_text(data_dir: Path, capsys) -> None:
+    assert main(["info", str(data_dir / "xio-excerpt.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "samples      300" in out and "imu trace (xio)" in out
+
+
+def test_predict_error_json_shape(data_dir: Path, capsys) -> None:
+    assert main(["predict-error", str(data_dir / "corbillon-synthetic.txt"), "--horizon-ms", "20", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert list(res) == ["horizon_ms", "hold", "predicted"]
+    assert res["horizon_ms"] == 20
+    for k in ("hold", "predicted"):
+        assert list(res[k]) == ["p50", "p95", "p99"]
+    assert res["predicted"]["p50"] < res["hold"]["p50"]
+
+
+def test_fuse_then_predict_text(data_dir: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "poses.csv"
+    assert main(["fuse", str(data_dir / "xio-excerpt.csv"), "--out", str(out)]) == 0
+    poses = load_trace(out)
+    assert poses.kind == "pose" and len(poses) == 300
+    assert main(["predict-error", str(out), "--horizon-ms", "30"]) == 0
+    assert "predicted" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["xio-excerpt.csv", "euroc-imu-synthetic.csv", "corbillon-synthetic.txt"])
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_convert(data_dir: Path, tmp_path: Path, name: str, suffix: str) -> None:
+    out = tmp_path / f"out{suffix}"
+    assert main(["convert", str(data_dir / name), str(out)]) == 0
+    a, b = load_trace(data_dir / name), load_trace(out)
+    np.testing.assert_array_equal(a.t_ns, b.t_ns)
+    np.testing.assert_allclose(a.data.tolist(), b.data.tolist(), equal_nan=True)
+
+
+@pytest.mark.parametrize("name", ["xio-excerpt.csv", "corbillon-synthetic.txt"])
+def test_plot_writes_png(data_dir: Path, tmp_path: Path, name: str) -> None:
+    out = tmp_path / "p.png"
+    assert main(["plot", str(data_dir / name), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_record_from_trace(data_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "rec.npz"
+    assert main(["record", str(data_dir / "xio-excerpt.csv"), "--out", str(out), "--fast", "--samples", "50"]) == 0
+    assert len(load_trace(out)) == 50
+
+
+def _write_bad(tmp_path: Path) -> Path:
+    p = tmp_path / "bad.csv"
+    p.write_text("t_ns,gx,gy,gz,ax,ay,az\n0,0,0,0,0,9.8,0\n10,0,0,zz,0,9.8,0\n")
+    return p
+
+
+@pytest.mark.parametrize("argv", [
+    ["info", "{bad}"], ["fuse", "{bad}", "--out", "{tmp}/o.csv"], ["convert", "{bad}", "{tmp}/o.csv"],
+    ["plot", "{bad}", "--out", "{tmp}/o.png"], ["predict-error", "{bad}", "--horizon-ms", "10"],
+    ["record", "{bad}", "--out", "{tmp}/o.csv"],
+])
+def test_bad_rows_are_one_line_errors(tmp_path: Path, argv: list[str], capsys) -> None:
+    bad = _write_bad(tmp_path)
+    args = [a.format(bad=bad, tmp=tmp_path) for a in argv]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {bad}:3: field 4 is not a number: 'zz'\n"
+    assert not list(tmp_path.glob("o.*"))
+
+
+def test_time_order_and_repair_flag(tmp_path: Path, capsys) -> None:
+    p = tmp_path / "t.csv"
+    p.write_text("t_ns,qx,qy,qz,qw\n0,0,0,0,1\n5,0,0,0,1\n5,0,0,0,1\n9,0,0,0,1\n")
+    assert main(["info", str(p)]) == 2
+    assert capsys.readouterr().err.startswith(f"error: {p}:4: timestamp repeats")
+    assert main(["info", str(p), "--repair-time", "--json"]) == 0
+    cap = capsys.readouterr()
+    assert json.loads(cap.out)["samples"] == 3
+    assert cap.err.startswith("repaired: dropped 1 samples")
+
+
+def test_fuse_rejects_pose_trace(data_dir: Path, tmp_path: Path, capsys) -> None:
+    assert main(["fuse", str(data_dir / "corbillon-synthetic.txt"), "--out", str(tmp_path / "o.csv")]) == 2
+    assert "needs an IMU trace" in capsys.readouterr().err
+
+
+def test_no_traceback_unless_debug(tmp_path: Path) -> None:
+    bad = _write_bad(tmp_path)
+    plain = subprocess.run([sys.executable, "-m", "devices", "info", str(bad)], capture_output=True, text=True)
+    assert plain.returncode == 2 and "Traceback" not in plain.stderr
+    assert plain.stderr.strip() == f"error: {bad}:3: field 4 is not a number: 'zz'"
+    debug = subprocess.run([sys.executable, "-m", "devices", "info", str(bad), "--debug"],
+                           capture_output=True, text=True)
+    assert debug.returncode == 2 and "Traceback" in debug.stderr
+
+
+def test_devices_lists_hid_and_serial(monkeypatch, capsys) -> None:
+    fake_rift = types.SimpleNamespace(enumerate_trackers=lambda: [{"model": "dk2", "path": "1-2:1.0", "serial": "X1"}])
+    monkeypatch.setattr(devices, "rift", fake_rift, raising=False)
+    monkeypatch.setitem(sys.modules, "devices.rift", fake_rift)
+    from serial.tools import list_ports
+
+    port = types.SimpleNamespace(device="/dev/ttyUSB7", description="CP2102", hwid="USB VID:PID=10C4:EA60")
+    monkeypatch.setattr(list_ports, "comports", lambda: [port])
+    assert main(["devices", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["hid"][0]["model"] == "dk2" and out["serial"][0]["device"] == "/dev/ttyUSB7"
+    assert main(["devices"]) == 0
+    text = capsys.readouterr().out
+    assert "model=dk2" in text and "/dev/ttyUSB7  CP2102" in text
+
+
+@pytest.mark.parametrize("spec, url, framing", [
+    ("serial:/dev/ttyUSB0?framing=teapot", "/dev/ttyUSB0", "teapot"),
+    ("serial:loop://?framing=hatire", "loop://", "hatire"),
+    ("serial:socket://localhost:7777?logging=debug&framing=hatire", "socket://localhost:7777?logging=debug", "hatire"),
+])
+def test_parse_serial_spec(spec: str, url: str, framing: str) -> None:
+    assert parse_serial_spec(spec) == (url, framing)
+
+
+@pytest.mark.parametrize("spec", ["serial:/dev/ttyUSB0", "serial:/dev/ttyUSB0?framing=xml", "serial:?framing=teapot"])
+def test_bad_serial_spec(spec: str) -> None:
+    with pytest.raises(SourceSpecError):
+        parse_serial_spec(spec)
+
+
+@pytest.mark.parametrize("spec, call", [
+    ("dk1", ("rift", "dk1")), ("dk2", ("rift", "dk2")),
+    ("serial:loop://?framing=teapot", ("serial", "loop://", "teapot")),
+])
+def test_open_source_dispatches_to_drivers(monkeypatch, spec: str, call: tuple) -> None:
+    calls: list[tuple] = []
+    rift = types.SimpleNamespace(open_tracker=lambda model, path=None: calls.append(("rift", model)) or "src")
+    ser = types.SimpleNamespace(open_serial_source=lambda url, framing: calls.append(("serial", url, framing)) or "src")
+    for name, mod in (("rift", rift), ("serial_imu", ser)):
+        monkeypatch.setattr(devices, name, mod, raising=False)
+        monkeypatch.setitem(sys.modules, f"devices.{name}", mod)
+    assert open_source(spec) == "src"
+    assert calls == [call]
+
+
+def test_record_from_a_live_source(monkeypatch, tmp_path: Path) -> None:
+    """record SOURCE goes through the same factory: a fake driver yielding pose samples."""
+    from devices.replay import ReplaySource
+    from devices.trace_format import Trace
+
+    rows = empty_rows("pose", 10)
+    rows["t_ns"] = np.arange(10) * 1000
+    rows["qw"] = 1.0
+    ser = types.SimpleNamespace(open_serial_source=lambda url, framing: ReplaySource(Trace("pose", rows), fast=True))
+    monkeypatch.setattr(devices, "serial_imu", ser, raising=False)
+    monkeypatch.setitem(sys.modules, "devices.serial_imu", ser)
+    out = tmp_path / "s.csv"
+    assert main(["record", "serial:loop://?framing=teapot", "--out", str(out)]) == 0
+    trace = load_trace(out)
+    assert trace.kind == "pose" and len(trace) == 10 and trace.meta["source"] == "serial:loop://?framing=teapot"
