@@ -100,6 +100,7 @@ class FakeRiftBus:
         self._cond = threading.Condition()
         self._reports: deque[tuple[int, bytes]] = deque()
         self.feature_writes: list[tuple[int, bytes]] = []
+        self.feature_threads: list[str] = []  # name of the thread that sent each feature report
         self.opens = 0
         self.closes = 0
         # Feature report 2, DK1 layout: id, command u16, flags, packet interval, keep-alive u16.
@@ -145,6 +146,7 @@ class FakeRiftBus:
 
     def _record_feature(self, data: bytes) -> None:
         self.feature_writes.append((time.monotonic_ns(), data))
+        self.feature_threads.append(threading.current_thread().name)
         if data[0] == 2 and len(data) >= 5:
             flags = data[3] | (0x40 if self.sticky else 0)
             self.config[1:5] = bytes([data[1], data[2], flags, data[4]])

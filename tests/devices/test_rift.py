@@ -30,6 +30,7 @@ EXTREME = RawSample((INT21_MIN, INT21_MAX, -1), (INT21_MAX, 0, INT21_MIN))
 NEGATIVE = RawSample((-98_100, -12_345, -1), (-31_416, -2, -1_000_000))
 POSITIVE = RawSample((98_100, 12_345, 1), (31_416, 2, 1_000_000))
 ZERO = RawSample((0, 0, 0), (0, 0, 0))
+MS = 1_000_000
 
 
 def _expect(sample: RawSample) -> tuple[np.ndarray, np.ndarray]:
@@ -157,6 +158,21 @@ def test_no_byte_string_raises_anything_but_report_error(data):
 
 
 @settings(max_examples=200, deadline=None)
+@given(st.lists(st.binary(max_size=70), max_size=10), st.sampled_from(["dk1", "dk2"]))
+def test_assembler_raises_only_report_error(reports, model):
+    asm = ReportAssembler(model, anchor_reports=2)
+    host = 0
+    for r in reports:
+        host += MS
+        try:
+            samples, lost = asm.feed(r, host)
+        except ReportError:
+            continue
+        assert lost >= 0
+        assert all(isinstance(s.t_ns, int) for s in samples)
+
+
+@settings(max_examples=200, deadline=None)
 @given(st.binary(min_size=61, max_size=63), st.sampled_from([1, 11]))
 def test_well_formed_headers_with_any_payload_decode(payload, report_id):
     data = bytes([report_id]) + payload
@@ -191,8 +207,6 @@ def test_sensor_config_and_range_decoding():
 
 
 # ------------------------------------------------------------------------------- timing
-
-MS = 1_000_000
 
 
 def _feed_all(asm, reports, hosts):

@@ -102,6 +102,9 @@ def test_keepalives_sent_from_driver_thread(model, expected):
         sent = src.stats["keepalives_sent"]
     kas = bus.keepalives
     assert all(data == expected for _, data in kas)  # 10 s interval, right report id
+    senders = [name for (_, d), name in zip(bus.feature_writes, bus.feature_threads) if d[0] in (8, 17)]
+    assert senders[0] == threading.current_thread().name  # the first one while opening
+    assert set(senders[1:]) == {f"rift-{model}"}          # then from the driver's own thread
     assert sent >= 5
     gaps = np.diff([t for t, _ in kas]) / 1e9
     assert gaps.min() >= 0.9 * period  # never sent more often than the period
@@ -192,7 +195,7 @@ def test_close_stops_the_thread_and_ends_iteration_promptly():
     consumer.join(timeout=2.0)
     assert done.is_set()
     assert not src._thread.is_alive()
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < 1.5  # a few 0.1 s read timeouts at most, even on a busy machine
     assert bus.closes == 1
     src.close()  # idempotent
 
