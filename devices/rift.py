@@ -257,16 +257,18 @@ def encode_keep_alive(model: str, interval_ms: int, command_id: int = 0) -> byte
 
 
 def enumerate_trackers() -> list[dict]:
-    """The Rift trackers hidapi can see: one dict per HID interface with ``model``, ``path``,
-    ``vendor_id``, ``product_id``, ``serial_number``, ``product_string``."""
+    """The Rift trackers hidapi can see: one dict per HID interface with ``model``, ``path``
+    (str, accepted by :func:`open_tracker`), ``vendor_id``, ``product_id``, ``serial_number``,
+    ``product_string``, ``interface_number``."""
     import hid  # hidapi: imported here so parsing works without the native library
 
     found: list[dict] = []
     for model, pid in PRODUCT_IDS.items():
         for info in hid.enumerate(VENDOR_ID, pid):
+            path = info.get("path")
             found.append({
                 "model": model,
-                "path": info.get("path"),
+                "path": path.decode(errors="replace") if isinstance(path, bytes) else path,
                 "vendor_id": info.get("vendor_id", VENDOR_ID),
                 "product_id": info.get("product_id", pid),
                 "serial_number": info.get("serial_number") or "",
@@ -332,10 +334,6 @@ class ReportAssembler:
         self._anchor: int | None = None
         self._pending: list[tuple[RiftReport, int, int]] = []
         self.last_report: RiftReport | None = None
-
-    @property
-    def latency_ns(self) -> deque[int]:
-        return self._latency
 
     def latency_stats(self) -> LatencyStats | None:
         """Statistics of the recent host-arrival offsets, or None before the anchor is set."""

@@ -225,5 +225,5 @@ def test_enumerate_trackers(monkeypatch):
              (0x2833, 0x0021): []}
     monkeypatch.setattr(hid, "enumerate", lambda vid=0, pid=0: table[(vid, pid)])
     found = rift.enumerate_trackers()
-    assert found == [{"model": "dk1", "path": b"/dev/hidraw3", "vendor_id": 0x2833, "product_id": 1,
+    assert found == [{"model": "dk1", "path": "/dev/hidraw3", "vendor_id": 0x2833, "product_id": 1,
                       "serial_number": "ABC", "product_string": "Tracker DK", "interface_number": 0}]

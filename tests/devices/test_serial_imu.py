@@ -321,3 +321,21 @@ def test_open_errors_are_one_line(url, framing, message):
     with pytest.raises(SerialError, match=message) as info:
         open_serial_source(url, framing)
     assert "\n" not in info.value.line()
+
+
+def test_vr_trace_records_a_serial_tracker(pty_pair, tmp_path):
+    from devices.cli import main
+
+    master, name = pty_pair
+    frames = [teapot_q((math.cos(a / 2), 0, 0, math.sin(a / 2)), k) for k, a in enumerate(np.linspace(0, 1, 40))]
+    writer = threading.Timer(0.2, lambda: [os.write(master, f) for f in frames])
+    writer.start()
+    out = tmp_path / "head.csv"
+    try:
+        rc = main(["record", f"serial:{name}?framing=teapot", "--out", str(out), "--samples", "20"])
+    finally:
+        writer.cancel()
+    assert rc == 0
+    rows = [ln for ln in out.read_text().splitlines() if ln and not ln.startswith("#")]
+    assert rows[0].startswith("t_ns,qx,qy,qz,qw")
+    assert len(rows) == 1 + 20
