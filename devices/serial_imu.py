@@ -23,7 +23,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import numpy as np
 from scipy.spatial.transform import Rotation
 
 from devices.errors import DeviceError
