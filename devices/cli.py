@@ -228,7 +228,8 @@ def _record(ns: argparse.Namespace) -> int:
     src = open_source(ns.source, speed=ns.speed, fast=ns.fast, loop=ns.loop, format=ns.format)
     if ns.loop and ns.duration is None and ns.samples is None:
         print("looping until Ctrl-C", file=sys.stderr)
-    n = record(src, ns.out, duration_s=ns.duration, max_samples=ns.samples, meta={"source": ns.source})
+    n = record(src, ns.out, duration_s=ns.duration, max_samples=ns.samples, meta={"source": ns.source},
+               on_event=lambda ev: print(f"{ev.kind}: {ev.detail}", file=sys.stderr))
     print(f"recorded {n} samples to {ns.out}", file=sys.stderr)
     return 0
 

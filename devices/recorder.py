@@ -16,7 +16,7 @@ from pathlib import Path
 
 from devices.errors import DeviceError
 from devices.samples import IMUSample, PoseSample
-from devices.source import Sample
+from devices.source import DeviceEvent, Sample
 from devices.trace_format import (
     IMU_COLUMNS, IMU_MAG_COLUMNS, POSE_COLUMNS, POSE_POS_COLUMNS, Trace, TraceKind, csv_preamble,
     read_m2p_csv, write_trace,
@@ -121,13 +121,19 @@ class TraceRecorder:
 
 def record(source: Iterable[Sample], path: str | os.PathLike[str], *, duration_s: float | None = None,
            max_samples: int | None = None, meta: dict[str, str] | None = None,
-           on_sample: Callable[[int], None] | None = None) -> int:
+           on_sample: Callable[[int], None] | None = None,
+           on_event: Callable[[DeviceEvent], None] | None = None) -> int:
     """Record samples from source into path until it ends, duration_s of sample time has
-    passed, max_samples were written, or Ctrl-C; returns the number written."""
+    passed, max_samples were written, or Ctrl-C; returns the number written. Status events
+    of sources that have them (``events()``) are passed to on_event as they come."""
     rec = TraceRecorder(path, meta)
     first: int | None = None
+    events = getattr(source, "events", None) if on_event is not None else None
     try:
         for s in source:
+            if events is not None:
+                for ev in events():
+                    on_event(ev)  # type: ignore[misc]
             if first is None:
                 first = s.t_ns
             if duration_s is not None and s.t_ns - first > duration_s * 1e9:
