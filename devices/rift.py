@@ -447,6 +447,7 @@ class RiftTracker(SourceBase):
         self._assembler = ReportAssembler(model, anchor_reports)
         self._queue: queue.Queue[IMUSample] = queue.Queue(maxsize=queue_size)
         self._failure: BaseException | None = None
+        self._overflow_burst = 0
         self._counts = {"reports": 0, "samples": 0, "lost_samples": 0, "bad_reports": 0,
                         "keepalives_sent": 0, "reconnects": 0, "overflowed": 0}
         self.sensor_range: SensorRange | None = None
@@ -608,9 +609,17 @@ class RiftTracker(SourceBase):
         for s in samples:
             try:
                 self._queue.put_nowait(s)
-                self._counts["samples"] += 1
             except queue.Full:
                 self._counts["overflowed"] += 1
+                self._overflow_burst += 1
+                continue
+            self._counts["samples"] += 1
+            if self._overflow_burst:
+                # The consumer caught up again: one event for the whole burst.
+                self.emit(DeviceEvent("dropped", f"{self.where}: {self._overflow_burst} samples "
+                                      "dropped, the consumer fell behind",
+                                      count=self._overflow_burst, host_ns=host_ns))
+                self._overflow_burst = 0
 
 
 def open_tracker(model: Model, path: bytes | str | None = None, *,

@@ -216,6 +216,20 @@ def test_bad_and_lossy_reports_are_counted_not_fatal():
     assert events[1].count == 3
 
 
+def test_slow_consumer_overflow_is_one_dropped_event():
+    bus = FakeRiftBus("dk2")
+    bus.push(*_reports("dk2", 20))
+    with open_tracker("dk2", device_factory=bus.device, **{**FAST, "anchor_reports": 1, "queue_size": 5}) as src:
+        assert _wait_for(lambda: bus.pending() == 0 and src.stats["overflowed"] == 15)
+        first = _collect(src, 5)
+        bus.push(*_reports("dk2", 1, start=20))
+        last = _collect(src, 1)
+        events = src.events()
+    np.testing.assert_allclose([s.gyro for s in first], np.array([_raw(k).gyro for k in range(5)]) * 1e-4)
+    np.testing.assert_allclose(last[0].gyro, np.array(_raw(20).gyro) * 1e-4)
+    assert [(e.kind, e.count) for e in events] == [("dropped", 15)]
+
+
 def test_enumerate_trackers(monkeypatch):
     import hid
 
