@@ -337,9 +337,10 @@ class ReportAssembler:
 
     def latency_stats(self) -> LatencyStats | None:
         """Statistics of the recent host-arrival offsets, or None before the anchor is set."""
-        if not self._latency:
+        snapshot = self._latency.copy()  # atomic: the driver thread keeps appending
+        if not snapshot:
             return None
-        arr = np.fromiter(self._latency, dtype=np.int64, count=len(self._latency))
+        arr = np.array(snapshot, dtype=np.int64)
         p50, p99 = np.percentile(arr, [50, 99])
         return LatencyStats(len(arr), int(arr.min()), int(p50), int(p99), int(arr.max()),
                             float(arr.mean()))
