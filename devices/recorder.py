@@ -112,6 +112,16 @@ class TraceRecorder:
             os.replace(self.partial, self.path)
         return self.path
 
+    def discard(self) -> None:
+        """Close and delete the partial file without publishing anything."""
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+            try:
+                os.unlink(self.partial)
+            except OSError:
+                pass
+
     def __enter__(self) -> "TraceRecorder":
         return self
 
@@ -129,6 +139,7 @@ def record(source: Iterable[Sample], path: str | os.PathLike[str], *, duration_s
     rec = TraceRecorder(path, meta)
     first: int | None = None
     events = getattr(source, "events", None) if on_event is not None else None
+    failed = True
     try:
         for s in source:
             if events is not None:
@@ -143,11 +154,15 @@ def record(source: Iterable[Sample], path: str | os.PathLike[str], *, duration_s
                 on_sample(rec.count)
             if max_samples is not None and rec.count >= max_samples:
                 break
+        failed = False
     except KeyboardInterrupt:
-        pass
+        failed = False
     finally:
         close = getattr(source, "close", None)
         if close is not None:
             close()
-        rec.close()
+        if failed and rec.count == 0:
+            rec.discard()  # the source's own error says what went wrong
+        else:
+            rec.close()
     return rec.count

@@ -197,3 +197,41 @@ def test_record_from_a_live_source(monkeypatch, tmp_path: Path) -> None:
     assert main(["record", "serial:loop://?framing=teapot", "--out", str(out)]) == 0
     trace = load_trace(out)
     assert trace.kind == "pose" and len(trace) == 10 and trace.meta["source"] == "serial:loop://?framing=teapot"
+
+
+def test_record_from_serial_over_a_pty(tmp_path: Path) -> None:
+    """vr-trace record through the real serial driver: teapot packets (a 90 degree turn about
+    one axis) with some garbage, written into a pseudo-terminal until the recording is done."""
+    import os
+    import struct
+    import threading
+
+    master, slave = os.openpty()
+    name = os.ttyname(slave)
+    s = 2 ** -0.5
+    done = threading.Event()
+
+    def feed() -> None:
+        i = 0
+        while not done.is_set():
+            frame = struct.pack(">2s4hBB2s", b"$\x02", *(int(round(v * 16384)) for v in (s, 0.0, 0.0, s)),
+                                0, i % 256, b"\r\n")
+            os.write(master, (b"\x00garb" if i % 7 == 3 else b"") + frame)
+            i += 1
+            done.wait(0.005)
+
+    th = threading.Thread(target=feed)
+    out = tmp_path / "serial.csv"
+    try:
+        th.start()
+        rc = main(["record", f"serial:{name}?framing=teapot", "--out", str(out), "--samples", "10"])
+    finally:
+        done.set()
+        th.join(5)
+        os.close(master)
+        os.close(slave)
+    assert rc == 0
+    trace = load_trace(out)
+    assert trace.kind == "pose" and len(trace) == 10
+    angles = np.degrees(2 * np.arccos(np.clip(np.abs(trace.data["qw"]), 0, 1)))
+    np.testing.assert_allclose(angles, 90.0, atol=0.1)

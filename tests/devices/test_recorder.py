@@ -105,3 +105,29 @@ def test_record_duration_counts_sample_time(tmp_path: Path, data_dir: Path) -> N
     src = ReplaySource(load_trace(data_dir / "xio-excerpt.csv"), fast=True)
     n = record(src, tmp_path / "r.csv", duration_s=1.0)
     assert n == 100  # 100 Hz: samples at 0 .. 0.998 s (the next is past 1 s)
+
+
+def test_source_error_is_not_masked_and_leaves_nothing(tmp_path: Path) -> None:
+    from devices.errors import DeviceError
+
+    def failing():
+        raise DeviceError("serial /dev/ttyUSB0", "no complete teapot frame for 2 s")
+        yield  # pragma: no cover
+
+    with pytest.raises(DeviceError) as exc:
+        record(failing(), tmp_path / "x.csv")
+    assert "teapot" in exc.value.what
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_source_error_after_samples_keeps_them(tmp_path: Path) -> None:
+    from devices.errors import DeviceError
+
+    def failing():
+        yield _imu(0)
+        yield _imu(1)
+        raise DeviceError("dk2", "gone")
+
+    with pytest.raises(DeviceError):
+        record(failing(), tmp_path / "x.csv")
+    assert len(load_trace(tmp_path / "x.csv")) == 2
