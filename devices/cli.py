@@ -79,6 +79,13 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--loop", action="store_true", help="loop the trace (stop with --duration/--samples/Ctrl-C)")
     g.add_argument("--format", choices=FORMATS, help="input format of a trace source")
 
+    p = sub.add_parser("replay", help="replay a trace to stdout as m2p CSV, paced to the clock")
+    _add_input(p)
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
+    p.add_argument("--fast", action="store_true", help="as fast as possible, no pacing")
+    p.add_argument("--loop", action="store_true", help="loop the trace (stop with --samples or Ctrl-C)")
+    p.add_argument("--samples", type=int, help="stop after this many samples")
+
     p = sub.add_parser("devices", help="list recognised HID trackers and serial ports")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return ap
@@ -91,7 +98,8 @@ def _main(args: list[str]) -> int:
     except SystemExit as exit_:
         return int(exit_.code or 0)
     return {"info": _info, "fuse": _fuse, "convert": _convert, "plot": _plot,
-            "predict-error": _predict_error, "record": _record, "devices": _devices}[ns.cmd](ns)
+            "predict-error": _predict_error, "record": _record, "replay": _replay,
+            "devices": _devices}[ns.cmd](ns)
 
 
 def _load(ns: argparse.Namespace, attr: str = "trace") -> Trace:
@@ -231,6 +239,37 @@ def _record(ns: argparse.Namespace) -> int:
     n = record(src, ns.out, duration_s=ns.duration, max_samples=ns.samples, meta={"source": ns.source},
                on_event=lambda ev: print(f"{ev.kind}: {ev.detail}", file=sys.stderr))
     print(f"recorded {n} samples to {ns.out}", file=sys.stderr)
+    return 0
+
+
+def _replay(ns: argparse.Namespace) -> int:
+    from devices.replay import ReplaySource
+    from devices.trace_format import csv_preamble, format_row
+
+    trace = _load(ns)
+    cols = trace.columns()
+    out = sys.stdout
+    out.write(csv_preamble(trace.kind, cols, {"source": f"replay of {trace.path}"}))
+    n = 0
+    try:
+        for s in ReplaySource(trace, speed=ns.speed, fast=ns.fast, loop=ns.loop):
+            row = np.zeros(1, dtype=trace.data.dtype)[0]
+            if trace.kind == "imu":
+                vals = (*s.gyro, *s.accel, *(s.mag or (np.nan,) * 3))
+                names = ("gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz")
+            else:
+                vals = (*s.orientation, *(s.position or (np.nan,) * 3))
+                names = ("qx", "qy", "qz", "qw", "px", "py", "pz")
+            row["t_ns"] = s.t_ns
+            for k, v in zip(names, vals):
+                row[k] = v
+            out.write(format_row(trace.kind, cols, row) + "\n")
+            out.flush()
+            n += 1
+            if ns.samples is not None and n >= ns.samples:
+                break
+    except KeyboardInterrupt:
+        pass
     return 0
 
 

@@ -110,7 +110,8 @@ class ReplaySource(SourceBase):
     (times still re-timed from the start instant). loop: repeat forever (until close()).
     clock: a callable returning ns (default time.monotonic_ns), or a simpy Environment (its
     ``now`` in ns): then run ``env.process(source.process(sink))`` instead of iterating.
-    sleep_until: how to wait for a target time on clock (default: sleep then spin spin_ns).
+    sleep_until: how to wait for a target time on clock (default: time.sleep then spin the
+    last spin_ns, which assumes clock runs at wall-clock speed: pass one with any other clock).
     on_release: called with (target_ns, released_ns) for every paced sample (pacing stats).
     """
 

@@ -15,7 +15,7 @@ from devices.readers import load_trace
 from devices.sources import SourceSpecError, open_source, parse_serial_spec
 from devices.trace_format import empty_rows
 
-SUBCOMMANDS = ["info", "fuse", "convert", "plot", "predict-error", "record", "devices"]
+SUBCOMMANDS = ["info", "fuse", "convert", "plot", "predict-error", "record", "replay", "devices"]
 
 
 @pytest.mark.parametrize("cmd", SUBCOMMANDS)
@@ -99,7 +99,7 @@ def _write_bad(tmp_path: Path) -> Path:
 @pytest.mark.parametrize("argv", [
     ["info", "{bad}"], ["fuse", "{bad}", "--out", "{tmp}/o.csv"], ["convert", "{bad}", "{tmp}/o.csv"],
     ["plot", "{bad}", "--out", "{tmp}/o.png"], ["predict-error", "{bad}", "--horizon-ms", "10"],
-    ["record", "{bad}", "--out", "{tmp}/o.csv"],
+    ["record", "{bad}", "--out", "{tmp}/o.csv"], ["replay", "{bad}"],
 ])
 def test_bad_rows_are_one_line_errors(tmp_path: Path, argv: list[str], capsys) -> None:
     bad = _write_bad(tmp_path)
@@ -235,3 +235,15 @@ def test_record_from_serial_over_a_pty(tmp_path: Path) -> None:
     assert trace.kind == "pose" and len(trace) == 10
     angles = np.degrees(2 * np.arccos(np.clip(np.abs(trace.data["qw"]), 0, 1)))
     np.testing.assert_allclose(angles, 90.0, atol=0.1)
+
+
+@pytest.mark.parametrize("extra", [["--fast"], ["--speed", "50"], ["--fast", "--loop", "--samples", "700"]])
+def test_replay_to_stdout_is_a_trace(data_dir: Path, tmp_path: Path, capsys, extra: list[str]) -> None:
+    assert main(["replay", str(data_dir / "xio-excerpt.csv"), *extra]) == 0
+    p = tmp_path / "replayed.csv"
+    p.write_text(capsys.readouterr().out)
+    back, orig = load_trace(p), load_trace(data_dir / "xio-excerpt.csv")
+    n = 700 if "--loop" in extra else len(orig)
+    assert len(back) == n
+    np.testing.assert_allclose(back.gyro()[:300], orig.gyro())
+    np.testing.assert_array_equal(np.diff(back.t_ns)[:299], np.diff(orig.t_ns))
