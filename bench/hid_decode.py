@@ -11,6 +11,9 @@ Measured in one run, on synthetic reports with random 21-bit values:
 A 1 kHz tracker in the worst case sends one report per sample (1000 reports/s), so the share
 of one core is 1000 x the time per one-sample report.
 
+For comparison the serial framings are timed too (frames already in memory, fed in 256-byte
+chunks): parser plus the conversion to an OpenXR quaternion (hatire: scipy Rotation.from_euler).
+
 Usage: .venv/bin/python bench/hid_decode.py [--quick] [--out bench/RESULTS-devices-drivers.md]
 """
 
@@ -30,6 +33,7 @@ import numpy as np
 
 from devices.bitfields import INT21_MAX, INT21_MIN, pack_triple
 from devices.rift import ReportAssembler, parse_dk1_report, parse_dk2_report
+from devices.serial_imu import HatireParser, TeapotParser, hatire_to_openxr, teapot_to_openxr
 
 RATE_HZ = 1000
 
@@ -97,9 +101,35 @@ def bench(model: str, per_report: int, n: int, repeats: int, rng: np.random.Gene
     }
 
 
-def render(rows: list[dict], args: argparse.Namespace) -> str:
+def bench_serial(framing: str, n: int, repeats: int) -> dict:
+    if framing == "teapot":
+        frames = [b"$\x02" + struct.pack(">4h", 16384, 0, 0, 0) + bytes([0, k & 0xFF]) + b"\r\n"
+                  for k in range(n)]
+    else:
+        frames = [struct.pack("<HH6fH", 0xAAAA, k % 1000, k * 0.01, 0.5, -0.2, 1.0, 2.0, 3.0, 0x5555)
+                  for k in range(n)]
+    stream = b"".join(frames)
+    chunks = [stream[i:i + 256] for i in range(0, len(stream), 256)]
+
+    def run(_items):
+        parser = TeapotParser() if framing == "teapot" else HatireParser()
+        for c in chunks:
+            for f in parser.feed(c):
+                teapot_to_openxr(f.wxyz) if framing == "teapot" else hatire_to_openxr(f)
+
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        run(None)
+        times.append((time.perf_counter_ns() - t0) / n)
+    med = statistics.median(times)
+    return {"framing": framing, "best_ns": min(times), "med_ns": med,
+            "core_share_pct": 100.0 * RATE_HZ * med / 1e9}
+
+
+def render(rows: list[dict], serial_rows: list[dict], args: argparse.Namespace) -> str:
     lines = [
-        "# Device drivers: HID report decoding",
+        "# Device drivers: HID report and serial frame decoding",
         "",
         f"Command: `.venv/bin/python bench/hid_decode.py{' --quick' if args.quick else ''}` "
         f"({args.reports} reports x {args.repeats} repeats per case; best and median per report).",
@@ -125,7 +155,15 @@ def render(rows: list[dict], args: argparse.Namespace) -> str:
         "returns (list → bytes, parse, device-clock timing, IMUSample objects); the read itself "
         "waits in the kernel and is not counted.",
         "",
+        "Serial framings, per frame (parse + quaternion in OpenXR axes):",
+        "",
+        "| framing | µs per frame (best / median) | share of one core at 1 kHz |",
+        "| --- | --- | --- |",
     ]
+    for r in serial_rows:
+        lines.append(f"| {r['framing']} | {r['best_ns'] / 1000:.2f} / {r['med_ns'] / 1000:.2f} "
+                     f"| {r['core_share_pct']:.2f} % |")
+    lines.append("")
     return "\n".join(lines)
 
 
@@ -139,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     rows = [bench(m, k, args.reports, args.repeats, rng)
             for m, k in (("dk1", 1), ("dk1", 3), ("dk2", 1), ("dk2", 2))]
-    text = render(rows, args)
+    serial_rows = [bench_serial(f, args.reports, args.repeats) for f in ("teapot", "hatire")]
+    text = render(rows, serial_rows, args)
     print(text)
     fd, tmp = tempfile.mkstemp(dir=args.out.parent, prefix=".results-", suffix=".md")
     with os.fdopen(fd, "w") as f:
