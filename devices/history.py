@@ -153,6 +153,63 @@ class PoseHistory:
         return HistoryResult(_extrapolate(a, other, span_ns, dt), kind, t_a + dt)
 
 
+    def get_many(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised :meth:`get` for many instants (e.g. one per scanline).
+
+        Returns (orientations (N, 4) x,y,z,w, positions (N, 3) m, kinds (N,) of str) with the
+        same answers as get() for each instant, from one consistent snapshot of the history.
+        """
+        from scipy.spatial.transform import Rotation
+
+        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        with self._lock:
+            if not self._count:
+                raise HistoryError(None, "pose history is empty")
+            times, idx = self._ordered()
+            rows = self._buf[idx].copy()
+        n = len(times)
+        k = np.searchsorted(times, t, side="left")
+        q_out = np.empty((len(t), 4))
+        p_out = np.empty((len(t), 3))
+        kinds = np.empty(len(t), dtype=object)
+        exact = (k < n) & (times[np.minimum(k, n - 1)] == t)
+        oldest = (k == 0) & ~exact
+        future = k == n
+        between = ~exact & ~oldest & ~future
+        ke = np.minimum(k, n - 1)
+        q_out[exact], p_out[exact], kinds[exact] = rows[ke[exact], 1:5], rows[ke[exact], 5:8], "exact"
+        q_out[oldest], p_out[oldest], kinds[oldest] = rows[0, 1:5], rows[0, 5:8], "oldest"
+        if between.any():
+            kb = k[between]
+            a, b = rows[kb - 1], rows[kb]
+            f = (t[between] - times[kb - 1]) / (times[kb] - times[kb - 1])
+            ra = Rotation.from_quat(a[:, 1:5])
+            rel = (ra.inv() * Rotation.from_quat(b[:, 1:5])).as_rotvec()
+            q_out[between] = (ra * Rotation.from_rotvec(rel * f[:, None])).as_quat()
+            p_out[between] = (1 - f)[:, None] * a[:, 5:8] + f[:, None] * b[:, 5:8]
+            kinds[between] = "interpolated"
+        if future.any():
+            dt = t[future] - times[n - 1]
+            clamp = dt > self.max_extrapolation_ns
+            dt = np.minimum(dt, self.max_extrapolation_ns)
+            last = rows[n - 1]
+            w = last[8:11]
+            vel = np.zeros(3)
+            if not np.isfinite(w).all():
+                if n >= 2 and times[n - 1] > times[n - 2]:
+                    span = (times[n - 1] - times[n - 2]) * 1e-9
+                    prev = rows[n - 2]
+                    w = (Rotation.from_quat(last[1:5]) * Rotation.from_quat(prev[1:5]).inv()).as_rotvec() / span
+                    vel = (last[5:8] - prev[5:8]) / span
+                else:
+                    w = np.zeros(3)
+            r = Rotation.from_rotvec(np.outer(dt * 1e-9, w)) * Rotation.from_quat(last[1:5])
+            q_out[future] = r.as_quat()
+            p_out[future] = last[5:8] + np.outer(dt * 1e-9, vel)
+            kinds[future] = np.where(clamp, "clamped", "extrapolated")
+        return q_out, p_out, kinds
+
+
 def _pose(row: np.ndarray) -> Pose:
     return Pose(tuple(row[1:5]), tuple(row[5:8]))
 

@@ -111,3 +111,15 @@ def test_one_writer_many_readers_no_torn_reads() -> None:
     assert reads[0] >= 50
     assert not bad, bad[:3]
     assert h.newest()[0] == n * MS
+
+
+@pytest.mark.parametrize("omega", [False, True])
+def test_get_many_agrees_with_get(omega: bool) -> None:
+    h = _filled(omega=omega)
+    times = np.array([-5, 0, 3, 10, 17, 25, 50, 55, 64, 70, 71, 200]) * MS
+    q, p, kinds = h.get_many(times)
+    for i, t in enumerate(times):
+        r = h.get(int(t))
+        assert kinds[i] == r.kind
+        assert abs(float(np.dot(q[i], r.pose.orientation))) == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(p[i], r.pose.position, atol=1e-12)
