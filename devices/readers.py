@@ -54,6 +54,8 @@ def detect_format(path: str, text: str | None) -> str:
     if text is None:
         return "npz"
     first = _first_line(text)
+    if not first:
+        raise TraceError(path, "empty file")
     if first.startswith("Time (s)"):
         return "xio"
     if first.startswith("#timestamp"):

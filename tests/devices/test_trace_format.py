@@ -74,6 +74,8 @@ GOOD = "1000,0,0,0,0,9.8,0"
     (f"{HEADER}\n{GOOD}\n\n999,0,0,0,0,9.8,0\n", 4, "timestamp goes backwards"),
     ("t_ns,qx,qy,qz,qw\n1,0,0,0,0\n", 2, "zero length"),
     (f"{HEADER}\n", None, "no samples"),
+    ("", None, "empty file"),
+    ("\n\n", None, "empty file"),
 ])
 def test_malformed_files_name_file_and_line(tmp_path: Path, text: str, line: int | None, what: str) -> None:
     p = tmp_path / "bad.csv"
