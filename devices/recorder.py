@@ -1,5 +1,8 @@
 """Record any source to a trace file, safely.
 
+Samples that carry ``host_ns`` (drivers with a device clock) also give the transport latency:
+on close its p50/p99/max is appended as the metadata line ``# host_minus_sample_ms: ...``.
+
 Rows are streamed to a temporary file beside the destination (``FILE.partial``, or
 ``FILE.partial.csv`` when recording to ``.npz``), flushed and fsync'ed at least every
 ``flush_interval_s`` (1 s), and renamed to FILE only on close. A crash therefore loses at most
@@ -13,6 +16,8 @@ import os
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
+
+import numpy as np
 
 from devices.errors import DeviceError
 from devices.samples import IMUSample, PoseSample
@@ -51,6 +56,7 @@ class TraceRecorder:
         self._last_flush = clock()
         self.count = 0
         self.flushes = 0
+        self._latency_ns: list[int] = []
         try:
             self._f = open(self.partial, "w", newline="")
         except OSError as err:
@@ -81,6 +87,9 @@ class TraceRecorder:
                 vals += list(s.position) if s.position is not None else [float("nan")] * 3
         self._f.write(",".join([str(int(s.t_ns))] + [repr(float(v)) for v in vals]) + "\n")
         self.count += 1
+        host = getattr(s, "host_ns", None)
+        if host is not None:
+            self._latency_ns.append(int(host) - int(s.t_ns))
         now = self._clock()
         if now - self._last_flush >= self.flush_interval_s:
             self.flush()
@@ -97,6 +106,11 @@ class TraceRecorder:
         """Finish the file and rename it to its final name; returns that path."""
         if self._f is None:
             return self.path
+        if self._latency_ns:
+            lat = np.asarray(self._latency_ns, dtype=np.float64) / 1e6
+            p50, p99 = np.percentile(lat, [50, 99])
+            self._f.write(f"# host_minus_sample_ms: p50 {p50:.3f}, p99 {p99:.3f}, max {lat.max():.3f} "
+                          f"({len(lat)} samples; arrival on the host minus the device's sample time)\n")
         self.flush()
         self._f.close()
         self._f = None

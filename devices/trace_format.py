@@ -1,7 +1,8 @@
 """m2p's own trace format (CSV and .npz), the in-memory :class:`Trace`, and timestamp checks.
 
 CSV: optional metadata lines ``# key: value`` (source, units, device, ...), then one header
-line, then one row per sample. IMU traces have the columns ``t_ns,gx,gy,gz,ax,ay,az`` and
+line, then one row per sample; ``#`` lines after the header are metadata too (a recorder
+appends its closing summary there). IMU traces have the columns ``t_ns,gx,gy,gz,ax,ay,az`` and
 optionally ``mx,my,mz``; pose traces ``t_ns,qx,qy,qz,qw`` and optionally ``px,py,pz``.
 Units: ns, rad/s (body), m/s² (body), µT (body), quaternion world-from-head (x,y,z,w), metres.
 ``.npz``: the same rows as one structured array ``data`` (IMU_DTYPE or POSE_DTYPE) plus
@@ -198,7 +199,14 @@ def read_m2p_csv(path: str, text: str) -> Trace:
         raise TraceError(f"{path}:{header_at + 1}",
                          f"unknown header {','.join(cols)!r}; expected {','.join(IMU_COLUMNS)}[,mx,my,mz] "
                          f"or {','.join(POSE_COLUMNS)}[,px,py,pz]")
-    body = [(n, s) for n, s in _body_lines(text, header_at + 1) if not s.startswith("#")]
+    body = []
+    for n, s in _body_lines(text, header_at + 1):
+        if s.startswith("#"):  # trailing metadata (a recorder's closing summary)
+            key, sep, value = s[1:].partition(":")
+            if sep:
+                meta[key.strip()] = value.strip()
+            continue
+        body.append((n, s))
     t, v, ln = parse_float_rows(path, body, len(cols), ",", int_time=True,
                                 nan_from=6 if kind == "imu" else 4)  # mag / position may be nan
     rows = empty_rows(kind, len(t))

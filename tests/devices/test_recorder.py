@@ -131,3 +131,14 @@ def test_source_error_after_samples_keeps_them(tmp_path: Path) -> None:
     with pytest.raises(DeviceError):
         record(failing(), tmp_path / "x.csv")
     assert len(load_trace(tmp_path / "x.csv")) == 2
+
+
+def test_transport_latency_summary_from_host_ns(tmp_path: Path) -> None:
+    out = tmp_path / "lat.csv"
+    with TraceRecorder(out) as rec:
+        for i in range(100):
+            t = i * 1_000_000
+            rec.write(IMUSample(t, (0.0, 0.0, 0.0), (0.0, 9.8, 0.0), host_ns=t + 2_000_000 + (i % 10) * 100_000))
+    trace = load_trace(out)
+    assert len(trace) == 100
+    assert trace.meta["host_minus_sample_ms"].startswith("p50 2.450, p99 2.900, max 2.900 (100 samples")
