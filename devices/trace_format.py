@@ -235,11 +235,20 @@ def read_npz(path: str) -> Trace:
             kind = str(z["kind"])
             data = z["data"]
             meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
-    except (OSError, ValueError, KeyError) as err:
-        raise TraceError(path, f"not an m2p .npz trace ({err})") from None
+    except Exception as err:  # noqa: BLE001 - np.load raises many kinds (BadZipFile, EOFError, ...)
+        raise TraceError(path, f"not an m2p .npz trace ({type(err).__name__}: {err})") from None
     want = IMU_DTYPE if kind == "imu" else POSE_DTYPE if kind == "pose" else None
     if want is None or data.dtype != want:
         raise TraceError(path, f"not an m2p .npz trace (kind {kind!r}, dtype {data.dtype})")
+    required = ("gx", "gy", "gz", "ax", "ay", "az") if kind == "imu" else ("qx", "qy", "qz", "qw")
+    finite = np.ones(len(data), dtype=bool)
+    for c in required:
+        finite &= np.isfinite(data[c])
+    if not finite.all():
+        raise TraceError(path, f"row {int(np.flatnonzero(~finite)[0])}: non-finite value (nan or inf)")
+    if kind == "pose":
+        data = data.copy()
+        _normalise_quaternions(path, data, np.arange(len(data)))
     return Trace(kind, data, {str(k): str(v) for k, v in meta.items()}, path, None)  # type: ignore[arg-type]
 
 

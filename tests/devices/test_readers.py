@@ -144,3 +144,17 @@ def test_no_text_raises_anything_but_trace_error(tmp_path: Path, prefix: str, bo
     except TraceError:
         return
     assert len(trace) > 0 and np.all(np.diff(trace.t_ns) > 0)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.one_of(st.binary(max_size=120), st.binary(max_size=120).map(lambda b: b"PK\x03\x04" + b),
+                      st.binary(max_size=120).map(lambda b: b"\x93NUMPY" + b)),
+       suffix=st.sampled_from([".csv", ".npz", ".txt"]))
+def test_no_bytes_raise_anything_but_trace_error(tmp_path: Path, data: bytes, suffix: str) -> None:
+    p = tmp_path / f"fuzz{suffix}"
+    p.write_bytes(data)
+    try:
+        trace = load_trace(p)
+    except TraceError:
+        return
+    assert len(trace) > 0

@@ -123,3 +123,12 @@ def test_binary_garbage_is_one_line_error(tmp_path: Path) -> None:
     with pytest.raises(TraceError) as exc:
         load_trace(p)
     assert "not a text trace" in exc.value.what
+
+
+def test_npz_with_nan_rows_is_refused(tmp_path: Path) -> None:
+    trace = _imu_trace(5)
+    trace.data["gy"][3] = np.nan
+    write_trace(trace, tmp_path / "n.npz")
+    with pytest.raises(TraceError) as exc:
+        load_trace(tmp_path / "n.npz")
+    assert exc.value.what.startswith("row 3: non-finite")
