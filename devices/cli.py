@@ -78,6 +78,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--fast", action="store_true", help="as fast as possible, no pacing")
     g.add_argument("--loop", action="store_true", help="loop the trace (stop with --duration/--samples/Ctrl-C)")
     g.add_argument("--format", choices=FORMATS, help="input format of a trace source")
+    g.add_argument("--repair-time", action="store_true",
+                   help="drop samples whose timestamp repeats or goes backwards instead of failing")
 
     p = sub.add_parser("replay", help="replay a trace to stdout as m2p CSV, paced to the clock")
     _add_input(p)
@@ -233,7 +235,8 @@ def _record(ns: argparse.Namespace) -> int:
     from devices.recorder import record
     from devices.sources import open_source
 
-    src = open_source(ns.source, speed=ns.speed, fast=ns.fast, loop=ns.loop, format=ns.format)
+    src = open_source(ns.source, speed=ns.speed, fast=ns.fast, loop=ns.loop, format=ns.format,
+                      repair_time=ns.repair_time)
     if ns.loop and ns.duration is None and ns.samples is None:
         print("looping until Ctrl-C", file=sys.stderr)
     n = record(src, ns.out, duration_s=ns.duration, max_samples=ns.samples, meta={"source": ns.source},
