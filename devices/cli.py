@@ -1,4 +1,4 @@
-"""``vr-trace``: inspect, convert, fuse, plot and record head-tracking traces; measure
+"""vr-trace: inspect, convert, fuse, plot, replay and record head-tracking traces; measure
 prediction error; list trackers. Status goes to stderr, results to stdout."""
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ EPILOG = """examples:
   vr-trace info ../shared/data/imu/xio-fusion-sensor_data.csv --json
   vr-trace fuse imu.csv --out poses.csv
   vr-trace predict-error poses.csv --horizon-ms 20 --json
-  vr-trace record serial:/dev/ttyUSB0?framing=teapot --out head.csv --duration 10
+  vr-trace record 'serial:/dev/ttyUSB0?framing=teapot' --out head.csv --duration 10
+  vr-trace record dk2 --out dk2.npz --duration 30
 """
 
 
