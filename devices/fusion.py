@@ -43,6 +43,11 @@ class FusionSettings:
     | |a| - g | < rest_accel_tolerance * g for rest_s seconds in a row.
     bias_time_constant_s: how fast the bias estimate follows the gyro at rest.
     mag_gain: yaw correction gain (rad/s per rad of heading error), used when use_mag.
+    mag_field_tolerance / mag_dip_tolerance: ignore the magnetometer while its field strength
+    differs from the first sample's by more than this fraction, or its dip angle (to gravity)
+    by more than this many radians: the field is disturbed (a steel desk, a speaker).
+    mag_rejection / mag_rejection_timeout_s: ignore a heading error above mag_rejection rad,
+    but accept it after mag_rejection_timeout_s of continuous rejection (real drift).
     max_dt_s: longest step integrated in one go (a gap in a trace is not a huge jump).
     """
 
@@ -57,6 +62,10 @@ class FusionSettings:
     bias_time_constant_s: float = 1.0
     use_mag: bool = False
     mag_gain: float = 0.5
+    mag_field_tolerance: float = 0.1
+    mag_dip_tolerance: float = math.radians(10.0)
+    mag_rejection: float = math.radians(10.0)
+    mag_rejection_timeout_s: float = 10.0
     max_dt_s: float = 0.05
 
 
@@ -71,6 +80,10 @@ class Fusion:
         self._t_ns: int | None = None
         self._t0_ns = 0
         self._rest_since_ns: int | None = None
+        self._mag_ref: tuple[float, float] | None = None  # (field strength µT, dip rad)
+        self._mag_rejected_since_ns: int | None = None
+        self.mag_rejected = 0
+        """Samples whose magnetometer reading was ignored as disturbed."""
 
     @property
     def orientation(self) -> Quat:
@@ -150,8 +163,17 @@ class Fusion:
             cy = gain * (uz * vx - ux * vz)
             cz = gain * (ux * vy - uy * vx)
         if s.use_mag and mag is not None:
-            yaw_err = self._heading(mag)
-            if yaw_err is not None:
+            yaw_err = self._heading(mag) if self._mag_ok(mag, ax, ay, az, anorm) else None
+            if yaw_err is not None and abs(yaw_err) > s.mag_rejection:
+                if self._mag_rejected_since_ns is None:
+                    self._mag_rejected_since_ns = t_ns
+                if t_ns - self._mag_rejected_since_ns < s.mag_rejection_timeout_s * 1e9:
+                    yaw_err = None
+            elif yaw_err is not None:
+                self._mag_rejected_since_ns = None
+            if yaw_err is None:
+                self.mag_rejected += 1
+            else:
                 k = -s.mag_gain * yaw_err * (s.startup_gain / s.tilt_gain if gain == s.startup_gain else 1.0)
                 cx += k * vx
                 cy += k * vy
@@ -174,6 +196,20 @@ class Fusion:
         nw = qw * dw - qx * dx - qy * dy - qz * dz
         n = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
         self._q = [nx * n, ny * n, nz * n, nw * n]
+
+    def _mag_ok(self, mag: Vec3, ax: float, ay: float, az: float, anorm: float) -> bool:
+        """Whether the field looks like the undisturbed one (strength and dip vs the first)."""
+        mx, my, mz = mag
+        m = math.sqrt(mx * mx + my * my + mz * mz)
+        if m <= 0.0 or anorm <= 0.0 or not math.isfinite(m):
+            return False
+        dip = math.acos(max(-1.0, min(1.0, (mx * ax + my * ay + mz * az) / (m * anorm))))
+        if self._mag_ref is None:
+            self._mag_ref = (m, dip)
+            return True
+        m0, dip0 = self._mag_ref
+        s = self.settings
+        return abs(m - m0) <= s.mag_field_tolerance * m0 and abs(dip - dip0) <= s.mag_dip_tolerance
 
     def _heading(self, mag: Vec3) -> float | None:
         """Heading of magnetic north in the world's horizontal plane, radians (0 = -Z)."""
@@ -202,6 +238,7 @@ class Fusion:
                 n = math.sqrt(qx * qx + qz * qz + qw * qw)
                 self._q = [qx / n, qy, qz / n, qw / n]
         if self.settings.use_mag and mag is not None:
+            self._mag_ok(mag, *accel, anorm)  # the first reading is the reference field
             h = self._heading(mag)
             if h is not None:
                 # pre-multiply by a world rotation of -h about +Y

@@ -143,3 +143,37 @@ def test_pose_trace_cannot_be_fused(data_dir: Path) -> None:
     with pytest.raises(FusionError) as exc:
         fuse_trace(load_trace(data_dir / "corbillon-synthetic.txt"))
     assert "IMU trace" in exc.value.what
+
+
+def _heading_difference_deg(xio_full: Path, settings: FusionSettings) -> np.ndarray:
+    """Heading of the sensor's x axis, m2p (north = -Z, west = -X) vs imufusion with its
+    magnetometer (NWU), where that axis is not near vertical, after 5 s."""
+    raw = np.loadtxt(xio_full, delimiter=",", skiprows=1)
+    ahrs = imufusion.Ahrs()
+    s = imufusion.AhrsSettings()
+    s.gain, s.gyroscope_range, s.acceleration_rejection, s.magnetic_rejection = 0.5, 2000.0, 10.0, 10.0
+    s.rejection_timeout, s.sample_rate = 500, 100.0
+    ahrs.set_settings(s)
+    q = np.empty((len(raw), 4))
+    for i, r in enumerate(raw):
+        ahrs.update(np.ascontiguousarray(r[1:4]), np.ascontiguousarray(r[4:7]), np.ascontiguousarray(r[7:10]))
+        w, x, y, z = ahrs.get_quaternion()
+        q[i] = (x, y, z, w)
+    ex_ref = Rotation.from_quat(q).apply([1.0, 0.0, 0.0])
+    ref = np.degrees(np.arctan2(ex_ref[:, 1], ex_ref[:, 0]))
+    ex = Rotation.from_quat(fuse_trace(load_trace(xio_full), settings).quaternions()).apply([1.0, 0.0, 0.0])
+    ours = np.degrees(np.arctan2(-ex[:, 0], -ex[:, 2]))
+    ok = (np.abs(ex[:, 1]) < 0.8) & (raw[:, 0] > 5.0)
+    return np.abs((ours - ref + 180.0) % 360.0 - 180.0)[ok]
+
+
+def test_magnetometer_heading_tracks_imufusion_through_the_disturbance(xio_full: Path) -> None:
+    """The x-io recording has a magnetic disturbance (field 13 % weaker) around 100-115 s;
+    rejecting it keeps the heading with imufusion's."""
+    err = _heading_difference_deg(xio_full, FusionSettings(use_mag=True))
+    assert np.median(err) < 1.0 and np.percentile(err, 95) < 5.0 and err.max() < 10.0, (
+        np.median(err), np.percentile(err, 95), err.max())
+    inf = float("inf")
+    naive = _heading_difference_deg(xio_full, FusionSettings(use_mag=True, mag_field_tolerance=inf,
+                                                              mag_dip_tolerance=inf, mag_rejection=inf))
+    assert np.percentile(naive, 95) > 30.0  # following the disturbed field goes far off
