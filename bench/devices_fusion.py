@@ -17,26 +17,28 @@ from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from devices.fusion import GRAVITY, Fusion  # noqa: E402
+from devices.fusion import GRAVITY, Fusion, FusionSettings  # noqa: E402
 from devices.history import PoseHistory  # noqa: E402
 from devices.readers import load_trace  # noqa: E402
 
 XIO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "imu" / "xio-fusion-sensor_data.csv"
 
 
-def inputs(n: int) -> tuple[list[int], list[tuple], list[tuple], str]:
+def inputs(n: int) -> tuple[list[int], list[tuple], list[tuple], list[tuple], str]:
     """n samples at 1 kHz timing: the x-io recording's motion (repeated) or synthetic motion."""
     if XIO.resolve().is_file():
         tr = load_trace(XIO.resolve())
-        g, a, what = tr.gyro(), tr.accel(), "x-io recording (re-timed to 1 kHz)"
+        g, a, m, what = tr.gyro(), tr.accel(), tr.mag(), "x-io recording (re-timed to 1 kHz)"
     else:
         rng = np.random.default_rng(0)
         g = rng.normal(0, 0.5, (5000, 3))
         a = np.array([0.0, GRAVITY, 0.0]) + rng.normal(0, 0.3, (5000, 3))
+        m = np.array([20.0, -40.0, 0.0]) + rng.normal(0, 0.5, (5000, 3))
         what = "synthetic motion (x-io recording not found)"
     idx = np.arange(n) % len(g)
     t = (np.arange(n) * 1_000_000).tolist()
-    return t, [tuple(v) for v in g[idx].tolist()], [tuple(v) for v in a[idx].tolist()], what
+    return (t, [tuple(v) for v in g[idx].tolist()], [tuple(v) for v in a[idx].tolist()],
+            [tuple(v) for v in m[idx].tolist()], what)
 
 
 def scipy_step_factory():
@@ -70,10 +72,13 @@ def main() -> None:
     ap.add_argument("--samples", type=int, help="samples per measurement (default 200000, quick 30000)")
     ns = ap.parse_args()
     n = ns.samples or (30_000 if ns.quick else 200_000)
-    t, g, a, what = inputs(n)
+    t, g, a, m, what = inputs(n)
 
     f = Fusion()
     fusion_rate = rate(lambda ti, gi, ai: f.step(ti, gi, ai), t, g, a)
+    fm = Fusion(FusionSettings(use_mag=True))
+    mi = iter(m)
+    mag_rate = rate(lambda ti, gi, ai: fm.step(ti, gi, ai, next(mi)), t, g, a)
     f2 = Fusion()
     h = PoseHistory(4096)
 
@@ -88,6 +93,7 @@ def main() -> None:
     print("| per-sample work | samples/s | share of one core at 1 kHz |")
     print("| --- | ---: | ---: |")
     for name, r in (("m2p fusion step (hand-written floats)", fusion_rate),
+                    ("fusion step with magnetometer yaw", mag_rate),
                     ("fusion + pose-history push (tracker thread)", tracker_rate),
                     ("same step with scipy Rotation per sample", scipy_rate)):
         print(f"| {name} | {r:,.0f} | {100.0 * 1000.0 / r:.2f} % |")
