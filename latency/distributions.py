@@ -1,0 +1,193 @@
+"""Duration distributions, parsed from config values (milliseconds) and drawn as integer nanoseconds.
+
+A config value is either a number (a fixed duration) or a table with ``dist``:
+
+* ``{ dist = "fixed", ms = 2.0 }``
+* ``{ dist = "uniform", low_ms = 0.0, high_ms = 2.0 }``
+* ``{ dist = "normal", mean_ms = 9.0, sd_ms = 0.5 }`` (truncated at zero: negative draws are redrawn)
+* ``{ dist = "lognormal", median_ms = 9.0, sigma = 0.1 }`` (sigma of the natural log)
+* ``{ dist = "empirical", csv = "frame-times.csv", column = "frame_ms" }``: measured values drawn
+  with replacement; the path is relative to the config file.
+
+:class:`DistSpec` is the parsed, validated form; :meth:`DistSpec.bind` ties it to the run's one
+generator. Draws come in blocks (one generator call per block), in the order the simulation asks,
+so the same seed gives the same run.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from latency.errors import LatencyConfigError
+
+__all__ = ["DistSpec", "Sampler", "parse_dist", "NS_PER_MS"]
+
+NS_PER_MS = 1_000_000
+_BLOCK = 512
+
+_PARAMS = {
+    "fixed": ("ms",),
+    "uniform": ("low_ms", "high_ms"),
+    "normal": ("mean_ms", "sd_ms"),
+    "lognormal": ("median_ms", "sigma"),
+    "empirical": ("csv", "column"),
+}
+
+
+@dataclass(frozen=True)
+class DistSpec:
+    """A validated distribution: ``kind`` and its parameters (ns, or sigma; ``values_ns`` for empirical)."""
+
+    kind: str
+    a: float = 0.0                      # fixed value, low, mean or median (ns)
+    b: float = 0.0                      # high, sd (ns) or sigma
+    values_ns: tuple[int, ...] = ()
+
+    @property
+    def mean_ns(self) -> float:
+        """The distribution's mean (ns), ignoring the truncation of a normal."""
+        if self.kind == "fixed":
+            return self.a
+        if self.kind == "uniform":
+            return (self.a + self.b) / 2
+        if self.kind == "normal":
+            return self.a
+        if self.kind == "lognormal":
+            return self.a * float(np.exp(self.b**2 / 2))
+        return float(np.mean(self.values_ns))
+
+    def bind(self, rng: np.random.Generator) -> "Sampler":
+        return Sampler(self, rng)
+
+
+class Sampler:
+    """Draws integer nanoseconds from one :class:`DistSpec` with a shared generator."""
+
+    __slots__ = ("spec", "_rng", "_buf", "_i", "_fixed")
+
+    def __init__(self, spec: DistSpec, rng: np.random.Generator) -> None:
+        self.spec = spec
+        self._rng = rng
+        self._buf: list[int] = []
+        self._i = 0
+        self._fixed = int(round(spec.a)) if spec.kind == "fixed" else None
+
+    def draw(self) -> int:
+        """One duration in ns (never negative)."""
+        if self._fixed is not None:
+            return self._fixed
+        if self._i >= len(self._buf):
+            self._buf = self._block()
+            self._i = 0
+        v = self._buf[self._i]
+        self._i += 1
+        return v
+
+    def _block(self) -> list[int]:
+        s, rng = self.spec, self._rng
+        if s.kind == "uniform":
+            x = rng.uniform(s.a, s.b, _BLOCK)
+        elif s.kind == "normal":
+            x = rng.normal(s.a, s.b, _BLOCK)
+            bad = x < 0
+            while bad.any():
+                x[bad] = rng.normal(s.a, s.b, int(bad.sum()))
+                bad = x < 0
+        elif s.kind == "lognormal":
+            x = s.a * np.exp(rng.normal(0.0, s.b, _BLOCK))
+        else:
+            x = rng.choice(np.asarray(s.values_ns, dtype=np.float64), _BLOCK)
+        return np.rint(x).astype(np.int64).tolist()
+
+
+def _num(value: Any, where: str, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise LatencyConfigError(where, f"{name} must be a number of milliseconds, got {value!r}")
+    return float(value)
+
+
+def _read_csv(path: Path, column: str, where: str, positive: bool) -> tuple[int, ...]:
+    if not path.is_file():
+        raise LatencyConfigError(where, f"empirical csv {str(path)!r}: no such file")
+    values: list[int] = []
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames is None or column not in reader.fieldnames:
+            raise LatencyConfigError(where, f"{path}: no column {column!r} (columns: {reader.fieldnames})")
+        for row in reader:
+            line = reader.line_num
+            try:
+                ms = float(row[column])
+            except (TypeError, ValueError):
+                raise LatencyConfigError(f"{path}:{line}", f"{column}: not a number: {row[column]!r}") from None
+            if ms < 0 or (positive and ms == 0) or not np.isfinite(ms):
+                raise LatencyConfigError(f"{path}:{line}", f"{column}: must be {'> 0' if positive else '>= 0'} ms, got {ms}")
+            values.append(int(round(ms * NS_PER_MS)))
+    if not values:
+        raise LatencyConfigError(where, f"{path}: no rows")
+    return tuple(values)
+
+
+def parse_dist(value: Any, where: str, positive: bool, base: Path | None = None) -> DistSpec:
+    """Parse a config value (ms) into a :class:`DistSpec`; ``where`` is ``FILE: key.path`` for errors.
+
+    ``positive`` forbids a zero duration (a stage that does work); delays may be zero.
+    """
+    bound = "> 0" if positive else ">= 0"
+
+    def check(ms: float, name: str) -> float:
+        if not np.isfinite(ms) or ms < 0 or (positive and ms == 0):
+            raise LatencyConfigError(where, f"{name} must be {bound} ms, got {ms:g}")
+        return ms * NS_PER_MS
+
+    if not isinstance(value, dict):
+        return DistSpec("fixed", check(_num(value, where, "duration"), "duration"))
+    kind = value.get("dist")
+    if kind not in _PARAMS:
+        raise LatencyConfigError(where, f"dist must be one of {', '.join(_PARAMS)}, got {kind!r}")
+    params = _PARAMS[kind]
+    extra = sorted(set(value) - {"dist", *params})
+    if extra:
+        raise LatencyConfigError(where, f"unknown key {extra[0]!r} for a {kind} distribution (keys: {', '.join(params)})")
+    missing = [p for p in params if p not in value and not (kind == "empirical" and p == "column")]
+    if missing:
+        raise LatencyConfigError(where, f"a {kind} distribution needs {', '.join(missing)}")
+    if kind == "fixed":
+        return DistSpec("fixed", check(_num(value["ms"], where, "ms"), "ms"))
+    if kind == "uniform":
+        lo = _num(value["low_ms"], where, "low_ms") * NS_PER_MS
+        if lo < 0:
+            raise LatencyConfigError(where, f"low_ms must be >= 0 ms, got {lo / NS_PER_MS:g}")
+        hi = check(_num(value["high_ms"], where, "high_ms"), "high_ms")
+        if hi <= lo:
+            raise LatencyConfigError(where, f"high_ms must be greater than low_ms ({hi / NS_PER_MS:g} <= {lo / NS_PER_MS:g})")
+        return DistSpec("uniform", lo, hi)
+    if kind == "normal":
+        mean = check(_num(value["mean_ms"], where, "mean_ms"), "mean_ms")
+        sd = _num(value["sd_ms"], where, "sd_ms")
+        if sd < 0:
+            raise LatencyConfigError(where, f"sd_ms must be >= 0 ms, got {sd:g}")
+        if positive and mean == 0:
+            raise LatencyConfigError(where, "mean_ms must be > 0 ms, got 0")
+        return DistSpec("normal", mean, sd * NS_PER_MS)
+    if kind == "lognormal":
+        median = _num(value["median_ms"], where, "median_ms")
+        if median <= 0:
+            raise LatencyConfigError(where, f"median_ms must be > 0 ms, got {median:g}")
+        sigma = _num(value["sigma"], where, "sigma")
+        if sigma < 0:
+            raise LatencyConfigError(where, f"sigma must be >= 0, got {sigma:g}")
+        return DistSpec("lognormal", median * NS_PER_MS, sigma)
+    name = value["csv"]
+    column = value.get("column", "frame_ms")
+    if not isinstance(name, str) or not isinstance(column, str):
+        raise LatencyConfigError(where, "csv and column must be strings")
+    path = Path(name)
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    return DistSpec("empirical", values_ns=_read_csv(path, column, where, positive))

@@ -1,0 +1,269 @@
+"""The pipeline model: each stage a simpy process on one Environment whose clock counts integer ns.
+
+Processes (one concept each):
+
+* main thread (CPU1): frame pacing, input sampling (I), simulation (S), late frame scheduling,
+  and, with one CPU thread, the render submission (R);
+* render thread (CPU2, with two threads): takes simulated frames through a one-slot hand-off
+  queue, at the next vsync (plus an offset), view bypass input, render submission (R);
+* one process per GPU (alternate frame rendering: frame k on GPU k mod count), fed through a
+  driver queue of ``gpu.buffered_frames`` frames; streaming, after-submit or vsync start;
+  swap-chain back-pressure; vsync'd (in order) or immediate presentation;
+* the warp (late: once per refresh; continuous: once per band).
+
+A stage computes its own end time from its drawn duration and yields one timeout to get there;
+the sensor and the vsync clock are computed, not simulated (see :mod:`latency.sensor`,
+:mod:`latency.clock`). Everything is logged as records (:mod:`latency.records`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Generator
+from typing import Any
+
+import numpy as np
+import simpy
+
+from latency.clock import VsyncClock
+from latency.config import PipelineConfig
+from latency.records import EventLog, FrameRecord, WarpRecord
+from latency.sensor import Sensor
+
+__all__ = ["Model", "simulate"]
+
+Proc = Generator[simpy.Event, Any, None]
+
+
+class Model:
+    """One run of a :class:`PipelineConfig` with one seeded generator."""
+
+    def __init__(self, cfg: PipelineConfig, rng: np.random.Generator | None = None) -> None:
+        self.cfg = cfg
+        self.rng = rng if rng is not None else np.random.default_rng(cfg.seed)
+        self.env = simpy.Environment()
+        self.clock = VsyncClock(cfg.display.refresh_hz)
+        self.sensor = Sensor(cfg.sensor, self.rng, self.end_ns())
+        self.log = EventLog()
+        rng_ = self.rng
+        self._input = cfg.cpu.input.bind(rng_)
+        self._sim = cfg.cpu.simulation.bind(rng_)
+        self._render = cfg.cpu.render.bind(rng_)
+        self._draw = cfg.gpu.draw.bind(rng_)
+        self._warp = cfg.warp.duration.bind(rng_)
+        env = self.env
+        self._gpu_q = [simpy.Store(env, capacity=cfg.gpu.buffered_frames) for _ in range(cfg.gpu.count)]
+        self._render_q = simpy.Store(env, capacity=1) if cfg.cpu.threads == 2 else None
+        self._latest = -1                         # newest finished frame id
+        self._waiting: dict[int, simpy.Event] = {}  # frame id -> event fired when it is presented
+        self._finish_wait: dict[int, simpy.Event] = {}  # frame id -> event fired when the GPU is done
+        self._next_present = 0                    # vsync presentation is in frame order
+        self._last_vsync = -1
+        env.process(self._main_thread())
+        if self._render_q is not None:
+            env.process(self._render_thread())
+        for i in range(cfg.gpu.count):
+            env.process(self._gpu(i))
+        if cfg.warp.mode == "late":
+            env.process(self._late_warp())
+        elif cfg.warp.mode == "continuous":
+            env.process(self._continuous_warp())
+
+    # -- CPU ---------------------------------------------------------------------------------
+    def _main_thread(self) -> Proc:
+        env, cfg, clock, sensor = self.env, self.cfg, self.clock, self.sensor
+        frames = self.log.frames
+        late = cfg.input.late_lead_ns
+        view = cfg.input.view
+        prev_late: tuple[int, int] | None = None
+        k = 0
+        while True:
+            now = env.now
+            start = clock.next(now) if cfg.cpu.pacing == "vsync" else now
+            f = FrameRecord(k)
+            frames.append(f)
+            f.cpu_start = t = start
+            if late is None:
+                f.action_read = t
+                f.action_measured = f.view_measured = sensor.measured_at(t)
+                f.view_read = t
+                f.input_start = t
+                t += self._input.draw()
+                f.input_end = t
+            f.sim_start = t
+            t += self._sim.draw()
+            f.sim_end = t
+            if late is not None:
+                boundary = clock.next(start + 1)
+                while boundary - late < t:
+                    boundary = clock.next(boundary + 1)
+                read = boundary - late
+                f.busy_wait = read - t
+                measured = sensor.measured_at(read)
+                f.late_start = f.view_read = read
+                f.view_measured = measured
+                t = read + self._input.draw()
+                f.late_end = t
+                # the simulation consumed the input sampled late in the previous frame
+                f.action_read, f.action_measured = prev_late if prev_late else (read, measured)
+                prev_late = (read, measured)
+            if self._render_q is None:
+                if view == "render":
+                    t = self._render_input(f, t)
+                yield from self._submit(f, t)
+            else:
+                if t > now:
+                    yield env.timeout(t - now)
+                yield self._render_q.put(f)
+            k += 1
+
+    def _render_input(self, f: FrameRecord, t: int) -> int:
+        f.rinput_start = f.view_read = t
+        f.view_measured = self.sensor.measured_at(t)
+        t += self._input.draw()
+        f.rinput_end = t
+        return t
+
+    def _render_thread(self) -> Proc:
+        env, cfg, clock = self.env, self.cfg, self.clock
+        assert self._render_q is not None
+        while True:
+            f = yield self._render_q.get()
+            now = env.now
+            t = (clock.next(now) if cfg.cpu.render_start == "vsync" else now) + cfg.cpu.render_offset_ns
+            if cfg.input.view == "render":
+                t = self._render_input(f, t)
+            yield from self._submit(f, t)
+
+    def _submit(self, f: FrameRecord, t: int) -> Proc:
+        """Render submission (R) of frame ``f`` from ``t`` on the calling thread, into its GPU's queue."""
+        env, cfg = self.env, self.cfg
+        q = self._gpu_q[f.id % cfg.gpu.count]
+        dur = self._render.draw()
+        f.render_start, f.render_end = t, t + dur
+        if cfg.gpu.start == "streaming":
+            if t > env.now:
+                yield env.timeout(t - env.now)
+            yield q.put(f)              # blocks while the driver queue is full
+            if env.now > t:
+                f.render_start, f.render_end = env.now, env.now + dur
+            yield env.timeout(f.render_end - env.now)
+        else:
+            yield env.timeout(f.render_end - env.now)
+            yield q.put(f)
+        if cfg.gpu.sync_after_swap and f.gpu_end < 0:
+            ev = self._finish_wait[f.id] = env.event()
+            yield ev
+
+    # -- GPU and presentation ------------------------------------------------------------------
+    def _gpu(self, index: int) -> Proc:
+        env, cfg, clock = self.env, self.cfg, self.clock
+        q = self._gpu_q[index]
+        frames = self.log.frames
+        chain = cfg.present.swap_chain - 1
+        back_pressure = cfg.warp.mode == "none" and cfg.present.mode == "vsync"
+        while True:
+            f = yield q.get()
+            now = env.now
+            if cfg.gpu.start == "streaming":
+                start = max(now, f.render_start + cfg.gpu.stream_lag_ns)
+            elif cfg.gpu.start == "vsync":
+                start = clock.next(now)
+            else:
+                start = now
+            j = f.id - chain
+            if back_pressure and j >= 0:
+                if frames[j].present < 0:      # its buffer is still in use: wait until it is on screen
+                    ev = self._waiting.setdefault(j, env.event())
+                    yield ev
+                    now = env.now
+                    start = max(start, now)
+                start = max(start, frames[j].present)
+            f.gpu = index
+            t = start
+            if cfg.input.view == "gpu-start":
+                f.ginput_start = f.view_read = t
+                f.view_measured = self.sensor.measured_at(t)
+                t += self._input.draw()
+                f.ginput_end = t
+            f.gpu_start = t
+            end = t + self._draw.draw()
+            yield env.timeout(end - now)
+            if f.render_end > env.now:       # streaming: not done before the last command arrives
+                yield env.timeout(f.render_end - env.now)
+            f.gpu_end = env.now
+            self._finished(f)
+
+    def _finished(self, f: FrameRecord) -> None:
+        cfg = self.cfg
+        if f.id > self._latest:
+            self._latest = f.id
+        if cfg.warp.mode == "none":
+            if cfg.present.mode == "immediate":
+                f.present = f.gpu_end
+            else:
+                frames = self.log.frames
+                while self._next_present < len(frames) and frames[self._next_present].gpu_end >= 0:
+                    g = frames[self._next_present]
+                    n = max(self.clock.index_at_or_after(g.gpu_end), self._last_vsync + 1)
+                    self._last_vsync = n
+                    g.present = self.clock.time(n)
+                    ev = self._waiting.pop(g.id, None)
+                    if ev is not None:
+                        ev.succeed()
+                    self._next_present += 1
+        ev = self._finish_wait.pop(f.id, None)
+        if ev is not None:
+            ev.succeed()
+
+    # -- warp -------------------------------------------------------------------------------
+    def _late_warp(self) -> Proc:
+        env, clock, lead = self.env, self.clock, self.cfg.warp.lead_ns
+        warps = self.log.warps
+        n = 1
+        while True:
+            v = clock.time(n)
+            t = v - lead
+            if t > env.now:
+                yield env.timeout(t - env.now)
+            w = t + self._warp.draw()
+            warps.append(WarpRecord(n, 0, t, self.sensor.measured_at(t), t, w, v, self._latest, w <= v))
+            n += 1
+
+    def _continuous_warp(self) -> Proc:
+        env, clock, cfg = self.env, self.clock, self.cfg
+        lead, bands, vblank = cfg.warp.lead_ns, cfg.warp.bands, cfg.scanout.vblank_ns
+        warps = self.log.warps
+        n = 1
+        while True:
+            v = clock.time(n)
+            active = clock.time(n + 1) - v - vblank
+            for b in range(bands):
+                deadline = v + vblank + b * active // bands
+                t = deadline - lead
+                if t > env.now:
+                    yield env.timeout(t - env.now)
+                w = t + self._warp.draw()
+                warps.append(WarpRecord(n, b, t, self.sensor.measured_at(t), t, w, deadline, self._latest, w <= deadline))
+            n += 1
+
+    # -- running ----------------------------------------------------------------------------
+    def end_ns(self) -> int:
+        """Simulated time needed to scan out every measured refresh."""
+        return self.clock.time(self.cfg.warmup_frames + self.cfg.frames + 1) + 1
+
+    def run(self, progress: Callable[[float], None] | None = None, steps: int = 50) -> EventLog:
+        """Run to :meth:`end_ns`; ``progress(fraction)`` is called ``steps`` times on the way."""
+        end = self.end_ns()
+        if progress is None:
+            self.env.run(until=end)
+        else:
+            for i in range(1, steps + 1):
+                self.env.run(until=max(self.env.now + 1, end * i // steps))
+                progress(i / steps)
+        self.log.end_ns = end
+        return self.log
+
+
+def simulate(cfg: PipelineConfig, progress: Callable[[float], None] | None = None) -> EventLog:
+    """Simulate ``cfg`` with its seed; returns the event log."""
+    return Model(cfg).run(progress)
