@@ -1,0 +1,85 @@
+"""``--plot``: a PNG with the view latency distribution per band of scanlines and a Gantt chart of
+a few frames, drawn with matplotlib's Agg backend (no display needed), written atomically."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from latency.errors import LatencyError  # noqa: E402
+from latency.metrics import Budget  # noqa: E402
+from latency.records import FRAME_STAGES  # noqa: E402
+
+__all__ = ["write_plot"]
+
+_COLOURS = {"I": "tab:purple", "S": "tab:blue", "R": "tab:green", "G": "tab:orange", "W": "tab:red", "V": "tab:gray"}
+
+
+def write_plot(budgets: list[Budget], path: str, bands: int = 8, gantt_frames: int = 3) -> None:
+    """Write the figure for each budget (one row of two panels per pipeline) to ``path``."""
+    rows = len(budgets)
+    fig, axes = plt.subplots(rows, 2, figsize=(13, 3.2 * rows), squeeze=False)
+    for (ax_d, ax_g), b in zip(axes, budgets):
+        k = b.view.shape[1]
+        groups = np.array_split(np.arange(k), min(bands, k))
+        data = [b.view[:, g].ravel() / 1e6 for g in groups]
+        ax_d.boxplot(data, whis=(1, 99), showfliers=False)
+        ax_d.set_xticks(range(1, len(groups) + 1), [f"{i + 1}" for i in range(len(groups))])
+        ax_d.set_xlabel("band of scanlines (1 = top / left)")
+        ax_d.set_ylabel("view latency (ms)")
+        ax_d.set_title(f"{b.cfg.name}: view latency per band (whiskers p1–p99)", fontsize=9)
+        _gantt(ax_g, b, gantt_frames)
+    fig.tight_layout()
+    target = Path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".png", dir=target.parent if str(target.parent) else ".")
+    except OSError as err:
+        raise LatencyError(path, f"cannot write the plot: {err.strerror or err}") from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            fig.savefig(f, format="png", dpi=90)
+        os.replace(tmp, target)
+    except OSError as err:
+        Path(tmp).unlink(missing_ok=True)
+        raise LatencyError(path, f"cannot write the plot: {err.strerror or err}") from None
+    finally:
+        plt.close(fig)
+
+
+def _gantt(ax, b: Budget, count: int) -> None:
+    log = b.log
+    first = int(b.frame[0, 0])
+    ids = range(first, min(first + count, len(log.frames)))
+    lanes = ["CPU1", "CPU2", "GPU", "WARP", "VID"]
+    t0 = min(log.frames[i].cpu_start for i in ids)
+    for i in ids:
+        f = log.frames[i]
+        for _s, lane, letter, a_name, e_name in FRAME_STAGES:
+            a, e = getattr(f, a_name), getattr(f, e_name)
+            if a < 0 or e <= a:
+                continue
+            row = {"cpu1": 0, "render": 1 if b.cfg.cpu.threads == 2 else 0, "gpu": 2}[lane]
+            ax.broken_barh([((a - t0) / 1e6, (e - a) / 1e6)], (row - 0.4, 0.8), color=_COLOURS[letter], alpha=0.5 + 0.5 * ((i - first) % 2))
+        hit = np.argwhere(b.frame == i)
+        if hit.size:
+            n = int(hit[0, 0])
+            lo, hi = (b.photon[n][b.frame[n] == i].min() - t0) / 1e6, (b.photon[n][b.frame[n] == i].max() - t0) / 1e6
+            ax.broken_barh([(lo, max(hi - lo, 0.2))], (3.6, 0.8), color=_COLOURS["V"])
+    for w in log.warps:
+        if w.frame in ids and w.start >= t0:
+            ax.broken_barh([((w.start - t0) / 1e6, (w.end - w.start) / 1e6)], (2.6, 0.8), color=_COLOURS["W"])
+    period = b.cfg.display.period_ns / 1e6
+    right = ax.get_xlim()[1]
+    for x in np.arange(0, right, period):
+        ax.axvline(x, color="k", lw=0.5, ls=":")
+    ax.set_yticks(range(5), lanes)
+    ax.set_ylim(4.6, -0.6)
+    ax.set_xlabel("ms (dotted: vsync)")
+    ax.set_title(f"{b.cfg.name}: frames {first}–{first + count - 1}", fontsize=9)
