@@ -1,0 +1,85 @@
+"""Properties every run must have, whatever the pipeline, headset or seed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from latency.cli import ARTICLE_ORDER
+
+HEADSETS = [None, "dk1", "dk2", "cv1", "generic-lcd-60", "crt-desktop"]
+
+
+@pytest.mark.parametrize("headset", HEADSETS)
+@pytest.mark.parametrize("name", ARTICLE_ORDER + ("front-buffer",))
+def test_no_latency_is_negative_and_stages_add_up(run_budget, name, headset):
+    b = run_budget(name, headset=headset, frames=40)
+    for arr in (b.view, b.action, b.age):
+        assert arr.min() >= 0
+    for stage, x in b.stages.items():
+        assert x.min() >= 0, stage
+    np.testing.assert_array_equal(sum(b.stages.values()), b.view)
+
+
+@pytest.mark.parametrize("name", ARTICLE_ORDER)
+def test_top_to_bottom_scan_never_shows_the_bottom_first(run_budget, name):
+    b = run_budget(name, frames=60)
+    # same refresh, same source: a lower line is never lit before a higher one
+    assert np.all(np.diff(b.photon, axis=1) >= 0)
+    same = b.frame[:, 0] == b.frame[:, -1]
+    if name in ("carmack/unsynchronized", "carmack/continuous-warp"):
+        return    # tear bands and warp bands restart the latency at each band's top
+    assert np.all(b.view[same, -1] >= b.view[same, 0])
+
+
+@pytest.mark.parametrize("direction, first", [
+    ("top-to-bottom", "top"), ("bottom-to-top", "bottom"), ("left-to-right", "top"), ("right-to-left", "bottom"),
+])
+def test_scan_direction_sets_which_line_is_lit_first(run_budget, direction, first):
+    b = run_budget("vsync", sets=[f'scanout.direction="{direction}"'], frames=20)
+    v = b.summary(b.view)
+    other = "bottom" if first == "top" else "top"
+    assert v[first]["mean"] == pytest.approx(16.0, abs=0.01)
+    assert v[other]["mean"] > v[first]["mean"] + 15
+
+
+def test_sequential_eyes_scan_the_second_eye_after_the_first(run_budget):
+    both = run_budget("vsync", frames=20)
+    seq = run_budget("vsync", sets=['scanout.eyes="sequential"', 'scanout.direction="left-to-right"'], frames=20)
+    # the middle line of a sequential panel is the first line of the second eye: half a frame in
+    assert seq.summary(seq.view)["middle"]["mean"] == pytest.approx(24.0, abs=0.05)
+    assert both.summary(both.view)["top"]["mean"] == pytest.approx(16.0, abs=0.01)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.floats(20.0, 240.0), st.floats(20.0, 240.0))
+def test_a_faster_refresh_never_raises_vsync_latency(run_budget, hz_a, hz_b):
+    slow, fast = sorted((hz_a, hz_b))
+    a = run_budget("vsync", sets=[f"display.refresh_hz={slow}"], frames=30)
+    b = run_budget("vsync", sets=[f"display.refresh_hz={fast}"], frames=30)
+    for pos in ("top", "middle", "bottom", "all"):
+        assert b.summary(b.view)[pos]["mean"] <= a.summary(a.view)[pos]["mean"] + 1e-6
+
+
+@pytest.mark.parametrize("argv", [
+    ("budget", "timewarp", "--headset", "dk2", "--json", "--seed", "7"),
+    ("budget", "continuous-warp", "--json", "--frames", "50"),
+])
+def test_the_same_seed_gives_the_same_json_byte_for_byte(cli, argv):
+    rc1, out1, _ = cli(*argv)
+    rc2, out2, _ = cli(*argv)
+    assert rc1 == rc2 == 0
+    assert out1 == out2
+    rc3, out3, _ = cli(*argv[:-1], str(int(argv[-1]) + 1))
+    assert out3 != out1          # and the seed matters where something is random
+
+
+def test_jittered_stages_drop_and_repeat_frames(run_budget):
+    b = run_budget("timewarp", sets=['gpu.draw_ms={dist="normal", mean_ms=15.0, sd_ms=3.0}'], frames=200)
+    assert b.frames_repeated > 0
+    age = b.summary(b.age)
+    # a re-warped old frame keeps its view fresh, its content gets older
+    assert age["all"]["max"] > age["all"]["min"] + b.cfg.display.period_ns / 1e6
+    assert b.summary(b.view)["top"]["max"] <= 3.0
