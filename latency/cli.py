@@ -42,20 +42,23 @@ ARTICLE_ORDER = (
 class _Progress:
     """A progress bar on stderr that appears only once the command has run for a second."""
 
-    def __init__(self, total: int, enabled: bool = True) -> None:
-        self._t0 = time.perf_counter()
+    def __init__(self, total: int, clock=time.perf_counter, console: Console | None = None) -> None:
+        self._clock = clock
+        self._t0 = clock()
         self._total = total
         self._done = 0
         self._bar: Progress | None = None
         self._task = None
-        self._enabled = enabled
+        self._console = console
+
+    @property
+    def shown(self) -> bool:
+        return self._bar is not None
 
     def update(self, fraction: float) -> None:
-        if not self._enabled:
-            return
-        if self._bar is None and time.perf_counter() - self._t0 > 1.0:
+        if self._bar is None and self._clock() - self._t0 > 1.0:
             self._bar = Progress(TextColumn("simulating"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                                 TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+                                 TimeRemainingColumn(), console=self._console or Console(stderr=True), transient=True)
             self._bar.start()
             self._task = self._bar.add_task("sim", total=self._total)
         if self._bar is not None:
