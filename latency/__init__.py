@@ -1,5 +1,13 @@
-"""latency/: the motion-to-photon pipeline modelled in simulated time (simpy, integer ns)."""
+"""latency/: the motion-to-photon pipeline modelled in simulated time (simpy, integer ns).
 
-from latency.errors import LatencyError
+``load_pipeline`` reads and validates a config (with a headset and overrides), ``simulate`` runs
+the model to an event log, ``measure`` turns the log into a :class:`Budget` of per-scanline
+view latency, action latency, content age and the stage breakdown.
+"""
 
-__all__ = ["LatencyError"]
+from latency.config import PipelineConfig, load_pipeline
+from latency.errors import LatencyConfigError, LatencyError
+from latency.metrics import Budget, measure
+from latency.pipeline import Model, simulate
+
+__all__ = ["LatencyError", "LatencyConfigError", "PipelineConfig", "load_pipeline", "Model", "simulate", "Budget", "measure"]

@@ -18,12 +18,14 @@ the sensor and the vsync clock are computed, not simulated (see :mod:`latency.se
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Callable, Generator
 from typing import Any
 
 import numpy as np
 import simpy
 
+from latency.channel import Channel
 from latency.clock import VsyncClock
 from latency.config import PipelineConfig
 from latency.records import EventLog, FrameRecord, WarpRecord
@@ -51,8 +53,8 @@ class Model:
         self._draw = cfg.gpu.draw.bind(rng_)
         self._warp = cfg.warp.duration.bind(rng_)
         env = self.env
-        self._gpu_q = [simpy.Store(env, capacity=cfg.gpu.buffered_frames) for _ in range(cfg.gpu.count)]
-        self._render_q = simpy.Store(env, capacity=1) if cfg.cpu.threads == 2 else None
+        self._gpu_q = [Channel(env, cfg.gpu.buffered_frames) for _ in range(cfg.gpu.count)]
+        self._render_q = Channel(env, 1) if cfg.cpu.threads == 2 else None
         self._latest = -1                         # newest finished frame id
         self._waiting: dict[int, simpy.Event] = {}  # frame id -> event fired when it is presented
         self._finish_wait: dict[int, simpy.Event] = {}  # frame id -> event fired when the GPU is done
@@ -113,7 +115,8 @@ class Model:
             else:
                 if t > now:
                     yield env.timeout(t - now)
-                yield self._render_q.put(f)
+                while not self._render_q.try_put(f):
+                    yield self._render_q.wait_space()
             k += 1
 
     def _render_input(self, f: FrameRecord, t: int) -> int:
@@ -126,8 +129,12 @@ class Model:
     def _render_thread(self) -> Proc:
         env, cfg, clock = self.env, self.cfg, self.clock
         assert self._render_q is not None
+        q = self._render_q
         while True:
-            f = yield self._render_q.get()
+            f = q.try_get()
+            while f is None:
+                yield q.wait_item()
+                f = q.try_get()
             now = env.now
             t = (clock.next(now) if cfg.cpu.render_start == "vsync" else now) + cfg.cpu.render_offset_ns
             if cfg.input.view == "render":
@@ -141,15 +148,17 @@ class Model:
         dur = self._render.draw()
         f.render_start, f.render_end = t, t + dur
         if cfg.gpu.start == "streaming":
-            if t > env.now:
-                yield env.timeout(t - env.now)
-            yield q.put(f)              # blocks while the driver queue is full
+            # the GPU may take the frame now: it will not start before render_start + lag. This
+            # thread is the queue's only producer, so room now is room at t.
+            while not q.try_put(f):     # the driver queue is full: the submission blocks
+                yield q.wait_space()
             if env.now > t:
                 f.render_start, f.render_end = env.now, env.now + dur
             yield env.timeout(f.render_end - env.now)
         else:
             yield env.timeout(f.render_end - env.now)
-            yield q.put(f)
+            while not q.try_put(f):
+                yield q.wait_space()
         if cfg.gpu.sync_after_swap and f.gpu_end < 0:
             ev = self._finish_wait[f.id] = env.event()
             yield ev
@@ -162,7 +171,10 @@ class Model:
         chain = cfg.present.swap_chain - 1
         back_pressure = cfg.warp.mode == "none" and cfg.present.mode == "vsync"
         while True:
-            f = yield q.get()
+            f = q.try_get()
+            while f is None:
+                yield q.wait_item()
+                f = q.try_get()
             now = env.now
             if cfg.gpu.start == "streaming":
                 start = max(now, f.render_start + cfg.gpu.stream_lag_ns)
@@ -254,12 +266,20 @@ class Model:
     def run(self, progress: Callable[[float], None] | None = None, steps: int = 50) -> EventLog:
         """Run to :meth:`end_ns`; ``progress(fraction)`` is called ``steps`` times on the way."""
         end = self.end_ns()
-        if progress is None:
-            self.env.run(until=end)
-        else:
-            for i in range(1, steps + 1):
-                self.env.run(until=max(self.env.now + 1, end * i // steps))
-                progress(i / steps)
+        # The log only grows and nothing here makes reference cycles that outlive an event, but
+        # the cyclic collector would rescan the growing log again and again: a third of the time.
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            if progress is None:
+                self.env.run(until=end)
+            else:
+                for i in range(1, steps + 1):
+                    self.env.run(until=max(self.env.now + 1, end * i // steps))
+                    progress(i / steps)
+        finally:
+            if collecting:
+                gc.enable()
         self.log.end_ns = end
         return self.log
 
