@@ -45,6 +45,9 @@ def write_plot(budgets: list[Budget], path: str, bands: int = 8, gantt_frames: i
     try:
         with os.fdopen(fd, "wb") as f:
             fig.savefig(f, format="png", dpi=90)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)     # mkstemp makes it private; a plot is an ordinary file
         os.replace(tmp, target)
     except OSError as err:
         Path(tmp).unlink(missing_ok=True)
@@ -71,7 +74,7 @@ def _gantt(ax, b: Budget, count: int) -> None:
         if hit.size:
             n = int(hit[0, 0])
             lo, hi = (b.photon[n][b.frame[n] == i].min() - t0) / 1e6, (b.photon[n][b.frame[n] == i].max() - t0) / 1e6
-            ax.broken_barh([(lo, max(hi - lo, 0.2))], (3.6, 0.8), color=_COLOURS["V"])
+            ax.broken_barh([(lo, max(hi - lo, 0.2))], (3.6, 0.8), color=_COLOURS["V"], alpha=0.5 + 0.5 * ((i - first) % 2))
     for w in log.warps:
         if w.frame in ids and w.start >= t0:
             ax.broken_barh([((w.start - t0) / 1e6, (w.end - w.start) / 1e6)], (2.6, 0.8), color=_COLOURS["W"])
