@@ -7,7 +7,9 @@ stage times (normal simulation, render and GPU times, a lognormal warp). Reports
 * simulated frames (refreshes) per wall second of the model alone, and with the metrics;
 * the raw rate of bare ``env.timeout`` events in a trivial simpy process, measured in this run;
 * their ratio: how many bare timeouts the model costs per frame (the issue's budget: <= ~25),
-  and the simpy events the model really schedules per frame (counted in a short extra run).
+  and the simpy events the model really schedules per frame (counted in a short extra run);
+* the objects the cyclic garbage collector finds after the run (the model pauses it): a constant
+  few hundred from loading, the same for a minute or an hour, so nothing piles up per frame.
 
 Usage: ``.venv/bin/python bench/latency_sim.py [--quick] [--seconds S]``
 """
@@ -15,6 +17,7 @@ Usage: ``.venv/bin/python bench/latency_sim.py [--quick] [--seconds S]``
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 import time
 
@@ -83,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     t1 = time.perf_counter()
     budget = measure(cfg, log)
     t2 = time.perf_counter()
+    garbage = gc.collect()      # the model runs with the cyclic collector paused: did it leak cycles?
     rate_after = raw_timeout_rate()
     per_frame = events_per_frame()
 
@@ -100,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"raw simpy:        {timeout_rate:10.0f} timeouts / wall s  (before {rate_before:.0f}, after {rate_after:.0f})")
     print(f"cost:             {timeout_rate / sim_fps:10.1f} bare timeouts per simulated frame  (target <= 25)")
     print(f"events scheduled: {per_frame:10.1f} simpy events per simulated frame")
+    print(f"cyclic garbage:   {garbage:10d} objects left for the collector after the run")
     print(f"target 50000 frames/s: {'met' if sim_fps >= 50_000 else 'NOT met'}")
     return 0
 

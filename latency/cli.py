@@ -145,17 +145,18 @@ def _budget(args: argparse.Namespace) -> int:
         _print(dumps([budget_json(b) for b in budgets]) + "\n")
         return 0
     side_by_side = len(budgets) > 1
+    check = not (args.headset or args.sets)     # the article's figures hold under its assumptions only
     title = ("The article's strategies, simulated (view latency: mean ms of the top and bottom scanline)"
              if not args.pipelines else "Pipelines (view latency: mean ms of the top and bottom scanline)")
     if args.markdown:
         if side_by_side:
-            _print(markdown(*summary_rows(budgets), title=title))
+            _print(markdown(*summary_rows(budgets, check), title=title))
         else:
             header, rows = stage_rows(budgets[0])
             _print(markdown(header, rows, title=budgets[0].cfg.name))
         return 0
     console = Console(width=max(Console().width, 150) if side_by_side else None)
-    console.print(summary_table(budgets, title) if side_by_side else stage_table(budgets[0]))
+    console.print(summary_table(budgets, title, check) if side_by_side else stage_table(budgets[0]))
     return 0
 
 

@@ -18,7 +18,6 @@ the sensor and the vsync clock are computed, not simulated (see :mod:`latency.se
 
 from __future__ import annotations
 
-import gc
 from collections.abc import Callable, Generator
 from typing import Any
 
@@ -28,7 +27,7 @@ import simpy
 from latency.channel import Channel
 from latency.clock import VsyncClock
 from latency.config import PipelineConfig
-from latency.records import EventLog, FrameRecord, WarpRecord
+from latency.records import EventLog, FrameRecord, WarpRecord, no_cyclic_gc
 from latency.sensor import Sensor
 
 __all__ = ["Model", "simulate"]
@@ -266,20 +265,13 @@ class Model:
     def run(self, progress: Callable[[float], None] | None = None, steps: int = 50) -> EventLog:
         """Run to :meth:`end_ns`; ``progress(fraction)`` is called ``steps`` times on the way."""
         end = self.end_ns()
-        # The log only grows and nothing here makes reference cycles that outlive an event, but
-        # the cyclic collector would rescan the growing log again and again: a third of the time.
-        collecting = gc.isenabled()
-        gc.disable()
-        try:
+        with no_cyclic_gc():      # no cycle outlives an event (bench/latency_sim.py counts the garbage)
             if progress is None:
                 self.env.run(until=end)
             else:
                 for i in range(1, steps + 1):
                     self.env.run(until=max(self.env.now + 1, end * i // steps))
                     progress(i / steps)
-        finally:
-            if collecting:
-                gc.enable()
         self.log.end_ns = end
         return self.log
 

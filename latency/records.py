@@ -6,14 +6,19 @@ timelines and plots are computed from these records only.
 
 from __future__ import annotations
 
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
+from itertools import chain
 from dataclasses import dataclass, field, fields
+from operator import attrgetter
 
 import numpy as np
 
-__all__ = ["FrameRecord", "WarpRecord", "EventLog", "FRAME_STAGES"]
+__all__ = ["FrameRecord", "WarpRecord", "EventLog", "FRAME_STAGES", "FRAME_FIELDS", "WARP_FIELDS", "no_cyclic_gc"]
 
-# (lane key, letter, start field, end field) of each stage a frame goes through, in order
-FRAME_STAGES: tuple[tuple[str, str, str, str, str], ...] = (
+# each stage a frame goes through, in order: its name, lane, diagram letter, start and end fields
+FRAME_STAGES: tuple[tuple[str, str, str, str, str], ...] = (  # (stage, lane, letter, start, end)
     ("input", "cpu1", "I", "input_start", "input_end"),
     ("simulation", "cpu1", "S", "sim_start", "sim_end"),
     ("input", "cpu1", "I", "late_start", "late_end"),
@@ -71,20 +76,50 @@ class WarpRecord:
     on_time: bool
 
 
+FRAME_FIELDS = tuple(f.name for f in fields(FrameRecord))
+WARP_FIELDS = tuple(f.name for f in fields(WarpRecord))
+
+
+@contextmanager
+def no_cyclic_gc() -> Iterator[None]:
+    """Pause the cyclic garbage collector: records hold no reference cycles, but with hundreds of
+    thousands of them alive every collection rescans them all (a third of a long run's time)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def _columns(records: list, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    with no_cyclic_gc():
+        flat = chain.from_iterable(map(attrgetter(*names), records))
+        table = np.fromiter(flat, dtype=np.int64, count=len(records) * len(names)).reshape(len(records), len(names))
+    return {n: np.ascontiguousarray(table[:, i]) for i, n in enumerate(names)}
+
+
 @dataclass
 class EventLog:
-    """Everything the model logged: frames by id, warps in time order, and the run's bounds."""
+    """Everything the model logged: frames by id, warps in time order, and the run's bounds.
+    ``frame_array``/``warp_array`` give one field of every record as an int64 column (cached
+    until the log grows)."""
 
     frames: list[FrameRecord] = field(default_factory=list)
     warps: list[WarpRecord] = field(default_factory=list)
     end_ns: int = 0
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def _table(self, kind: str, records: list, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+        hit = self._cache.get(kind)
+        if hit is None or hit[0] != len(records):
+            hit = self._cache[kind] = (len(records), _columns(records, names))
+        return hit[1]
 
     def frame_array(self, name: str) -> np.ndarray:
         """One field of every frame as an int64 array indexed by frame id."""
-        return np.fromiter((getattr(f, name) for f in self.frames), dtype=np.int64, count=len(self.frames))
+        return self._table("frames", self.frames, FRAME_FIELDS)[name]
 
     def warp_array(self, name: str) -> np.ndarray:
-        return np.fromiter((getattr(w, name) for w in self.warps), dtype=np.int64, count=len(self.warps))
-
-
-FRAME_FIELDS = tuple(f.name for f in fields(FrameRecord))
+        return self._table("warps", self.warps, WARP_FIELDS)[name]

@@ -119,8 +119,9 @@ def stage_table(b: Budget) -> Table:
     return _table(_title(b), header, rows, total_from=len(b.stages))
 
 
-def summary_rows(budgets: list[Budget]) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of the side-by-side table: one row per pipeline, with the article's range."""
+def summary_rows(budgets: list[Budget], check: bool = True) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the side-by-side table: one row per pipeline, with the article's range.
+    ``check=False`` (a headset or overrides changed the article's assumptions) leaves "match" empty."""
     header = ["pipeline", "article diagram", "article ms", "view top – bottom", "every line", "action top – bottom", "match"]
     rows = []
     for b in budgets:
@@ -131,13 +132,13 @@ def summary_rows(budgets: list[Budget]) -> tuple[list[str], list[list[str]]]:
             f"{v['top']['mean']:.1f} – {v['bottom']['mean']:.1f}",
             f"{v['all']['min']:.1f} – {v['all']['max']:.1f}",
             f"{act['top']['mean']:.1f} – {act['bottom']['mean']:.1f}",
-            {"ok": "yes", "off": "NO", "": ""}[article_check(b)],
+            {"ok": "yes", "off": "NO", "": ""}[article_check(b)] if check else "-",
         ])
     return header, rows
 
 
-def summary_table(budgets: list[Budget], title: str) -> Table:
-    header, rows = summary_rows(budgets)
+def summary_table(budgets: list[Budget], title: str, check: bool = True) -> Table:
+    header, rows = summary_rows(budgets, check)
     return _table(title, header, rows)
 
 
