@@ -302,6 +302,8 @@ def load_pipeline(
         raise LatencyConfigError(at("warp.lead_ms"), f"must be shorter than the frame period ({period_ns / 1e6:.3f} ms)")
     if v["report.lines"] % 2 == 0:
         raise LatencyConfigError(at("report.lines"), f"must be odd (so there is a middle scanline), got {v['report.lines']}")
+    if v["cpu.render_offset_ms"] > 0 and v["cpu.threads"] != 2:
+        raise LatencyConfigError(at("cpu.render_offset_ms"), "the render thread's offset needs cpu.threads = 2")
     if v["warp.mode"] == "none" and v["present.mode"] == "immediate" and v["gpu.count"] > 1:
         raise LatencyConfigError(at("gpu.count"), "alternate frame rendering needs present.mode = \"vsync\"")
 

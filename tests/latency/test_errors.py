@@ -53,6 +53,8 @@ def _one_error_line(rc: int, out: str, err: str) -> str:
     ("refresh_hz = 60.0", 'refresh_hz = 60.0\n[scanout]\ndirection = "diagonal"', "scanout.direction", "must be one of"),
     ("", "[warp]\nbands = 0\n", "warp.bands", "must be >= 1"),
     ("", "[gpu.sync_after_swap]\n", "gpu.sync_after_swap", "must be true or false"),
+    ("render_ms = 2.0", "render_ms = 2.0\nrender_offset_ms = 4.0", "cpu.render_offset_ms", "needs cpu.threads = 2"),
+    ("", '[present]\nmode = "immediate"\n[gpu.x]\n', "gpu.x", "unknown key"),
 ])
 def test_bad_config_value(cli, tmp_path, replace, add, key, what):
     text = GOOD.replace(replace, add) if replace else GOOD + add
