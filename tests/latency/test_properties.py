@@ -83,3 +83,37 @@ def test_jittered_stages_drop_and_repeat_frames(run_budget):
     # a re-warped old frame keeps its view fresh, its content gets older
     assert age["all"]["max"] > age["all"]["min"] + b.cfg.display.period_ns / 1e6
     assert b.summary(b.view)["top"]["max"] <= 3.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    name=st.sampled_from(ARTICLE_ORDER),
+    hz=st.floats(30.0, 144.0),
+    sim=st.floats(0.5, 20.0),
+    render=st.floats(0.5, 20.0),
+    draw=st.floats(0.5, 30.0),
+    sd=st.floats(0.0, 3.0),
+    vblank=st.floats(0.0, 1.0),
+    rate=st.sampled_from(['"ideal"', "125.0", "1000.0"]),
+    direction=st.sampled_from(["top-to-bottom", "bottom-to-top", "left-to-right", "right-to-left"]),
+    eyes=st.sampled_from(["simultaneous", "sequential"]),
+    seed=st.integers(0, 1000),
+)
+def test_any_pipeline_is_causal_and_adds_up(run_budget, name, hz, sim, render, draw, sd, vblank, rate, direction, eyes, seed):
+    sets = [
+        f"display.refresh_hz={hz}", f"scanout.vblank_ms={vblank}", f"sensor.rate_hz={rate}",
+        f'scanout.direction="{direction}"', f'scanout.eyes="{eyes}"', "run.warmup_frames=40",
+        f'cpu.simulation_ms={{dist="normal", mean_ms={sim}, sd_ms={sd}}}',
+        f'cpu.render_ms={{dist="normal", mean_ms={render}, sd_ms={sd}}}',
+        f'gpu.draw_ms={{dist="normal", mean_ms={draw}, sd_ms={sd}}}',
+    ]
+    b = run_budget(name, sets=sets, frames=30, seed=seed)
+    for arr in (b.view, b.action, b.age):
+        assert arr.min() >= 0
+    assert np.all(b.action >= b.age)       # the simulation's input is sampled before it starts
+    for stage, x in b.stages.items():
+        assert x.min() >= 0, stage
+    np.testing.assert_array_equal(sum(b.stages.values()), b.view)
+    # every image shown was drawn before its first line was lit, from a sample taken before that
+    gpu_end = b.log.frame_array("gpu_end")[b.frame]
+    assert np.all(gpu_end <= b.photon)
