@@ -126,7 +126,7 @@ class PipelineConfig:
     frames: int
     warmup_frames: int
     seed: int
-    lines: int
+    lines: int                  # scanlines measured per refresh; 0: every line
     sensor: SensorConfig
     cpu: CpuConfig
     input: InputConfig
@@ -205,6 +205,12 @@ def _check(path: str, key: Key, value: Any, where: str, base: Path | None) -> An
         if not _is_num(value) or value <= 0:
             raise LatencyConfigError(at, f"must be > 0 {key.unit} (or {' or '.join(repr(w) for w in words)}), got {value!r}")
         return float(value)
+    if k == "lines":
+        if value == "all":
+            return value
+        if not isinstance(value, int) or isinstance(value, bool) or value < 3 or value % 2 == 0:
+            raise LatencyConfigError(at, f"must be an odd number of lines >= 3 (so there is a middle one) or \"all\", got {value!r}")
+        return value
     if k == "bool":
         if not isinstance(value, bool):
             raise LatencyConfigError(at, f"must be true or false, got {value!r}")
@@ -300,8 +306,6 @@ def load_pipeline(
     warp_lead_ns = _ns(v["warp.lead_ms"])
     if warp_lead_ns >= period_ns:
         raise LatencyConfigError(at("warp.lead_ms"), f"must be shorter than the frame period ({period_ns / 1e6:.3f} ms)")
-    if v["report.lines"] % 2 == 0:
-        raise LatencyConfigError(at("report.lines"), f"must be odd (so there is a middle scanline), got {v['report.lines']}")
     if v["cpu.render_offset_ms"] > 0 and v["cpu.threads"] != 2:
         raise LatencyConfigError(at("cpu.render_offset_ms"), "the render thread's offset needs cpu.threads = 2")
     if v["warp.mode"] == "none" and v["present.mode"] == "immediate" and v["gpu.count"] > 1:
@@ -318,7 +322,7 @@ def load_pipeline(
         frames=v["run.frames"],
         warmup_frames=v["run.warmup_frames"],
         seed=v["run.seed"],
-        lines=v["report.lines"],
+        lines=0 if v["report.lines"] == "all" else v["report.lines"],
         sensor=SensorConfig(None if rate == "ideal" else rate, _ns(v["sensor.jitter_ms"]), _ns(v["sensor.filter_delay_ms"]), None if poll == "none" else poll, v["sensor.os_delay_ms"]),
         cpu=CpuConfig(v["cpu.threads"], v["cpu.pacing"], v["cpu.input_ms"], v["cpu.simulation_ms"], v["cpu.render_ms"], v["cpu.render_start"], _ns(v["cpu.render_offset_ms"])),
         input=InputConfig(v["input.view"], late_lead_ns),

@@ -74,7 +74,7 @@ class Budget:
 def _line_offsets(cfg: PipelineConfig) -> np.ndarray:
     """Scan position (0 = first scanned) of each sampled line, the lines in image order."""
     lines = cfg.scan_lines
-    idx = np.rint(np.linspace(0, lines - 1, cfg.lines)).astype(np.int64)
+    idx = np.arange(lines) if cfg.lines == 0 else np.rint(np.linspace(0, lines - 1, cfg.lines)).astype(np.int64)
     if cfg.scanout.direction in ("bottom-to-top", "right-to-left"):
         idx = lines - 1 - idx
     return idx

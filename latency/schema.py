@@ -10,6 +10,7 @@ Kinds:
   (see :mod:`latency.distributions`); ``positive`` forbids zero.
 * ``rate``: a rate in Hz (> 0) or one of ``choices`` (``"ideal"``, ``"none"``).
 * ``lead``: a time in ms (> 0) or ``"off"``.
+* ``lines``: an odd count (>= 3) or ``"all"``.
 * ``fov``: a table ``{left, right, up, down}`` of degrees.
 """
 
@@ -50,7 +51,7 @@ SCHEMA: dict[str, Key] = {
     "run.frames": _K("int", 240, "refreshes", "Displayed refreshes measured (after the warm-up); `--frames` overrides it.", minimum=1),
     "run.warmup_frames": _K("int", 12, "refreshes", "Refreshes simulated and discarded before measuring, so the pipeline is full.", minimum=0),
     "run.seed": _K("int", 1, "-", "Seed of the run's one random generator; `--seed` overrides it.", minimum=0),
-    "report.lines": _K("int", 33, "scanlines", "Scanlines sampled per refresh, evenly spaced from the first to the last (odd, so there is a middle one).", minimum=3),
+    "report.lines": _K("lines", 33, "scanlines", "Scanlines measured per refresh, evenly spaced from the first to the last (odd, so there is a middle one), or `\"all\"`: every line of the panel.", minimum=3),
     # sensor
     "sensor.rate_hz": _K("rate", "ideal", "Hz", "Sensor sample rate, or `\"ideal\"`: sampled exactly when read (the article's diagrams).", choices=("ideal",)),
     "sensor.jitter_ms": _K("float", 0.0, "ms", "Standard deviation of each sample interval: the sensor's clock is not locked to the display's, so the sample phase wanders.", minimum=0),

@@ -52,6 +52,7 @@ def _one_error_line(rc: int, out: str, err: str) -> str:
     ("refresh_hz = 60.0", "refresh_hz = 60.0\n[scanout]\nvblank_ms = 20.0", "scanout.vblank_ms", "must be shorter than the frame period"),
     ("refresh_hz = 60.0", 'refresh_hz = 60.0\n[scanout]\ndirection = "diagonal"', "scanout.direction", "must be one of"),
     ("", "[warp]\nbands = 0\n", "warp.bands", "must be >= 1"),
+    ("", "[report]\nlines = 4\n", "report.lines", "must be an odd number of lines"),
     ("", "[gpu.sync_after_swap]\n", "gpu.sync_after_swap", "must be true or false"),
     ("render_ms = 2.0", "render_ms = 2.0\nrender_offset_ms = 4.0", "cpu.render_offset_ms", "needs cpu.threads = 2"),
     ("", '[present]\nmode = "immediate"\n[gpu.x]\n', "gpu.x", "unknown key"),
