@@ -51,7 +51,7 @@ SCHEMA: dict[str, Key] = {
     "run.frames": _K("int", 240, "refreshes", "Displayed refreshes measured (after the warm-up); `--frames` overrides it.", minimum=1),
     "run.warmup_frames": _K("int", 12, "refreshes", "Refreshes simulated and discarded before measuring, so the pipeline is full.", minimum=0),
     "run.seed": _K("int", 1, "-", "Seed of the run's one random generator; `--seed` overrides it.", minimum=0),
-    "report.lines": _K("lines", 33, "scanlines", "Scanlines measured per refresh, evenly spaced from the first to the last (odd, so there is a middle one), or `\"all\"`: every line of the panel.", minimum=3),
+    "report.lines": _K("lines", 129, "scanlines", "Scanlines measured per refresh, evenly spaced from the first to the last (odd, so there is a middle one), or `\"all\"`: every line of the panel.", minimum=3),
     # sensor
     "sensor.rate_hz": _K("rate", "ideal", "Hz", "Sensor sample rate, or `\"ideal\"`: sampled exactly when read (the article's diagrams).", choices=("ideal",)),
     "sensor.jitter_ms": _K("float", 0.0, "ms", "Standard deviation of each sample interval: the sensor's clock is not locked to the display's, so the sample phase wanders.", minimum=0),

@@ -117,3 +117,15 @@ def test_any_pipeline_is_causal_and_adds_up(run_budget, name, hz, sim, render, d
     # every image shown was drawn before its first line was lit, from a sample taken before that
     gpu_end = b.log.frame_array("gpu_end")[b.frame]
     assert np.all(gpu_end <= b.photon)
+
+
+@pytest.mark.parametrize("name", ["carmack/vsync", "carmack/unsynchronized", "carmack/continuous-warp"])
+def test_sampled_lines_agree_with_every_line(run_budget, name):
+    every = run_budget(name, sets=['report.lines="all"'], frames=60)
+    some = run_budget(name, frames=60)
+    assert every.view.shape[1] == 1080
+    e, s = every.summary(every.view), some.summary(some.view)
+    for pos in ("top", "middle", "bottom"):
+        assert s[pos] == e[pos]                                 # the same lines, the same figures
+    assert s["all"]["mean"] == pytest.approx(e["all"]["mean"], abs=0.05)      # 129 evenly spaced lines: little bias
+    assert s["all"]["min"] >= e["all"]["min"] and s["all"]["max"] <= e["all"]["max"]
