@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from latency.cli import ARTICLE_ORDER
+from latency.errors import LatencyError
 
 HEADSETS = [None, "dk1", "dk2", "cv1", "generic-lcd-60", "crt-desktop"]
 
@@ -85,7 +88,7 @@ def test_jittered_stages_drop_and_repeat_frames(run_budget):
     assert b.summary(b.view)["top"]["max"] <= 3.0
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=int(os.environ.get("M2P_EXAMPLES", "40")), deadline=None)
 @given(
     name=st.sampled_from(ARTICLE_ORDER),
     hz=st.floats(30.0, 144.0),
@@ -98,16 +101,30 @@ def test_jittered_stages_drop_and_repeat_frames(run_budget):
     direction=st.sampled_from(["top-to-bottom", "bottom-to-top", "left-to-right", "right-to-left"]),
     eyes=st.sampled_from(["simultaneous", "sequential"]),
     seed=st.integers(0, 1000),
+    mix=st.lists(st.sampled_from([
+        'cpu.pacing="free"', 'present.mode="immediate"', 'warp.mode="late"', 'warp.mode="continuous"',
+        'gpu.start="streaming"', 'gpu.start="vsync"', 'gpu.start="after-submit"', 'input.view="render"',
+        'input.view="gpu-start"', "input.late_lead_ms=3.0", "cpu.threads=2", "gpu.sync_after_swap=true",
+        "gpu.buffered_frames=2", "present.swap_chain=3", "display.buffered_frames=1",
+        'display.persistence="low"', "sensor.transport_poll_hz=125.0",
+    ]), max_size=4),
 )
-def test_any_pipeline_is_causal_and_adds_up(run_budget, name, hz, sim, render, draw, sd, vblank, rate, direction, eyes, seed):
+def test_any_pipeline_is_causal_and_adds_up(run_budget, name, hz, sim, render, draw, sd, vblank, rate, direction, eyes, seed, mix):
     sets = [
         f"display.refresh_hz={hz}", f"scanout.vblank_ms={vblank}", f"sensor.rate_hz={rate}",
         f'scanout.direction="{direction}"', f'scanout.eyes="{eyes}"', "run.warmup_frames=40",
         f'cpu.simulation_ms={{dist="normal", mean_ms={sim}, sd_ms={sd}}}',
         f'cpu.render_ms={{dist="normal", mean_ms={render}, sd_ms={sd}}}',
         f'gpu.draw_ms={{dist="normal", mean_ms={draw}, sd_ms={sd}}}',
-    ]
-    b = run_budget(name, sets=sets, frames=30, seed=seed)
+    ] + mix
+    try:
+        b = run_budget(name, sets=sets, frames=30, seed=seed)
+    except LatencyError as err:
+        # combinations the model rejects must say so in one line, never crash
+        assert "needs" in err.what or "shows no frame yet" in err.what, err.line()
+        event("rejected in one line")
+        return
+    event("simulated")
     for arr in (b.view, b.action, b.age):
         assert arr.min() >= 0
     assert np.all(b.action >= b.age)       # the simulation's input is sampled before it starts
