@@ -33,6 +33,7 @@ def budget_json(b: Budget) -> dict[str, Any]:
         "frame_ms": round(cfg.display.period_ns / 1e6, 4),
         "frames": int(b.view.shape[0]),
         "lines": int(b.view.shape[1]),
+        "scan": {"direction": cfg.scanout.direction, "eyes": cfg.scanout.eyes, "panel_lines": cfg.scan_lines},
         "seed": cfg.seed,
         "view_latency_ms": b.summary(b.view),
         "action_latency_ms": b.summary(b.action),
