@@ -1,0 +1,188 @@
+"""GPU resources shared by every warp: shader programs, eye textures, the display target.
+
+This module is the ONE place where OpenGL's bottom-left origin meets m2p's image convention
+(numpy arrays, row 0 = the top scanline):
+
+* :class:`EyeTextures` uploads an :class:`~warp.eye.EyeBuffer` flipped, so inside GL the
+  texture coordinate ``v = 0`` is the bottom edge of the image and ``v = 1`` the top;
+* :class:`DisplayTarget.read` flips the framebuffer back, so row 0 of the array is the top
+  scanline; :meth:`DisplayTarget.gl_rect` turns a rectangle given in displayed pixels
+  (``x, y`` = left, top; row 0 top) into GL's ``(x, y_bottom, w, h)``.
+
+Shaders therefore work in plain GL conventions: ``gl_FragCoord.y = 0.5`` is the bottom row.
+Colour is sRGB-aware end to end: eye colour is an ``SRGB8_ALPHA8`` texture (filtering and
+blending happen in linear light) and the display colour attachment is ``SRGB8_ALPHA8`` with
+``GL_FRAMEBUFFER_SRGB`` enabled while it is bound, so shaders read and write linear values.
+Depth is an ``R32F`` texture of linear metres (distance along -Z of the eye).
+
+Programs live in ``warp/shaders/<name>.glsl``: one file per program, the stages guarded by
+``#if defined VERTEX_SHADER`` / ``FRAGMENT_SHADER`` (/ ``GEOMETRY_SHADER``), loaded through
+importlib.resources by :func:`load_program`, the only shader loader in warp/.
+"""
+
+from __future__ import annotations
+
+import re
+from importlib import resources
+
+import moderngl
+import numpy as np
+
+from devices.pose import Pose
+from warp.errors import WarpError
+from warp.eye import EyeBuffer, Fov
+
+__all__ = [
+    "GL_SRGB8_ALPHA8",
+    "GL_FRAMEBUFFER_SRGB",
+    "shader_source",
+    "load_program",
+    "fullscreen_vao",
+    "EyeTextures",
+    "DisplayTarget",
+    "Rect",
+]
+
+GL_SRGB8_ALPHA8 = 0x8C43
+GL_FRAMEBUFFER_SRGB = 0x8DB9
+GLSL_VERSION = "#version 330 core"
+
+Rect = tuple[int, int, int, int]
+"""(x, y, width, height) in displayed pixels: x from the left, y from the TOP row."""
+
+_STAGES = {
+    "vertex_shader": "VERTEX_SHADER",
+    "geometry_shader": "GEOMETRY_SHADER",
+    "fragment_shader": "FRAGMENT_SHADER",
+}
+_VERSION_LINE = re.compile(r"^\s*#version[^\n]*\n", re.MULTILINE)
+
+
+def shader_source(name: str) -> str:
+    """The text of ``warp/shaders/<name>.glsl`` (raises WarpError when there is none)."""
+    path = resources.files("warp").joinpath("shaders", f"{name}.glsl")
+    try:
+        return path.read_text(encoding="utf-8")
+    except (FileNotFoundError, OSError):
+        raise WarpError(f"warp/shaders/{name}.glsl", "no such shader program") from None
+
+
+def load_program(ctx: moderngl.Context, name: str, **defines: object) -> moderngl.Program:
+    """Compile and link ``warp/shaders/<name>.glsl``.
+
+    Each stage present in the file (``#if defined VERTEX_SHADER`` ...) is compiled with
+    ``#define <STAGE>`` plus one ``#define KEY VALUE`` per keyword (``True`` gives ``1``,
+    ``False`` ``0``). A file's own ``#version`` line is replaced by ``#version 330 core``.
+    Compile and link errors are raised as WarpError naming the file.
+    """
+    body = _VERSION_LINE.sub("", shader_source(name), count=1)
+    lines = []
+    for key, value in defines.items():
+        if isinstance(value, bool):
+            value = int(value)
+        lines.append(f"#define {key} {value}")
+    header = "\n".join(lines)
+    stages = {}
+    for arg, macro in _STAGES.items():
+        if re.search(rf"defined\s*\(?\s*{macro}\b", body):
+            stages[arg] = f"{GLSL_VERSION}\n#define {macro}\n{header}\n#line 1\n{body}"
+    if "vertex_shader" not in stages:
+        raise WarpError(f"warp/shaders/{name}.glsl", "has no VERTEX_SHADER section")
+    try:
+        return ctx.program(**stages)
+    except Exception as err:  # moderngl raises a bare Error with the driver's log
+        first = " ".join(str(err).split())[:400]
+        raise WarpError(f"warp/shaders/{name}.glsl", f"does not compile: {first}") from None
+
+
+def fullscreen_vao(ctx: moderngl.Context, program: moderngl.Program) -> moderngl.VertexArray:
+    """A vertex array without attributes: render 3 vertices, the shader makes a covering
+    triangle from ``gl_VertexID`` (see ``blit.glsl``)."""
+    return ctx.vertex_array(program, [])
+
+
+class EyeTextures:
+    """One eye buffer on the GPU: sRGB colour, optional R32F linear depth, pose and fov.
+
+    Textures clamp to edge and filter linearly (colour) or nearest (depth). Upload flips the
+    rows so that GL texture coordinate v = 0 is the bottom of the image.
+    """
+
+    def __init__(self, ctx: moderngl.Context, eye: EyeBuffer) -> None:
+        self.ctx = ctx
+        self.pose: Pose = eye.pose
+        self.fov: Fov = eye.fov
+        self.size: tuple[int, int] = eye.size
+        self.color = ctx.texture(self.size, 4, np.ascontiguousarray(eye.color[::-1]).tobytes(), internal_format=GL_SRGB8_ALPHA8)
+        self.color.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self.color.repeat_x = self.color.repeat_y = False
+        self.depth: moderngl.Texture | None = None
+        if eye.depth is not None:
+            d = np.ascontiguousarray(np.asarray(eye.depth, dtype=np.float32)[::-1])
+            self.depth = ctx.texture(self.size, 1, d.tobytes(), dtype="f4")
+            self.depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self.depth.repeat_x = self.depth.repeat_y = False
+
+    def update(self, eye: EyeBuffer) -> None:
+        """Replace the contents with a new eye buffer of the same size (and depth presence)."""
+        if eye.size != self.size or (eye.depth is None) != (self.depth is None):
+            raise WarpError("eye textures", f"update needs the same size and depth presence: {eye.size} vs {self.size}")
+        self.color.write(np.ascontiguousarray(eye.color[::-1]).tobytes())
+        if self.depth is not None:
+            self.depth.write(np.ascontiguousarray(np.asarray(eye.depth, dtype=np.float32)[::-1]).tobytes())
+        self.pose, self.fov = eye.pose, eye.fov
+
+    def release(self) -> None:
+        self.color.release()
+        if self.depth is not None:
+            self.depth.release()
+
+
+class DisplayTarget:
+    """The image scanned out for one eye: an sRGB colour attachment plus a depth attachment
+    (used by the forward depth warp's depth test), ``width`` x ``height`` pixels."""
+
+    def __init__(self, ctx: moderngl.Context, width: int, height: int) -> None:
+        if width <= 0 or height <= 0:
+            raise WarpError("display target", f"size must be positive, got {width}x{height}")
+        self.ctx = ctx
+        self.width, self.height = int(width), int(height)
+        self.color = ctx.texture((self.width, self.height), 4, internal_format=GL_SRGB8_ALPHA8)
+        self.depth = ctx.depth_renderbuffer((self.width, self.height))
+        self.fbo = ctx.framebuffer(color_attachments=[self.color], depth_attachment=self.depth)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.width, self.height
+
+    def gl_rect(self, rect: Rect) -> Rect:
+        """(x, y_top, w, h) in displayed pixels → GL's (x, y_bottom, w, h), clipped to the target."""
+        x, y, w, h = (int(v) for v in rect)
+        x0, y0 = max(0, x), max(0, y)
+        x1, y1 = min(self.width, x + w), min(self.height, y + h)
+        if x1 <= x0 or y1 <= y0:
+            raise WarpError("scissor", f"{rect} lies outside the {self.width}x{self.height} display")
+        return x0, self.height - y1, x1 - x0, y1 - y0
+
+    def use(self, scissor: Rect | None = None) -> None:
+        """Bind for drawing: full viewport, sRGB writes on, scissor (displayed pixels) or none."""
+        self.fbo.use()
+        self.fbo.viewport = (0, 0, self.width, self.height)
+        self.fbo.scissor = None if scissor is None else self.gl_rect(scissor)
+        self.ctx.enable_direct(GL_FRAMEBUFFER_SRGB)
+
+    def clear(self, rgba: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0), scissor: Rect | None = None) -> None:
+        """Fill with ``rgba`` (linear, 0..1; default opaque black) and depth 1.0, within ``scissor``."""
+        self.use(scissor)
+        self.fbo.clear(*rgba, depth=1.0)
+
+    def read(self) -> np.ndarray:
+        """The displayed image, (height, width, 4) uint8 sRGB, row 0 = top scanline."""
+        self.ctx.finish()
+        raw = self.fbo.read(components=4, alignment=1)
+        return np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width, 4)[::-1].copy()
+
+    def release(self) -> None:
+        self.fbo.release()
+        self.color.release()
+        self.depth.release()
