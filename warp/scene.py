@@ -1,0 +1,233 @@
+"""The application stand-in: a test scene rendered in GL at any pose and field of view.
+
+The inside of a box (a room 5 m wide, 3 m high, 10 m deep, checkered walls) with a few boxes
+at different depths for parallax and a far end wall 8 m ahead as the background. The eye is
+meant to stand near the origin, 1.6 m above the floor (y = 0 is eye height), looking along -Z.
+
+Rendering is deterministic and view-independent (fixed directional light, no specular), so
+the scene rendered at pose B is the ground truth for any warp of the scene rendered at pose A.
+The checker is box-filtered analytically and colour is 4x multisampled, so edges are
+band-limited rather than aliased; depth is single-sampled at pixel centres (exact, no
+blending across silhouettes).
+
+Outputs an :class:`~warp.eye.EyeBuffer`: colour RGBA8 sRGB-encoded, depth float32 linear
+metres along -Z of the eye, both row 0 = top scanline (read back through warp.gpu).
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+
+from devices.pose import Pose
+from warp.errors import WarpError
+from warp.eye import EyeBuffer, Fov
+from warp.gpu import GL_FRAMEBUFFER_SRGB, GL_SRGB8_ALPHA8, DisplayTarget, load_program
+
+__all__ = [
+    "Box",
+    "ROOM",
+    "OBJECTS",
+    "NEAR_M",
+    "FAR_M",
+    "Scene",
+    "render_scene",
+    "projection_matrix",
+    "srgb_to_linear",
+]
+
+NEAR_M = 0.05
+"""Near clip plane of the scene's projection, metres."""
+FAR_M = 100.0
+"""Far clip plane, metres (beyond the room's far wall)."""
+
+
+def srgb_to_linear(c: np.ndarray | tuple[float, ...]) -> np.ndarray:
+    """sRGB-encoded values (0..1) to linear light (IEC 61966-2-1 transfer function)."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _rgb(hex_code: str) -> tuple[float, float, float]:
+    """'#rrggbb' (sRGB) → linear RGB tuple."""
+    v = [int(hex_code[i : i + 2], 16) / 255.0 for i in (1, 3, 5)]
+    return tuple(float(x) for x in srgb_to_linear(v))
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box: centre and half extents (metres, world), checker colours
+    (sRGB '#rrggbb'), cell size (metres). ``inside``: faces point inward (the room)."""
+
+    name: str
+    center: tuple[float, float, float]
+    half: tuple[float, float, float]
+    color_a: str
+    color_b: str
+    cell_m: float
+    inside: bool = False
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.asarray(self.center) - np.asarray(self.half)
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.asarray(self.center) + np.asarray(self.half)
+
+
+ROOM = Box("room", center=(0.0, -0.1, -3.0), half=(2.5, 1.5, 5.0), color_a="#d8d8d0", color_b="#505860", cell_m=0.5, inside=True)
+"""The room: x in [-2.5, 2.5], y in [-1.6, 1.4] (floor 1.6 m below the eye), z in [-8, 2]."""
+
+OBJECTS: tuple[Box, ...] = (
+    Box("near-orange", (-0.35, -0.25, -1.2), (0.15, 0.15, 0.15), "#ff8c1a", "#c05a00", 0.1),
+    Box("green", (0.55, -0.1, -2.0), (0.25, 0.25, 0.25), "#40d040", "#1a7a1a", 0.1),
+    Box("lamp-yellow", (0.0, 0.8, -2.5), (0.2, 0.1, 0.2), "#ffe040", "#b09000", 0.1),
+    Box("pillar-purple", (-1.0, -0.6, -3.5), (0.3, 1.0, 0.3), "#b050e0", "#6a2090", 0.2),
+    Box("far-cyan", (1.4, -0.9, -5.5), (0.5, 0.5, 0.5), "#30d0e0", "#107080", 0.25),
+)
+"""The objects inside the room, nearest first (distances along -Z from an eye at the origin)."""
+
+# The far end wall (z = -8) gets its own, coarser pattern so it reads as the background.
+_BACK_WALL = ("#6080c0", "#203060", 1.0)
+
+
+def projection_matrix(fov: Fov, near: float = NEAR_M, far: float = FAR_M) -> np.ndarray:
+    """Clip-from-eye for an asymmetric tangent-angle frustum (OpenGL clip space, -Z forward)."""
+    tl, tr, tu, td = fov.tangents()
+    return np.array(
+        [
+            [2.0 / (tr - tl), 0.0, (tr + tl) / (tr - tl), 0.0],
+            [0.0, 2.0 / (tu - td), (tu + td) / (tu - td), 0.0],
+            [0.0, 0.0, -(far + near) / (far - near), -2.0 * far * near / (far - near)],
+            [0.0, 0.0, -1.0, 0.0],
+        ]
+    )
+
+
+def _box_faces(box: Box) -> list[np.ndarray]:
+    """Two triangles per face as rows of (position 3, normal 3, colour a 3, colour b 3, cell 1)."""
+    lo, hi = box.lo, box.hi
+    rows = []
+    for axis in range(3):
+        for side in (0, 1):
+            u, v = (axis + 1) % 3, (axis + 2) % 3
+            normal = np.zeros(3)
+            normal[axis] = -1.0 if side == 0 else 1.0
+            if box.inside:
+                normal = -normal
+            color_a, color_b, cell = box.color_a, box.color_b, box.cell_m
+            if box.inside and axis == 2 and side == 0:
+                color_a, color_b, cell = _BACK_WALL
+            corners = []
+            for cu, cv in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                p = np.empty(3)
+                p[axis] = (lo, hi)[side][axis]
+                p[u] = (lo, hi)[cu][u]
+                p[v] = (lo, hi)[cv][v]
+                corners.append(p)
+            attrs = np.concatenate([normal, _rgb(color_a), _rgb(color_b), [cell]])
+            for i in (0, 1, 2, 0, 2, 3):
+                rows.append(np.concatenate([corners[i], attrs]))
+    return rows
+
+
+def _mesh() -> np.ndarray:
+    rows = []
+    for box in (ROOM, *OBJECTS):
+        rows.extend(_box_faces(box))
+    return np.asarray(rows, dtype="f4")
+
+
+class Scene:
+    """The test scene bound to one GL context; GL resources are kept across renders
+    (framebuffers per image size)."""
+
+    def __init__(self, ctx: moderngl.Context, *, samples: int = 4) -> None:
+        self.ctx = ctx
+        self.samples = max(0, min(int(samples), ctx.max_samples))
+        self._color_prog = load_program(ctx, "scene", DEPTH_PASS=0)
+        self._depth_prog = load_program(ctx, "scene", DEPTH_PASS=1)
+        self._vbo = ctx.buffer(_mesh().tobytes())
+        layout = "3f 3f 3f 3f 1f"
+        names = ("in_position", "in_normal", "in_color_a", "in_color_b", "in_cell")
+        self._color_vao = ctx.vertex_array(self._color_prog, [(self._vbo, layout, *names)])
+        # The depth pass only reads positions; skip the other attributes by their byte size.
+        self._depth_vao = ctx.vertex_array(self._depth_prog, [(self._vbo, "3f 40x", "in_position")])
+        self._targets: dict[tuple[int, int], tuple] = {}
+
+    def _targets_for(self, width: int, height: int) -> tuple:
+        key = (width, height)
+        if key not in self._targets:
+            ctx = self.ctx
+            msaa_color = ctx.texture(key, 4, samples=self.samples, internal_format=GL_SRGB8_ALPHA8)
+            msaa_depth = ctx.depth_renderbuffer(key, samples=self.samples)
+            msaa = ctx.framebuffer([msaa_color], msaa_depth)
+            resolved = DisplayTarget(ctx, width, height)
+            lin_depth = ctx.texture(key, 1, dtype="f4")
+            depth_fbo = ctx.framebuffer([lin_depth], ctx.depth_renderbuffer(key))
+            self._targets[key] = (msaa, resolved, depth_fbo)
+        return self._targets[key]
+
+    def render(self, pose: Pose, fov: Fov, width: int, height: int) -> EyeBuffer:
+        """The scene seen from ``pose`` (world from eye) through ``fov``, ``width`` x ``height`` px."""
+        width, height = int(width), int(height)
+        if width <= 0 or height <= 0:
+            raise WarpError("scene", f"image size must be positive, got {width}x{height}")
+        ctx = self.ctx
+        msaa, resolved, depth_fbo = self._targets_for(width, height)
+        view = pose.inverse_matrix().astype("f4")
+        proj = projection_matrix(fov).astype("f4")
+        for prog in (self._color_prog, self._depth_prog):
+            # moderngl takes matrices column-major: pass the transpose of the row-major array.
+            prog["u_view"].write(view.T.tobytes())
+            prog["u_projection"].write(proj.T.tobytes())
+
+        ctx.enable(moderngl.DEPTH_TEST)
+        try:
+            msaa.use()
+            msaa.viewport = (0, 0, width, height)
+            msaa.scissor = None
+            ctx.enable_direct(GL_FRAMEBUFFER_SRGB)
+            msaa.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+            self._color_vao.render(moderngl.TRIANGLES)
+            ctx.copy_framebuffer(resolved.fbo, msaa)  # multisample resolve
+
+            depth_fbo.use()
+            depth_fbo.viewport = (0, 0, width, height)
+            depth_fbo.scissor = None
+            depth_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            self._depth_vao.render(moderngl.TRIANGLES)
+        finally:
+            ctx.disable(moderngl.DEPTH_TEST)
+
+        color = resolved.read()
+        raw = depth_fbo.read(components=1, dtype="f4", alignment=1)
+        # GL rows are bottom-up; flip to row 0 = top like DisplayTarget.read does.
+        depth = np.frombuffer(raw, dtype=np.float32).reshape(height, width)[::-1].copy()
+        return EyeBuffer(color=color, pose=pose, fov=fov, depth=depth)
+
+    def release(self) -> None:
+        for msaa, resolved, depth_fbo in self._targets.values():
+            for att in (*msaa.color_attachments, msaa.depth_attachment, *depth_fbo.color_attachments, depth_fbo.depth_attachment):
+                att.release()
+            msaa.release()
+            depth_fbo.release()
+            resolved.release()
+        self._targets.clear()
+        for obj in (self._color_vao, self._depth_vao, self._vbo, self._color_prog, self._depth_prog):
+            obj.release()
+
+
+_scenes: "weakref.WeakKeyDictionary[moderngl.Context, Scene]" = weakref.WeakKeyDictionary()
+
+
+def render_scene(ctx: moderngl.Context, pose: Pose, fov: Fov, width: int, height: int) -> EyeBuffer:
+    """Render the test scene with one :class:`Scene` kept per GL context."""
+    scene = _scenes.get(ctx)
+    if scene is None:
+        scene = _scenes[ctx] = Scene(ctx)
+    return scene.render(pose, fov, width, height)
