@@ -34,3 +34,125 @@ Layers (warp/layers.py) are composited after the warp, in order, by any object w
 ``render(self, display, pose_start, pose_end, target, *, scissor=None) -> None`` that blends
 into the bound target (linear light; the target is sRGB).
 """
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Sequence
+
+import moderngl
+
+from devices.pose import Pose
+from warp.continuous import BandPoses, BandView, band_views, frame_poses_for_band
+from warp.errors import WarpError
+from warp.eye import DisplaySpec
+from warp.gpu import DisplayTarget, EyeTextures, Rect, fullscreen_vao, load_program
+from warp.limits import DEFAULT_LIMITS, WarpLimits, fade_gain, limit_pose
+from warp.scan import gl_scan_coefficients
+
+__all__ = ["MODES", "warp_class", "Compositor"]
+
+MODES: dict[str, tuple[str, str]] = {
+    "rotation": ("warp.rotation", "RotationWarp"),
+    "forward-depth": ("warp.depth_forward", "ForwardDepthWarp"),
+    "reverse-depth": ("warp.depth_reverse", "ReverseDepthWarp"),
+}
+"""Warp mode name → (module, class), imported only when the mode is used."""
+
+
+def warp_class(mode: str) -> type:
+    """The warp class of ``mode`` (imported lazily; WarpError for an unknown or missing mode)."""
+    if mode not in MODES:
+        raise WarpError("mode", f"must be one of {', '.join(MODES)}, got {mode!r}")
+    module, name = MODES[mode]
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as err:
+        raise WarpError("mode", f"{mode} is not available ({module}.{name}: {err})") from None
+
+
+class Compositor:
+    """One display (one eye): warp the eye buffer, apply the warp-age limits, composite layers.
+
+    ``mode`` picks the warp (``rotation``, ``forward-depth``, ``reverse-depth``), the remaining
+    keywords are that warp's options (``edge``, ``interp``, ``blur_samples`` ...). ``layers`` are
+    drawn after the warp in order (see the module docstring).
+    """
+
+    def __init__(self, ctx: moderngl.Context, display: DisplaySpec, *, mode: str = "rotation", limits: WarpLimits = DEFAULT_LIMITS, layers: Sequence[object] = (), **warp_options: object) -> None:
+        self.ctx, self.display, self.mode, self.limits = ctx, display, mode, limits
+        self.layers = list(layers)
+        self.warp = warp_class(mode)(ctx, **warp_options)
+        self._fade = load_program(ctx, "fade")
+        self._fade_vao = fullscreen_vao(ctx, self._fade)
+        self._target: DisplayTarget | None = None
+
+    def target(self) -> DisplayTarget:
+        """The compositor's own display target (created on first use, display-sized)."""
+        if self._target is None:
+            self._target = DisplayTarget(self.ctx, self.display.width_px, self.display.height_px)
+        return self._target
+
+    def _limited(self, source: EyeTextures, pose: Pose, age_ns: int | None) -> Pose:
+        return limit_pose(source.pose, pose, 0 if age_ns is None else age_ns, self.limits)
+
+    def _apply_fade(self, target: DisplayTarget, gains: tuple[float, float], t_range: tuple[float, float], scissor: Rect | None) -> None:
+        if gains == (1.0, 1.0):
+            return
+        p = self._fade
+        p["u_scan"].value = gl_scan_coefficients(target.width, target.height, self.display.scan_direction)
+        p["u_t_range"].value = t_range
+        p["u_gain"].value = gains
+        target.use(scissor)
+        self.ctx.enable(moderngl.BLEND)
+        self.ctx.disable(moderngl.DEPTH_TEST)
+        self.ctx.blend_func = moderngl.ZERO, moderngl.SRC_COLOR
+        self._fade_vao.render(moderngl.TRIANGLES, vertices=3)
+        self.ctx.blend_func = moderngl.DEFAULT_BLENDING
+        self.ctx.disable(moderngl.BLEND)
+
+    def _layers(self, start: Pose, end: Pose, target: DisplayTarget, scissor: Rect | None) -> None:
+        for layer in self.layers:
+            layer.render(self.display, start, end, target, scissor=scissor)
+
+    def composite(self, source: EyeTextures, pose_start: Pose, pose_end: Pose | None = None, target: DisplayTarget | None = None, *, age_ns: int | None = None, age_end_ns: int | None = None) -> DisplayTarget:
+        """Clear ``target`` (default: the compositor's own), warp ``source`` to the display poses
+        of the first and last scanline, fade by pose age, draw the layers; returns the target.
+
+        ``age_ns``/``age_end_ns``: pose age (ns) at the first and last scanline (photon time −
+        render pose time); None = no time limit applied (the translation clamp still is)."""
+        target = target or self.target()
+        end = pose_start if pose_end is None else pose_end
+        a1 = age_ns if age_end_ns is None else age_end_ns
+        start_l, end_l = self._limited(source, pose_start, age_ns), self._limited(source, end, a1)
+        target.clear()
+        self.warp.render(source, self.display, start_l, None if pose_end is None else end_l, target)
+        if age_ns is not None:
+            self._apply_fade(target, (fade_gain(age_ns, self.limits), fade_gain(a1, self.limits)), (0.0, 1.0), None)
+        self._layers(start_l, end_l, target, None)
+        return target
+
+    def composite_continuous(self, source: EyeTextures, band_poses: BandPoses, bands: int = 16, target: DisplayTarget | None = None) -> tuple[DisplayTarget, list[BandView]]:
+        """Continuous warp: ``bands`` bands in scan order, ``band_poses(band)`` called just before
+        each is warped (see warp.continuous); limits and layers applied per band."""
+        target = target or self.target()
+        target.clear()
+        used = []
+        for band, due in band_views(target.width, target.height, self.display.scan_direction, bands, band_poses):
+            view = due()
+            first = self._limited(source, view.pose_first, view.age_first_ns)
+            last = self._limited(source, view.pose_last, view.age_last_ns)
+            limited = BandView(band, first, last, view.age_first_ns, view.age_last_ns)
+            start, end = frame_poses_for_band(limited)
+            self.warp.render(source, self.display, start, end, target, scissor=band.rect)
+            if view.age_first_ns is not None:
+                gains = (fade_gain(view.age_first_ns, self.limits), fade_gain(view.age_last_ns, self.limits))
+                self._apply_fade(target, gains, (band.t_first, band.t_last), band.rect)
+            self._layers(start, end, target, band.rect)
+            used.append(view)
+        return target, used
+
+    def release(self) -> None:
+        for obj in (self.warp, self._fade_vao, self._fade, self._target):
+            if obj is not None and hasattr(obj, "release"):
+                obj.release()

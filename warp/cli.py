@@ -1,0 +1,231 @@
+"""``warpd``: the compositor's command line (one-shot offline warps and the benchmark)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from collections.abc import Sequence
+
+from devices.errors import run_command
+from devices.pose import Pose, angle_between_deg
+from warp.errors import WarpError
+from warp.eye import SCAN_DIRECTIONS, DisplaySpec, EyeBuffer, Fov
+
+__all__ = ["main", "build_parser", "parse_fov", "parse_pose", "parse_size"]
+
+DESCRIPTION = """\
+warpd: the m2p late-warp compositor, headless (OpenGL 3.3 through EGL; Mesa llvmpipe without a GPU).
+
+It re-projects a rendered frame to newer head poses: rotation-only reverse time warp interpolated
+per scanline, or a depth-aware positional warp (forward grid or reverse search).
+
+Conventions: angles in degrees, field of view as L,R,U,D tangent angles (left and down negative,
+write --fov=-50,50,40,-40); poses are world-from-eye in OpenXR axes (+X right, +Y up, -Z forward),
+QX,QY,QZ,QW[,PX,PY,PZ] with the quaternion scalar last and positions in metres; images have row 0
+at the top."""
+
+EPILOG = """\
+examples:
+  # turn the head 10 degrees to the left (about +Y) after rendering:
+  warpd warp --color frame.png --fov=-45,45,45,-45 --render-pose 0,0,0,1 \\
+             --display-pose 0,0.0871557,0,0.9961947 --out warped.png
+  # per-scanline: the top row sees the first pose, the bottom row the end pose:
+  warpd warp --color frame.png --fov=-45,45,45,-45 --render-pose 0,0,0,1 \\
+             --display-pose 0,0,0,1 --display-pose-end 0,0.0436194,0,0.9990482 --scan top-to-bottom --out w.png --json
+  # positional warp with a depth map (float32 .npy, linear metres), eye moved 5 cm right:
+  warpd warp --color frame.png --depth depth.npy --fov=-45,45,45,-45 --render-pose 0,0,0,1 \\
+             --display-pose 0,0,0,1,0.05,0,0 --mode reverse-depth --out w.png
+  warpd bench --quick
+
+errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows the traceback)."""
+
+_NEEDS_VALUE = ("--fov", "--display-fov", "--render-pose", "--display-pose", "--display-pose-end")
+_NUMBER_LIST = re.compile(r"^-[\d.]")
+
+
+def _join_negative_values(args: list[str]) -> list[str]:
+    """Let ``--fov -50,50,40,-40`` work as well as ``--fov=-50,50,40,-40`` (argparse would read
+    the value as an option)."""
+    out, i = [], 0
+    while i < len(args):
+        a = args[i]
+        if a in _NEEDS_VALUE and i + 1 < len(args) and _NUMBER_LIST.match(args[i + 1]):
+            out.append(f"{a}={args[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def _floats(text: str, name: str, counts: tuple[int, ...]) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise WarpError(name, f"expected {' or '.join(map(str, counts))} comma-separated numbers, got {text!r}") from None
+    if len(values) not in counts or not all(math.isfinite(v) for v in values):
+        raise WarpError(name, f"expected {' or '.join(map(str, counts))} finite comma-separated numbers, got {text!r}")
+    return values
+
+
+def parse_fov(text: str, name: str = "--fov") -> Fov:
+    """'L,R,U,D' in degrees (left and down negative) → Fov."""
+    l, r, u, d = _floats(text, name, (4,))
+    try:
+        return Fov.from_degrees(l, r, u, d)
+    except WarpError as err:
+        raise WarpError(name, err.what) from None
+
+
+def parse_pose(text: str, name: str) -> Pose:
+    """'QX,QY,QZ,QW[,PX,PY,PZ]' → Pose (the quaternion is normalised; zero is an error)."""
+    v = _floats(text, name, (4, 7))
+    try:
+        return Pose(tuple(v[:4]), tuple(v[4:]) if len(v) == 7 else (0.0, 0.0, 0.0))
+    except ValueError as err:
+        raise WarpError(name, str(err)) from None
+
+
+def parse_size(text: str, name: str = "--display-size") -> tuple[int, int]:
+    """'WxH' → (width, height) positive integers."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m or int(m[1]) <= 0 or int(m[2]) <= 0 or int(m[1]) > 16384 or int(m[2]) > 16384:
+        raise WarpError(name, f"expected WIDTHxHEIGHT in pixels (1..16384), got {text!r}")
+    return int(m[1]), int(m[2])
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse's usage errors become one project line
+        raise WarpError(self.prog, message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = _Parser(prog="warpd", description=DESCRIPTION, epilog=EPILOG, formatter_class=fmt)
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    w = sub.add_parser("warp", help="re-project one captured frame to new display poses (offline)", description="Re-project one frame: read a colour PNG (and a depth .npy), warp it from --render-pose to --display-pose (and --display-pose-end for the last scanline), write a PNG.", epilog=EPILOG, formatter_class=fmt)
+    w.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    g = w.add_argument_group("input frame")
+    g.add_argument("--color", required=True, metavar="IN.png", help="rendered colour, sRGB (PNG or any image Pillow reads)")
+    g.add_argument("--depth", metavar="IN.npy", help="float32 (H, W) linear depth in metres along -Z; required by the depth modes")
+    g.add_argument("--fov", required=True, metavar="L,R,U,D", help="the frame's field of view, degrees, e.g. --fov=-50,50,40,-40")
+    g.add_argument("--render-pose", required=True, metavar="QX,QY,QZ,QW[,PX,PY,PZ]", help="pose the frame was rendered at (world from eye)")
+    g = w.add_argument_group("display")
+    g.add_argument("--display-fov", metavar="L,R,U,D", help="the display's field of view (default: the frame's; narrower = overscan)")
+    g.add_argument("--display-size", metavar="WxH", help="output size in pixels (default: the input's)")
+    g.add_argument("--display-pose", required=True, metavar="QX,QY,QZ,QW[,PX,PY,PZ]", help="display pose; with --display-pose-end, the first scanline's")
+    g.add_argument("--display-pose-end", metavar="QX,QY,QZ,QW[,PX,PY,PZ]", help="the last scanline's pose; scanlines in between are interpolated")
+    g.add_argument("--scan", choices=SCAN_DIRECTIONS, default="top-to-bottom", help="scan direction (default top-to-bottom)")
+    g = w.add_argument_group("warp")
+    g.add_argument("--mode", choices=("rotation", "forward-depth", "reverse-depth"), default="rotation", help="rotation: orientation only (default); forward-depth: triangle grid; reverse-depth: per-pixel search")
+    g.add_argument("--edge", choices=("black", "clamp"), default="black", help="pixels with no source: black (default) or clamp to the edge")
+    g.add_argument("--interp", choices=("slerp", "lerp"), default="slerp", help="rotation mode: per-row slerp (default) or lerp of the two warp matrices")
+    g.add_argument("--blur-samples", type=int, default=1, metavar="N", help="rotation mode: motion-blur samples along the warp (default 1 = none)")
+    g = w.add_argument_group("output")
+    g.add_argument("--out", required=True, metavar="OUT.png", help="where to write the warped image (atomically)")
+    g.add_argument("--json", action="store_true", help="print what was done as one JSON object on stdout")
+
+    b = sub.add_parser("bench", help="time the warps against a plain textured copy on this GL context", description="Time each warp against a plain textured copy of the same size on one GL context; prints ratios (and milliseconds).", formatter_class=fmt)
+    b.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    b.add_argument("--quick", action="store_true", help="small frame and few repeats (seconds, for a smoke test)")
+    b.add_argument("--size", default=None, metavar="WxH", help="per-eye size (default 1080x1200; --quick: 270x300)")
+    b.add_argument("--repeats", type=int, default=None, metavar="N", help="timed repeats per case (median is reported)")
+    b.add_argument("--json", action="store_true", help="print the results as JSON")
+    return p
+
+
+def _pose_json(p: Pose | None) -> dict | None:
+    return None if p is None else {"orientation": list(p.orientation), "position": list(p.position)}
+
+
+def _warp(a: argparse.Namespace) -> int:
+    from warp.context import create_context
+    from warp.compositor import Compositor
+    from warp.gpu import EyeTextures
+    from warp.image_io import read_depth, read_png, write_png
+
+    fov = parse_fov(a.fov, "--fov")
+    display_fov = parse_fov(a.display_fov, "--display-fov") if a.display_fov else fov
+    render_pose = parse_pose(a.render_pose, "--render-pose")
+    pose = parse_pose(a.display_pose, "--display-pose")
+    pose_end = parse_pose(a.display_pose_end, "--display-pose-end") if a.display_pose_end else None
+    if a.blur_samples < 1 or a.blur_samples > 64:
+        raise WarpError("--blur-samples", f"must be 1..64, got {a.blur_samples}")
+    if a.mode != "rotation" and (a.interp != "slerp" or a.blur_samples != 1):
+        raise WarpError("--mode", f"--interp and --blur-samples apply to the rotation mode only, not {a.mode}")
+    if a.mode != "rotation" and not a.depth:
+        raise WarpError("--depth", f"--mode {a.mode} needs a depth map (--depth IN.npy)")
+    color = read_png(a.color)
+    depth = read_depth(a.depth) if a.depth else None
+    if depth is not None and depth.shape != color.shape[:2]:
+        raise WarpError(a.depth, f"depth is {depth.shape[1]}x{depth.shape[0]}, colour {a.color} is {color.shape[1]}x{color.shape[0]}")
+    width, height = parse_size(a.display_size) if a.display_size else (color.shape[1], color.shape[0])
+    display = DisplaySpec(width, height, display_fov, a.scan)
+    eye = EyeBuffer(color, render_pose, fov, depth)
+
+    ctx = create_context()
+    try:
+        options: dict[str, object] = {"edge": a.edge}
+        if a.mode == "rotation":
+            options.update(interp=a.interp, blur_samples=a.blur_samples)
+        comp = Compositor(ctx, display, mode=a.mode, **options)
+        source = EyeTextures(ctx, eye)
+        image = comp.composite(source, pose, pose_end).read()
+        renderer = ctx.info.get("GL_RENDERER", "unknown")
+        source.release()
+        comp.release()
+    finally:
+        ctx.release()
+    write_png(a.out, image)
+    if a.json:
+        report = {
+            "command": "warp",
+            "mode": a.mode,
+            "edge": a.edge,
+            "interp": a.interp if a.mode == "rotation" else None,
+            "blur_samples": a.blur_samples,
+            "input": {"color": a.color, "depth": a.depth, "size": [color.shape[1], color.shape[0]], "fov_deg": list(fov.degrees())},
+            "display": {"size": [width, height], "fov_deg": list(display_fov.degrees()), "scan": a.scan},
+            "render_pose": _pose_json(render_pose),
+            "display_pose": _pose_json(pose),
+            "display_pose_end": _pose_json(pose_end),
+            "warp_deg": angle_between_deg(render_pose.orientation, pose.orientation),
+            "warp_deg_end": angle_between_deg(render_pose.orientation, (pose_end or pose).orientation),
+            "black_fraction": float((image[..., :3].max(axis=2) == 0).mean()),
+            "renderer": renderer,
+            "out": a.out,
+        }
+        print(json.dumps(report))
+    return 0
+
+
+def _bench(a: argparse.Namespace) -> int:
+    from warp.benchmark import format_results, run_benchmark
+
+    size = parse_size(a.size, "--size") if a.size else ((270, 300) if a.quick else (1080, 1200))
+    repeats = a.repeats if a.repeats is not None else (3 if a.quick else 9)
+    if repeats < 1:
+        raise WarpError("--repeats", f"must be >= 1, got {repeats}")
+    results = run_benchmark(size, repeats=repeats)
+    print(json.dumps(results, indent=2) if a.json else format_results(results))
+    return 0
+
+
+def _main(args: list[str]) -> int:
+    parser = build_parser()
+    a = parser.parse_args(_join_negative_values(list(args)))
+    if a.command == "warp":
+        return _warp(a)
+    if a.command == "bench":
+        return _bench(a)
+    parser.print_help(sys.stdout)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_command(_main, argv)

@@ -1,0 +1,82 @@
+"""Image files in and out of warp/: PNG colour (RGBA8, sRGB) and .npy depth (float32 metres).
+
+Arrays are (H, W, 4) uint8 / (H, W) float32 with row 0 the top scanline. Writes are atomic
+(temporary file in the same folder, then rename), so a failed run leaves nothing half-written.
+Every problem is a WarpError naming the file.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from warp.errors import WarpError
+
+__all__ = ["read_png", "write_png", "read_depth", "write_depth", "atomic_write"]
+
+
+def read_png(path: str | os.PathLike) -> np.ndarray:
+    """An image file (PNG or anything Pillow reads) as (H, W, 4) uint8 RGBA, row 0 top."""
+    try:
+        with Image.open(path) as im:
+            return np.array(im.convert("RGBA"), dtype=np.uint8)
+    except FileNotFoundError:
+        raise WarpError(str(path), "no such file") from None
+    except (UnidentifiedImageError, OSError, ValueError) as err:
+        raise WarpError(str(path), f"not a readable image ({err})") from None
+
+
+def read_depth(path: str | os.PathLike) -> np.ndarray:
+    """A .npy depth map: (H, W) finite, positive float metres → float32."""
+    try:
+        d = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise WarpError(str(path), "no such file") from None
+    except (OSError, ValueError) as err:
+        raise WarpError(str(path), f"not a readable .npy array ({err})") from None
+    if d.ndim != 2 or not np.issubdtype(d.dtype, np.floating):
+        raise WarpError(str(path), f"depth must be a 2-D float array of metres, got {d.shape} {d.dtype}")
+    if not (np.isfinite(d).all() and (d > 0).all()):
+        raise WarpError(str(path), "depth must be finite and positive (linear metres along -Z)")
+    return d.astype(np.float32)
+
+
+def atomic_write(path: str | os.PathLike, write) -> None:
+    """Call ``write(file_object)`` on a temporary file beside ``path``, then rename it over ``path``."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as err:
+        raise WarpError(str(path), f"cannot write here ({err.strerror or err})") from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException as err:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(err, OSError):
+            raise WarpError(str(path), f"cannot write ({err.strerror or err})") from None
+        raise
+
+
+def write_png(path: str | os.PathLike, rgba: np.ndarray) -> None:
+    """Write (H, W, 4) or (H, W, 3) uint8, row 0 top, as PNG, atomically."""
+    a = np.asarray(rgba)
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] not in (3, 4):
+        raise WarpError(str(path), f"image must be (H, W, 3|4) uint8, got {a.shape} {a.dtype}")
+    im = Image.fromarray(np.ascontiguousarray(a), "RGBA" if a.shape[2] == 4 else "RGB")
+    atomic_write(path, lambda f: im.save(f, format="PNG"))
+
+
+def write_depth(path: str | os.PathLike, depth: np.ndarray) -> None:
+    """Write a (H, W) depth map as float32 .npy, atomically."""
+    d = np.asarray(depth, dtype=np.float32)
+    atomic_write(path, lambda f: np.save(f, d, allow_pickle=False))
