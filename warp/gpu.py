@@ -23,6 +23,7 @@ importlib.resources by :func:`load_program`, the only shader loader in warp/.
 from __future__ import annotations
 
 import re
+import weakref
 from importlib import resources
 
 import moderngl
@@ -41,6 +42,7 @@ __all__ = [
     "EyeTextures",
     "DisplayTarget",
     "Rect",
+    "release_framebuffer",
 ]
 
 GL_SRGB8_ALPHA8 = 0x8C43
@@ -60,6 +62,8 @@ _VERSION_LINE = re.compile(r"^\s*#version[^\n]*\n", re.MULTILINE)
 
 def shader_source(name: str) -> str:
     """The text of ``warp/shaders/<name>.glsl`` (raises WarpError when there is none)."""
+    if not re.fullmatch(r"[A-Za-z0-9_]+", name):
+        raise WarpError(f"warp/shaders/{name}.glsl", "no such shader program (names are letters, digits, _)")
     path = resources.files("warp").joinpath("shaders", f"{name}.glsl")
     try:
         return path.read_text(encoding="utf-8")
@@ -99,6 +103,20 @@ def fullscreen_vao(ctx: moderngl.Context, program: moderngl.Program) -> moderngl
     """A vertex array without attributes: render 3 vertices, the shader makes a covering
     triangle from ``gl_VertexID`` (see ``blit.glsl``)."""
     return ctx.vertex_array(program, [])
+
+
+_default_fbos: "weakref.WeakKeyDictionary[moderngl.Context, moderngl.Framebuffer]" = weakref.WeakKeyDictionary()
+
+
+def release_framebuffer(ctx: moderngl.Context, fbo: moderngl.Framebuffer) -> None:
+    """Release ``fbo``, first binding GL's default framebuffer if ``fbo`` is the bound one:
+    moderngl re-binds the last bound framebuffer when it creates the next one, and a released
+    one would raise GL_INVALID_OPERATION there."""
+    if ctx.fbo is fbo:
+        if ctx not in _default_fbos:
+            _default_fbos[ctx] = ctx.detect_framebuffer(0)
+        _default_fbos[ctx].use()
+    fbo.release()
 
 
 class EyeTextures:
@@ -183,6 +201,6 @@ class DisplayTarget:
         return np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width, 4)[::-1].copy()
 
     def release(self) -> None:
-        self.fbo.release()
+        release_framebuffer(self.ctx, self.fbo)
         self.color.release()
         self.depth.release()

@@ -61,8 +61,14 @@ def reference_rotation_warp(
     *,
     interp: str = "slerp",
     edge: str = "black",
+    blur_samples: int = 1,
+    blur_extent: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Warp ``eye`` to ``display``: returns (image (H, W, 4) uint8 sRGB row 0 top, has_source (H, W) bool)."""
+    """Warp ``eye`` to ``display``: returns (image (H, W, 4) uint8 sRGB row 0 top, has_source (H, W) bool).
+
+    ``blur_samples`` > 1 averages (in linear light) that many samples on the source-image line
+    from the warped position toward the unwarped one (the same display ray read in the source
+    eye without rotation), covering ``blur_extent`` of it; samples with no source count black."""
     if interp not in ("slerp", "lerp") or edge not in ("black", "clamp"):
         raise WarpError("reference", f"bad interp {interp!r} or edge {edge!r}")
     w, h = display.width_px, display.height_px
@@ -79,17 +85,31 @@ def reference_rotation_warp(
             mats[i] = (1 - ti) * (src_from_world @ pose_start.matrix()[:3, :3]) + ti * (src_from_world @ end.matrix()[:3, :3])
     rays = np.einsum("hwij,hwj->hwi", mats[line], display_rays(display))
     ahead = rays[..., 2] < 0
-    z = np.where(ahead, -rays[..., 2], 1.0)
-    tx, ty = rays[..., 0] / z, rays[..., 1] / z
     sl, sr, su, sd = eye.fov.tangents()
     sh, sw = eye.color.shape[:2]
-    u = (tx - sl) / (sr - sl)
-    v_top = (su - ty) / (su - sd)  # 0 at the top row of the source image
-    inside = ahead & (u >= 0) & (u <= 1) & (v_top >= 0) & (v_top <= 1)
-    has_source = inside if edge == "black" else ahead
+
+    def source_uv(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = np.where(r[..., 2] < 0, -r[..., 2], 1.0)
+        u = (r[..., 0] / z - sl) / (sr - sl)
+        v_top = (su - r[..., 1] / z) / (su - sd)  # 0 at the top row of the source image
+        return u, v_top
+
     lin = srgb_to_linear(eye.color[..., :3] / 255.0)
-    rgb = _bilinear(lin, u * sw - 0.5, v_top * sh - 0.5)
-    rgb = np.where(has_source[..., None], rgb, 0.0)
+
+    def sample(u: np.ndarray, v_top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        inside = ahead & (u >= 0) & (u <= 1) & (v_top >= 0) & (v_top <= 1)
+        ok = inside if edge == "black" else ahead
+        return np.where(ok[..., None], _bilinear(lin, u * sw - 0.5, v_top * sh - 0.5), 0.0), ok
+
+    u, v = source_uv(rays)
+    rgb, has_source = sample(u, v)
+    if blur_samples > 1:
+        u0, v0 = source_uv(display_rays(display))
+        acc = np.zeros_like(rgb)
+        for i in range(blur_samples):
+            k = i * blur_extent / (blur_samples - 1)
+            acc += sample(u + k * (u0 - u), v + k * (v0 - v))[0]
+        rgb = acc / blur_samples
     out = np.empty((h, w, 4), dtype=np.uint8)
     out[..., :3] = np.round(linear_to_srgb(rgb) * 255.0).astype(np.uint8)
     out[..., 3] = 255

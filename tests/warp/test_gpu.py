@@ -1,0 +1,109 @@
+"""warp.gpu: the one origin flip (upload and read-back), scissor in displayed pixels, sRGB
+filtering in linear light, and the shader loader."""
+
+import moderngl
+import numpy as np
+import pytest
+
+from devices.pose import Pose
+from warp.errors import WarpError
+from warp.eye import EyeBuffer, Fov
+from warp.gpu import DisplayTarget, EyeTextures, fullscreen_vao, load_program, shader_source
+from warp.reference import linear_to_srgb, srgb_to_linear
+
+FOV = Fov.from_degrees(-45, 45, 40, -40)
+
+
+def blit(ctx, tex: EyeTextures, target: DisplayTarget, scissor=None) -> None:
+    prog = load_program(ctx, "blit")
+    tex.color.use(0)
+    prog["u_color"].value = 0
+    target.use(scissor)
+    fullscreen_vao(ctx, prog).render(moderngl.TRIANGLES, vertices=3)
+
+
+def test_upload_and_readback_round_trip_exactly(ctx, pattern):
+    img = pattern(96, 80)
+    tex = EyeTextures(ctx, EyeBuffer(img, Pose(), FOV))
+    target = DisplayTarget(ctx, 96, 80)
+    target.clear()
+    blit(ctx, tex, target)
+    np.testing.assert_array_equal(target.read(), img)
+
+
+def test_top_row_of_the_array_is_the_top_of_the_gl_image(ctx):
+    """Pins the convention: array row 0 goes to texture v = 1 (GL's top)."""
+    img = np.zeros((8, 4, 4), np.uint8)
+    img[0] = (255, 0, 0, 255)  # top row red
+    img[1:] = (0, 0, 255, 255)
+    tex = EyeTextures(ctx, EyeBuffer(img, Pose(), FOV))
+    raw = np.frombuffer(tex.color.read(), np.uint8).reshape(8, 4, 4)  # GL order: first row = bottom
+    np.testing.assert_array_equal(raw[-1, 0], (255, 0, 0, 255))
+    np.testing.assert_array_equal(raw[0, 0], (0, 0, 255, 255))
+
+
+def test_depth_is_uploaded_flipped_as_float_metres(ctx):
+    depth = np.arange(12, dtype=np.float32).reshape(3, 4) + 0.5
+    tex = EyeTextures(ctx, EyeBuffer(np.zeros((3, 4, 4), np.uint8), Pose(), FOV, depth))
+    raw = np.frombuffer(tex.depth.read(), np.float32).reshape(3, 4)
+    np.testing.assert_array_equal(raw[::-1], depth)
+
+
+@pytest.mark.parametrize("rect", [(0, 0, 10, 5), (20, 30, 7, 11), (90, 75, 6, 5)])
+def test_scissor_is_given_in_displayed_pixels_row_0_top(ctx, rect):
+    target = DisplayTarget(ctx, 96, 80)
+    target.clear()
+    target.clear((1.0, 1.0, 1.0, 1.0), scissor=rect)
+    out = target.read()
+    x, y, w, h = rect
+    expected = np.zeros((80, 96), bool)
+    expected[y : y + h, x : x + w] = True
+    np.testing.assert_array_equal(out[..., 0] == 255, expected)
+
+
+def test_scissor_outside_the_display_is_an_error(ctx):
+    with pytest.raises(WarpError, match="outside"):
+        DisplayTarget(ctx, 16, 16).gl_rect((20, 0, 4, 4))
+
+
+def test_colour_is_filtered_in_linear_light(ctx):
+    """Sampling halfway between a black and a white texel gives linear 0.5 (sRGB 188), not 128."""
+    img = np.zeros((1, 2, 4), np.uint8)
+    img[0, 1] = 255
+    img[..., 3] = 255
+    tex = EyeTextures(ctx, EyeBuffer(img, Pose(), FOV))
+    target = DisplayTarget(ctx, 3, 1)  # centre pixel samples u = 0.5: halfway between the texels
+    target.clear()
+    blit(ctx, tex, target)
+    expected = round(float(linear_to_srgb(0.5)) * 255)
+    assert expected == 188
+    np.testing.assert_allclose(target.read()[0, 1, :3], [expected] * 3, atol=1)
+
+
+def test_srgb_helpers_invert_each_other():
+    v = np.linspace(0, 1, 257)
+    np.testing.assert_allclose(linear_to_srgb(srgb_to_linear(v)), v, atol=1e-12)
+
+
+def test_defines_reach_the_shader(ctx):
+    prog = load_program(ctx, "rotation_warp", INTERP=1, BLUR_SAMPLES=1, EDGE_CLAMP=False)
+    assert "u_m1" in prog  # only declared-and-used in the lerp variant
+    prog0 = load_program(ctx, "rotation_warp", INTERP=0, BLUR_SAMPLES=1, EDGE_CLAMP=False)
+    assert "u_m1" not in prog0 and "u_axis_angle" in prog0
+
+
+@pytest.mark.parametrize("name", ["no_such_program", "../gpu"])
+def test_missing_shader_is_one_warp_error(ctx, name):
+    with pytest.raises(WarpError, match="no such shader"):
+        load_program(ctx, name)
+
+
+def test_compile_error_names_the_file(ctx):
+    with pytest.raises(WarpError, match=r"rotation_warp\.glsl: does not compile"):
+        load_program(ctx, "rotation_warp", INTERP=0, BLUR_SAMPLES="(", EDGE_CLAMP=0)
+
+
+def test_every_shader_file_has_stage_guards():
+    for name in ("blit", "rotation_warp", "fade"):
+        src = shader_source(name)
+        assert "defined VERTEX_SHADER" in src and "defined FRAGMENT_SHADER" in src
