@@ -16,16 +16,19 @@ from warp.eye import SCAN_DIRECTIONS, DisplaySpec, EyeBuffer, Fov
 
 __all__ = ["main", "build_parser", "parse_fov", "parse_pose", "parse_size"]
 
+CONVENTIONS = """\
+Conventions: angles in degrees, field of view as L,R,U,D tangent angles (left and down negative,
+write --fov=-50,50,40,-40); poses are world-from-eye in OpenXR axes (+X right, +Y up, -Z forward),
+QX,QY,QZ,QW[,PX,PY,PZ] with the quaternion scalar last and positions in metres; images have row 0
+at the top."""
+
 DESCRIPTION = """\
 warpd: the m2p late-warp compositor, headless (OpenGL 3.3 through EGL; Mesa llvmpipe without a GPU).
 
 It re-projects a rendered frame to newer head poses: rotation-only reverse time warp interpolated
 per scanline, or a depth-aware positional warp (forward grid or reverse search).
 
-Conventions: angles in degrees, field of view as L,R,U,D tangent angles (left and down negative,
-write --fov=-50,50,40,-40); poses are world-from-eye in OpenXR axes (+X right, +Y up, -Z forward),
-QX,QY,QZ,QW[,PX,PY,PZ] with the quaternion scalar last and positions in metres; images have row 0
-at the top."""
+""" + CONVENTIONS
 
 EPILOG = """\
 examples:
@@ -108,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    w = sub.add_parser("warp", help="re-project one captured frame to new display poses (offline)", description="Re-project one frame: read a colour PNG (and a depth .npy), warp it from --render-pose to --display-pose (and --display-pose-end for the last scanline), write a PNG.", epilog=EPILOG, formatter_class=fmt)
+    w = sub.add_parser("warp", help="re-project one captured frame to new display poses (offline)", description="Re-project one frame: read a colour PNG (and a depth .npy), warp it from --render-pose to\n--display-pose (and --display-pose-end for the last scanline), write a PNG.\n\n" + CONVENTIONS, epilog=EPILOG, formatter_class=fmt)
     w.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     g = w.add_argument_group("input frame")
     g.add_argument("--color", required=True, metavar="IN.png", help="rendered colour, sRGB (PNG or any image Pillow reads)")

@@ -1,0 +1,62 @@
+"""warp.image_io: PNG and .npy in and out, atomic writes, one-line errors naming the file."""
+
+import os
+
+import numpy as np
+import pytest
+
+from warp.errors import WarpError
+from warp.image_io import read_depth, read_png, write_depth, write_png
+
+
+def test_png_round_trip_keeps_row_0_on_top(tmp_path, pattern):
+    img = pattern(12, 7)
+    img[0, 0] = (255, 0, 0, 255)
+    write_png(tmp_path / "a.png", img)
+    back = read_png(tmp_path / "a.png")
+    np.testing.assert_array_equal(back, img)
+    assert os.listdir(tmp_path) == ["a.png"]  # no temporary left behind
+
+
+def test_rgb_png_reads_as_opaque_rgba(tmp_path, pattern):
+    write_png(tmp_path / "rgb.png", pattern(5, 4)[..., :3].copy())
+    back = read_png(tmp_path / "rgb.png")
+    assert back.shape == (4, 5, 4) and (back[..., 3] == 255).all()
+
+
+def test_depth_round_trip(tmp_path):
+    d = np.linspace(0.5, 9.0, 20, dtype=np.float32).reshape(4, 5)
+    write_depth(tmp_path / "d.npy", d)
+    np.testing.assert_array_equal(read_depth(tmp_path / "d.npy"), d)
+
+
+@pytest.mark.parametrize(
+    "content,match",
+    [(None, "no such file"), (b"not a png", "not a readable image")],
+)
+def test_bad_png_is_one_error_naming_the_file(tmp_path, content, match):
+    path = tmp_path / "x.png"
+    if content is not None:
+        path.write_bytes(content)
+    with pytest.raises(WarpError, match=match) as err:
+        read_png(path)
+    assert str(path) in err.value.line()
+
+
+@pytest.mark.parametrize(
+    "array,match",
+    [(np.ones((3,), np.float32), "2-D float"), (np.ones((2, 2), np.int32), "2-D float"), (np.array([[1.0, -1.0]]), "positive"), (np.array([[1.0, np.nan]]), "finite")],
+)
+def test_bad_depth_is_named(tmp_path, array, match):
+    np.save(tmp_path / "d.npy", array)
+    with pytest.raises(WarpError, match=match):
+        read_depth(tmp_path / "d.npy")
+
+
+def test_failed_write_leaves_nothing(tmp_path):
+    with pytest.raises(WarpError, match="cannot write"):
+        write_png(tmp_path / "missing-dir" / "a.png", np.zeros((2, 2, 4), np.uint8))
+    assert not (tmp_path / "missing-dir").exists()
+    with pytest.raises(WarpError, match="uint8"):
+        write_png(tmp_path / "b.png", np.zeros((2, 2, 4), np.float32))
+    assert os.listdir(tmp_path) == []
