@@ -21,8 +21,10 @@ uniform vec4 u_axis_angle;     // display rotation from t = 0 to t = 1: axis (t 
 uniform vec3 u_c0;             // display eye position in the source eye frame at t = 0, metres
 uniform vec3 u_c1;             // ... at t = 1
 uniform vec2 u_clip;           // near, far of the display projection, metres
-// Screen-linear: the warp is piecewise affine between vertices (exact for the identity).
-noperspective out vec2 v_uv;
+// The source position, interpolated screen-linearly (the warp is piecewise affine between
+// vertices: exact for the identity). Done by hand as (uv * w, w) with perspective-correct
+// interpolation, because llvmpipe's `noperspective` gives NaN on some triangles.
+out vec3 v_uvw;
 
 vec3 rotate(vec3 v, vec3 k, float a) {
     return v * cos(a) + cross(k, v) * sin(a) + k * dot(k, v) * (1.0 - cos(a));
@@ -67,8 +69,8 @@ void main() {
     float dmax = max(max(d00, d10), max(d01, d11));
     float depth = (dmax - dmin) < 0.05 * dmin ? 0.25 * (d00 + d10 + d01 + d11) : dmin;
 
-    v_uv = corner / u_source_size;
-    vec2 tan_xy = mix(u_source_tan.xw, u_source_tan.yz, v_uv);
+    vec2 uv = corner / u_source_size;
+    vec2 tan_xy = mix(u_source_tan.xw, u_source_tan.yz, uv);
 #if EDGE_CLAMP
     // Ring vertices sit far outside the source (same depth and texel as the edge vertex).
     tan_xy += vec2(g - gc) * 8.0;
@@ -80,13 +82,14 @@ void main() {
     clip = clip_of(to_display(p, scan_t(clip)));
     clip = clip_of(to_display(p, scan_t(clip)));
     gl_Position = clip;
+    v_uvw = vec3(uv * clip.w, clip.w);
 }
 
 #elif defined FRAGMENT_SHADER
 uniform sampler2D u_color;
-noperspective in vec2 v_uv;
+in vec3 v_uvw;
 out vec4 f_color;
 void main() {
-    f_color = vec4(texture(u_color, v_uv).rgb, 1.0);
+    f_color = vec4(texture(u_color, v_uvw.xy / v_uvw.z).rgb, 1.0);
 }
 #endif
