@@ -75,10 +75,11 @@ def _grid_indices(gx: int, gy: int) -> np.ndarray:
 
 
 class ForwardDepthWarp:
-    """The forward grid warp. Options: ``cell_px`` (grid cell, source pixels, default 4),
+    """The forward grid warp. Options: ``cell_px`` (grid cell, source pixels, default 8: on
+    llvmpipe the cost is per triangle, 8 px cells at 1080x1200 cost ~1.2x a plain copy, 4 px ~4x),
     ``edge="black"|"clamp"``, ``max_translation_m`` (clamp of the positional correction)."""
 
-    def __init__(self, ctx: moderngl.Context, *, cell_px: int = 4, edge: str = "black", max_translation_m: float | None = None) -> None:
+    def __init__(self, ctx: moderngl.Context, *, cell_px: int = 8, edge: str = "black", max_translation_m: float | None = None) -> None:
         if int(cell_px) != cell_px or not 1 <= cell_px <= 256:
             raise WarpError("cell_px", f"must be an integer 1..256, got {cell_px!r}")
         check_common_options(edge, max_translation_m)
@@ -121,6 +122,7 @@ class ForwardDepthWarp:
         p["u_c0"].value = tuple(c0.tolist())
         p["u_c1"].value = tuple(c1.tolist())
         p["u_clip"].value = (CLIP_NEAR_M, CLIP_FAR_M)
+        p["u_per_scanline"].value = bool(axis_angle[3] != 0.0 or not np.array_equal(c0, c1))
         source.color.use(0)
         source.depth.use(1)
         p["u_color"].value = 0

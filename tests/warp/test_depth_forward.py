@@ -2,6 +2,8 @@
 (identity, pure rotation = the rotation warp, translation beats rotation-only, per-scanline
 poses, edges, translation clamp, scissor, bad options), plus the forward grid's own options."""
 
+from functools import partial
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -18,7 +20,8 @@ from warp.scene import render_scene
 W, H = 96, 80
 FOV = Fov.from_degrees(-45, 45, 40, -40)
 DISPLAY = DisplaySpec(W, H, FOV)
-DEPTH_WARPS = [ForwardDepthWarp, ReverseDepthWarp]
+# 4 px cells on these small images (the default 8 px is sized for full-resolution eye buffers).
+DEPTH_WARPS = [partial(ForwardDepthWarp, cell_px=4), ReverseDepthWarp]
 IDS = ["forward", "reverse"]
 
 

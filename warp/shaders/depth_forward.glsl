@@ -21,6 +21,7 @@ uniform vec4 u_axis_angle;     // display rotation from t = 0 to t = 1: axis (t 
 uniform vec3 u_c0;             // display eye position in the source eye frame at t = 0, metres
 uniform vec3 u_c1;             // ... at t = 1
 uniform vec2 u_clip;           // near, far of the display projection, metres
+uniform bool u_per_scanline;   // false when the first and last scanline share one pose
 // The source position, interpolated screen-linearly (the warp is piecewise affine between
 // vertices: exact for the identity). Done by hand as (uv * w, w) with perspective-correct
 // interpolation, because llvmpipe's `noperspective` gives NaN on some triangles.
@@ -78,9 +79,12 @@ void main() {
     vec3 p = depth * vec3(tan_xy, -1.0);
 
     vec4 clip = clip_of(to_display(p, 0.0));
-    // Two fixed-point steps: the scanline a vertex lands on sets the pose it is projected with.
-    clip = clip_of(to_display(p, scan_t(clip)));
-    clip = clip_of(to_display(p, scan_t(clip)));
+    if (u_per_scanline) {
+        // Two fixed-point steps: the scanline a vertex lands on sets the pose it is projected
+        // with (one step leaves ~4/255 mean error for a 7 degree sweep over the frame).
+        clip = clip_of(to_display(p, scan_t(clip)));
+        clip = clip_of(to_display(p, scan_t(clip)));
+    }
     gl_Position = clip;
     v_uvw = vec3(uv * clip.w, clip.w);
 }
