@@ -83,21 +83,25 @@ class HeadLockedQuad:
     ``image``: (H, W, 4) uint8 sRGB straight-alpha RGBA, row 0 = top. ``center_m``: the quad's
     centre in eye space (OpenXR: -Z forward, metres). ``size_m``: (width, height) metres.
     ``orientation``: eye-from-quad quaternion (x, y, z, w); the identity faces the eye.
-    ``opacity``: 0..1, multiplies the image's alpha.
+    ``opacity``: 0..1, multiplies the image's alpha. ``eye_offset_m``: where this eye sits in
+    the frame ``center_m`` is given in (e.g. ``(-ipd/2, 0, 0)`` for the left eye when the quad
+    is placed relative to the head centre), so that one quad gives each eye its own view and
+    the pair has the disparity of its distance; default: ``center_m`` is in this eye's space.
     """
 
-    def __init__(self, ctx: moderngl.Context, image: np.ndarray, *, center_m: tuple[float, float, float] = (0.0, 0.0, -1.0), size_m: tuple[float, float] = (0.4, 0.3), orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0), opacity: float = 1.0) -> None:
+    def __init__(self, ctx: moderngl.Context, image: np.ndarray, *, center_m: tuple[float, float, float] = (0.0, 0.0, -1.0), size_m: tuple[float, float] = (0.4, 0.3), orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0), opacity: float = 1.0, eye_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         if len(size_m) != 2 or not all(math.isfinite(v) and v > 0 for v in size_m):
             raise WarpError("size_m", f"must be two positive numbers of metres, got {size_m!r}")
-        if len(center_m) != 3 or not all(math.isfinite(v) for v in center_m):
-            raise WarpError("center_m", f"must be three finite numbers of metres, got {center_m!r}")
+        for name, v in (("center_m", center_m), ("eye_offset_m", eye_offset_m)):
+            if len(v) != 3 or not all(math.isfinite(x) for x in v):
+                raise WarpError(name, f"must be three finite numbers of metres, got {v!r}")
         if not 0.0 <= opacity <= 1.0:
             raise WarpError("opacity", f"must be within 0..1, got {opacity!r}")
         self.ctx = ctx
         self.opacity = float(opacity)
         self._texture = EyeTextures(ctx, EyeBuffer(premultiply(image), Pose(), _ANY_FOV))
         rot = Rotation.from_quat(orientation).as_matrix()
-        c = np.asarray(center_m, dtype=float)
+        c = np.asarray(center_m, dtype=float) - np.asarray(eye_offset_m, dtype=float)
         hw, hh = size_m[0] / 2.0, size_m[1] / 2.0
         rows = []
         for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, -1), (1, 1), (-1, 1)):

@@ -73,6 +73,23 @@ def test_head_locked_quad_stays_on_the_same_pixels(ctx, mode):
     assert np.abs(images[1][outside].astype(int) - images[0][outside]).mean() > 10
 
 
+@pytest.mark.parametrize("eye_x", [-0.032, 0.032], ids=["left-eye", "right-eye"])
+def test_quad_placed_for_each_eye_has_disparity(ctx, eye_x):
+    center, size = (0.0, 0.0, -0.8), (0.3, 0.2)
+    quad = HeadLockedQuad(ctx, two_tone(), center_m=center, size_m=size, eye_offset_m=(eye_x, 0.0, 0.0))
+    try:
+        out = _target_with(ctx, quad, pose())
+    finally:
+        quad.release()
+    rows, cols = quad_pixels((center[0] - eye_x, center[1], center[2]), size)
+    covered = ~(out[..., :3] == 0).all(axis=-1)
+    expected = np.zeros((H, W), bool)
+    expected[rows[:, None], cols[None, :]] = True
+    np.testing.assert_array_equal(covered, expected)
+    # The left eye sees the quad right of centre, the right eye left of it: the pair converges at 0.8 m.
+    assert (cols.mean() - (W - 1) / 2) * eye_x < 0
+
+
 def _target_with(ctx, layer, display_pose, end=None, clear=(0.0, 0.0, 0.0, 1.0), scissor=None):
     target = DisplayTarget(ctx, W, H)
     try:
@@ -174,10 +191,11 @@ def test_clamp_rotation_keeps_the_axis():
     [
         (lambda ctx: HeadLockedQuad(ctx, two_tone(), size_m=(0.0, 1.0)), "size_m"),
         (lambda ctx: HeadLockedQuad(ctx, two_tone(), opacity=1.5), "opacity"),
+        (lambda ctx: HeadLockedQuad(ctx, two_tone(), eye_offset_m=(0.0, 0.0)), "eye_offset_m"),
         (lambda ctx: HeadLockedQuad(ctx, np.zeros((4, 4, 3), np.uint8)), "layer"),
         (lambda ctx: NearFieldLayer(ctx, EyeBuffer(two_tone(), Pose(), FOV), max_angle_deg=-1.0), "max_angle_deg"),
     ],
-    ids=["size", "opacity", "rgb-only", "angle"],
+    ids=["size", "opacity", "eye-offset", "rgb-only", "angle"],
 )
 def test_bad_layer_options(ctx, make, where):
     with pytest.raises(WarpError) as err:
