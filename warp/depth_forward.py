@@ -101,7 +101,9 @@ class ForwardDepthWarp:
 
     def render(self, source: EyeTextures, display: DisplaySpec, pose_start: Pose, pose_end: Pose | None, target: DisplayTarget, *, scissor: Rect | None = None) -> None:
         """Warp ``source`` into ``target`` (inside ``scissor``); see warp.compositor for the contract.
-        Needs ``source.depth``. Pixels no triangle covers keep the caller's clear (black)."""
+        Needs ``source.depth``. Pixels no triangle covers keep the caller's clear (black). The
+        depth attachment is reset to 1.0 inside the scissor first (colour is never cleared),
+        so a caller that only clears colour, or not at all, still gets a correct depth test."""
         if source.depth is None:
             raise WarpError("forward depth warp", "the eye buffer has no depth")
         if target.size != (display.width_px, display.height_px):
@@ -128,6 +130,11 @@ class ForwardDepthWarp:
         p["u_color"].value = 0
         p["u_depth"].value = 1
         target.use(scissor)
+        mask = target.fbo.color_mask
+        target.fbo.color_mask = (False, False, False, False)  # glClear honours the mask and the scissor
+        target.fbo.clear(depth=1.0)
+        target.fbo.color_mask = mask
+        target.use(scissor)  # moderngl applies a colour mask to GL on use() (and clear): re-apply it
         self.ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.depth_func = "<"

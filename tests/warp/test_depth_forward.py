@@ -150,6 +150,24 @@ def test_scissor_limits_the_pixels_touched(ctx, cls):
     assert (part[~inside] == (255, 0, 0, 255)).all()
 
 
+def test_forward_resets_its_depth_so_frames_need_no_depth_clear(ctx):
+    eye = render_scene(ctx, pose(), FOV, W, H)
+    tex = EyeTextures(ctx, eye)
+    target = DisplayTarget(ctx, W, H)
+    warp = ForwardDepthWarp(ctx, cell_px=4)
+    try:
+        target.clear()
+        warp.render(tex, DISPLAY, pose(0, 0, 0, (-0.1, 0.0, 0.1)), None, target)  # near everything
+        warp.render(tex, DISPLAY, pose(0, 0, 0, (0.1, 0.0, -0.1)), None, target)  # then far: no clear
+        second = target.read()
+    finally:
+        for obj in (warp, target, tex):
+            obj.release()
+    fresh = run(ctx, ForwardDepthWarp(ctx, cell_px=4), eye, pose(0, 0, 0, (0.1, 0.0, -0.1)))
+    covered = ~black(fresh)
+    np.testing.assert_array_equal(second[covered], fresh[covered])
+
+
 @pytest.mark.parametrize("cell", [1, 4, 8])
 def test_finer_grid_is_not_worse(ctx, cell):
     eye = render_scene(ctx, pose(), FOV, W, H)
