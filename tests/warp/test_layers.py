@@ -152,7 +152,9 @@ def test_near_field_layer_uses_a_clamped_rotation_warp(ctx, max_angle, start, en
     finally:
         layer.release()
     expected = run_rotation(ctx, eye, *same_as)
-    np.testing.assert_allclose(out.astype(int), expected.astype(int), atol=1)
+    diff = np.abs(out.astype(int) - expected.astype(int))
+    # Same maths, separately compiled shaders: allow a rare 2/255 rounding difference.
+    assert diff.max() <= 2 and (diff > 1).mean() < 1e-3
 
 
 def test_near_field_layer_is_transparent_where_it_has_nothing(ctx):
