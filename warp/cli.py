@@ -127,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = w.add_argument_group("warp")
     g.add_argument("--mode", choices=("rotation", "forward-depth", "reverse-depth"), default="rotation", help="rotation: orientation only (default); forward-depth: triangle grid; reverse-depth: per-pixel search")
     g.add_argument("--edge", choices=("black", "clamp"), default="black", help="pixels with no source: black (default) or clamp to the edge")
-    g.add_argument("--interp", choices=("slerp", "lerp"), default="slerp", help="rotation mode: per-row slerp (default) or lerp of the two warp matrices")
+    g.add_argument("--interp", choices=("lerp", "slerp"), default="lerp", help="rotation mode, per-scanline interpolation: lerp of the two warp matrices (default, the article's; within 0.03 deg of slerp at 300 deg/s) or exact per-row slerp")
     g.add_argument("--blur-samples", type=int, default=1, metavar="N", help="rotation mode: motion-blur samples along the warp (default 1 = none)")
     g = w.add_argument_group("output")
     g.add_argument("--out", required=True, metavar="OUT.png", help="where to write the warped image (atomically)")
@@ -159,7 +159,7 @@ def _warp(a: argparse.Namespace) -> int:
     pose_end = parse_pose(a.display_pose_end, "--display-pose-end") if a.display_pose_end else None
     if a.blur_samples < 1 or a.blur_samples > 64:
         raise WarpError("--blur-samples", f"must be 1..64, got {a.blur_samples}")
-    if a.mode != "rotation" and (a.interp != "slerp" or a.blur_samples != 1):
+    if a.mode != "rotation" and (a.interp != "lerp" or a.blur_samples != 1):
         raise WarpError("--mode", f"--interp and --blur-samples apply to the rotation mode only, not {a.mode}")
     if a.mode != "rotation" and not a.depth:
         raise WarpError("--depth", f"--mode {a.mode} needs a depth map (--depth IN.npy)")

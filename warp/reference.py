@@ -59,7 +59,7 @@ def reference_rotation_warp(
     pose_start: Pose,
     pose_end: Pose | None = None,
     *,
-    interp: str = "slerp",
+    interp: str = "lerp",
     edge: str = "black",
     blur_samples: int = 1,
     blur_extent: float = 1.0,

@@ -1,16 +1,24 @@
 """Rotation-only reverse time warp, interpolated per scanline (the article's "waggle" fix).
 
-For every displayed pixel the fragment shader takes the display ray (display fov), rotates it
-from the display eye at that scanline's pose into the eye the frame was rendered at, and reads
-the source there. Positions are ignored: this warp corrects orientation only.
+For every displayed pixel the display ray (display fov) is rotated from the display eye at that
+scanline's pose into the eye the frame was rendered at, and the source is read there. All terms
+that do not depend on the scanline are linear in the pixel position and interpolated exactly by
+the rasteriser; per pixel only the scanline's weights are evaluated (see rotation_warp.glsl),
+so the warp costs little more than a textured copy. Positions are ignored: this warp corrects
+orientation only.
 
 Two ways to get the rotation of scanline ``t`` (0 = first scanline, 1 = last) from the poses
 of the first and last scanline (see :func:`interpolation_error_deg` for how far apart they are):
 
-* ``interp="slerp"`` (default): per-row slerp, ``R(t) = R0 · exp(t · log(R0ᵀ R1))``, exact
-  constant-angular-velocity interpolation; the shader evaluates it as one axis-angle rotation.
-* ``interp="lerp"``: a lerp of the two warp matrices, ``M(t) = (1-t) M0 + t M1``, as the
-  article describes; cheaper and off by a small, speed-dependent amount mid-frame.
+* ``interp="lerp"`` (default): a lerp of the two warp matrices, ``M(t) = (1-t) M0 + t M1``, as
+  the article describes. Exact at the first and last scanline, off mid-frame by at most
+  0.003 / 0.012 / 0.027 degrees for a head turning 100 / 200 / 300 deg/s over a 60 Hz frame
+  (:func:`interpolation_error_deg`; a third of a pixel at 300 deg/s on a 12 px/deg panel, a
+  few hundredths at 100 deg/s), and the cheapest warp: one multiply-add per pixel.
+* ``interp="slerp"``: per-row slerp, ``R(t) = R0 · exp(t · log(R0ᵀ R1))``, exact
+  constant-angular-velocity interpolation (Rodrigues with Taylor polynomials of sin and cos
+  accurate to 1e-9); about 20-30 % of a blit dearer than the lerp on llvmpipe
+  (bench/RESULTS-warp.md).
 
 Options: ``interp``, ``edge="black"|"clamp"``, ``blur_samples`` (N >= 1 motion-blur samples
 along the line from the warped to the unwarped source position) and ``blur_extent`` (the
@@ -18,6 +26,8 @@ fraction of that line the samples cover, 0..1).
 """
 
 from __future__ import annotations
+
+import math
 
 import moderngl
 import numpy as np
@@ -29,7 +39,7 @@ from warp.eye import DisplaySpec
 from warp.gpu import DisplayTarget, EyeTextures, Rect, fullscreen_vao, load_program
 from warp.scan import gl_scan_coefficients
 
-__all__ = ["RotationWarp", "INTERPOLATIONS", "EDGES", "warp_matrix", "interpolated_matrix", "interpolation_error_deg"]
+__all__ = ["RotationWarp", "INTERPOLATIONS", "EDGES", "warp_matrix", "interpolated_matrix", "interpolation_error_deg", "slerp_terms", "slerp_coefficients"]
 
 INTERPOLATIONS = ("slerp", "lerp")
 EDGES = ("black", "clamp")
@@ -45,7 +55,7 @@ def _relative_rotvec(pose_start: Pose, pose_end: Pose) -> np.ndarray:
     return (pose_start.rotation.inv() * pose_end.rotation).as_rotvec()
 
 
-def interpolated_matrix(source_pose: Pose, pose_start: Pose, pose_end: Pose, t: float, interp: str = "slerp") -> np.ndarray:
+def interpolated_matrix(source_pose: Pose, pose_start: Pose, pose_end: Pose, t: float, interp: str = "lerp") -> np.ndarray:
     """The warp matrix of scanline fraction ``t`` the way the shader builds it (float64)."""
     m0 = warp_matrix(source_pose, pose_start)
     if interp == "slerp":
@@ -73,6 +83,25 @@ def interpolation_error_deg(speed_deg_s: float, frame_s: float, fov_half_deg: fl
     return worst
 
 
+def slerp_terms(angle_rad: float, tolerance: float = 1e-9) -> int:
+    """How many terms beyond the first the shader's Taylor polynomials of sin(t·angle) and
+    1 - cos(t·angle) (t in 0..1) need to be within ``tolerance`` (absolute). The series
+    alternate with shrinking terms, so the first omitted one, angle^(2n+2)/(2n+2)! at most,
+    bounds the error."""
+    a, n = abs(float(angle_rad)), 0
+    while a ** (2 * n + 3) / math.factorial(2 * n + 3) > tolerance or a ** (2 * n + 4) / math.factorial(2 * n + 4) > tolerance:
+        n += 1
+    return max(n, 1)
+
+
+def slerp_coefficients(angle_rad: float, terms: int) -> tuple[list[float], list[float]]:
+    """(sin, cos) coefficients: sin(t a) = t Σ s_k t^(2k), 1 - cos(t a) = t² Σ c_k t^(2k), k = 0..terms."""
+    a = float(angle_rad)
+    sin_c = [(-1) ** k * a ** (2 * k + 1) / math.factorial(2 * k + 1) for k in range(terms + 1)]
+    cos_c = [(-1) ** k * a ** (2 * k + 2) / math.factorial(2 * k + 2) for k in range(terms + 1)]
+    return sin_c, cos_c
+
+
 def _mat3(m: np.ndarray) -> bytes:
     return np.ascontiguousarray(m.T, dtype="f4").tobytes()  # GLSL mat3 is column-major
 
@@ -80,7 +109,7 @@ def _mat3(m: np.ndarray) -> bytes:
 class RotationWarp:
     """The rotation-only reverse warp (see the module docstring for the options)."""
 
-    def __init__(self, ctx: moderngl.Context, *, interp: str = "slerp", edge: str = "black", blur_samples: int = 1, blur_extent: float = 1.0) -> None:
+    def __init__(self, ctx: moderngl.Context, *, interp: str = "lerp", edge: str = "black", blur_samples: int = 1, blur_extent: float = 1.0) -> None:
         if interp not in INTERPOLATIONS:
             raise WarpError("interp", f"must be one of {', '.join(INTERPOLATIONS)}, got {interp!r}")
         if edge not in EDGES:
@@ -92,35 +121,49 @@ class RotationWarp:
         self.ctx = ctx
         self.interp, self.edge = interp, edge
         self.blur_samples, self.blur_extent = int(blur_samples), float(blur_extent)
-        self.program = load_program(ctx, "rotation_warp", INTERP=INTERPOLATIONS.index(interp), BLUR_SAMPLES=self.blur_samples, EDGE_CLAMP=edge == "clamp")
-        self.vao = fullscreen_vao(ctx, self.program)
+        self._programs: dict[int, tuple[moderngl.Program, moderngl.VertexArray]] = {}
+        self._program(1)  # compile now, so a broken shader fails at construction
+
+    def _program(self, terms: int) -> tuple[moderngl.Program, moderngl.VertexArray]:
+        """The program variant for ``terms`` Taylor terms (slerp) — compiled once, kept."""
+        key = terms if self.interp == "slerp" else 0
+        if key not in self._programs:
+            prog = load_program(self.ctx, "rotation_warp", INTERP=INTERPOLATIONS.index(self.interp), SLERP_TERMS=max(key, 1), BLUR_SAMPLES=self.blur_samples, EDGE_CLAMP=self.edge == "clamp")
+            self._programs[key] = prog, fullscreen_vao(self.ctx, prog)
+        return self._programs[key]
 
     def render(self, source: EyeTextures, display: DisplaySpec, pose_start: Pose, pose_end: Pose | None, target: DisplayTarget, *, scissor: Rect | None = None) -> None:
         """Warp ``source`` into ``target`` (inside ``scissor``); see warp.compositor for the contract."""
         if target.size != (display.width_px, display.height_px):
             raise WarpError("display", f"target is {target.width}x{target.height}, display spec {display.width_px}x{display.height_px}")
         end = pose_start if pose_end is None else pose_end
-        p = self.program
-        p["u_display_size"].value = (float(target.width), float(target.height))
-        p["u_display_tan"].value = display.fov.tangents()
-        p["u_source_tan"].value = source.fov.tangents()
-        p["u_scan"].value = gl_scan_coefficients(target.width, target.height, display.scan_direction)
-        p["u_m0"].write(_mat3(warp_matrix(source.pose, pose_start)))
         if self.interp == "slerp":
             rv = _relative_rotvec(pose_start, end)
             angle = float(np.linalg.norm(rv))
             axis = rv / angle if angle > 0.0 else np.array([0.0, 0.0, 1.0])
-            p["u_axis_angle"].value = (*axis.tolist(), angle)
+            terms = slerp_terms(angle)
+            p, vao = self._program(terms)
+            sin_c, cos_c = slerp_coefficients(angle, terms)
+            p["u_axis"].value = tuple(axis.tolist())
+            p["u_sin_c"].value = sin_c
+            p["u_cos_c"].value = cos_c
         else:
+            p, vao = self._program(0)
             p["u_m1"].write(_mat3(warp_matrix(source.pose, end)))
+        p["u_display_tan"].value = display.fov.tangents()
+        p["u_source_tan"].value = source.fov.tangents()
+        p["u_scan"].value = gl_scan_coefficients(target.width, target.height, display.scan_direction)
+        p["u_m0"].write(_mat3(warp_matrix(source.pose, pose_start)))
         if self.blur_samples > 1:
             p["u_blur_extent"].value = self.blur_extent
         source.color.use(0)
         p["u_color"].value = 0
         target.use(scissor)
         self.ctx.disable(moderngl.BLEND | moderngl.DEPTH_TEST)
-        self.vao.render(moderngl.TRIANGLES, vertices=3)
+        vao.render(moderngl.TRIANGLES, vertices=3)
 
     def release(self) -> None:
-        self.vao.release()
-        self.program.release()
+        for prog, vao in self._programs.values():
+            vao.release()
+            prog.release()
+        self._programs.clear()

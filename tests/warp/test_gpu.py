@@ -86,10 +86,10 @@ def test_srgb_helpers_invert_each_other():
 
 
 def test_defines_reach_the_shader(ctx):
-    prog = load_program(ctx, "rotation_warp", INTERP=1, BLUR_SAMPLES=1, EDGE_CLAMP=False)
+    prog = load_program(ctx, "rotation_warp", INTERP=1, SLERP_TERMS=1, BLUR_SAMPLES=1, EDGE_CLAMP=False)
     assert "u_m1" in prog  # only declared-and-used in the lerp variant
-    prog0 = load_program(ctx, "rotation_warp", INTERP=0, BLUR_SAMPLES=1, EDGE_CLAMP=False)
-    assert "u_m1" not in prog0 and "u_axis_angle" in prog0
+    prog0 = load_program(ctx, "rotation_warp", INTERP=0, SLERP_TERMS=2, BLUR_SAMPLES=1, EDGE_CLAMP=False)
+    assert "u_m1" not in prog0 and "u_axis" in prog0
 
 
 @pytest.mark.parametrize("name", ["no_such_program", "../gpu"])
@@ -100,7 +100,7 @@ def test_missing_shader_is_one_warp_error(ctx, name):
 
 def test_compile_error_names_the_file(ctx):
     with pytest.raises(WarpError, match=r"rotation_warp\.glsl: does not compile"):
-        load_program(ctx, "rotation_warp", INTERP=0, BLUR_SAMPLES="(", EDGE_CLAMP=0)
+        load_program(ctx, "rotation_warp", INTERP=0, SLERP_TERMS=1, BLUR_SAMPLES="(", EDGE_CLAMP=0)
 
 
 def test_every_shader_file_has_stage_guards():

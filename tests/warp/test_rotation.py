@@ -140,32 +140,41 @@ def test_pure_rotation_matches_the_scene_rendered_at_the_new_pose(ctx, euler_pos
     assert err < 2.0, f"mean abs error {err:.2f}/255 over pixels with a source"
 
 
+# (interp, first-scanline yaw/pitch, last-scanline yaw/pitch, scanline offset that must be worse)
+PER_SCANLINE = [
+    ("slerp", (-4, 2), (5, -3), 2),  # 10 degrees in one frame (600 deg/s at 60 Hz): exact
+    ("lerp", (-2, 1), (2.5, -1.5), 4),  # 5 degrees (300 deg/s at 60 Hz): lerp within 0.03 deg
+    ("slerp", (-2, 1), (2.5, -1.5), 4),
+]
+
+
+@pytest.mark.parametrize("interp,a,b,offset", PER_SCANLINE)
 @pytest.mark.parametrize("scan", SCAN_DIRECTIONS)
-def test_each_scanline_matches_the_scene_at_its_own_pose(ctx, euler_pose, scan):
+def test_each_scanline_matches_the_scene_at_its_own_pose(ctx, euler_pose, scan, interp, a, b, offset):
     """A fast yaw+pitch during the frame: every 16th scanline matches the scene rendered at the
     slerped pose of that scanline (overscan source, so no pixel lacks a source), and matches it
-    better than the scene at the pose of a scanline two lines earlier or later."""
+    better than the scene at the pose of a scanline a few lines earlier or later."""
     src_fov = Fov.from_degrees(-55, 55, 50, -50)
     disp_fov = Fov.from_degrees(-40, 40, 35, -35)
-    start, end = euler_pose(-4, 2), euler_pose(5, -3)
+    start, end = euler_pose(*a), euler_pose(*b)
     src = render_scene(ctx, Pose(), src_fov, *_source_size(src_fov, disp_fov))
     display = DisplaySpec(GW, GH, disp_fov, scan)
-    out = run_warp(ctx, src, display, start, end)
+    out = run_warp(ctx, src, display, start, end, interp=interp)
     n = scanline_count(GW, GH, scan)
     line = scanline_of(GW, GH, scan)
     assert not _black(out).any()
 
-    def row_errors(offset: int) -> list[float]:
+    def row_errors(shift: int, every: int) -> np.ndarray:
         errors = []
-        for i in range(8, n - 8, 16):
-            truth = render_scene(ctx, slerp(start, end, (i + offset) / (n - 1)), disp_fov, GW, GH).color
+        for i in range(8, n - 8, every):
+            truth = render_scene(ctx, slerp(start, end, (i + shift) / (n - 1)), disp_fov, GW, GH).color
             errors.append(np.abs(out[..., :3].astype(float) - truth[..., :3])[line == i].mean())
-        return errors
+        return np.asarray(errors)
 
-    own = row_errors(0)
-    assert np.mean(own) < 2.0, f"per-scanline mean abs errors /255: {np.round(own, 2)}"
-    for offset in (-2, 2):
-        assert np.mean(row_errors(offset)) > np.mean(own) + 0.5
+    own = row_errors(0, 4)  # one row has few pixels: average many rows for a stable figure
+    assert own.mean() < 2.0, f"per-scanline mean abs errors /255: {np.round(own, 2)}"
+    for shift in (-offset, offset):
+        assert row_errors(shift, 16).mean() > own[::4].mean() + 0.5
 
 
 def test_a_single_pose_warp_is_wrong_per_scanline_where_the_interpolated_one_is_right(ctx, euler_pose):
@@ -198,3 +207,34 @@ def test_lerp_slerp_gap_grows_quadratically_with_head_speed():
     assert 0 < gaps[0] < gaps[1] < gaps[2]
     np.testing.assert_allclose(gaps[1] / gaps[0], 4.0, rtol=0.05)
     assert gaps[2] < 0.05  # 300 deg/s over a 60 Hz frame: far below a DK2 pixel (~0.1 deg)
+
+
+@pytest.mark.parametrize("scan", ["top-to-bottom", "right-to-left"])
+def test_large_rotation_within_a_frame_stays_exact(ctx, pattern, euler_pose, scan):
+    """70 degrees between the first and last scanline: the shader's series for sin and cos
+    gets more terms and still matches the reference."""
+    display = DisplaySpec(W, H, SOURCE_FOV, scan)
+    eye = EyeBuffer(pattern(W, H), Pose(), SOURCE_FOV)
+    start, end = euler_pose(-30), euler_pose(40, 10)
+    out = run_warp(ctx, eye, display, start, end)
+    ref, has = reference_rotation_warp(eye, display, start, end)
+    assert 0.2 < has.mean() < 0.9
+    np.testing.assert_allclose(out.astype(int), ref.astype(int), atol=1)
+
+
+@pytest.mark.parametrize("angle", [0.02, 0.1, 0.5, 1.2, 3.14159])
+def test_series_terms_are_enough_and_not_too_many(angle):
+    """The shader's polynomials (evaluated here in float64 the same way) match sin and cos over
+    the frame with the number of terms chosen for the angle, and one term fewer does not."""
+    from warp.rotation import slerp_coefficients, slerp_terms
+
+    def worst(terms: int) -> float:
+        sin_c, cos_c = slerp_coefficients(angle, terms)
+        t = np.linspace(0.0, 1.0, 101)
+        s = np.polynomial.polynomial.polyval(t * t, sin_c) * t
+        c = np.polynomial.polynomial.polyval(t * t, cos_c) * t * t
+        return float(max(np.abs(s - np.sin(t * angle)).max(), np.abs(c - (1.0 - np.cos(t * angle))).max()))
+
+    n = slerp_terms(angle)
+    assert worst(n) < 1e-9
+    assert n == 1 or worst(n - 1) > 1e-9
