@@ -12,9 +12,10 @@ from devices.pose import Pose, slerp
 from warp.depth_forward import ForwardDepthWarp, positional_params
 from warp.depth_reverse import ReverseDepthWarp
 from warp.errors import WarpError
-from warp.eye import DisplaySpec, EyeBuffer, Fov
+from warp.eye import SCAN_DIRECTIONS, DisplaySpec, EyeBuffer, Fov
 from warp.gpu import DisplayTarget, EyeTextures
 from warp.rotation import RotationWarp
+from warp.scan import scanline_count, scanline_of
 from warp.scene import render_scene
 
 W, H = 96, 80
@@ -90,22 +91,37 @@ def test_translation_beats_rotation_only_against_ground_truth(ctx, cls, display_
 
 
 @pytest.mark.parametrize("cls", DEPTH_WARPS, ids=IDS)
-@pytest.mark.parametrize("scan", ["top-to-bottom", "left-to-right"])
+def test_overscan_source_to_a_smaller_narrower_display(ctx, cls):
+    source_fov, display = Fov.from_degrees(-55, 55, 50, -50), DisplaySpec(80, 64, Fov.from_degrees(-40, 40, 35, -35))
+    eye = render_scene(ctx, pose(), source_fov, 120, 100)
+    moved = pose(4, -2, 0, (0.08, -0.03, 0.02))
+    truth = render_scene(ctx, moved, display.fov, 80, 64).color
+    rot = run(ctx, RotationWarp(ctx), eye, moved, display=display)
+    out = run(ctx, cls(ctx), eye, moved, display=display)
+    assert not black(out).any()  # the wider source covers the whole display
+    assert mae(out, truth) < 0.45 * mae(rot, truth)
+
+
+@pytest.mark.parametrize("cls", DEPTH_WARPS, ids=IDS)
+@pytest.mark.parametrize("scan", SCAN_DIRECTIONS)
 def test_each_scanline_uses_its_own_pose(ctx, cls, scan):
+    """A turn while moving during the frame: every scanline is compared with the scene rendered
+    at its own pose (overscan source, so no pixel lacks a source)."""
     start, end = pose(-2, 0, 0), pose(4, 2, 0, (0.08, 0.02, 0.0))
     display = DisplaySpec(W, H, FOV, scan)
-    n = H if scan == "top-to-bottom" else W
+    line = scanline_of(W, H, scan)
+    n = scanline_count(W, H, scan)
     truth = np.empty((H, W, 4), np.uint8)
     for i in range(n):
-        frame = render_scene(ctx, slerp(start, end, i / (n - 1)), FOV, W, H).color
-        if scan == "top-to-bottom":
-            truth[i] = frame[i]
-        else:
-            truth[:, i] = frame[:, i]
-    eye = render_scene(ctx, pose(), FOV, W, H)
+        on_line = line == i
+        truth[on_line] = render_scene(ctx, slerp(start, end, i / (n - 1)), FOV, W, H).color[on_line]
+    eye = render_scene(ctx, pose(), Fov.from_degrees(-55, 55, 50, -50), 128, 112)
     per_line = run(ctx, cls(ctx), eye, start, end, display)
+    assert not black(per_line).any()
     one_pose = run(ctx, cls(ctx), eye, start, None, display)
-    assert mae(per_line, truth) < 0.4 * mae(one_pose, truth)
+    rotation = run(ctx, RotationWarp(ctx), eye, start, end, display)  # per scanline, no translation
+    assert mae(per_line, truth) < 0.3 * mae(one_pose, truth)
+    assert mae(per_line, truth) < 0.7 * mae(rotation, truth)
 
 
 @pytest.mark.parametrize("cls", DEPTH_WARPS, ids=IDS)
