@@ -9,7 +9,10 @@ pixel is filled from the background side of the edge instead of stretching the f
 across it. Display poses are interpolated per scanline (slerp of orientation, lerp of
 position), exactly as in the forward depth warp (:func:`warp.depth_forward.positional_params`).
 
-Options: ``steps`` (linear search steps, default 32), ``refine`` (bisection steps, default 6),
+Options: ``steps`` (most linear search steps, default 32), ``step_px`` (the linear search
+steps this many source pixels along the ray's epipolar segment, default 1.0, so short segments,
+i.e. small translations, take few steps; long ones are capped at ``steps``), ``refine``
+(bisection steps, default 6),
 ``near_m`` (the nearest depth searched, metres, default 0.25), ``edge="black"|"clamp"``,
 ``max_translation_m`` (clamp of the positional correction, metres, None = none).
 """
@@ -29,7 +32,8 @@ from warp.scan import gl_scan_coefficients
 __all__ = ["ReverseDepthWarp"]
 
 EDGE_RATIO = 0.03
-"""After refinement, a crossing whose ray is still this far (relative) behind the surface is a depth edge."""
+"""After refinement, a crossing is a depth edge when the surface depth jumps nearer by more than
+this fraction across it and the ray is still that far behind the nearer surface."""
 EDGE_STEP_TEXELS = 2.0
 """How far past a depth edge the background colour is read (MSAA-blended edge texels are skipped)."""
 
@@ -41,16 +45,18 @@ def _mat3(m: np.ndarray) -> bytes:
 class ReverseDepthWarp:
     """The per-pixel epipolar search warp (see the module docstring for the options)."""
 
-    def __init__(self, ctx: moderngl.Context, *, steps: int = 32, refine: int = 6, near_m: float = 0.25, edge: str = "black", max_translation_m: float | None = None) -> None:
+    def __init__(self, ctx: moderngl.Context, *, steps: int = 32, step_px: float = 1.0, refine: int = 6, near_m: float = 0.25, edge: str = "black", max_translation_m: float | None = None) -> None:
         if int(steps) != steps or not 1 <= steps <= 512:
             raise WarpError("steps", f"must be an integer 1..512, got {steps!r}")
+        if not (isinstance(step_px, (int, float)) and 0.1 <= step_px <= 1000.0):
+            raise WarpError("step_px", f"must be a number of source pixels within 0.1..1000, got {step_px!r}")
         if int(refine) != refine or not 0 <= refine <= 32:
             raise WarpError("refine", f"must be an integer 0..32, got {refine!r}")
         if not (isinstance(near_m, (int, float)) and 0.0 < near_m < 1e4):
             raise WarpError("near_m", f"must be a positive number of metres, got {near_m!r}")
         check_common_options(edge, max_translation_m)
         self.ctx = ctx
-        self.steps, self.refine, self.near_m = int(steps), int(refine), float(near_m)
+        self.steps, self.step_px, self.refine, self.near_m = int(steps), float(step_px), int(refine), float(near_m)
         self.edge, self.max_translation_m = edge, max_translation_m
         self.program = load_program(ctx, "depth_reverse", STEPS=self.steps, REFINE=self.refine, EDGE_CLAMP=edge == "clamp")
         self.vao = fullscreen_vao(ctx, self.program)
@@ -75,6 +81,7 @@ class ReverseDepthWarp:
         p["u_w_near"].value = 1.0 / self.near_m
         p["u_edge_ratio"].value = EDGE_RATIO
         p["u_edge_step"].value = EDGE_STEP_TEXELS
+        p["u_step_px"].value = self.step_px
         source.color.use(0)
         source.depth.use(1)
         p["u_color"].value = 0

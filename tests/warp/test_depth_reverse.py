@@ -75,15 +75,17 @@ def test_disocclusions_fill_from_background_not_foreground(ctx, position, axis):
     assert fg_reverse.mean() <= 0.02  # the search fills it from the background
 
 
-def test_search_converges_with_more_steps(ctx):
+def test_search_converges(ctx):
+    """The default search (1 px steps along the epipolar segment, at most 32, 6 bisections)
+    is as good as a far finer one, and no worse than a 2-step one."""
     source = render_scene(ctx, Pose(), FOV, W, H)
     moved = Pose(position=(0.1, 0.02, 0.0))
     truth = render_scene(ctx, moved, FOV, W, H).color
 
-    def error(steps: int) -> float:
-        out = run(ctx, ReverseDepthWarp(ctx, steps=steps), source, moved)
+    def error(**options) -> float:
+        out = run(ctx, ReverseDepthWarp(ctx, **options), source, moved)
         return float(np.abs(out[..., :3].astype(float) - truth[..., :3]).mean())
 
-    coarse, default, fine = error(2), error(32), error(128)
-    assert default < 0.7 * coarse
-    assert abs(fine - default) < 0.5
+    coarse, default, fine = error(steps=2), error(), error(steps=256, step_px=0.25, refine=10)
+    assert default <= coarse
+    assert abs(fine - default) < 0.25

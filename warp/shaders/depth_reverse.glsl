@@ -2,7 +2,7 @@
 // along its epipolar line in the source image, for the first point where the ray passes behind
 // the source depth; refine by bisection. If the crossing is a depth edge (the ray slipped
 // behind a foreground silhouette: a disocclusion), take the background side of the edge.
-// Defines: STEPS (linear search steps), REFINE (bisection steps), EDGE_CLAMP (0/1).
+// Defines: STEPS (most linear search steps), REFINE (bisection steps), EDGE_CLAMP (0/1).
 // The ray is parametrised by w = 1 / (depth along the display eye's -Z): w = 1/near .. 0 (the
 // point at infinity, where the warp is the rotation-only one). GL conventions (v = 0 bottom).
 #version 330 core
@@ -25,8 +25,9 @@ uniform vec4 u_axis_angle;     // display rotation from t = 0 to t = 1 (axis in 
 uniform vec3 u_c0;             // display eye position in the source eye frame at t = 0, metres
 uniform vec3 u_c1;
 uniform float u_w_near;        // 1 / nearest depth searched, 1/metres
-uniform float u_edge_ratio;    // |ray - surface| / surface above which a crossing is a depth edge
+uniform float u_edge_ratio;    // relative depth jump (and ray-behind-surface gap) that makes a crossing a depth edge
 uniform float u_edge_step;     // how far past a depth edge the background is read, source texels
+uniform float u_step_px;       // linear search step along the epipolar segment, source pixels
 out vec4 f_color;
 
 vec3 g_c;    // display eye in the source frame, this pixel's scanline
@@ -70,14 +71,18 @@ void main() {
     g_ray = u_m0 * rotate(d, u_axis_angle.xyz, t * u_axis_angle.w);
     g_c = mix(u_c0, u_c1, t);
 
-    // Linear search from near (w = w_near) to infinity (w = 0).
+    // Linear search from near (w = w_near) to infinity (w = 0), in steps of about u_step_px
+    // source pixels along the epipolar segment, at most STEPS of them.
     float w_front = u_w_near;
     Probe front = probe(w_front);
     Probe back = front;
     float w_back = w_front;
     bool hit = front.f >= 0.0;
-    for (int i = 1; i <= STEPS && !hit; ++i) {
-        w_back = u_w_near * (1.0 - float(i) / float(STEPS));
+    vec2 texels = vec2(textureSize(u_depth, 0));
+    float segment_px = length((probe(0.0).uv - front.uv) * texels);
+    int steps = int(clamp(ceil(segment_px / u_step_px), 1.0, float(STEPS)));
+    for (int i = 1; i <= steps && !hit; ++i) {
+        w_back = u_w_near * (1.0 - float(i) / float(steps));
         back = probe(w_back);
         if (back.f >= 0.0) {
             hit = true;
@@ -106,14 +111,15 @@ void main() {
         }
     }
     vec2 uv;
-    if (back.f > u_edge_ratio * back.surface || !front.inside) {
-        // The ray went from in front of a far surface to behind a near one without meeting
-        // either: a depth edge. Fill from the far (background) side.
+    bool jump = front.surface - back.surface > u_edge_ratio * back.surface;
+    if ((jump && back.f > u_edge_ratio * back.surface) || !front.inside) {
+        // The ray went from in front of a far surface to behind a much nearer one without
+        // meeting either: a depth edge. Fill from the far (background) side.
         // Step a little further into the background, away from the edge texels (whose colour
         // is blended with the foreground), against the direction the ray's image moves.
         vec2 size = vec2(textureSize(u_color, 0));
         vec2 epi = (probe(0.0).uv - probe(u_w_near).uv) * size;
-        vec2 away = length(epi) > 1e-6 ? normalize(epi) / size : vec2(0.0);
+        vec2 away = length(epi) > 0.5 ? normalize(epi) / size : vec2(0.0);
         uv = front.inside ? front.uv - u_edge_step * away : back.uv;
     } else {
         float s = front.f / (front.f - back.f);  // linear estimate of the crossing
