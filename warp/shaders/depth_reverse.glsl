@@ -79,8 +79,8 @@ void main() {
     float w_back = w_front;
     bool hit = front.f >= 0.0;
     vec2 texels = vec2(textureSize(u_depth, 0));
-    float segment_px = length((probe(0.0).uv - front.uv) * texels);
-    int steps = int(clamp(ceil(segment_px / u_step_px), 1.0, float(STEPS)));
+    vec2 epipolar_px = (probe(0.0).uv - front.uv) * texels;  // near end -> far end, source pixels
+    int steps = int(clamp(ceil(length(epipolar_px) / u_step_px), 1.0, float(STEPS)));
     for (int i = 1; i <= steps && !hit; ++i) {
         w_back = u_w_near * (1.0 - float(i) / float(steps));
         back = probe(w_back);
@@ -117,9 +117,7 @@ void main() {
         // meeting either: a depth edge. Fill from the far (background) side.
         // Step a little further into the background, away from the edge texels (whose colour
         // is blended with the foreground), against the direction the ray's image moves.
-        vec2 size = vec2(textureSize(u_color, 0));
-        vec2 epi = (probe(0.0).uv - probe(u_w_near).uv) * size;
-        vec2 away = length(epi) > 0.5 ? normalize(epi) / size : vec2(0.0);
+        vec2 away = length(epipolar_px) > 0.5 ? normalize(epipolar_px) / texels : vec2(0.0);
         uv = front.inside ? front.uv - u_edge_step * away : back.uv;
     } else {
         float s = front.f / (front.f - back.f);  // linear estimate of the crossing
