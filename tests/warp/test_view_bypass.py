@@ -133,3 +133,21 @@ def test_generators_hold_no_mutable_state(make):
 def test_bad_input_is_a_warp_error(call, match):
     with pytest.raises(WarpError, match=match):
         call()
+
+
+def test_generated_eye_poses_render_a_stereo_pair(ctx):
+    """The renderer's side: sample at render start, render each eye at its pose. The near cube
+    (left of centre, 1.05 m away) sits further right in the left eye's image than in the right's."""
+    from warp.eye import Fov
+    from warp.scene import render_scene
+
+    view = bypass_view(HeadNeckModel(ipd_m=0.064), lambda t_ns: PoseSample(t_ns, _q()), 0)
+    fov = Fov.from_degrees(-45, 45, 40, -40)
+    left, right = (render_scene(ctx, eye, fov, 96, 80) for eye in view.eyes)
+
+    def near_cube_columns(eye):
+        return np.nonzero(eye.depth < 1.5)[1].mean()
+
+    disparity_px = near_cube_columns(left) - near_cube_columns(right)
+    # 64 mm at about 1.1 m, 48 px per unit tangent: roughly 2.8 px.
+    assert 1.5 < disparity_px < 4.5
