@@ -50,7 +50,7 @@ def _time(fn: Callable[[], None], ctx: moderngl.Context, repeats: int, baseline:
 
     fn()
     ctx.finish()  # warm-up: shader compile, first-use allocations
-    wall, ratios, gpu = [], [], []
+    wall, base, ratios, gpu = [], [], [], []
     query = ctx.query(time=True)
     for _ in range(repeats):
         before = once(baseline) if baseline else 0.0
@@ -61,11 +61,16 @@ def _time(fn: Callable[[], None], ctx: moderngl.Context, repeats: int, baseline:
         wall.append(time.perf_counter() - t0)
         gpu.append(query.elapsed)
         if baseline:
-            ratios.append(wall[-1] / (0.5 * (before + once(baseline))))
+            after = once(baseline)
+            base += [before, after]
+            ratios.append(wall[-1] / (0.5 * (before + after)))
     med_gpu = statistics.median(gpu)
-    out = {"ms": statistics.median(wall) * 1e3, "gpu_ms": med_gpu / 1e6 if med_gpu > 1000 else None}
+    out = {"ms": statistics.median(wall) * 1e3, "min_ms": min(wall) * 1e3, "gpu_ms": med_gpu / 1e6 if med_gpu > 1000 else None}
     if baseline:
+        # Primary: the median of the per-repeat ratios to the neighbouring baselines (load that
+        # drifts hits both alike); the ratio of the fastest runs is kept to show the spread.
         out["ratio"] = statistics.median(ratios)
+        out["ratio_fastest"] = min(wall) / min(base)
     return out
 
 
@@ -93,8 +98,8 @@ def run_benchmark(size: tuple[int, int] = (1080, 1200), repeats: int = 9, ctx: m
     own = ctx is None
     ctx = ctx or create_context()
     width, height = size
-    fov = Fov.from_degrees(-50, 50, 50, -50)
-    display = DisplaySpec(width, height, Fov.from_degrees(-45, 45, 45, -45), "top-to-bottom", 90.0)
+    fov = Fov.from_degrees(-45, 45, 45, -45)  # display = source fov: the warp reads texels as densely as the copy
+    display = DisplaySpec(width, height, fov, "top-to-bottom", 90.0)
     eyes = [render_scene(ctx, _yaw(0.0), fov, width, height), render_scene(ctx, Pose((0, 0, 0, 1), (0.064, 0, 0)), fov, width, height)]
     sources = [EyeTextures(ctx, e) for e in eyes]
     targets = [DisplayTarget(ctx, width, height) for _ in eyes]
@@ -118,7 +123,7 @@ def run_benchmark(size: tuple[int, int] = (1080, 1200), repeats: int = 9, ctx: m
 
     results: dict = {"renderer": ctx.info.get("GL_RENDERER", "unknown"), "size": f"2 x {width} x {height}", "repeats": repeats, "cases": {}}
     cases = results["cases"]
-    cases["blit"] = _time(copy, ctx, repeats, copy)
+    cases["blit"] = _time(copy, ctx, repeats)
     lerp_warp, slerp_warp = RotationWarp(ctx, interp="lerp"), RotationWarp(ctx, interp="slerp")
     cases["rotation_per_scanline"] = _time(warp_all(lerp_warp), ctx, repeats, copy)  # the default
     cases["rotation_per_scanline_slerp"] = _time(warp_all(slerp_warp), ctx, repeats, copy)
@@ -152,6 +157,7 @@ def run_benchmark(size: tuple[int, int] = (1080, 1200), repeats: int = 9, ctx: m
 
     base = cases["blit"]["ms"]
     ratios = {name: c.get("ratio", c["ms"] / base if c.get("ms") else None) for name, c in cases.items()}
+    ratios["blit"] = 1.0
     single = cases["rotation_per_scanline"]["ms"]
     ratios[f"continuous_{bands}_vs_single"] = cont_vs_single
     ratios["cpu_remap_vs_rotation"] = cases["cpu_remap_cv2"]["ms"] / single

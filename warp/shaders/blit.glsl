@@ -3,7 +3,7 @@
 #version 330 core
 
 #if defined VERTEX_SHADER
-out vec2 v_uv;
+noperspective out vec2 v_uv;
 void main() {
     // One triangle that covers the viewport: (-1,-1), (3,-1), (-1,3).
     vec2 p = vec2(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0);
@@ -13,7 +13,7 @@ void main() {
 
 #elif defined FRAGMENT_SHADER
 uniform sampler2D u_color;
-in vec2 v_uv;
+noperspective in vec2 v_uv;
 out vec4 f_color;
 void main() {
     f_color = texture(u_color, v_uv);
