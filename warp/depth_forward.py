@@ -24,10 +24,13 @@ from warp.gpu import DisplayTarget, EyeTextures, Rect, load_program
 from warp.rotation import EDGES, warp_matrix
 from warp.scan import gl_scan_coefficients
 
-__all__ = ["ForwardDepthWarp", "PositionalParams", "positional_params", "check_common_options"]
+__all__ = ["ForwardDepthWarp", "PositionalParams", "positional_params", "check_common_options", "MAX_DEPTH_M"]
 
 CLIP_NEAR_M = 0.01
 CLIP_FAR_M = 10_000.0
+MAX_DEPTH_M = 5_000.0
+"""Depth at or beyond this, and depth without data (<= 0, NaN, inf), is treated as this far:
+the sky of a captured frame warps like the rotation-only warp."""
 
 PositionalParams = tuple[np.ndarray, tuple[float, float, float, float], np.ndarray, np.ndarray]
 """(m0, axis_angle, c0, c1): source-eye-from-display-eye rotation at the first scanline (3x3),
@@ -85,7 +88,7 @@ class ForwardDepthWarp:
         check_common_options(edge, max_translation_m)
         self.ctx = ctx
         self.cell_px, self.edge, self.max_translation_m = int(cell_px), edge, max_translation_m
-        self.program = load_program(ctx, "depth_forward", EDGE_CLAMP=edge == "clamp")
+        self.program = load_program(ctx, "depth_forward", EDGE_CLAMP=edge == "clamp", MAX_DEPTH_M=f"{MAX_DEPTH_M:.1f}")
         self._grids: dict[tuple[int, int], tuple[moderngl.Buffer, moderngl.VertexArray, tuple[int, int]]] = {}
 
     def _grid(self, size: tuple[int, int]) -> tuple[moderngl.VertexArray, tuple[int, int]]:

@@ -23,7 +23,7 @@ import moderngl
 import numpy as np
 
 from devices.pose import Pose
-from warp.depth_forward import check_common_options, positional_params
+from warp.depth_forward import MAX_DEPTH_M, check_common_options, positional_params
 from warp.errors import WarpError
 from warp.eye import DisplaySpec
 from warp.gpu import DisplayTarget, EyeTextures, Rect, fullscreen_vao, load_program
@@ -58,7 +58,7 @@ class ReverseDepthWarp:
         self.ctx = ctx
         self.steps, self.step_px, self.refine, self.near_m = int(steps), float(step_px), int(refine), float(near_m)
         self.edge, self.max_translation_m = edge, max_translation_m
-        self.program = load_program(ctx, "depth_reverse", STEPS=self.steps, REFINE=self.refine, EDGE_CLAMP=edge == "clamp")
+        self.program = load_program(ctx, "depth_reverse", STEPS=self.steps, REFINE=self.refine, EDGE_CLAMP=edge == "clamp", MAX_DEPTH_M=f"{MAX_DEPTH_M:.1f}")
         self.vao = fullscreen_vao(ctx, self.program)
 
     def render(self, source: EyeTextures, display: DisplaySpec, pose_start: Pose, pose_end: Pose | None, target: DisplayTarget, *, scissor: Rect | None = None) -> None:

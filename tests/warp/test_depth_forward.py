@@ -193,6 +193,23 @@ def test_finer_grid_is_not_worse(ctx, cell):
     assert errors[cell] <= errors[16]
 
 
+@pytest.mark.parametrize("cls", DEPTH_WARPS, ids=IDS)
+@pytest.mark.parametrize("missing", [0.0, -1.0, np.inf, np.nan])
+def test_depth_without_data_counts_as_far_away(ctx, cls, missing):
+    eye = render_scene(ctx, pose(), FOV, W, H)
+    depth = eye.depth.copy()
+    depth[:, : W // 2] = missing  # e.g. the sky or a hole of a captured depth map
+    holey = EyeBuffer(eye.color, eye.pose, eye.fov, depth)
+    far = EyeBuffer(eye.color, eye.pose, eye.fov, np.where(np.arange(W) < W // 2, 1e6, eye.depth).astype(np.float32))
+    moved = pose(2, 0, 0, (0.05, 0.0, 0.0))
+    out = run(ctx, cls(ctx), holey, moved)
+    np.testing.assert_array_equal(out, run(ctx, cls(ctx), far, moved))
+    rot = run(ctx, RotationWarp(ctx), eye, moved)
+    left = np.zeros((H, W), bool)
+    left[10:-10, 8 : W // 2 - 8] = True  # away from the seam with real depth
+    assert mae(out, rot, left) < 1.0  # at infinity the positional warp is the rotation-only one
+
+
 def test_needs_depth(ctx):
     eye = render_scene(ctx, pose(), FOV, W, H)
     flat = EyeBuffer(eye.color, eye.pose, eye.fov)

@@ -3,7 +3,7 @@
 // into the display eye of its own scanline; the depth test resolves overlaps.
 // No vertex buffer: the grid position comes from gl_VertexID, triangles from an index buffer.
 // Defines: EDGE_CLAMP (0/1: an extra ring of vertices far outside the source that drags the
-// edge texels outward, i.e. clamp to edge). GL conventions (v = 0 bottom row); warp/gpu.py flips.
+// edge texels outward, i.e. clamp to edge), MAX_DEPTH_M (float: depth treated as infinite). GL conventions (v = 0 bottom row); warp/gpu.py flips.
 #version 330 core
 
 #if defined VERTEX_SHADER
@@ -48,6 +48,12 @@ vec4 clip_of(vec3 q) {
     return vec4(xy, z, -q.z);
 }
 
+// Depth without data (0, negative, NaN, inf: a sky, a hole in a captured map) counts as far
+// away (MAX_DEPTH_M), where the warp is the rotation-only one.
+float usable(float d) {
+    return (d > 0.0 && d < MAX_DEPTH_M) ? d : MAX_DEPTH_M;
+}
+
 float scan_t(vec4 clip) {
     vec2 px = (clip.xy / max(clip.w, 1e-6) * 0.5 + 0.5) * u_display_size - 0.5;
     return clamp(dot(u_scan, vec3(px, 1.0)), 0.0, 1.0);
@@ -62,10 +68,10 @@ void main() {
     // (foreground) across a depth edge, so silhouettes are not pulled into the background.
     ivec2 hi = ivec2(u_source_size) - 1;
     ivec2 ci = ivec2(corner);
-    float d00 = texelFetch(u_depth, clamp(ci - 1, ivec2(0), hi), 0).r;
-    float d10 = texelFetch(u_depth, clamp(ci - ivec2(0, 1), ivec2(0), hi), 0).r;
-    float d01 = texelFetch(u_depth, clamp(ci - ivec2(1, 0), ivec2(0), hi), 0).r;
-    float d11 = texelFetch(u_depth, clamp(ci, ivec2(0), hi), 0).r;
+    float d00 = usable(texelFetch(u_depth, clamp(ci - 1, ivec2(0), hi), 0).r);
+    float d10 = usable(texelFetch(u_depth, clamp(ci - ivec2(0, 1), ivec2(0), hi), 0).r);
+    float d01 = usable(texelFetch(u_depth, clamp(ci - ivec2(1, 0), ivec2(0), hi), 0).r);
+    float d11 = usable(texelFetch(u_depth, clamp(ci, ivec2(0), hi), 0).r);
     float dmin = min(min(d00, d10), min(d01, d11));
     float dmax = max(max(d00, d10), max(d01, d11));
     float depth = (dmax - dmin) < 0.05 * dmin ? 0.25 * (d00 + d10 + d01 + d11) : dmin;

@@ -2,7 +2,8 @@
 // along its epipolar line in the source image, for the first point where the ray passes behind
 // the source depth; refine by bisection. If the crossing is a depth edge (the ray slipped
 // behind a foreground silhouette: a disocclusion), take the background side of the edge.
-// Defines: STEPS (most linear search steps), REFINE (bisection steps), EDGE_CLAMP (0/1).
+// Defines: STEPS (most linear search steps), REFINE (bisection steps), EDGE_CLAMP (0/1),
+// MAX_DEPTH_M (float: depth treated as infinite).
 // The ray is parametrised by w = 1 / (depth along the display eye's -Z): w = 1/near .. 0 (the
 // point at infinity, where the warp is the rotation-only one). GL conventions (v = 0 bottom).
 #version 330 core
@@ -52,8 +53,10 @@ Probe probe(float w) {
 #else
     p.inside = p.inside && all(greaterThanEqual(p.uv, vec2(0.0))) && all(lessThanEqual(p.uv, vec2(1.0)));
 #endif
-    p.surface = texture(u_depth, p.uv).r;
-    float ray_depth = w > 0.0 ? z / w : 1e30;
+    float d = texture(u_depth, p.uv).r;
+    // Depth without data (0, negative, NaN, inf) counts as far away, like the forward warp.
+    p.surface = (d > 0.0 && d < MAX_DEPTH_M) ? d : MAX_DEPTH_M;
+    float ray_depth = w > 0.0 ? z / w : 1e30;  // the far end is behind every surface
     // Off the image there is no surface: count the ray as in front, so the search goes on.
     p.f = (p.inside && z > 0.0) ? ray_depth - p.surface : -1.0;
     return p;
