@@ -78,8 +78,8 @@ def _grid_indices(gx: int, gy: int) -> np.ndarray:
 
 
 class ForwardDepthWarp:
-    """The forward grid warp. Options: ``cell_px`` (grid cell, source pixels, default 8: on
-    llvmpipe the cost is per triangle, 8 px cells at 1080x1200 cost ~1.2x a plain copy, 4 px ~4x),
+    """The forward grid warp. Options: ``cell_px`` (grid cell, source pixels, default 8; on
+    llvmpipe at 1080x1200, 8 px cells cost ~4x a plain copy, 4 px ~9x, see docs/warp-depth.md),
     ``edge="black"|"clamp"``, ``max_translation_m`` (clamp of the positional correction)."""
 
     def __init__(self, ctx: moderngl.Context, *, cell_px: int = 8, edge: str = "black", max_translation_m: float | None = None) -> None:

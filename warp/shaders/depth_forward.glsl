@@ -16,7 +16,8 @@ uniform vec4 u_source_tan;     // tan(left), tan(right), tan(up), tan(down)
 uniform vec4 u_display_tan;
 uniform vec2 u_display_size;   // pixels
 uniform vec3 u_scan;           // t = a*x + b*y + c with (x, y) GL pixel indices of the display
-uniform mat3 u_m0;             // source-eye-from-display-eye rotation at t = 0
+uniform mat3 u_m0;             // source-eye-from-display-eye rotation at t = 0 (its transpose
+                               // is display-from-source)
 uniform vec4 u_axis_angle;     // display rotation from t = 0 to t = 1: axis (t = 0 frame), radians
 uniform vec3 u_c0;             // display eye position in the source eye frame at t = 0, metres
 uniform vec3 u_c1;             // ... at t = 1
@@ -33,9 +34,9 @@ vec3 rotate(vec3 v, vec3 k, float a) {
 
 // The point p (source eye frame) in the display eye of scan fraction t.
 vec3 to_display(vec3 p, float t) {
-    vec3 c = mix(u_c0, u_c1, t);
-    // display-from-source = Rot(axis, t*angle)^T * m0^T
-    return rotate(transpose(u_m0) * (p - c), u_axis_angle.xyz, -t * u_axis_angle.w);
+    vec3 q = (p - mix(u_c0, u_c1, t)) * u_m0;  // row-vector product: transpose(u_m0) * (p - c)
+    // display-from-source = Rot(axis, t*angle)^T * m0^T; t = 0 (one pose) needs no rotation.
+    return t == 0.0 ? q : rotate(q, u_axis_angle.xyz, -t * u_axis_angle.w);
 }
 
 vec4 clip_of(vec3 q) {
