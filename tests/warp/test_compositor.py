@@ -81,3 +81,26 @@ def test_layers_are_drawn_per_band_in_the_continuous_warp(ctx, pattern, euler_po
     np.testing.assert_array_equal(out[30:50, :, :3], 255)
     comp.release()
     src.release()
+
+
+def test_a_real_head_locked_quad_stays_fixed_while_the_world_is_warped(ctx, euler_pose):
+    """The compositor with the layers module's HeadLockedQuad: the quad's pixels are the same
+    for every display pose, the warped scene around it is not."""
+    from warp.layers import HeadLockedQuad
+
+    hud = np.zeros((8, 8, 4), np.uint8)
+    hud[..., 1] = 255
+    hud[..., 3] = 255
+    quad = HeadLockedQuad(ctx, hud, center_m=(0.0, 0.0, -1.0), size_m=(0.4, 0.3))
+    display = DisplaySpec(W, H, FOV)
+    comp = Compositor(ctx, display, layers=[quad])
+    src = EyeTextures(ctx, render_scene(ctx, Pose(), FOV, W, H))
+    outs = [comp.composite(src, euler_pose(yaw, pitch), None).read() for yaw, pitch in ((0, 0), (6, -3), (-5, 4))]
+    green = (outs[0][..., 1] == 255) & (outs[0][..., 0] == 0)
+    assert 0.01 < green.mean() < 0.2  # the quad is there and covers part of the view
+    for out in outs[1:]:
+        np.testing.assert_array_equal(out[green], outs[0][green])
+        assert np.abs(out[~green].astype(float) - outs[0][~green]).mean() > 5  # the world moved
+    comp.release()
+    quad.release()
+    src.release()
