@@ -135,11 +135,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="time the warps against a plain textured copy on this GL context", description="Time each warp against a plain textured copy of the same size on one GL context; prints ratios (and milliseconds).", formatter_class=fmt)
     b.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
-    b.add_argument("--quick", action="store_true", help="small frame and few repeats (seconds, for a smoke test)")
+    b.add_argument("--quick", action="store_true", help="small frame and few repeats: a smoke test in seconds (fixed costs dominate there, so the ratios say little)")
     b.add_argument("--size", default=None, metavar="WxH", help="per-eye size (default 1080x1200; --quick: 270x300)")
     b.add_argument("--repeats", type=int, default=None, metavar="N", help="timed repeats per case (median is reported)")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     return p
+
+
+def _deg(fov: Fov) -> list[float]:
+    return [round(v, 9) for v in fov.degrees()]
 
 
 def _pose_json(p: Pose | None) -> dict | None:
@@ -192,8 +196,8 @@ def _warp(a: argparse.Namespace) -> int:
             "edge": a.edge,
             "interp": a.interp if a.mode == "rotation" else None,
             "blur_samples": a.blur_samples,
-            "input": {"color": a.color, "depth": a.depth, "size": [color.shape[1], color.shape[0]], "fov_deg": list(fov.degrees())},
-            "display": {"size": [width, height], "fov_deg": list(display_fov.degrees()), "scan": a.scan},
+            "input": {"color": a.color, "depth": a.depth, "size": [color.shape[1], color.shape[0]], "fov_deg": _deg(fov)},
+            "display": {"size": [width, height], "fov_deg": _deg(display_fov), "scan": a.scan},
             "render_pose": _pose_json(render_pose),
             "display_pose": _pose_json(pose),
             "display_pose_end": _pose_json(pose_end),

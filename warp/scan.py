@@ -31,11 +31,9 @@ def scanline_count(width: int, height: int, direction: str) -> int:
 
 def scanline_of(width: int, height: int, direction: str) -> np.ndarray:
     """(height, width) int array: the scanline index of every displayed pixel (row 0 top)."""
-    n = scanline_count(width, height, direction)
+    _check(direction)
     rows, cols = np.mgrid[0:height, 0:width]
-    idx = {"top-to-bottom": rows, "bottom-to-top": height - 1 - rows, "left-to-right": cols, "right-to-left": width - 1 - cols}[direction]
-    assert int(idx.max()) == n - 1
-    return idx
+    return {"top-to-bottom": rows, "bottom-to-top": height - 1 - rows, "left-to-right": cols, "right-to-left": width - 1 - cols}[direction]
 
 
 def scan_fractions(width: int, height: int, direction: str) -> np.ndarray:
