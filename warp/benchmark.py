@@ -48,8 +48,11 @@ def _time(fn: Callable[[], None], ctx: moderngl.Context, repeats: int, baseline:
         ctx.finish()
         return time.perf_counter() - t0
 
-    fn()
-    ctx.finish()  # warm-up: shader compile, first-use allocations
+    for _ in range(3):  # warm-up: shader compile, llvmpipe's JIT variants, first-use allocations
+        fn()
+        ctx.finish()
+        if baseline:
+            once(baseline)
     wall, base, ratios, gpu = [], [], [], []
     query = ctx.query(time=True)
     for _ in range(repeats):

@@ -17,8 +17,8 @@ of the first and last scanline (see :func:`interpolation_error_deg` for how far 
   few hundredths at 100 deg/s), and the cheapest warp: one multiply-add per pixel.
 * ``interp="slerp"``: per-row slerp, ``R(t) = R0 · exp(t · log(R0ᵀ R1))``, exact
   constant-angular-velocity interpolation (Rodrigues with Taylor polynomials of sin and cos
-  accurate to 1e-9); about 20-30 % of a blit dearer than the lerp on llvmpipe
-  (bench/RESULTS-warp.md).
+  accurate to float precision); on llvmpipe about 0.3-0.5 of a textured copy dearer than
+  the lerp (bench/RESULTS-warp.md).
 
 Options: ``interp``, ``edge="black"|"clamp"``, ``blur_samples`` (N >= 1 motion-blur samples
 along the line from the warped to the unwarped source position) and ``blur_extent`` (the
@@ -39,7 +39,7 @@ from warp.eye import DisplaySpec
 from warp.gpu import DisplayTarget, EyeTextures, Rect, fullscreen_vao, load_program
 from warp.scan import gl_scan_coefficients
 
-__all__ = ["RotationWarp", "INTERPOLATIONS", "EDGES", "warp_matrix", "interpolated_matrix", "interpolation_error_deg", "slerp_terms", "slerp_coefficients"]
+__all__ = ["RotationWarp", "INTERPOLATIONS", "EDGES", "warp_matrix", "interpolated_matrix", "interpolation_error_deg", "slerp_terms", "slerp_coefficients", "SLERP_TOLERANCE"]
 
 INTERPOLATIONS = ("slerp", "lerp")
 EDGES = ("black", "clamp")
@@ -83,7 +83,11 @@ def interpolation_error_deg(speed_deg_s: float, frame_s: float, fov_half_deg: fl
     return worst
 
 
-def slerp_terms(angle_rad: float, tolerance: float = 1e-9) -> int:
+SLERP_TOLERANCE = 6e-8
+"""Truncation error allowed in the shader's sin/cos polynomials: float32's half ulp at 1."""
+
+
+def slerp_terms(angle_rad: float, tolerance: float = SLERP_TOLERANCE) -> int:
     """How many terms beyond the first the shader's Taylor polynomials of sin(t·angle) and
     1 - cos(t·angle) (t in 0..1) need to be within ``tolerance`` (absolute). The series
     alternate with shrinking terms, so the first omitted one, angle^(2n+2)/(2n+2)! at most,

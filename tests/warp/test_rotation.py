@@ -226,7 +226,7 @@ def test_large_rotation_within_a_frame_stays_exact(ctx, pattern, euler_pose, sca
 def test_series_terms_are_enough_and_not_too_many(angle):
     """The shader's polynomials (evaluated here in float64 the same way) match sin and cos over
     the frame with the number of terms chosen for the angle, and one term fewer does not."""
-    from warp.rotation import slerp_coefficients, slerp_terms
+    from warp.rotation import SLERP_TOLERANCE, slerp_coefficients, slerp_terms
 
     def worst(terms: int) -> float:
         sin_c, cos_c = slerp_coefficients(angle, terms)
@@ -236,5 +236,5 @@ def test_series_terms_are_enough_and_not_too_many(angle):
         return float(max(np.abs(s - np.sin(t * angle)).max(), np.abs(c - (1.0 - np.cos(t * angle))).max()))
 
     n = slerp_terms(angle)
-    assert worst(n) < 1e-9
-    assert n == 1 or worst(n - 1) > 1e-9
+    assert worst(n) < SLERP_TOLERANCE
+    assert n == 1 or worst(n - 1) > SLERP_TOLERANCE

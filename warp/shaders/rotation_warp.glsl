@@ -11,7 +11,7 @@
 // where H(ray) is the homogeneous source texture coordinate and t the scanline fraction.
 // sin(t*angle) and 1 - cos(t*angle) are Taylor polynomials in t with SLERP_TERMS + 1 terms
 // each, their coefficients (powers of the angle over factorials) computed on the CPU, the
-// term count chosen from the angle so that the truncation error stays below 1e-9: a few
+// term count chosen from the angle so that the truncation error stays below float precision: a few
 // multiply-adds instead of sin and cos per pixel.
 //
 // Defines: INTERP (0 slerp, 1 lerp), SLERP_TERMS (>= 1), BLUR_SAMPLES (>= 1), EDGE_CLAMP (0/1).
