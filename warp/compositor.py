@@ -82,7 +82,11 @@ class Compositor:
     def __init__(self, ctx: moderngl.Context, display: DisplaySpec, *, mode: str = "rotation", limits: WarpLimits = DEFAULT_LIMITS, layers: Sequence[object] = (), **warp_options: object) -> None:
         self.ctx, self.display, self.mode, self.limits = ctx, display, mode, limits
         self.layers = list(layers)
-        self.warp = warp_class(mode)(ctx, **warp_options)
+        cls = warp_class(mode)
+        try:
+            self.warp = cls(ctx, **warp_options)
+        except TypeError as err:  # an option this warp does not have
+            raise WarpError(f"{mode} options", str(err).replace(f"{cls.__name__}.__init__()", cls.__name__).replace("__init__()", cls.__name__)) from None
         self._fade = load_program(ctx, "fade")
         self._fade_vao = fullscreen_vao(ctx, self._fade)
         self._target: DisplayTarget | None = None

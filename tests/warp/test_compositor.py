@@ -51,9 +51,13 @@ def test_unknown_mode_is_named(ctx):
         Compositor(ctx, DisplaySpec(W, H, FOV), mode="magic")
 
 
-def test_bad_warp_option_surfaces_as_warp_error(ctx):
-    with pytest.raises(WarpError, match="edge"):
-        Compositor(ctx, DisplaySpec(W, H, FOV), edge="mirror")
+@pytest.mark.parametrize(
+    "mode,options,match",
+    [("rotation", {"edge": "mirror"}, "edge"), ("forward-depth", {"interp": "lerp"}, "forward-depth options: .*interp"), ("rotation", {"cell_px": 4}, "rotation options: .*cell_px")],
+)
+def test_bad_warp_option_surfaces_as_warp_error(ctx, mode, options, match):
+    with pytest.raises(WarpError, match=match):
+        Compositor(ctx, DisplaySpec(W, H, FOV), mode=mode, **options)
 
 
 def test_layers_are_drawn_after_the_warp_and_stay_head_locked(ctx, pattern, euler_pose):
