@@ -122,3 +122,18 @@ def test_continuous_warp_matches_the_scene_per_band(ctx, euler_pose, scan):
     assert np.mean(errors) < 2.0, f"per-band mean abs errors /255: {np.round(errors, 2)}"
     comp.release()
     tex.release()
+
+
+@pytest.mark.parametrize("mode", ["rotation", "forward-depth", "reverse-depth"])
+def test_every_warp_mode_runs_in_bands(ctx, euler_pose, mode):
+    """Through the compositor, bands fed the single pass's per-scanline poses reproduce the
+    single pass for each warp of the common interface (depth modes: a translation too)."""
+    display = DisplaySpec(W, H, FOV, "top-to-bottom")
+    src = EyeTextures(ctx, render_scene(ctx, Pose(), FOV, W, H))
+    start, end = euler_pose(-3, 1, position=(0.02, 0.0, 0.0)), euler_pose(4, -2, position=(0.04, 0.01, 0.0))
+    comp = Compositor(ctx, display, mode=mode)
+    single = comp.composite(src, start, end).read()
+    banded, _ = comp.composite_continuous(src, lambda b: (slerp(start, end, b.t_first), slerp(start, end, b.t_last)), bands=5)
+    np.testing.assert_allclose(banded.read().astype(int), single.astype(int), atol=1)
+    comp.release()
+    src.release()
