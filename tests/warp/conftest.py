@@ -20,7 +20,7 @@ def gl_session():
 def ctx(gl_session):
     # Make the session context current again: an earlier test may have run warpd in-process,
     # which creates (and so makes current) and releases a context of its own.
-    gl_session.mglo.__enter__()
+    gl_session.__enter__()
     gl_session.error  # clear any stale error flag
     yield gl_session
     assert gl_session.error == "GL_NO_ERROR"
