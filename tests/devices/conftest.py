@@ -1,5 +1,6 @@
-"""Shared fixtures for the devices/ core tests: where the test data lives."""
+"""Shared fixtures for the devices/ tests: where the test data lives, and taking samples from a live source."""
 
+import threading
 from pathlib import Path
 
 import pytest
@@ -21,3 +22,24 @@ def xio_full() -> Path:
         pytest.fail(f"the x-io recording is missing at {p}; copy xio-fusion-sensor_data.csv "
                     "(MIT, x-io Technologies Fusion repository) to ../shared/data/imu/")
     return p
+
+
+def take_samples(src, n: int, timeout_s: float = 5.0) -> list:
+    """Take n items from a live source; a watchdog closes it so a bug fails the test instead of hanging."""
+    watchdog = threading.Timer(timeout_s, src.close)
+    watchdog.start()
+    out = []
+    try:
+        for s in src:
+            out.append(s)
+            if len(out) == n:
+                break
+    finally:
+        watchdog.cancel()
+    return out
+
+
+@pytest.fixture
+def take():
+    """``take(src, n)``: the first n samples of a live source, never hanging (see take_samples)."""
+    return take_samples

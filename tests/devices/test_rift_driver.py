@@ -42,20 +42,6 @@ def _reports(model: str, n: int, start: int = 0, per_report: int = 1) -> list[by
     return out
 
 
-def _collect(src, n: int, timeout_s: float = 5.0) -> list:
-    """Take n samples from src; a watchdog closes it so a bug fails the test instead of hanging."""
-    watchdog = threading.Timer(timeout_s, src.close)
-    watchdog.start()
-    out = []
-    try:
-        for s in src:
-            out.append(s)
-            if len(out) == n:
-                break
-    finally:
-        watchdog.cancel()
-    return out
-
 
 def _wait_for(cond, timeout_s: float = 3.0) -> bool:
     deadline = time.monotonic() + timeout_s
@@ -67,13 +53,13 @@ def _wait_for(cond, timeout_s: float = 3.0) -> bool:
 
 
 @pytest.mark.parametrize("model, per_report", [("dk1", 1), ("dk1", 3), ("dk2", 1), ("dk2", 2)])
-def test_samples_end_to_end(model, per_report):
+def test_samples_end_to_end(model, per_report, take):
     bus = FakeRiftBus(model)
     n_reports = 40
     bus.push(*_reports(model, n_reports, per_report=per_report), period_s=per_report / 1000)
     with open_tracker(model, device_factory=bus.device, **FAST) as src:
         assert isinstance(src, SampleSource)
-        samples = _collect(src, n_reports * per_report)
+        samples = take(src, n_reports * per_report)
         stats = src.stats
         latency = src.transport_latency()
     assert len(samples) == n_reports * per_report
@@ -132,20 +118,20 @@ def test_firmware_that_keeps_sensor_coordinates_is_reported():
 
 
 @pytest.mark.parametrize("model", ["dk1", "dk2"])
-def test_unplug_is_an_event_and_replug_resumes(model):
+def test_unplug_is_an_event_and_replug_resumes(model, take):
     bus = FakeRiftBus(model)
     seen = []
     src = open_tracker(model, device_factory=bus.device, on_event=seen.append, **FAST)
     try:
         bus.push(*_reports(model, 10), period_s=0.001)
-        first = _collect(src, 10)
+        first = take(src, 10)
         bus.unplug()
         assert _wait_for(lambda: any(e.kind == "unplugged" for e in seen))
         time.sleep(0.05)  # several failed re-open attempts while it is away
         bus.replug()
         assert _wait_for(lambda: any(e.kind == "reconnected" for e in seen))
         bus.push(*_reports(model, 10, start=5000), period_s=0.001)
-        second = _collect(src, 10)
+        second = take(src, 10)
         kinds = [e.kind for e in src.events()]
     finally:
         src.close()
@@ -200,13 +186,13 @@ def test_close_stops_the_thread_and_ends_iteration_promptly():
     src.close()  # idempotent
 
 
-def test_bad_and_lossy_reports_are_counted_not_fatal():
+def test_bad_and_lossy_reports_are_counted_not_fatal(take):
     bus = FakeRiftBus("dk1")
     good = _reports("dk1", 3)
     lossy = encode_dk1([_raw(9)] * 3, count=6, timestamp=8)  # 3 samples overflowed
     bus.push(b"\x05" + bytes(61), *good, lossy, period_s=0.001)
     with open_tracker("dk1", device_factory=bus.device, **{**FAST, "anchor_reports": 1}) as src:
-        samples = _collect(src, 6)
+        samples = take(src, 6)
         stats = src.stats
         events = src.events()
     assert len(samples) == 6
@@ -216,14 +202,14 @@ def test_bad_and_lossy_reports_are_counted_not_fatal():
     assert events[1].count == 3
 
 
-def test_slow_consumer_overflow_is_one_dropped_event():
+def test_slow_consumer_overflow_is_one_dropped_event(take):
     bus = FakeRiftBus("dk2")
     bus.push(*_reports("dk2", 20))
     with open_tracker("dk2", device_factory=bus.device, **{**FAST, "anchor_reports": 1, "queue_size": 5}) as src:
         assert _wait_for(lambda: bus.pending() == 0 and src.stats["overflowed"] == 15)
-        first = _collect(src, 5)
+        first = take(src, 5)
         bus.push(*_reports("dk2", 1, start=20))
-        last = _collect(src, 1)
+        last = take(src, 1)
         events = src.events()
     np.testing.assert_allclose([s.gyro for s in first], np.array([_raw(k).gyro for k in range(5)]) * 1e-4)
     np.testing.assert_allclose(last[0].gyro, np.array(_raw(20).gyro) * 1e-4)

@@ -220,21 +220,7 @@ def _writer(fd: int, chunks: list[bytes], pause_s: float = 0.002) -> threading.T
     return t
 
 
-def _take(src, n: int, timeout_s: float = 5.0) -> list:
-    watchdog = threading.Timer(timeout_s, src.close)
-    watchdog.start()
-    out = []
-    try:
-        for s in src:
-            out.append(s)
-            if len(out) == n:
-                break
-    finally:
-        watchdog.cancel()
-    return out
-
-
-def test_teapot_over_pty_with_garbage_and_counter_gaps(pty_pair):
+def test_teapot_over_pty_with_garbage_and_counter_gaps(pty_pair, take):
     master, name = pty_pair
     angles = np.radians(np.arange(0, 60, 3.0))          # 20 yaw steps about the chip's up axis
     counters = [(250 + k) % 256 for k in range(20)]    # wraps 255 → 0
@@ -248,7 +234,7 @@ def test_teapot_over_pty_with_garbage_and_counter_gaps(pty_pair):
     with open_serial_source(name, "teapot", timeout_s=2.0) as src:
         assert isinstance(src, SampleSource)
         writer = _writer(master, [c for c in chunks if c])
-        got = _take(src, len(keep) - 1)
+        got = take(src, len(keep) - 1)
         writer.join()
         stats, events = src.stats, src.events()
     received = [k for k in keep if k != 9]
@@ -262,7 +248,7 @@ def test_teapot_over_pty_with_garbage_and_counter_gaps(pty_pair):
     assert stats["dropped_frames"] == 4 and stats["bad_frames"] >= 2 and stats["frames"] == len(received)
 
 
-def test_hatire_over_pty_with_garbage_wrap_and_info_frames(pty_pair):
+def test_hatire_over_pty_with_garbage_wrap_and_info_frames(pty_pair, take):
     master, name = pty_pair
     codes = [997, 998, 999, 0, 1, 4, 5]                   # wraps 999 → 0, then skips 2 and 3
     frames = [hatire(c, 10.0 * i, 0.0, -5.0, (1.0, 2.0, -50.0)) for i, c in enumerate(codes)]
@@ -270,7 +256,7 @@ def test_hatire_over_pty_with_garbage_wrap_and_info_frames(pty_pair):
               b"\xaa\xaa\xaa", *frames[2:]]
     with open_serial_source(name, "hatire", timeout_s=2.0) as src:
         writer = _writer(master, chunks)
-        got = _take(src, len(codes))
+        got = take(src, len(codes))
         writer.join()
         stats, events = src.stats, src.events()
     assert len(got) == len(codes)
@@ -305,10 +291,10 @@ def test_close_from_another_thread_ends_iteration(pty_pair):
     assert time.monotonic() - t0 < 2.0
 
 
-def test_loop_url():
+def test_loop_url(take):
     with open_serial_source("loop://", "teapot", timeout_s=1.0) as src:
         src._port.write(teapot(16384, 0, 0, 0, 7) + teapot(0, 0, 16384, 0, 8))
-        got = _take(src, 2)
+        got = take(src, 2)
     np.testing.assert_allclose([s.orientation for s in got], [[0, 0, 0, 1], [0, 0, -1, 0]], atol=1e-12)
 
 
