@@ -8,6 +8,7 @@ a get that finds an item cost no event at all; only a process that must wait yie
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Generator
 from typing import Any
 
 import simpy
@@ -48,6 +49,19 @@ class Channel:
         if self._putter is not None:
             ev, self._putter = self._putter, None
             ev.succeed()
+        return item
+
+    def put(self, item: Any) -> Generator[simpy.Event, Any, None]:
+        """Process step ``yield from channel.put(item)``: blocks (one event) only while full."""
+        while not self.try_put(item):
+            yield self.wait_space()
+
+    def get(self) -> Generator[simpy.Event, Any, Any]:
+        """Process step ``item = yield from channel.get()``: blocks (one event) only while empty."""
+        item = self.try_get()
+        while item is None:
+            yield self.wait_item()
+            item = self.try_get()
         return item
 
     def wait_space(self) -> simpy.Event:

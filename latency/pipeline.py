@@ -114,8 +114,7 @@ class Model:
             else:
                 if t > now:
                     yield env.timeout(t - now)
-                while not self._render_q.try_put(f):
-                    yield self._render_q.wait_space()
+                yield from self._render_q.put(f)
             k += 1
 
     def _render_input(self, f: FrameRecord, t: int) -> int:
@@ -130,10 +129,7 @@ class Model:
         assert self._render_q is not None
         q = self._render_q
         while True:
-            f = q.try_get()
-            while f is None:
-                yield q.wait_item()
-                f = q.try_get()
+            f = yield from q.get()
             now = env.now
             t = (clock.next(now) if cfg.cpu.render_start == "vsync" else now) + cfg.cpu.render_offset_ns
             if cfg.input.view == "render":
@@ -149,15 +145,13 @@ class Model:
         if cfg.gpu.start == "streaming":
             # the GPU may take the frame now: it will not start before render_start + lag. This
             # thread is the queue's only producer, so room now is room at t.
-            while not q.try_put(f):     # the driver queue is full: the submission blocks
-                yield q.wait_space()
+            yield from q.put(f)     # blocks while the driver queue is full
             if env.now > t:
                 f.render_start, f.render_end = env.now, env.now + dur
             yield env.timeout(f.render_end - env.now)
         else:
             yield env.timeout(f.render_end - env.now)
-            while not q.try_put(f):
-                yield q.wait_space()
+            yield from q.put(f)
         if cfg.gpu.sync_after_swap and f.gpu_end < 0:
             ev = self._finish_wait[f.id] = env.event()
             yield ev
@@ -170,10 +164,7 @@ class Model:
         chain = cfg.present.swap_chain - 1
         back_pressure = cfg.warp.mode == "none" and cfg.present.mode == "vsync"
         while True:
-            f = q.try_get()
-            while f is None:
-                yield q.wait_item()
-                f = q.try_get()
+            f = yield from q.get()
             now = env.now
             if cfg.gpu.start == "streaming":
                 start = max(now, f.render_start + cfg.gpu.stream_lag_ns)
