@@ -12,7 +12,8 @@ import numpy as np
 
 from devices.errors import DeviceError, run_command
 from devices.readers import FORMATS, load_trace
-from devices.trace_format import Trace, atomic_write, write_trace
+from devices.atomic import atomic_write
+from devices.trace_format import Trace, write_trace
 
 __all__ = ["main", "trace_info"]
 
@@ -209,8 +210,6 @@ def _plot(ns: argparse.Namespace) -> int:
     fig.tight_layout()
     try:
         atomic_write(ns.out, lambda f: fig.savefig(f, format="png", dpi=100), binary=True)
-    except OSError as err:
-        raise DeviceError(ns.out, err.strerror or str(err)) from None
     finally:
         plt.close(fig)
     print(f"wrote {ns.out}", file=sys.stderr)

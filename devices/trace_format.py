@@ -15,20 +15,19 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from devices.atomic import atomic_write
 from devices.errors import DeviceError
 from devices.samples import IMU_DTYPE, POSE_DTYPE, IMUSample, PoseSample
 
 __all__ = [
     "TraceError", "TimeOrderError", "Trace", "TraceKind",
     "IMU_COLUMNS", "IMU_MAG_COLUMNS", "POSE_COLUMNS", "POSE_POS_COLUMNS",
-    "read_m2p_csv", "read_npz", "write_trace", "check_time_order", "atomic_write",
+    "read_m2p_csv", "read_npz", "write_trace", "check_time_order",
     "parse_float_rows",
 ]
 
@@ -275,24 +274,6 @@ def check_time_order(trace: Trace, repair: bool = False) -> Trace:
     meta["repaired"] = note if "repaired" not in meta else meta["repaired"] + "; " + note
     lines = trace.lines[keep] if trace.lines is not None else None
     return Trace(trace.kind, trace.data[keep], meta, trace.path, lines)
-
-
-def atomic_write(path: str | os.PathLike[str], write, binary: bool = False) -> None:
-    """Call write(fileobj) on a temporary file beside path, then rename it over path."""
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent or ".")
-    try:
-        with os.fdopen(fd, "wb" if binary else "w", newline=None if binary else "") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def format_row(kind: TraceKind, cols: tuple[str, ...], row) -> str:

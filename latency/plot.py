@@ -3,9 +3,6 @@ a few frames, drawn with matplotlib's Agg backend (no display needed), written a
 
 from __future__ import annotations
 
-import os
-import tempfile
-from pathlib import Path
 
 import matplotlib
 
@@ -13,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from latency.errors import LatencyError  # noqa: E402
+from devices.atomic import atomic_write  # noqa: E402
 from latency.metrics import Budget  # noqa: E402
 from latency.records import FRAME_STAGES  # noqa: E402
 
@@ -37,21 +34,8 @@ def write_plot(budgets: list[Budget], path: str, bands: int = 8, gantt_frames: i
         ax_d.set_title(f"{b.cfg.name}: view latency per band (whiskers p1–p99)", fontsize=9)
         _gantt(ax_g, b, gantt_frames)
     fig.tight_layout()
-    target = Path(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".png", dir=target.parent if str(target.parent) else ".")
-    except OSError as err:
-        raise LatencyError(path, f"cannot write the plot: {err.strerror or err}") from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png", dpi=90)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)     # mkstemp makes it private; a plot is an ordinary file
-        os.replace(tmp, target)
-    except OSError as err:
-        Path(tmp).unlink(missing_ok=True)
-        raise LatencyError(path, f"cannot write the plot: {err.strerror or err}") from None
+        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True)
     finally:
         plt.close(fig)
 
