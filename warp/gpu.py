@@ -5,7 +5,8 @@ This module is the ONE place where OpenGL's bottom-left origin meets m2p's image
 
 * :class:`EyeTextures` uploads an :class:`~warp.eye.EyeBuffer` flipped, so inside GL the
   texture coordinate ``v = 0`` is the bottom edge of the image and ``v = 1`` the top;
-* :class:`DisplayTarget.read` flips the framebuffer back, so row 0 of the array is the top
+* :class:`DisplayTarget.read` (and :func:`read_float`, for float attachments such as a
+  linear-depth buffer) flip the framebuffer back, so row 0 of the array is the top
   scanline; :meth:`DisplayTarget.gl_rect` turns a rectangle given in displayed pixels
   (``x, y`` = left, top; row 0 top) into GL's ``(x, y_bottom, w, h)``.
 
@@ -43,6 +44,7 @@ __all__ = [
     "DisplayTarget",
     "Rect",
     "release_framebuffer",
+    "read_float",
 ]
 
 GL_SRGB8_ALPHA8 = 0x8C43
@@ -117,6 +119,25 @@ def release_framebuffer(ctx: moderngl.Context, fbo: moderngl.Framebuffer) -> Non
             _default_fbos[ctx] = ctx.detect_framebuffer(0)
         _default_fbos[ctx].use()
     fbo.release()
+
+
+def _top_row_first(raw: bytes, dtype: str, width: int, height: int, components: int) -> np.ndarray:
+    """GL read-back bytes (first row = bottom) as a (height, width[, components]) array whose
+    row 0 is the top scanline: the read-back half of this module's one origin flip."""
+    shape = (height, width) if components == 1 else (height, width, components)
+    return np.frombuffer(raw, dtype=dtype).reshape(shape)[::-1].copy()
+
+
+def read_float(fbo: moderngl.Framebuffer, size: tuple[int, int], *, components: int = 1, attachment: int = 0) -> np.ndarray:
+    """Colour attachment ``attachment`` of ``fbo`` (``size`` = width, height in pixels) read as
+    float32, row 0 = top scanline: shape (height, width) for one component, else
+    (height, width, components). Values come back as stored (e.g. linear-depth metres of an
+    ``R32F`` attachment), without sRGB or normalisation. Waits for the GPU."""
+    width, height = int(size[0]), int(size[1])
+    if not 1 <= components <= 4:
+        raise WarpError("read_float", f"components must be 1..4, got {components}")
+    raw = fbo.read((0, 0, width, height), components=components, attachment=attachment, dtype="f4", alignment=1)
+    return _top_row_first(raw, "f4", width, height, components)
 
 
 class EyeTextures:
@@ -198,7 +219,7 @@ class DisplayTarget:
         """The displayed image, (height, width, 4) uint8 sRGB, row 0 = top scanline."""
         self.ctx.finish()
         raw = self.fbo.read(components=4, alignment=1)
-        return np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width, 4)[::-1].copy()
+        return _top_row_first(raw, "u1", self.width, self.height, 4)
 
     def release(self) -> None:
         release_framebuffer(self.ctx, self.fbo)

@@ -25,7 +25,7 @@ import numpy as np
 from devices.pose import Pose
 from warp.errors import WarpError
 from warp.eye import EyeBuffer, Fov
-from warp.gpu import GL_FRAMEBUFFER_SRGB, GL_SRGB8_ALPHA8, DisplayTarget, load_program
+from warp.gpu import GL_FRAMEBUFFER_SRGB, GL_SRGB8_ALPHA8, DisplayTarget, load_program, read_float, release_framebuffer
 
 __all__ = [
     "Box",
@@ -205,17 +205,16 @@ class Scene:
             ctx.disable(moderngl.DEPTH_TEST)
 
         color = resolved.read()
-        raw = depth_fbo.read(components=1, dtype="f4", alignment=1)
-        # GL rows are bottom-up; flip to row 0 = top like DisplayTarget.read does.
-        depth = np.frombuffer(raw, dtype=np.float32).reshape(height, width)[::-1].copy()
+        depth = read_float(depth_fbo, (width, height))  # warp.gpu does the origin flip
         return EyeBuffer(color=color, pose=pose, fov=fov, depth=depth)
 
     def release(self) -> None:
         for msaa, resolved, depth_fbo in self._targets.values():
-            for att in (*msaa.color_attachments, msaa.depth_attachment, *depth_fbo.color_attachments, depth_fbo.depth_attachment):
+            attachments = (*msaa.color_attachments, msaa.depth_attachment, *depth_fbo.color_attachments, depth_fbo.depth_attachment)
+            release_framebuffer(self.ctx, msaa)  # binds GL's default first if it is the bound one
+            release_framebuffer(self.ctx, depth_fbo)
+            for att in attachments:
                 att.release()
-            msaa.release()
-            depth_fbo.release()
             resolved.release()
         self._targets.clear()
         for obj in (self._color_vao, self._depth_vao, self._vbo, self._color_prog, self._depth_prog):

@@ -8,7 +8,7 @@ import pytest
 from devices.pose import Pose
 from warp.errors import WarpError
 from warp.eye import EyeBuffer, Fov
-from warp.gpu import DisplayTarget, EyeTextures, fullscreen_vao, load_program, shader_source
+from warp.gpu import DisplayTarget, EyeTextures, fullscreen_vao, load_program, read_float, release_framebuffer, shader_source
 from warp.reference import linear_to_srgb, srgb_to_linear
 
 FOV = Fov.from_degrees(-45, 45, 40, -40)
@@ -47,6 +47,23 @@ def test_depth_is_uploaded_flipped_as_float_metres(ctx):
     tex = EyeTextures(ctx, EyeBuffer(np.zeros((3, 4, 4), np.uint8), Pose(), FOV, depth))
     raw = np.frombuffer(tex.depth.read(), np.float32).reshape(3, 4)
     np.testing.assert_array_equal(raw[::-1], depth)
+
+
+@pytest.mark.parametrize("components", [1, 2, 4])
+def test_read_float_returns_row_0_top_as_stored(ctx, components):
+    """A float attachment written bottom-up in GL order reads back top row first, unchanged."""
+    w, h = 5, 3
+    values = (np.arange(h * w * components, dtype=np.float32).reshape(h, w, components) - 7.25) * 1.5
+    tex = ctx.texture((w, h), components, values.tobytes(), dtype="f4")  # GL order: first row = bottom
+    fbo = ctx.framebuffer([tex])
+    try:
+        out = read_float(fbo, (w, h), components=components)
+    finally:
+        release_framebuffer(ctx, fbo)
+        tex.release()
+    expected = values[::-1] if components > 1 else values[::-1, :, 0]
+    assert out.dtype == np.float32
+    np.testing.assert_array_equal(out, expected)
 
 
 @pytest.mark.parametrize("rect", [(0, 0, 10, 5), (20, 30, 7, 11), (90, 75, 6, 5)])
