@@ -18,7 +18,9 @@ Depth is an ``R32F`` texture of linear metres (distance along -Z of the eye).
 
 Programs live in ``warp/shaders/<name>.glsl``: one file per program, the stages guarded by
 ``#if defined VERTEX_SHADER`` / ``FRAGMENT_SHADER`` (/ ``GEOMETRY_SHADER``), loaded through
-importlib.resources by :func:`load_program`, the only shader loader in warp/.
+importlib.resources by :func:`load_program`, the only shader loader in warp/. GLSL shared by
+several programs lives in ``warp/shaders/<name>.inc.glsl`` and is pulled in with a line
+``#include "<name>.inc.glsl"`` (see :func:`expand_includes`).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ __all__ = [
     "GL_SRGB8_ALPHA8",
     "GL_FRAMEBUFFER_SRGB",
     "shader_source",
+    "expand_includes",
     "load_program",
     "fullscreen_vao",
     "EyeTextures",
@@ -60,6 +63,8 @@ _STAGES = {
     "fragment_shader": "FRAGMENT_SHADER",
 }
 _VERSION_LINE = re.compile(r"^\s*#version[^\n]*\n", re.MULTILINE)
+_INCLUDE_LINE = re.compile(r'^[ \t]*#[ \t]*include[ \t]*(.*?)[ \t]*$')
+_INCLUDE_NAME = re.compile(r'"([A-Za-z0-9_]+\.inc\.glsl)"')
 
 
 def shader_source(name: str) -> str:
@@ -73,15 +78,74 @@ def shader_source(name: str) -> str:
         raise WarpError(f"warp/shaders/{name}.glsl", "no such shader program") from None
 
 
+def expand_includes(text: str, where: str) -> tuple[str, list[tuple[str, int]]]:
+    """``text`` (the file ``where``, e.g. ``warp/shaders/fade.glsl``) with every line
+    ``#include "<name>.inc.glsl"`` replaced by ``warp/shaders/<name>.inc.glsl``, recursively,
+    and the origin ``(file, line)`` of every line of the result (index 0 = its line 1).
+
+    Each file is included at most once per program (a repeated ``#include`` becomes a comment),
+    so shared files may include each other without guards. No ``#line`` directives are
+    emitted (the GLSL preprocessor ignores them inside a skipped ``#if`` stage block), so
+    :func:`load_program` maps the driver's line numbers back through the origins instead.
+    A malformed ``#include`` or a missing file is a WarpError naming the including file and line."""
+    included: set[str] = set()
+    out: list[str] = []
+    origins: list[tuple[str, int]] = []
+
+    def expand(src: str, src_where: str) -> None:
+        for lineno, line in enumerate(src.split("\n"), start=1):
+            m = _INCLUDE_LINE.match(line)
+            if not m:
+                out.append(line)
+                origins.append((src_where, lineno))
+                continue
+            name = _INCLUDE_NAME.fullmatch(m.group(1))
+            if name is None:
+                raise WarpError(f"{src_where}:{lineno}", f'#include needs a quoted "<name>.inc.glsl" from warp/shaders, got {m.group(1)!r}')
+            inc = name.group(1)
+            if inc in included:
+                out.append(f"// {inc} already included")
+                origins.append((src_where, lineno))
+                continue
+            try:
+                inc_text = resources.files("warp").joinpath("shaders", inc).read_text(encoding="utf-8")
+            except (FileNotFoundError, OSError):
+                raise WarpError(f"{src_where}:{lineno}", f"#include: no such file warp/shaders/{inc}") from None
+            included.add(inc)
+            expand(inc_text, f"warp/shaders/{inc}")
+
+    expand(text, where)
+    return "\n".join(out), origins
+
+
+_DRIVER_LINE = re.compile(r"\b0:(\d+)\((\d+)\)")
+
+
+def _with_origins(log: str, origins: list[tuple[str, int]]) -> str:
+    """Driver messages ``0:LINE(COL)`` (Mesa's form) rewritten as ``file:line:col``."""
+
+    def origin(m: re.Match) -> str:
+        i = int(m.group(1)) - 1
+        if not 0 <= i < len(origins):
+            return m.group(0)
+        file, line = origins[i]
+        return f"{file.removeprefix('warp/shaders/')}:{line}:{m.group(2)}"
+
+    return _DRIVER_LINE.sub(origin, log)
+
+
 def load_program(ctx: moderngl.Context, name: str, **defines: object) -> moderngl.Program:
     """Compile and link ``warp/shaders/<name>.glsl``.
 
     Each stage present in the file (``#if defined VERTEX_SHADER`` ...) is compiled with
     ``#define <STAGE>`` plus one ``#define KEY VALUE`` per keyword (``True`` gives ``1``,
-    ``False`` ``0``). A file's own ``#version`` line is replaced by ``#version 330 core``.
-    Compile and link errors are raised as WarpError naming the file.
+    ``False`` ``0``). A file's own ``#version`` line is replaced by ``#version 330 core``;
+    ``#include "<name>.inc.glsl"`` lines are expanded (:func:`expand_includes`).
+    Compile and link errors are raised as WarpError naming the file; the driver's line numbers
+    are given as ``file:line:column`` of the program or included file.
     """
-    body = _VERSION_LINE.sub("", shader_source(name), count=1)
+    where = f"warp/shaders/{name}.glsl"
+    body, origins = expand_includes(_VERSION_LINE.sub("\n", shader_source(name), count=1), where)
     lines = []
     for key, value in defines.items():
         if isinstance(value, bool):
@@ -97,8 +161,8 @@ def load_program(ctx: moderngl.Context, name: str, **defines: object) -> moderng
     try:
         return ctx.program(**stages)
     except Exception as err:  # moderngl raises a bare Error with the driver's log
-        first = " ".join(str(err).split())[:400]
-        raise WarpError(f"warp/shaders/{name}.glsl", f"does not compile: {first}") from None
+        first = " ".join(_with_origins(str(err), origins).split())[:400]
+        raise WarpError(where, f"does not compile: {first}") from None
 
 
 def fullscreen_vao(ctx: moderngl.Context, program: moderngl.Program) -> moderngl.VertexArray:

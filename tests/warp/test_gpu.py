@@ -8,7 +8,7 @@ import pytest
 from devices.pose import Pose
 from warp.errors import WarpError
 from warp.eye import EyeBuffer, Fov
-from warp.gpu import DisplayTarget, EyeTextures, fullscreen_vao, load_program, read_float, release_framebuffer, shader_source
+from warp.gpu import DisplayTarget, EyeTextures, expand_includes, fullscreen_vao, load_program, read_float, release_framebuffer, shader_source
 from warp.reference import linear_to_srgb, srgb_to_linear
 
 FOV = Fov.from_degrees(-45, 45, 40, -40)
@@ -124,3 +124,56 @@ def test_every_shader_file_has_stage_guards():
     for name in ("blit", "rotation_warp", "fade"):
         src = shader_source(name)
         assert "defined VERTEX_SHADER" in src and "defined FRAGMENT_SHADER" in src
+
+
+def test_include_expands_shared_files_once_and_keeps_line_origins():
+    text, origins = expand_includes('a\n#include "fullscreen_vertex.inc.glsl"\n  #include "fullscreen_triangle.inc.glsl"\nb', "prog.glsl")
+    # fullscreen_vertex includes fullscreen_triangle itself; the second #include is dropped.
+    assert text.count("vec2 fullscreen_triangle_ndc()") == 1 and "void main()" in text
+    lines = text.split("\n")
+    assert len(origins) == len(lines)
+    assert origins[0] == ("prog.glsl", 1) and origins[-1] == ("prog.glsl", 4) and lines[-1] == "b"
+    assert origins[1] == ("warp/shaders/fullscreen_vertex.inc.glsl", 1)
+    ndc = lines.index("vec2 fullscreen_triangle_ndc() {")
+    assert origins[ndc][0] == "warp/shaders/fullscreen_triangle.inc.glsl"
+    assert lines[-2] == "// fullscreen_triangle.inc.glsl already included" and origins[-2] == ("prog.glsl", 3)
+
+
+def test_compile_error_in_a_program_with_includes_gives_the_program_line(ctx, monkeypatch):
+    """Errors after an include (inside another stage's skipped block) point at the right line."""
+    import warp.gpu as gpu
+
+    broken = gpu.shader_source("fade").replace("uniform vec2 u_gain;", "uniform vec2 u_gain")
+    line = next(i for i, text in enumerate(broken.split("\n"), start=1) if text.startswith("out vec4 f_color"))
+    monkeypatch.setattr(gpu, "shader_source", lambda name: broken)
+    with pytest.raises(WarpError, match=rf"fade\.glsl: does not compile: .*\bfade\.glsl:{line}:"):
+        load_program(ctx, "fade")
+
+
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ('#include "no_such.inc.glsl"', r"prog\.glsl:2: #include: no such file warp/shaders/no_such\.inc\.glsl"),
+        ("#include <rotate.inc.glsl>", r"prog\.glsl:2: #include needs a quoted"),
+        ('#include "../gpu.py"', r"prog\.glsl:2: #include needs a quoted"),
+        ('#include "blit.glsl"', r"prog\.glsl:2: #include needs a quoted"),
+    ],
+)
+def test_bad_include_is_one_warp_error_naming_file_and_line(line, message):
+    with pytest.raises(WarpError, match=message):
+        expand_includes(f"x\n{line}\n", "prog.glsl")
+
+
+def test_every_program_compiles_with_its_includes(ctx):
+    """Every program file that includes shared code links (the shared files resolve)."""
+    programs = {
+        "blit": {},
+        "fade": {},
+        "layer_near_field": {},
+        "depth_reverse": {"STEPS": 4, "REFINE": 2, "EDGE_CLAMP": 0, "MAX_DEPTH_M": "5000.0"},
+        "depth_forward": {"EDGE_CLAMP": 0, "MAX_DEPTH_M": "5000.0"},
+        "rotation_warp": {"INTERP": 1, "SLERP_TERMS": 1, "BLUR_SAMPLES": 1, "EDGE_CLAMP": 0},
+    }
+    for name, defines in programs.items():
+        assert "#include" in shader_source(name)
+        load_program(ctx, name, **defines).release()

@@ -3,10 +3,11 @@
 #version 330 core
 
 #if defined VERTEX_SHADER
+#include "fullscreen_triangle.inc.glsl"
 noperspective out vec2 v_uv;
 void main() {
     // One triangle that covers the viewport: (-1,-1), (3,-1), (-1,3).
-    vec2 p = vec2(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0);
+    vec2 p = fullscreen_triangle_ndc();
     v_uv = 0.5 * p + 0.5;
     gl_Position = vec4(p, 0.0, 1.0);
 }

@@ -28,9 +28,7 @@ uniform bool u_per_scanline;   // false when the first and last scanline share o
 // interpolation, because llvmpipe's `noperspective` gives NaN on some triangles.
 out vec3 v_uvw;
 
-vec3 rotate(vec3 v, vec3 k, float a) {
-    return v * cos(a) + cross(k, v) * sin(a) + k * dot(k, v) * (1.0 - cos(a));
-}
+#include "rotate.inc.glsl"
 
 // The point p (source eye frame) in the display eye of scan fraction t.
 vec3 to_display(vec3 p, float t) {

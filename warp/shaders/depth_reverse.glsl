@@ -9,10 +9,7 @@
 #version 330 core
 
 #if defined VERTEX_SHADER
-void main() {
-    vec2 p = vec2(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0);
-    gl_Position = vec4(p, 0.0, 1.0);
-}
+#include "fullscreen_vertex.inc.glsl"
 
 #elif defined FRAGMENT_SHADER
 uniform sampler2D u_color;
@@ -62,9 +59,7 @@ Probe probe(float w) {
     return p;
 }
 
-vec3 rotate(vec3 v, vec3 k, float a) {
-    return v * cos(a) + cross(k, v) * sin(a) + k * dot(k, v) * (1.0 - cos(a));
-}
+#include "rotate.inc.glsl"
 
 void main() {
     vec2 px = gl_FragCoord.xy - 0.5;

@@ -3,10 +3,7 @@
 #version 330 core
 
 #if defined VERTEX_SHADER
-void main() {
-    vec2 p = vec2(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0);
-    gl_Position = vec4(p, 0.0, 1.0);
-}
+#include "fullscreen_vertex.inc.glsl"
 
 #elif defined FRAGMENT_SHADER
 uniform vec3 u_scan;   // t = a*x + b*y + c, see warp/scan.py

@@ -5,10 +5,7 @@
 #version 330 core
 
 #if defined VERTEX_SHADER
-void main() {
-    vec2 p = vec2(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0);
-    gl_Position = vec4(p, 0.0, 1.0);
-}
+#include "fullscreen_vertex.inc.glsl"
 
 #elif defined FRAGMENT_SHADER
 uniform sampler2D u_color;    // premultiplied alpha: alpha 0 where the layer has nothing
@@ -20,9 +17,7 @@ uniform mat3 u_m0;            // layer-eye-from-display-eye rotation at t = 0 (a
 uniform vec4 u_axis_angle;    // rotation from t = 0 to t = 1 (axis in t = 0 frame, radians)
 out vec4 f_color;
 
-vec3 rotate(vec3 v, vec3 k, float a) {
-    return v * cos(a) + cross(k, v) * sin(a) + k * dot(k, v) * (1.0 - cos(a));
-}
+#include "rotate.inc.glsl"
 
 void main() {
     vec2 px = gl_FragCoord.xy - 0.5;

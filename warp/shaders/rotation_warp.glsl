@@ -20,6 +20,7 @@
 #version 330 core
 
 #if defined VERTEX_SHADER
+#include "fullscreen_triangle.inc.glsl"
 uniform vec4 u_display_tan;   // tan(left), tan(right), tan(up), tan(down)
 uniform vec4 u_source_tan;
 uniform mat3 u_m0;            // source-eye-from-display-eye rotation at t = 0 (both modes)
@@ -39,7 +40,7 @@ vec3 H(vec3 ray) {  // (u * w, v * w, w) with w = -ray.z: linear in the ray
 }
 
 void main() {
-    vec2 p = vec2(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0);
+    vec2 p = fullscreen_triangle_ndc();
     vec2 f = 0.5 * p + 0.5;
     vec3 d = vec3(mix(u_display_tan.xw, u_display_tan.yz, f), -1.0);
     v_qa = H(u_m0 * d);
