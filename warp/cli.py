@@ -12,9 +12,9 @@ from collections.abc import Sequence
 from devices.errors import run_command
 from devices.pose import Pose, angle_between_deg
 from warp.errors import WarpError
-from warp.eye import SCAN_DIRECTIONS, DisplaySpec, EyeBuffer, Fov
+from warp.eye import SCAN_DIRECTIONS, DisplaySpec, EyeBuffer, Fov, check_depth_range
 
-__all__ = ["main", "build_parser", "parse_fov", "parse_pose", "parse_size"]
+__all__ = ["main", "build_parser", "parse_fov", "parse_pose", "parse_size", "parse_depth_range"]
 
 CONVENTIONS = """\
 Conventions: angles in degrees, field of view as L,R,U,D tangent angles (left and down negative,
@@ -41,6 +41,9 @@ examples:
   # positional warp with a depth map (float32 .npy, linear metres), eye moved 5 cm right:
   warpd warp --color frame.png --depth depth.npy --fov=-45,45,45,-45 --render-pose 0,0,0,1 \\
              --display-pose 0,0,0,1,0.05,0,0 --mode reverse-depth --out w.png
+  # the same with the renderer's GL depth buffer (window depth 0..1, near 0.05 m, far 100 m):
+  warpd warp --color frame.png --depth zbuffer.npy --depth-range 0.05,100 --fov=-45,45,45,-45 \\
+             --render-pose 0,0,0,1 --display-pose 0,0,0,1,0.05,0,0 --mode reverse-depth --out w.png
   warpd bench --quick
 
 errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows the traceback)."""
@@ -92,6 +95,12 @@ def parse_pose(text: str, name: str) -> Pose:
         raise WarpError(name, str(err)) from None
 
 
+def parse_depth_range(text: str, name: str = "--depth-range") -> tuple[float, float]:
+    """'NEAR,FAR' in metres (0 < near < far) → (near, far)."""
+    near, far = _floats(text, name, (2,))
+    return check_depth_range(near, far, name)
+
+
 def parse_size(text: str, name: str = "--display-size") -> tuple[int, int]:
     """'WxH' → (width, height) positive integers."""
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
@@ -116,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = w.add_argument_group("input frame")
     g.add_argument("--color", required=True, metavar="IN.png", help="rendered colour, sRGB (PNG or any image Pillow reads)")
     g.add_argument("--depth", metavar="IN.npy", help="float32 (H, W) linear depth in metres along -Z; required by the depth modes")
+    g.add_argument("--depth-range", metavar="NEAR,FAR", help="--depth holds a GL depth buffer instead: window depth in [0, 1] of a perspective projection with these near and far planes (metres)")
     g.add_argument("--fov", required=True, metavar="L,R,U,D", help="the frame's field of view, degrees, e.g. --fov=-50,50,40,-40")
     g.add_argument("--render-pose", required=True, metavar="QX,QY,QZ,QW[,PX,PY,PZ]", help="pose the frame was rendered at (world from eye)")
     g = w.add_argument_group("display")
@@ -154,7 +164,7 @@ def _warp(a: argparse.Namespace) -> int:
     from warp.context import create_context
     from warp.compositor import Compositor
     from warp.gpu import EyeTextures
-    from warp.image_io import read_depth, read_png, write_png
+    from warp.image_io import read_depth, read_png, read_window_depth, write_png
 
     fov = parse_fov(a.fov, "--fov")
     display_fov = parse_fov(a.display_fov, "--display-fov") if a.display_fov else fov
@@ -167,8 +177,16 @@ def _warp(a: argparse.Namespace) -> int:
         raise WarpError("--mode", f"--interp and --blur-samples apply to the rotation mode only, not {a.mode}")
     if a.mode != "rotation" and not a.depth:
         raise WarpError("--depth", f"--mode {a.mode} needs a depth map (--depth IN.npy)")
+    depth_range = parse_depth_range(a.depth_range) if a.depth_range else None
+    if depth_range is not None and not a.depth:
+        raise WarpError("--depth-range", "says how to read --depth, which is missing")
     color = read_png(a.color)
-    depth = read_depth(a.depth) if a.depth else None
+    if not a.depth:
+        depth = None
+    elif depth_range is not None:
+        depth = read_window_depth(a.depth, *depth_range)
+    else:
+        depth = read_depth(a.depth)
     if depth is not None and depth.shape != color.shape[:2]:
         raise WarpError(a.depth, f"depth is {depth.shape[1]}x{depth.shape[0]}, colour {a.color} is {color.shape[1]}x{color.shape[0]}")
     width, height = parse_size(a.display_size) if a.display_size else (color.shape[1], color.shape[0])
@@ -196,7 +214,7 @@ def _warp(a: argparse.Namespace) -> int:
             "edge": a.edge,
             "interp": a.interp if a.mode == "rotation" else None,
             "blur_samples": a.blur_samples,
-            "input": {"color": a.color, "depth": a.depth, "size": [color.shape[1], color.shape[0]], "fov_deg": _deg(fov)},
+            "input": {"color": a.color, "depth": a.depth, "depth_range_m": list(depth_range) if depth_range else None, "size": [color.shape[1], color.shape[0]], "fov_deg": _deg(fov)},
             "display": {"size": [width, height], "fov_deg": _deg(display_fov), "scan": a.scan},
             "render_pose": _pose_json(render_pose),
             "display_pose": _pose_json(pose),

@@ -15,7 +15,7 @@ import configs
 from devices.pose import Pose
 from warp.errors import WarpError
 
-__all__ = ["Fov", "EyeBuffer", "DisplaySpec", "SCAN_DIRECTIONS"]
+__all__ = ["Fov", "EyeBuffer", "DisplaySpec", "SCAN_DIRECTIONS", "linear_depth_from_window", "check_depth_range"]
 
 SCAN_DIRECTIONS = ("top-to-bottom", "bottom-to-top", "left-to-right", "right-to-left")
 
@@ -44,6 +44,35 @@ class Fov:
     def tangents(self) -> tuple[float, float, float, float]:
         """tan of (left, right, up, down); left and down negative."""
         return tuple(math.tan(v) for v in (self.left, self.right, self.up, self.down))
+
+
+def check_depth_range(near_m: float, far_m: float, where: str = "depth range") -> tuple[float, float]:
+    """(near, far) in metres as floats, or a WarpError at ``where``: need 0 < near < far < inf."""
+    near, far = float(near_m), float(far_m)
+    if not (math.isfinite(near) and math.isfinite(far) and 0.0 < near < far):
+        raise WarpError(where, f"need 0 < near < far (finite metres), got near {near_m!r}, far {far_m!r}")
+    return near, far
+
+
+def linear_depth_from_window(window: np.ndarray, near_m: float, far_m: float) -> np.ndarray:
+    """GL window depth → linear depth, float32 metres along -Z of the eye.
+
+    ``window`` holds depth-buffer values in [0, 1] written with the standard OpenGL perspective
+    projection (the ``projection_matrix`` of ``warp.scene``: clip ``z = -(f+n)/(f-n) z_e -
+    2fn/(f-n)``, ``w = -z_e``) and the default ``glDepthRange(0, 1)``, near plane ``near_m`` and
+    far plane ``far_m`` metres. With ``z_ndc = 2 window - 1`` the distance is
+    ``2 n f / ((f + n) - z_ndc (f - n))``: 0 maps to ``near_m``, 1 to ``far_m``. Computed in
+    float64. Raises WarpError for a bad range or values outside [0, 1] (NaN included).
+    """
+    near, far = check_depth_range(near_m, far_m)
+    d = np.asarray(window, dtype=np.float64)
+    bad = ~((d >= 0.0) & (d <= 1.0))
+    if bad.any():
+        idx = np.argwhere(bad)[0]
+        at = ", ".join(str(int(i)) for i in idx)
+        raise WarpError("window depth", f"values must lie in [0, 1], found {float(d[tuple(idx)])!r} at index [{at}]")
+    z_ndc = 2.0 * d - 1.0
+    return (2.0 * near * far / ((far + near) - z_ndc * (far - near))).astype(np.float32)
 
 
 @dataclass(frozen=True)

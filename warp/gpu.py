@@ -196,10 +196,12 @@ def read_float(fbo: moderngl.Framebuffer, size: tuple[int, int], *, components: 
     """Colour attachment ``attachment`` of ``fbo`` (``size`` = width, height in pixels) read as
     float32, row 0 = top scanline: shape (height, width) for one component, else
     (height, width, components). Values come back as stored (e.g. linear-depth metres of an
-    ``R32F`` attachment), without sRGB or normalisation. Waits for the GPU."""
+    ``R32F`` attachment), without sRGB or normalisation. ``attachment=-1`` reads the depth
+    attachment instead (GL window depth in [0, 1]; one component; see
+    :func:`warp.eye.linear_depth_from_window`). Waits for the GPU."""
     width, height = int(size[0]), int(size[1])
-    if not 1 <= components <= 4:
-        raise WarpError("read_float", f"components must be 1..4, got {components}")
+    if not 1 <= components <= 4 or (attachment == -1 and components != 1):
+        raise WarpError("read_float", f"components must be 1..4 (1 for the depth attachment), got {components}")
     raw = fbo.read((0, 0, width, height), components=components, attachment=attachment, dtype="f4", alignment=1)
     return _top_row_first(raw, "f4", width, height, components)
 
