@@ -93,8 +93,14 @@ def cpu_remap_maps(eye: EyeBuffer, display: DisplaySpec, start: Pose, end: Pose)
     return np.nan_to_num(mx, nan=-1e4), np.nan_to_num(my, nan=-1e4)
 
 
-def run_benchmark(size: tuple[int, int] = (1080, 1200), repeats: int = 9, ctx: moderngl.Context | None = None, bands: int = 16) -> dict:
-    """Run every case on one context; returns a JSON-able dict of medians and ratios."""
+def run_benchmark(size: tuple[int, int] = (1080, 1200), repeats: int = 9, ctx: moderngl.Context | None = None, bands: int = 16, forward_cells: tuple[int, ...] = ()) -> dict:
+    """Run every case on one context; returns a JSON-able dict of medians and ratios.
+
+    ``forward_cells``: extra cases ``forward_depth_<c>px`` (the forward warp with ``cell_px=c``)
+    plus ``forward_cell_error``: for each cell size (and the default 8), the mean absolute error
+    (1/255, colour) of the forward warp of the scene moved 10 cm sideways against the scene
+    rendered there, over pixels every cell size covers — the cost/accuracy trade-off of the
+    cell size at this resolution."""
     from warp.context import create_context
     from warp.scene import render_scene
 
@@ -139,6 +145,13 @@ def run_benchmark(size: tuple[int, int] = (1080, 1200), repeats: int = 9, ctx: m
         except Exception as err:  # the depth warps are another module; report, do not abort
             cases[mode.replace("-", "_")] = {"ms": None, "error": str(err)}
 
+    if forward_cells:
+        from warp.depth_forward import ForwardDepthWarp
+
+        for cell in forward_cells:
+            cases[f"forward_depth_{cell}px"] = _time(warp_all(ForwardDepthWarp(ctx, cell_px=cell)), ctx, repeats, copy)
+        results["forward_cell_error"] = _forward_cell_error(ctx, eyes[0], display, sorted({8, *forward_cells}))
+
     cont = ContinuousWarp(lerp_warp, bands=bands)
 
     def continuous() -> None:
@@ -177,6 +190,28 @@ def run_benchmark(size: tuple[int, int] = (1080, 1200), repeats: int = 9, ctx: m
     if own:
         ctx.release()
     return results
+
+
+def _forward_cell_error(ctx: moderngl.Context, eye: EyeBuffer, display: DisplaySpec, cells: list[int]) -> dict:
+    """Mean absolute colour error (1/255) of the forward warp per cell size, eye moved 10 cm
+    to the right, against the scene rendered there; pixels every cell size covers."""
+    from warp.depth_forward import ForwardDepthWarp
+    from warp.scene import render_scene
+
+    moved = Pose(eye.pose.orientation, tuple(np.asarray(eye.pose.position) + (0.1, 0.0, 0.0)))
+    truth = render_scene(ctx, moved, eye.fov, display.width_px, display.height_px).color[..., :3].astype(np.float64)
+    source, target = EyeTextures(ctx, eye), DisplayTarget(ctx, display.width_px, display.height_px)
+    outs = {}
+    for cell in cells:
+        warp = ForwardDepthWarp(ctx, cell_px=cell)
+        target.clear()
+        warp.render(source, display, moved, None, target)
+        outs[cell] = target.read()[..., :3].astype(np.float64)
+        warp.release()
+    source.release()
+    target.release()
+    covered = np.all([o.max(axis=2) > 0 for o in outs.values()], axis=0)
+    return {f"{c}px": float(np.abs(o - truth)[covered].mean()) for c, o in outs.items()}
 
 
 def _wall(fn: Callable[[], object], repeats: int) -> list[float]:

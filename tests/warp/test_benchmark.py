@@ -19,6 +19,15 @@ def test_benchmark_reports_every_case_and_target(ctx):
     assert "renderer: " in text and "target rotation_per_scanline" in text
 
 
+def test_forward_cell_sweep_adds_cases_and_their_errors(ctx):
+    r = run_benchmark((48, 40), repeats=1, ctx=ctx, bands=4, forward_cells=(4, 16))
+    assert {"forward_depth_4px", "forward_depth_16px"} <= set(r["cases"])
+    assert all(r["ratios_to_blit"][f"forward_depth_{c}px"] > 0 for c in (4, 16))
+    errors = r["forward_cell_error"]
+    assert set(errors) == {"4px", "8px", "16px"}
+    assert all(0.0 < e < 255.0 for e in errors.values())
+
+
 def test_cpu_maps_are_the_same_warp_as_the_reference(euler_pose, pattern):
     """The CPU baseline does the same work: its maps, fed to a bilinear remap, give the
     reference image (sampled in sRGB bytes instead of linear light, hence the tolerance)."""
