@@ -79,7 +79,8 @@ def _grid_indices(gx: int, gy: int) -> np.ndarray:
 
 class ForwardDepthWarp:
     """The forward grid warp. Options: ``cell_px`` (grid cell, source pixels, default 8; on
-    llvmpipe at 1080x1200, 8 px cells cost ~4x a plain copy, 4 px ~9x, see docs/warp-depth.md),
+    llvmpipe at 1080x1200, 8 px cells cost ~3.5-3.9x a plain copy, 4 px ~7.5x, 32 px ~2.2x,
+    see docs/warp-depth.md),
     ``edge="black"|"clamp"``, ``max_translation_m`` (clamp of the positional correction)."""
 
     def __init__(self, ctx: moderngl.Context, *, cell_px: int = 8, edge: str = "black", max_translation_m: float | None = None) -> None:
