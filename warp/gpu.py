@@ -62,7 +62,7 @@ _STAGES = {
     "geometry_shader": "GEOMETRY_SHADER",
     "fragment_shader": "FRAGMENT_SHADER",
 }
-_VERSION_LINE = re.compile(r"^\s*#version[^\n]*\n", re.MULTILINE)
+_VERSION_LINE = re.compile(r"^[ \t]*#version[^\n]*\n", re.MULTILINE)  # one line, so line numbers stay
 _INCLUDE_LINE = re.compile(r'^[ \t]*#[ \t]*include[ \t]*(.*?)[ \t]*$')
 _INCLUDE_NAME = re.compile(r'"([A-Za-z0-9_]+\.inc\.glsl)"')
 
