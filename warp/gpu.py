@@ -5,7 +5,8 @@ This module is the ONE place where OpenGL's bottom-left origin meets m2p's image
 
 * :class:`EyeTextures` uploads an :class:`~warp.eye.EyeBuffer` flipped, so inside GL the
   texture coordinate ``v = 0`` is the bottom edge of the image and ``v = 1`` the top;
-* :class:`DisplayTarget.read` flips the framebuffer back, so row 0 of the array is the top
+* :class:`DisplayTarget.read` (and :func:`read_float`, for float attachments such as a
+  linear-depth buffer) flip the framebuffer back, so row 0 of the array is the top
   scanline; :meth:`DisplayTarget.gl_rect` turns a rectangle given in displayed pixels
   (``x, y`` = left, top; row 0 top) into GL's ``(x, y_bottom, w, h)``.
 
@@ -17,7 +18,9 @@ Depth is an ``R32F`` texture of linear metres (distance along -Z of the eye).
 
 Programs live in ``warp/shaders/<name>.glsl``: one file per program, the stages guarded by
 ``#if defined VERTEX_SHADER`` / ``FRAGMENT_SHADER`` (/ ``GEOMETRY_SHADER``), loaded through
-importlib.resources by :func:`load_program`, the only shader loader in warp/.
+importlib.resources by :func:`load_program`, the only shader loader in warp/. GLSL shared by
+several programs lives in ``warp/shaders/<name>.inc.glsl`` and is pulled in with a line
+``#include "<name>.inc.glsl"`` (see :func:`expand_includes`).
 """
 
 from __future__ import annotations
@@ -37,12 +40,14 @@ __all__ = [
     "GL_SRGB8_ALPHA8",
     "GL_FRAMEBUFFER_SRGB",
     "shader_source",
+    "expand_includes",
     "load_program",
     "fullscreen_vao",
     "EyeTextures",
     "DisplayTarget",
     "Rect",
     "release_framebuffer",
+    "read_float",
 ]
 
 GL_SRGB8_ALPHA8 = 0x8C43
@@ -57,7 +62,9 @@ _STAGES = {
     "geometry_shader": "GEOMETRY_SHADER",
     "fragment_shader": "FRAGMENT_SHADER",
 }
-_VERSION_LINE = re.compile(r"^\s*#version[^\n]*\n", re.MULTILINE)
+_VERSION_LINE = re.compile(r"^[ \t]*#version[^\n]*\n", re.MULTILINE)  # one line, so line numbers stay
+_INCLUDE_LINE = re.compile(r'^[ \t]*#[ \t]*include[ \t]*(.*?)[ \t]*$')
+_INCLUDE_NAME = re.compile(r'"([A-Za-z0-9_]+\.inc\.glsl)"')
 
 
 def shader_source(name: str) -> str:
@@ -71,15 +78,74 @@ def shader_source(name: str) -> str:
         raise WarpError(f"warp/shaders/{name}.glsl", "no such shader program") from None
 
 
+def expand_includes(text: str, where: str) -> tuple[str, list[tuple[str, int]]]:
+    """``text`` (the file ``where``, e.g. ``warp/shaders/fade.glsl``) with every line
+    ``#include "<name>.inc.glsl"`` replaced by ``warp/shaders/<name>.inc.glsl``, recursively,
+    and the origin ``(file, line)`` of every line of the result (index 0 = its line 1).
+
+    Each file is included at most once per program (a repeated ``#include`` becomes a comment),
+    so shared files may include each other without guards. No ``#line`` directives are
+    emitted (the GLSL preprocessor ignores them inside a skipped ``#if`` stage block), so
+    :func:`load_program` maps the driver's line numbers back through the origins instead.
+    A malformed ``#include`` or a missing file is a WarpError naming the including file and line."""
+    included: set[str] = set()
+    out: list[str] = []
+    origins: list[tuple[str, int]] = []
+
+    def expand(src: str, src_where: str) -> None:
+        for lineno, line in enumerate(src.split("\n"), start=1):
+            m = _INCLUDE_LINE.match(line)
+            if not m:
+                out.append(line)
+                origins.append((src_where, lineno))
+                continue
+            name = _INCLUDE_NAME.fullmatch(m.group(1))
+            if name is None:
+                raise WarpError(f"{src_where}:{lineno}", f'#include needs a quoted "<name>.inc.glsl" from warp/shaders, got {m.group(1)!r}')
+            inc = name.group(1)
+            if inc in included:
+                out.append(f"// {inc} already included")
+                origins.append((src_where, lineno))
+                continue
+            try:
+                inc_text = resources.files("warp").joinpath("shaders", inc).read_text(encoding="utf-8")
+            except (FileNotFoundError, OSError):
+                raise WarpError(f"{src_where}:{lineno}", f"#include: no such file warp/shaders/{inc}") from None
+            included.add(inc)
+            expand(inc_text, f"warp/shaders/{inc}")
+
+    expand(text, where)
+    return "\n".join(out), origins
+
+
+_DRIVER_LINE = re.compile(r"\b0:(\d+)\((\d+)\)")
+
+
+def _with_origins(log: str, origins: list[tuple[str, int]]) -> str:
+    """Driver messages ``0:LINE(COL)`` (Mesa's form) rewritten as ``file:line:col``."""
+
+    def origin(m: re.Match) -> str:
+        i = int(m.group(1)) - 1
+        if not 0 <= i < len(origins):
+            return m.group(0)
+        file, line = origins[i]
+        return f"{file.removeprefix('warp/shaders/')}:{line}:{m.group(2)}"
+
+    return _DRIVER_LINE.sub(origin, log)
+
+
 def load_program(ctx: moderngl.Context, name: str, **defines: object) -> moderngl.Program:
     """Compile and link ``warp/shaders/<name>.glsl``.
 
     Each stage present in the file (``#if defined VERTEX_SHADER`` ...) is compiled with
     ``#define <STAGE>`` plus one ``#define KEY VALUE`` per keyword (``True`` gives ``1``,
-    ``False`` ``0``). A file's own ``#version`` line is replaced by ``#version 330 core``.
-    Compile and link errors are raised as WarpError naming the file.
+    ``False`` ``0``). A file's own ``#version`` line is replaced by ``#version 330 core``;
+    ``#include "<name>.inc.glsl"`` lines are expanded (:func:`expand_includes`).
+    Compile and link errors are raised as WarpError naming the file; the driver's line numbers
+    are given as ``file:line:column`` of the program or included file.
     """
-    body = _VERSION_LINE.sub("", shader_source(name), count=1)
+    where = f"warp/shaders/{name}.glsl"
+    body, origins = expand_includes(_VERSION_LINE.sub("\n", shader_source(name), count=1), where)
     lines = []
     for key, value in defines.items():
         if isinstance(value, bool):
@@ -95,8 +161,8 @@ def load_program(ctx: moderngl.Context, name: str, **defines: object) -> moderng
     try:
         return ctx.program(**stages)
     except Exception as err:  # moderngl raises a bare Error with the driver's log
-        first = " ".join(str(err).split())[:400]
-        raise WarpError(f"warp/shaders/{name}.glsl", f"does not compile: {first}") from None
+        first = " ".join(_with_origins(str(err), origins).split())[:400]
+        raise WarpError(where, f"does not compile: {first}") from None
 
 
 def fullscreen_vao(ctx: moderngl.Context, program: moderngl.Program) -> moderngl.VertexArray:
@@ -117,6 +183,27 @@ def release_framebuffer(ctx: moderngl.Context, fbo: moderngl.Framebuffer) -> Non
             _default_fbos[ctx] = ctx.detect_framebuffer(0)
         _default_fbos[ctx].use()
     fbo.release()
+
+
+def _top_row_first(raw: bytes, dtype: str, width: int, height: int, components: int) -> np.ndarray:
+    """GL read-back bytes (first row = bottom) as a (height, width[, components]) array whose
+    row 0 is the top scanline: the read-back half of this module's one origin flip."""
+    shape = (height, width) if components == 1 else (height, width, components)
+    return np.frombuffer(raw, dtype=dtype).reshape(shape)[::-1].copy()
+
+
+def read_float(fbo: moderngl.Framebuffer, size: tuple[int, int], *, components: int = 1, attachment: int = 0) -> np.ndarray:
+    """Colour attachment ``attachment`` of ``fbo`` (``size`` = width, height in pixels) read as
+    float32, row 0 = top scanline: shape (height, width) for one component, else
+    (height, width, components). Values come back as stored (e.g. linear-depth metres of an
+    ``R32F`` attachment), without sRGB or normalisation. ``attachment=-1`` reads the depth
+    attachment instead (GL window depth in [0, 1]; one component; see
+    :func:`warp.eye.linear_depth_from_window`). Waits for the GPU."""
+    width, height = int(size[0]), int(size[1])
+    if not 1 <= components <= 4 or (attachment == -1 and components != 1):
+        raise WarpError("read_float", f"components must be 1..4 (1 for the depth attachment), got {components}")
+    raw = fbo.read((0, 0, width, height), components=components, attachment=attachment, dtype="f4", alignment=1)
+    return _top_row_first(raw, "f4", width, height, components)
 
 
 class EyeTextures:
@@ -198,7 +285,7 @@ class DisplayTarget:
         """The displayed image, (height, width, 4) uint8 sRGB, row 0 = top scanline."""
         self.ctx.finish()
         raw = self.fbo.read(components=4, alignment=1)
-        return np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width, 4)[::-1].copy()
+        return _top_row_first(raw, "u1", self.width, self.height, 4)
 
     def release(self) -> None:
         release_framebuffer(self.ctx, self.fbo)
