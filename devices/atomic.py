@@ -14,12 +14,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
-from devices.errors import M2PError
+from devices.errors import DeviceError, M2PError
 
 __all__ = ["OutputError", "atomic_write"]
 
 
-class OutputError(M2PError):
+class OutputError(DeviceError):
     """An output file could not be written; ``where`` is its path."""
 
 
@@ -29,7 +29,8 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[Any]], object], *, binary: bool = False) -> None:
+def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[Any]], object], *, binary: bool = False,
+                 error: type[M2PError] = OutputError) -> None:
     """Call ``write(file)`` on a temporary file beside ``path``, then rename it over ``path``.
 
     Text files are opened with ``newline=""`` (the writer chooses line ends). An ``OSError``
@@ -39,7 +40,7 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[Any]], object
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
     except OSError as err:
-        raise OutputError(str(p), f"cannot write here ({err.strerror or err})") from None
+        raise error(str(p), f"cannot write here ({err.strerror or err})") from None
     try:
         with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})) as f:
             write(f)
@@ -50,5 +51,5 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[Any]], object
     except BaseException as err:
         Path(tmp).unlink(missing_ok=True)
         if isinstance(err, OSError):
-            raise OutputError(str(p), f"cannot write ({err.strerror or err})") from None
+            raise error(str(p), f"cannot write ({err.strerror or err})") from None
         raise

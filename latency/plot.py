@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from devices.atomic import atomic_write  # noqa: E402
+from latency.errors import LatencyError  # noqa: E402
 from latency.metrics import Budget  # noqa: E402
 from latency.records import FRAME_STAGES  # noqa: E402
 
@@ -35,7 +36,7 @@ def write_plot(budgets: list[Budget], path: str, bands: int = 8, gantt_frames: i
         _gantt(ax_g, b, gantt_frames)
     fig.tight_layout()
     try:
-        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True)
+        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True, error=LatencyError)
     finally:
         plt.close(fig)
 

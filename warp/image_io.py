@@ -9,16 +9,15 @@ Every problem is a WarpError naming the file.
 from __future__ import annotations
 
 import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from devices.atomic import atomic_write
 from warp.errors import WarpError
 from warp.eye import linear_depth_from_window
 
-__all__ = ["read_png", "write_png", "read_depth", "read_window_depth", "write_depth", "atomic_write"]
+__all__ = ["read_png", "write_png", "read_depth", "read_window_depth", "write_depth"]
 
 
 def read_png(path: str | os.PathLike) -> np.ndarray:
@@ -65,38 +64,16 @@ def read_window_depth(path: str | os.PathLike, near_m: float, far_m: float) -> n
         raise WarpError(str(path), f"GL window depth: {err.what}") from None
 
 
-def atomic_write(path: str | os.PathLike, write) -> None:
-    """Call ``write(file_object)`` on a temporary file beside ``path``, then rename it over ``path``."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as err:
-        raise WarpError(str(path), f"cannot write here ({err.strerror or err})") from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException as err:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        if isinstance(err, OSError):
-            raise WarpError(str(path), f"cannot write ({err.strerror or err})") from None
-        raise
-
-
 def write_png(path: str | os.PathLike, rgba: np.ndarray) -> None:
     """Write (H, W, 4) or (H, W, 3) uint8, row 0 top, as PNG, atomically."""
     a = np.asarray(rgba)
     if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] not in (3, 4):
         raise WarpError(str(path), f"image must be (H, W, 3|4) uint8, got {a.shape} {a.dtype}")
     im = Image.fromarray(np.ascontiguousarray(a), "RGBA" if a.shape[2] == 4 else "RGB")
-    atomic_write(path, lambda f: im.save(f, format="PNG"))
+    atomic_write(path, lambda f: im.save(f, format="PNG"), binary=True, error=WarpError)
 
 
 def write_depth(path: str | os.PathLike, depth: np.ndarray) -> None:
     """Write a (H, W) depth map as float32 .npy, atomically."""
     d = np.asarray(depth, dtype=np.float32)
-    atomic_write(path, lambda f: np.save(f, d, allow_pickle=False))
+    atomic_write(path, lambda f: np.save(f, d, allow_pickle=False), binary=True, error=WarpError)
