@@ -32,6 +32,8 @@ per scanline, or a depth-aware positional warp (forward grid or reverse search).
 
 EPILOG = """\
 examples:
+  # a frame to try it on: the built-in test scene, colour and linear depth:
+  warpd scene --out frame.png --depth-out depth.npy --fov=-45,45,45,-45
   # turn the head 10 degrees to the left (about +Y) after rendering:
   warpd warp --color frame.png --fov=-45,45,45,-45 --render-pose 0,0,0,1 \\
              --display-pose 0,0.0871557,0,0.9961947 --out warped.png
@@ -48,7 +50,7 @@ examples:
 
 errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows the traceback)."""
 
-_NEEDS_VALUE = ("--fov", "--display-fov", "--render-pose", "--display-pose", "--display-pose-end")
+_NEEDS_VALUE = ("--pose", "--fov", "--display-fov", "--render-pose", "--display-pose", "--display-pose-end")
 _NUMBER_LIST = re.compile(r"^-[\d.]")
 
 
@@ -143,6 +145,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", required=True, metavar="OUT.png", help="where to write the warped image (atomically)")
     g.add_argument("--json", action="store_true", help="print what was done as one JSON object on stdout")
 
+    sc = sub.add_parser("scene", help="render the built-in test scene to a colour PNG and a depth .npy (a frame to warp)", description="Render m2p's test scene (a checkered room with objects at several depths) at a pose: the\ncolour as an sRGB PNG and, with --depth-out, linear depth in metres as float32 .npy. The\nresult is a ready input for 'warpd warp', and the ground truth the warp tests compare with.\n\n" + CONVENTIONS, epilog="example:\n  warpd scene --out frame.png --depth-out depth.npy --fov=-45,45,45,-45 --size 640x640\n", formatter_class=fmt)
+    sc.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    sc.add_argument("--pose", default="0,0,0,1", metavar="QX,QY,QZ,QW[,PX,PY,PZ]", help="eye pose, world from eye (default: identity, at the room's eye height)")
+    sc.add_argument("--fov", default="-45,45,45,-45", metavar="L,R,U,D", help="field of view, degrees (default -45,45,45,-45)")
+    sc.add_argument("--size", default="640x640", metavar="WxH", help="image size in pixels (default 640x640)")
+    sc.add_argument("--out", required=True, metavar="OUT.png", help="colour image to write (atomically)")
+    sc.add_argument("--depth-out", metavar="OUT.npy", help="also write the linear depth map (metres along -Z)")
+
     b = sub.add_parser("bench", help="time the warps against a plain textured copy on this GL context", description="Time each warp against a plain textured copy of the same size on one GL context; prints ratios (and milliseconds).", formatter_class=fmt)
     b.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     b.add_argument("--quick", action="store_true", help="small frame and few repeats: a smoke test in seconds (fixed costs dominate there, so the ratios say little)")
@@ -229,6 +239,27 @@ def _warp(a: argparse.Namespace) -> int:
     return 0
 
 
+def _scene(a: argparse.Namespace) -> int:
+    from warp.context import create_context
+    from warp.image_io import write_depth, write_png
+    from warp.scene import Scene
+
+    pose, fov = parse_pose(a.pose, "--pose"), parse_fov(a.fov, "--fov")
+    width, height = parse_size(a.size, "--size")
+    ctx = create_context()
+    try:
+        scene = Scene(ctx)
+        eye = scene.render(pose, fov, width, height)
+        scene.release()
+    finally:
+        ctx.release()
+    write_png(a.out, eye.color)
+    if a.depth_out:
+        write_depth(a.depth_out, eye.depth)
+    print(f"wrote {a.out}" + (f" and {a.depth_out}" if a.depth_out else ""), file=sys.stderr)
+    return 0
+
+
 def _bench(a: argparse.Namespace) -> int:
     from warp.benchmark import format_results, run_benchmark
 
@@ -248,6 +279,8 @@ def _main(args: list[str]) -> int:
         return _warp(a)
     if a.command == "bench":
         return _bench(a)
+    if a.command == "scene":
+        return _scene(a)
     parser.print_help(sys.stdout)
     return 0
 

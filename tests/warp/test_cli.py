@@ -113,3 +113,29 @@ def test_help_teaches_with_examples(capsys, argv):
 def test_no_command_prints_help(capsys):
     assert main([]) == 0
     assert "warp " in capsys.readouterr().out
+
+
+def test_scene_writes_the_ground_truth_frame(ctx, tmp_path, capsys):
+    """`warpd scene` writes exactly what warp.scene renders, ready as `warpd warp` input."""
+    from warp.image_io import read_depth
+    from warp.scene import render_scene
+
+    pose = q(10, -5) + ",0.1,0,0"
+    assert main(["scene", "--out", str(tmp_path / "s.png"), "--depth-out", str(tmp_path / "s.npy"),
+                 "--fov=-50,50,40,-40", "--size", "96x80", "--pose", pose]) == 0
+    want = render_scene(ctx, Pose(tuple(float(v) for v in q(10, -5).split(",")), (0.1, 0.0, 0.0)), FOV, 96, 80)
+    np.testing.assert_allclose(read_png(tmp_path / "s.png").astype(int), want.color.astype(int), atol=1)
+    np.testing.assert_allclose(read_depth(tmp_path / "s.npy"), want.depth, rtol=1e-5)
+    assert "wrote" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--size", "0x4"], "--size"),
+    (["--fov=-50,50"], "--fov"),
+    (["--pose", "0,0,0"], "--pose"),
+])
+def test_scene_bad_arguments_are_one_line(tmp_path, capsys, args, message):
+    assert main(["scene", "--out", str(tmp_path / "s.png"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and "\n" not in err
+    assert not (tmp_path / "s.png").exists()
