@@ -123,6 +123,7 @@ def test_scene_writes_the_ground_truth_frame(ctx, tmp_path, capsys):
     pose = q(10, -5) + ",0.1,0,0"
     assert main(["scene", "--out", str(tmp_path / "s.png"), "--depth-out", str(tmp_path / "s.npy"),
                  "--fov=-50,50,40,-40", "--size", "96x80", "--pose", pose]) == 0
+    ctx.__enter__()  # warpd made and released a context of its own: make the session's current again
     want = render_scene(ctx, Pose(tuple(float(v) for v in q(10, -5).split(",")), (0.1, 0.0, 0.0)), FOV, 96, 80)
     np.testing.assert_allclose(read_png(tmp_path / "s.png").astype(int), want.color.astype(int), atol=1)
     np.testing.assert_allclose(read_depth(tmp_path / "s.npy"), want.depth, rtol=1e-5)
