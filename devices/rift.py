@@ -113,8 +113,21 @@ class RiftReport:
     running_sample_count: int | None = None
 
 
-_DK1_HEAD = struct.Struct("<BBHHh")    # id, count, timestamp, command id, temperature
-_DK2_HEAD = struct.Struct("<BHBHhI")   # id, command id, count, running count, temperature, timestamp
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    """Where a model's input report keeps its fields (byte offsets from the report id)."""
+
+    lengths: tuple[int, ...]
+    head: struct.Struct          # the fields from byte 0, in report order
+    fields: tuple[str, ...]      # their names: id, count, timestamp, command, temperature[, running]
+    first_slot: int
+    mag_at: int
+
+
+_LAYOUTS: dict[str, _Layout] = {
+    "dk1": _Layout((62, 64), struct.Struct("<BBHHh"), ("id", "count", "timestamp", "command", "temperature"), 8, 56),
+    "dk2": _Layout((64,), struct.Struct("<BHBHhI"), ("id", "command", "count", "running", "temperature", "timestamp"), 12, 44),
+}
 _MAG = struct.Struct("<hhh")
 
 
@@ -145,52 +158,42 @@ def _check(data: bytes, model: str, lengths: tuple[int, ...]) -> None:
         raise ReportError(where, f"report id {data[0]}, expected {INPUT_REPORT_IDS[model]}")
 
 
+def _parse(model: str, data: Any) -> RiftReport:
+    layout = _LAYOUTS[model]
+    data = _as_bytes(data, f"rift {model} report")
+    _check(data, model, layout.lengths)
+    head = dict(zip(layout.fields, layout.head.unpack_from(data, 0)))
+    count = head["count"]
+    filled = min(count, SLOTS[model])
+    mx, my, mz = _MAG.unpack_from(data, layout.mag_at)
+    return RiftReport(
+        model=model,
+        samples=tuple(_slot(data, layout.first_slot + 16 * i) for i in range(filled)),
+        mag=(mx * MAG_SCALE, my * MAG_SCALE, mz * MAG_SCALE),
+        timestamp=head["timestamp"],
+        sample_count=count,
+        temperature_c=head["temperature"] * TEMPERATURE_SCALE,
+        last_command_id=head["command"],
+        lost_samples=count - filled,
+        running_sample_count=head.get("running"),
+    )
+
+
 def parse_dk1_report(data: bytes) -> RiftReport:
     """Decode a DK1 tracker report (id 1, 62 or 64 bytes); raises :class:`ReportError`."""
-    data = _as_bytes(data, "rift dk1 report")
-    _check(data, "dk1", (62, 64))
-    _, count, timestamp, command, temperature = _DK1_HEAD.unpack_from(data, 0)
-    filled = min(count, 3)
-    mx, my, mz = _MAG.unpack_from(data, 56)
-    return RiftReport(
-        model="dk1",
-        samples=tuple(_slot(data, 8 + 16 * i) for i in range(filled)),
-        mag=(mx * MAG_SCALE, my * MAG_SCALE, mz * MAG_SCALE),
-        timestamp=timestamp,
-        sample_count=count,
-        temperature_c=temperature * TEMPERATURE_SCALE,
-        last_command_id=command,
-        lost_samples=count - filled,
-    )
+    return _parse("dk1", data)
 
 
 def parse_dk2_report(data: bytes) -> RiftReport:
     """Decode a DK2 tracker report (id 11, 64 bytes); raises :class:`ReportError`."""
-    data = _as_bytes(data, "rift dk2 report")
-    _check(data, "dk2", (64,))
-    _, command, count, running, temperature, timestamp = _DK2_HEAD.unpack_from(data, 0)
-    filled = min(count, 2)
-    mx, my, mz = _MAG.unpack_from(data, 44)
-    return RiftReport(
-        model="dk2",
-        samples=tuple(_slot(data, 12 + 16 * i) for i in range(filled)),
-        mag=(mx * MAG_SCALE, my * MAG_SCALE, mz * MAG_SCALE),
-        timestamp=timestamp,
-        sample_count=count,
-        temperature_c=temperature * TEMPERATURE_SCALE,
-        last_command_id=command,
-        lost_samples=count - filled,
-        running_sample_count=running,
-    )
+    return _parse("dk2", data)
 
 
 def parse_report(model: str, data: bytes) -> RiftReport:
     """Decode a report of ``model`` ("dk1" or "dk2")."""
-    if model == "dk1":
-        return parse_dk1_report(data)
-    if model == "dk2":
-        return parse_dk2_report(data)
-    raise ReportError("rift", f"unknown model {model!r}, expected dk1 or dk2")
+    if model not in _LAYOUTS:
+        raise ReportError("rift", f"unknown model {model!r}, expected dk1 or dk2")
+    return _parse(model, data)
 
 
 # ---------------------------------------------------------------------------- feature reports
