@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from devices.errors import DeviceError, run_command
+from devices.errors import CommandLineParser, DeviceError, run_command
 from devices.readers import FORMATS, load_trace
 from devices.atomic import atomic_write
 from devices.trace_format import Trace, write_trace
@@ -39,7 +39,7 @@ def _add_input(p: argparse.ArgumentParser, name: str = "trace", help_: str = "tr
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="vr-trace", description=__doc__, epilog=EPILOG,
+    ap = CommandLineParser(prog="vr-trace", description=__doc__, epilog=EPILOG,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")

@@ -8,11 +8,12 @@ print it as one line, ``error: <where>: <what>``, and exit with status 2.
 
 from __future__ import annotations
 
+import argparse
 import sys
 import traceback
 from collections.abc import Callable, Sequence
 
-__all__ = ["M2PError", "DeviceError", "run_command", "EXIT_USAGE"]
+__all__ = ["M2PError", "DeviceError", "CommandLineParser", "run_command", "EXIT_USAGE"]
 
 EXIT_USAGE = 2
 
@@ -31,6 +32,15 @@ class M2PError(Exception):
 
 class DeviceError(M2PError):
     """Base of every error raised by devices/ (drivers, traces, fusion, prediction)."""
+
+
+class CommandLineParser(argparse.ArgumentParser):
+    """``argparse`` in the project's error style: a usage error is one line naming the command
+    (``error: vr-trace info: the following arguments are required: trace``), exit status 2.
+    Subparsers made from it are of the same class."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise M2PError(self.prog, message)
 
 
 def run_command(main: Callable[[Sequence[str] | None], int | None], argv: Sequence[str] | None = None) -> int:

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-from devices.errors import run_command
+from devices.errors import CommandLineParser, run_command
 from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
 from latency.metrics import Budget, measure
@@ -72,11 +72,6 @@ class _Progress:
             self._bar.stop()
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, exit 2, like every other bad input
-        raise LatencyError("vr-latency", message)
-
-
 def _common(p: argparse.ArgumentParser, frames: bool = True) -> None:
     p.add_argument("--headset", metavar="NAME|FILE", help="combine with a headset (sensor, scanout, display)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a config key (repeatable)")
@@ -87,7 +82,7 @@ def _common(p: argparse.ArgumentParser, frames: bool = True) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="vr-latency", description="Motion-to-photon latency budgets of VR pipelines (simulated).")
+    p = CommandLineParser(prog="vr-latency", description="Motion-to-photon latency budgets of VR pipelines (simulated).")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
     b = sub.add_parser("budget", help="latency budget of pipelines (default: the article's twelve)")

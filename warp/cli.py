@@ -9,7 +9,7 @@ import re
 import sys
 from collections.abc import Sequence
 
-from devices.errors import run_command
+from devices.errors import CommandLineParser, run_command
 from devices.pose import Pose, angle_between_deg
 from warp.errors import WarpError
 from warp.eye import SCAN_DIRECTIONS, DisplaySpec, EyeBuffer, Fov, check_depth_range
@@ -111,16 +111,11 @@ def parse_size(text: str, name: str = "--display-size") -> tuple[int, int]:
     return int(m[1]), int(m[2])
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse's usage errors become one project line
-        raise WarpError(self.prog, message)
-
-
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.RawDescriptionHelpFormatter
-    p = _Parser(prog="warpd", description=DESCRIPTION, epilog=EPILOG, formatter_class=fmt)
+    p = CommandLineParser(prog="warpd", description=DESCRIPTION, epilog=EPILOG, formatter_class=fmt)
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandLineParser)
 
     w = sub.add_parser("warp", help="re-project one captured frame to new display poses (offline)", description="Re-project one frame: read a colour PNG (and a depth .npy), warp it from --render-pose to\n--display-pose (and --display-pose-end for the last scanline), write a PNG.\n\n" + CONVENTIONS, epilog=EPILOG, formatter_class=fmt)
     w.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)

@@ -110,6 +110,17 @@ def test_bad_rows_are_one_line_errors(tmp_path: Path, argv: list[str], capsys) -
     assert not list(tmp_path.glob("o.*"))
 
 
+@pytest.mark.parametrize("argv, expected", [
+    (["info"], "error: vr-trace info: the following arguments are required: trace\n"),
+    (["predict-error", "x.csv", "--horizon-ms", "soon"], "error: vr-trace predict-error: argument --horizon-ms: invalid float value: 'soon'\n"),
+    (["frobnicate"], "error: vr-trace: argument COMMAND: invalid choice: 'frobnicate'"),
+])
+def test_usage_errors_are_one_line(argv: list[str], expected: str, capsys) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(expected) and err.count("\n") == 1
+
+
 def test_time_order_and_repair_flag(tmp_path: Path, capsys) -> None:
     p = tmp_path / "t.csv"
     p.write_text("t_ns,qx,qy,qz,qw\n0,0,0,0,1\n5,0,0,0,1\n5,0,0,0,1\n9,0,0,0,1\n")

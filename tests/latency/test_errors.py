@@ -113,8 +113,8 @@ def test_bad_empirical_csv_names_the_line(cli, tmp_path):
 
 @pytest.mark.parametrize("argv, where", [
     (("budget", "vsync", "--frames", "0"), "--frames: must be >= 1"),
-    (("budget", "vsync", "--frames", "ten"), "vr-latency: argument --frames"),
-    (("budget", "vsync", "--json", "--markdown"), "vr-latency: argument --markdown"),
+    (("budget", "vsync", "--frames", "ten"), "vr-latency budget: argument --frames"),
+    (("budget", "vsync", "--json", "--markdown"), "vr-latency budget: argument --markdown"),
     (("frobnicate",), "vr-latency: argument command"),
 ])
 def test_bad_command_line(cli, argv, where):
