@@ -17,12 +17,13 @@ Corbillon's, which converts Unity's left-handed frame to OpenXR's right-handed o
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 
 import numpy as np
 
 from devices.trace_format import (
-    Trace, TraceError, check_time_order, empty_rows, parse_float_rows, read_m2p_csv, read_npz,
+    Trace, TraceError, check_time_order, empty_rows, parse_float_rows, read_m2p_csv, read_npz, unit_quaternions,
 )
 
 __all__ = ["FORMATS", "detect_format", "load_trace", "read_xio", "read_euroc", "read_corbillon",
@@ -115,11 +116,8 @@ def read_corbillon(path: str, text: str) -> Trace:
         raise TraceError(f"{path}:1", f"not a Corbillon head-movement header: {' '.join(cols)[:80]!r}")
     # time s, then viewpoint (frame index), w, x, y, z
     t, v, ln = parse_float_rows(path, body, 6, None)
-    wxyz = v[:, 1:5]
-    n = np.linalg.norm(wxyz, axis=1)
-    if len(n) and (bad := np.flatnonzero(n < 1e-6)).size:
-        raise TraceError(f"{path}:{int(ln[bad[0]])}", "quaternion has zero length")
-    q = np.stack([-wxyz[:, 1], -wxyz[:, 2], wxyz[:, 3], wxyz[:, 0]], axis=1) / n[:, None]
+    wxyz = unit_quaternions(path, v[:, 1:5], ln)
+    q = np.stack([-wxyz[:, 1], -wxyz[:, 2], wxyz[:, 3], wxyz[:, 0]], axis=1)
     t_ns = np.round(t * 1e9).astype(np.int64)
     keep = _non_glitches(q, t_ns)
     q, t_ns, ln = q[keep], t_ns[keep], ln[keep]
@@ -166,6 +164,23 @@ def _non_glitches(q: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
     return keep
 
 
+def _check_regular_file(p: str) -> None:
+    """Refuse what is not a regular file by its type alone (stat, never open: a FIFO would
+    block), saying what it is."""
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        raise TraceError(p, "no such file") from None
+    except OSError as err:
+        raise TraceError(p, err.strerror or str(err)) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise TraceError(p, "is a directory, not a trace file")
+    if not stat.S_ISREG(st.st_mode):
+        what = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
+                or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "special")
+        raise TraceError(p, f"not a regular file ({what})")
+
+
 _READERS = {"m2p": read_m2p_csv, "xio": read_xio, "euroc": read_euroc, "corbillon": read_corbillon}
 
 
@@ -179,8 +194,7 @@ def load_trace(path: str | os.PathLike[str], format: str | None = None, repair_t
     p = str(path)
     if format is not None and format not in FORMATS:
         raise TraceError(p, f"unknown format {format!r}; choose one of {', '.join(FORMATS)}")
-    if not Path(p).is_file():
-        raise TraceError(p, "no such file")
+    _check_regular_file(p)
     is_npz = format == "npz" or (format is None and p.endswith(".npz"))
     if is_npz:
         trace = read_npz(p)

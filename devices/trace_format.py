@@ -28,8 +28,14 @@ __all__ = [
     "TraceError", "TimeOrderError", "Trace", "TraceKind",
     "IMU_COLUMNS", "IMU_MAG_COLUMNS", "POSE_COLUMNS", "POSE_POS_COLUMNS",
     "read_m2p_csv", "read_npz", "write_trace", "check_time_order",
-    "parse_float_rows",
+    "parse_float_rows", "unit_quaternions", "MAX_TIME_NS", "MAX_TIME_S",
 ]
+
+MAX_TIME_NS = 2**62
+"""Largest |timestamp| in ns a reader accepts (~146 years): half the int64 range, so that the
+difference of any two timestamps fits an int64 too."""
+MAX_TIME_S = 4.6e9
+"""The same bound for timestamps in seconds (x-io, Corbillon)."""
 
 TraceKind = Literal["imu", "pose"]
 
@@ -135,7 +141,8 @@ def parse_float_rows(path: str, body: list[tuple[int, str]], ncols: int, sep: st
                      nan_from: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Parse text rows into (times, values (N, ncols-1), line numbers); bad rows name FILE:LINE.
 
-    sep None splits on whitespace. int_time parses the time column as an integer (ns).
+    sep None splits on whitespace. int_time parses the time column as an integer (ns, within
+    |t| <= MAX_TIME_NS); otherwise it is seconds and must lie within ±MAX_TIME_S.
     nan_from: value columns from this index on may be NaN (optional data missing in that row).
     """
     req = ncols - 1 if nan_from is None else nan_from
@@ -149,6 +156,8 @@ def parse_float_rows(path: str, body: list[tuple[int, str]], ncols: int, sep: st
         try:
             tv = parts[time_col].strip()
             times[k] = int(tv) if int_time else float(tv)
+        except OverflowError:  # an integer beyond int64
+            raise TraceError(f"{path}:{lineno}", f"timestamp out of range: {tv[:30]!r}") from None
         except ValueError:
             raise TraceError(f"{path}:{lineno}", f"timestamp is not a number: {parts[time_col].strip()!r}") from None
         rest = parts[:time_col] + parts[time_col + 1:]
@@ -160,6 +169,9 @@ def parse_float_rows(path: str, body: list[tuple[int, str]], ncols: int, sep: st
         if (not np.isfinite(vals[k, :req]).all() or np.isinf(vals[k, req:]).any()
                 or (not int_time and not np.isfinite(times[k]))):
             raise TraceError(f"{path}:{lineno}", "non-finite value (nan or inf)")
+        if abs(int(times[k]) if int_time else times[k]) > (MAX_TIME_NS if int_time else MAX_TIME_S):
+            unit = f"{MAX_TIME_NS} ns" if int_time else f"{MAX_TIME_S:g} s"
+            raise TraceError(f"{path}:{lineno}", f"timestamp out of range: {tv[:30]!r} (|t| at most {unit})")
         lines[k] = lineno
     return times, vals, lines
 
@@ -217,18 +229,35 @@ def read_m2p_csv(path: str, text: str) -> Trace:
     return Trace(kind, rows, meta, path, ln)
 
 
-def _normalise_quaternions(path: str, rows: np.ndarray, lines: np.ndarray) -> None:
-    q = np.stack([rows["qx"], rows["qy"], rows["qz"], rows["qw"]], axis=1)
-    n = np.linalg.norm(q, axis=1)
-    bad = np.flatnonzero(n < 1e-6)
+def unit_quaternions(path: str, q: np.ndarray, lines: np.ndarray) -> np.ndarray:
+    """(N, 4) finite quaternions scaled to unit length; a zero-length one (norm < 1e-6) is a
+    TraceError naming its line. Rows are divided by their largest component first, so huge
+    components (1e300) do not overflow the norm."""
+    m = np.max(np.abs(q), axis=1) if len(q) else np.zeros(0)
+    scaled = q / np.where(m > 0, m, 1.0)[:, None]
+    n = np.linalg.norm(scaled, axis=1)  # in [1, 2], or 0 for a zero quaternion
+    with np.errstate(over="ignore"):
+        bad = np.flatnonzero(n * m < 1e-6)  # the true norm; inf for huge rows is fine here
     if len(bad):
         raise TraceError(f"{path}:{int(lines[bad[0]])}", "quaternion has zero length")
+    return scaled / np.where(n > 0, n, 1.0)[:, None]
+
+
+def _normalise_quaternions(path: str, rows: np.ndarray, lines: np.ndarray) -> None:
+    q = unit_quaternions(path, np.stack([rows["qx"], rows["qy"], rows["qz"], rows["qw"]], axis=1), lines)
     for j, c in enumerate(("qx", "qy", "qz", "qw")):
-        rows[c] = q[:, j] / n
+        rows[c] = q[:, j]
 
 
 def read_npz(path: str) -> Trace:
     """Read m2p's .npz trace (arrays data, kind, meta)."""
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except OSError as err:
+        raise TraceError(path, err.strerror or str(err)) from None
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):  # zip local header / empty archive
+        raise TraceError(path, "not an .npz file (no zip signature)")
     try:
         with np.load(path, allow_pickle=False) as z:
             kind = str(z["kind"])
@@ -236,6 +265,8 @@ def read_npz(path: str) -> Trace:
             meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
     except Exception as err:  # noqa: BLE001 - np.load raises many kinds (BadZipFile, EOFError, ...)
         raise TraceError(path, f"not an m2p .npz trace ({type(err).__name__}: {err})") from None
+    if not isinstance(meta, dict):
+        raise TraceError(path, f"not an m2p .npz trace (meta is a JSON {type(meta).__name__}, not an object)")
     want = IMU_DTYPE if kind == "imu" else POSE_DTYPE if kind == "pose" else None
     if want is None or data.dtype != want:
         raise TraceError(path, f"not an m2p .npz trace (kind {kind!r}, dtype {data.dtype})")
@@ -245,6 +276,9 @@ def read_npz(path: str) -> Trace:
         finite &= np.isfinite(data[c])
     if not finite.all():
         raise TraceError(path, f"row {int(np.flatnonzero(~finite)[0])}: non-finite value (nan or inf)")
+    out = (data["t_ns"] > MAX_TIME_NS) | (data["t_ns"] < -MAX_TIME_NS)
+    if out.any():
+        raise TraceError(path, f"row {int(np.flatnonzero(out)[0])}: timestamp out of range (|t| at most {MAX_TIME_NS} ns)")
     if kind == "pose":
         data = data.copy()
         _normalise_quaternions(path, data, np.arange(len(data)))

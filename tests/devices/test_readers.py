@@ -2,6 +2,7 @@
 their public formats, format detection, malformed files, and a property test that no text
 makes a reader raise anything but TraceError."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +71,30 @@ def test_corbillon_fixture_conventions(data_dir: Path) -> None:
     assert int(np.sum(np.diff(t) > 0.2)) == 2
 
 
+@pytest.mark.filterwarnings("error")  # no numpy overflow warning on the way
+def test_corbillon_huge_quaternion_components_are_normalised(tmp_path: Path) -> None:
+    p = tmp_path / "k.txt"
+    p.write_text("timestamp viewpoint w x y z\n0.0 0 1 0 0 0\n0.1 1 1e300 0 0 1e300\n0.2 2 1 0 0 1\n")
+    q = load_trace(p).quaternions()
+    s = np.sqrt(0.5)
+    np.testing.assert_allclose(q, [[0, 0, 0, 1], [0, 0, s, s], [0, 0, s, s]], atol=1e-12)
+
+
+@pytest.mark.parametrize("make, what", [
+    (lambda p: p.mkdir(), "is a directory"),
+    (lambda p: os.mkfifo(p), "not a regular file (a FIFO)"),  # must not block: stat, never open
+    (lambda p: os.symlink("/dev/zero", p), "not a regular file (a device)"),
+    (lambda p: None, "no such file"),
+])
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_what_is_not_a_regular_file_says_what_it_is(tmp_path: Path, make, what: str, suffix: str) -> None:
+    p = tmp_path / f"t{suffix}"
+    make(p)
+    with pytest.raises(TraceError) as exc:
+        load_trace(p)
+    assert exc.value.where == str(p) and exc.value.what.startswith(what)
+
+
 def test_corbillon_glitch_rule_keeps_fast_but_real_motion(tmp_path: Path) -> None:
     # a fast but consistent turn (below the glitch rate) must not be dropped
     rate = GLITCH_RATE_DEG_S * 0.6
@@ -119,6 +144,11 @@ EUROC_HEAD = ("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z 
     ("timestamp viewpoint w x y z\n0.0 0 1 0 0 0\n0.1 1 0 0 0 0\n", 3, "zero length"),
     ("timestamp viewpoint w x y z\n0.0 0 1 0 0\n", 2, "expected 6 fields"),
     ("timestamp viewpoint w x y z\n0.0 0 1 0 0 0\n-0.1 1 1 0 0 0\n", 3, "goes backwards"),
+    # timestamps whose nanoseconds would not fit an int64: named at their own line, never wrapped
+    (f"{XIO_HEAD}\n0,0,0,0,0,0,1\n0.01,0,0,0,0,0,1\n1e300,0,0,0,0,0,1\n", 4, "timestamp out of range"),
+    (f"{XIO_HEAD}\n0,0,0,0,0,0,1\n-1e300,0,0,0,0,0,1\n0.02,0,0,0,0,0,1\n", 3, "timestamp out of range"),
+    (f"{EUROC_HEAD}\n10,0,0,0,9.8,0,0\n99999999999999999999,0,0,0,9.8,0,0\n", 3, "timestamp out of range"),
+    ("timestamp viewpoint w x y z\n0.0 0 1 0 0 0\n0.1 1 1 0 0 0\n1e300 3 1 0 0 0\n", 4, "timestamp out of range"),
 ])
 def test_malformed_recordings(tmp_path: Path, text: str, line: int, what: str) -> None:
     p = tmp_path / "bad.txt"

@@ -73,6 +73,9 @@ GOOD = "1000,0,0,0,0,9.8,0"
     (f"{HEADER}\n{GOOD}\n1000,0,0,0,0,9.8,0\n", 3, "timestamp repeats"),
     (f"{HEADER}\n{GOOD}\n\n999,0,0,0,0,9.8,0\n", 4, "timestamp goes backwards"),
     ("t_ns,qx,qy,qz,qw\n1,0,0,0,0\n", 2, "zero length"),
+    (f"{HEADER}\n{GOOD}\n99999999999999999999999,0,0,0,0,9.8,0\n", 3, "timestamp out of range"),
+    (f"{HEADER}\n{GOOD}\n-9223372036854775808,0,0,0,0,9.8,0\n", 3, "timestamp out of range"),  # int64 min
+
     (f"{HEADER}\n", None, "no samples"),
     ("", None, "empty file"),
     ("\n\n", None, "empty file"),
@@ -85,6 +88,28 @@ def test_malformed_files_name_file_and_line(tmp_path: Path, text: str, line: int
     where = f"{p}:{line}" if line is not None else str(p)
     assert exc.value.where == where
     assert what in exc.value.what
+
+
+@pytest.mark.filterwarnings("error")  # the norm must not overflow on the way
+def test_huge_quaternion_components_are_normalised(tmp_path: Path) -> None:
+    p = tmp_path / "q.csv"
+    p.write_text("t_ns,qx,qy,qz,qw\n0,0,0,0,1e300\n1000000,0,0,1e300,1e300\n")
+    q = load_trace(p).quaternions()
+    s = np.sqrt(0.5)
+    np.testing.assert_allclose(q, [[0, 0, 0, 1], [0, 0, s, s]], atol=1e-12)
+    p.write_text("t_ns,qx,qy,qz,qw\n0,0,0,0,1\n1000000,0,0,1e-7,1e-7\n")
+    with pytest.raises(TraceError, match="zero length") as exc:
+        load_trace(p)
+    assert exc.value.where == f"{p}:3"
+
+
+def test_npz_timestamp_out_of_range_is_refused(tmp_path: Path) -> None:
+    trace = _imu_trace(5)
+    trace.data["t_ns"][4] = np.iinfo(np.int64).max
+    write_trace(trace, tmp_path / "t.npz")
+    with pytest.raises(TraceError) as exc:
+        load_trace(tmp_path / "t.npz")
+    assert exc.value.what.startswith("row 4: timestamp out of range")
 
 
 def test_time_order_error_is_specific(tmp_path: Path) -> None:
@@ -109,12 +134,21 @@ def test_check_time_order_keeps_good_trace_unchanged() -> None:
     assert check_time_order(trace, repair=True) is trace
 
 
-def test_npz_that_is_not_a_trace(tmp_path: Path) -> None:
+@pytest.mark.parametrize("make, what", [
+    (lambda p: np.savez(p, data=np.arange(3)), "not an m2p .npz trace"),
+    (lambda p: np.savez(p, data=_imu_trace(5).data, kind="imu", meta="[1, 2]"), "meta is a JSON list"),
+    (lambda p: p.write_bytes(np.random.default_rng(3).bytes(300)), "not an .npz file (no zip signature)"),
+    (lambda p: np.save(p.with_suffix(".npy"), np.arange(3)) or p.with_suffix(".npy").rename(p),
+     "not an .npz file"),
+    (lambda p: p.write_bytes(b""), "not an .npz file"),
+])
+def test_npz_that_is_not_a_trace(tmp_path: Path, make, what: str) -> None:
     p = tmp_path / "x.npz"
-    np.savez(p, data=np.arange(3))
+    make(p)
     with pytest.raises(TraceError) as exc:
         load_trace(p)
-    assert exc.value.where == str(p)
+    assert exc.value.where == str(p) and what in exc.value.what
+    assert "pickled" not in exc.value.what
 
 
 def test_binary_garbage_is_one_line_error(tmp_path: Path) -> None:
