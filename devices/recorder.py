@@ -46,7 +46,7 @@ class TraceRecorder:
                  flush_interval_s: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
         self.path = Path(path)
         self.npz = self.path.suffix == ".npz"
-        self.partial = self.path.with_name(self.path.name + (".partial.csv" if self.npz else ".partial"))
+        self.partial = self.partial_path(self.path)
         self.meta = dict(meta or {})
         self.flush_interval_s = flush_interval_s
         self._clock = clock
@@ -57,10 +57,20 @@ class TraceRecorder:
         self.count = 0
         self.flushes = 0
         self._latency_ns: list[int] = []
+        self._flushed_count = 0  # samples known to be on disk (fsync'ed)
+        self._flushed_bytes = 0  # size of the partial file at that point
+        if self.path.is_dir():
+            raise RecorderError(str(self.path), "is a directory; name a file to record to")
         try:
             self._f = open(self.partial, "w", newline="")
         except OSError as err:
-            raise RecorderError(str(self.partial), err.strerror or str(err)) from None
+            raise RecorderError(str(self.path), f"cannot write here ({err.strerror or err})") from None
+
+    @staticmethod
+    def partial_path(path: str | os.PathLike[str]) -> Path:
+        """Where a recording to path is kept until it is complete."""
+        p = Path(path)
+        return p.with_name(p.name + (".partial.csv" if p.suffix == ".npz" else ".partial"))
 
     def write(self, s: Sample) -> None:
         """Append one sample (the first one fixes the columns)."""
@@ -73,7 +83,7 @@ class TraceRecorder:
                 self._cols = IMU_MAG_COLUMNS if s.mag is not None else IMU_COLUMNS  # type: ignore[union-attr]
             else:
                 self._cols = POSE_POS_COLUMNS if s.position is not None else POSE_COLUMNS  # type: ignore[union-attr]
-            self._f.write(csv_preamble(kind, self._cols, self.meta))
+            self._write(csv_preamble(kind, self._cols, self.meta))
         elif kind != self._kind:
             raise RecorderError(str(self.path), f"sample {self.count + 1} is {kind}, the recording is {self._kind}")
         if isinstance(s, IMUSample):
@@ -85,7 +95,7 @@ class TraceRecorder:
             vals = list(s.orientation)
             if len(self._cols) == 8:
                 vals += list(s.position) if s.position is not None else [float("nan")] * 3
-        self._f.write(",".join([str(int(s.t_ns))] + [repr(float(v)) for v in vals]) + "\n")
+        self._write(",".join([str(int(s.t_ns))] + [repr(float(v)) for v in vals]) + "\n")
         self.count += 1
         host = getattr(s, "host_ns", None)
         if host is not None:
@@ -97,10 +107,39 @@ class TraceRecorder:
     def flush(self) -> None:
         """Push everything written so far to disk (flush + fsync)."""
         if self._f is not None:
-            self._f.flush()
-            os.fsync(self._f.fileno())
+            try:
+                self._f.flush()
+                os.fsync(self._f.fileno())
+                self._flushed_bytes = os.fstat(self._f.fileno()).st_size
+            except OSError as err:
+                self._fail(err)
+            self._flushed_count = self.count
             self._last_flush = self._clock()
             self.flushes += 1
+
+    def _write(self, text: str) -> None:
+        try:
+            self._f.write(text)  # type: ignore[union-attr]
+        except OSError as err:
+            self._fail(err)
+
+    def _fail(self, err: OSError) -> None:
+        """A write failed (disk full, I/O error): keep what is safely on disk, else nothing."""
+        f, self._f = self._f, None
+        try:
+            f.close()  # type: ignore[union-attr]
+        except OSError:
+            pass  # the buffered rest cannot be written either
+        why = err.strerror or str(err)
+        if self._flushed_count > 0:
+            try:
+                os.truncate(self.partial, self._flushed_bytes)  # drop a half-written last row
+            except OSError:
+                pass
+            raise RecorderError(str(self.path), f"cannot write ({why}); the first {self._flushed_count} of "
+                                f"{self.count} samples are kept in {self.partial}") from None
+        self.partial.unlink(missing_ok=True)
+        raise RecorderError(str(self.path), f"cannot write ({why}); nothing written") from None
 
     def close(self) -> Path:
         """Finish the file and rename it to its final name; returns that path."""
@@ -109,21 +148,31 @@ class TraceRecorder:
         if self._latency_ns:
             lat = np.asarray(self._latency_ns, dtype=np.float64) / 1e6
             p50, p99 = np.percentile(lat, [50, 99])
-            self._f.write(f"# host_minus_sample_ms: p50 {p50:.3f}, p99 {p99:.3f}, max {lat.max():.3f} "
+            self._write(f"# host_minus_sample_ms: p50 {p50:.3f}, p99 {p99:.3f}, max {lat.max():.3f} "
                           f"({len(lat)} samples; arrival on the host minus the device's sample time)\n")
         self.flush()
-        self._f.close()
-        self._f = None
+        f, self._f = self._f, None
+        try:
+            f.close()  # type: ignore[union-attr]
+        except OSError as err:
+            self._f = f
+            self._fail(err)
         if self._kind is None:
             os.unlink(self.partial)
             raise RecorderError(str(self.path), "no samples were recorded; nothing written")
-        if self.npz:
-            trace = read_m2p_csv(str(self.partial), self.partial.read_text())
-            trace = Trace(trace.kind, trace.data, trace.meta, str(self.path))
-            write_trace(trace, self.path)
-            os.unlink(self.partial)
-        else:
-            os.replace(self.partial, self.path)
+        try:
+            if self.npz:
+                trace = read_m2p_csv(str(self.partial), self.partial.read_text())
+                trace = Trace(trace.kind, trace.data, trace.meta, str(self.path))
+                write_trace(trace, self.path)
+                os.unlink(self.partial)
+            else:
+                os.replace(self.partial, self.path)
+        except (OSError, DeviceError) as err:
+            # the recording is complete and on disk: never delete it because publishing failed
+            why = err.strerror if isinstance(err, OSError) else err.what
+            raise RecorderError(str(self.path), f"cannot write ({why or err}); the {self.count} recorded "
+                                f"samples are kept in {self.partial}") from None
         return self.path
 
     def discard(self) -> None:

@@ -259,6 +259,10 @@ class SerialPoseSource(SourceBase):
                 port = serial.serial_for_url(url, baudrate=baudrate, timeout=read_timeout_s)
             except (serial.SerialException, OSError, ValueError) as exc:
                 raise SerialError(self.where, f"cannot open: {exc}") from exc
+            except Exception as exc:  # noqa: BLE001 - pyserial's URL handlers fail in other ways too
+                # (loop:// with a bad parameter raises KeyError while formatting its own message)
+                raise SerialError(self.where, "cannot open: pyserial rejects the URL or one of its "
+                                  f"parameters ({type(exc).__name__}: {exc})") from exc
         self._port = port
 
     @property

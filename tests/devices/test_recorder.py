@@ -1,6 +1,9 @@
 """Recorder: temporary name until close, flushed at least every second (what a crash keeps),
 .npz output, mixed sample kinds, nothing recorded."""
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +13,8 @@ from devices.readers import load_trace
 from devices.recorder import RecorderError, TraceRecorder, record
 from devices.replay import ReplaySource
 from devices.samples import IMUSample, PoseSample
+
+DATA = Path(__file__).resolve().parents[1] / "data"
 
 
 class Seconds:
@@ -142,3 +147,60 @@ def test_transport_latency_summary_from_host_ns(tmp_path: Path) -> None:
     trace = load_trace(out)
     assert len(trace) == 100
     assert trace.meta["host_minus_sample_ms"].startswith("p50 2.450, p99 2.900, max 2.900 (100 samples")
+
+
+def test_directory_as_destination_is_refused_up_front(tmp_path: Path) -> None:
+    (tmp_path / "d").mkdir()
+    with pytest.raises(RecorderError) as exc:
+        TraceRecorder(tmp_path / "d")
+    assert exc.value.where == str(tmp_path / "d") and "is a directory" in exc.value.what
+    assert [p.name for p in tmp_path.iterdir()] == ["d"]  # no d.partial
+
+
+@pytest.mark.parametrize("name", ["r.csv", "r.npz"])
+def test_a_complete_recording_survives_a_failed_rename(tmp_path: Path, name: str) -> None:
+    # the destination turns into a directory while recording: publishing fails, the data must not
+    rec = TraceRecorder(tmp_path / name)
+    for i in range(3):
+        rec.write(_imu(i))
+    (tmp_path / name).mkdir()
+    with pytest.raises(RecorderError) as exc:
+        rec.close()
+    assert exc.value.where == str(tmp_path / name)
+    assert f"the 3 recorded samples are kept in {rec.partial}" in exc.value.what
+    assert len(load_trace(rec.partial)) == 3
+
+
+def test_disk_full_before_anything_reached_the_disk_leaves_nothing(tmp_path: Path) -> None:
+    os.symlink("/dev/full", tmp_path / "r.csv.partial")  # every write fails with ENOSPC
+    src = ReplaySource(load_trace(DATA / "xio-excerpt.csv"), fast=True)
+    with pytest.raises(RecorderError) as exc:
+        record(src, tmp_path / "r.csv")
+    assert exc.value.line() == f"{tmp_path / 'r.csv'}: cannot write (No space left on device); nothing written"
+    assert list(tmp_path.iterdir()) == []
+
+
+_FILL_DISK = """
+import resource, signal, sys
+from devices.recorder import TraceRecorder
+from devices.samples import IMUSample
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG
+resource.setrlimit(resource.RLIMIT_FSIZE, (4000, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+rec = TraceRecorder(sys.argv[1], flush_interval_s=0.0)  # flushed after every sample
+try:
+    for i in range(10_000):
+        rec.write(IMUSample(i * 1_000_000, (0.1, 0.2, 0.3), (0.0, 9.8, 0.0), None))
+except Exception as err:
+    print(err.line())
+"""
+
+
+def test_disk_full_after_flushes_keeps_what_reached_the_disk(tmp_path: Path) -> None:
+    out = tmp_path / "r.csv"
+    res = subprocess.run([sys.executable, "-c", _FILL_DISK, str(out)], capture_output=True, text=True, timeout=60)
+    partial = tmp_path / "r.csv.partial"
+    kept = load_trace(partial)  # a readable trace: the half-written last row was cut off
+    assert 0 < len(kept) < 10_000 and partial.stat().st_size <= 4000
+    assert res.stdout.startswith(f"{out}: cannot write (File too large); the first {len(kept)} of ")
+    assert f"samples are kept in {partial}" in res.stdout
+    assert not out.exists()

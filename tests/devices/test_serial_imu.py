@@ -302,6 +302,9 @@ def test_loop_url(take):
     ("/dev/does-not-exist-m2p", "teapot", "cannot open"),
     ("loop://", "nmea", "unknown framing 'nmea'"),
     ("bogus://x", "hatire", "cannot open"),
+    # pyserial's loop:// handler raises KeyError while formatting its own message for these
+    ("loop://?baudrate=abc", "teapot", "cannot open: pyserial rejects the URL"),
+    ("loop://?timeout=abc", "teapot", "cannot open: pyserial rejects the URL"),
 ])
 def test_open_errors_are_one_line(url, framing, message):
     with pytest.raises(SerialError, match=message) as info:
