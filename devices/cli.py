@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from collections.abc import Sequence
 
@@ -13,6 +15,7 @@ import numpy as np
 from devices.errors import CommandLineParser, DeviceError, run_command
 from devices.readers import FORMATS, load_trace
 from devices.atomic import atomic_write
+from devices.replay import MAX_SPEED, MIN_SPEED, check_speed
 from devices.trace_format import Trace, write_trace
 
 __all__ = ["main", "trace_info"]
@@ -38,59 +41,85 @@ def _add_input(p: argparse.ArgumentParser, name: str = "trace", help_: str = "tr
                         "instead of failing")
 
 
+def _examples(*lines: str) -> dict:
+    """add_parser keywords for a subcommand whose --help ends with these example lines."""
+    return {"epilog": "examples:\n" + "".join(f"  {ln}\n" for ln in lines),
+            "formatter_class": argparse.RawDescriptionHelpFormatter}
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = CommandLineParser(prog="vr-trace", description=__doc__, epilog=EPILOG,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("info", help="samples, duration, rate, gaps, angular velocity of a trace")
+    p = sub.add_parser("info", help="samples, duration, rate, gaps, angular velocity of a trace",
+                       **_examples("vr-trace info ../shared/data/imu/xio-fusion-sensor_data.csv",
+                                   "vr-trace info head.npz --json      # duration in s, rates in Hz, deg/s"))
     _add_input(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
-    p = sub.add_parser("fuse", help="fuse an IMU trace into a pose trace")
+    p = sub.add_parser("fuse", help="fuse an IMU trace into a pose trace",
+                       **_examples("vr-trace fuse imu.csv --out poses.csv",
+                                   "vr-trace fuse imu.csv --out poses.npz --mag   # magnetometer for yaw"))
     _add_input(p, help_="IMU trace")
     p.add_argument("--out", required=True, help="pose trace to write (.csv or .npz)")
     p.add_argument("--mag", action="store_true", help="use the magnetometer for yaw when the trace has one")
 
-    p = sub.add_parser("convert", help="convert any readable trace to m2p CSV or .npz (by OUT's extension)")
+    p = sub.add_parser("convert", help="convert any readable trace to m2p CSV or .npz (by OUT's extension)",
+                       **_examples("vr-trace convert ../shared/data/imu/xio-fusion-sensor_data.csv xio.csv",
+                                   "vr-trace convert head.txt head.npz --format corbillon"))
     _add_input(p, "input", "trace to read")
     p.add_argument("output", help="file to write: .npz, else m2p CSV")
 
-    p = sub.add_parser("plot", help="plot a trace to a PNG")
+    p = sub.add_parser("plot", help="plot a trace to a PNG",
+                       **_examples("vr-trace plot imu.csv --out imu.png     # gyro deg/s, accel m/s², mag µT",
+                                   "vr-trace plot poses.csv --out poses.png # yaw/pitch/roll deg, |ω| deg/s"))
     _add_input(p)
     p.add_argument("--out", required=True, help="PNG file to write")
 
-    p = sub.add_parser("predict-error", help="angular error of holding vs predicting the pose H ms ahead")
+    p = sub.add_parser("predict-error", help="angular error of holding vs predicting the pose H ms ahead",
+                       **_examples("vr-trace predict-error poses.csv --horizon-ms 20        # errors in degrees",
+                                   "vr-trace predict-error imu.csv --horizon-ms 45 --method acceleration "
+                                   "--smooth-ms 10 --json"))
     _add_input(p, help_="pose or IMU trace")
-    p.add_argument("--horizon-ms", type=float, required=True, help="prediction horizon, ms")
+    p.add_argument("--horizon-ms", type=float, required=True, help="prediction horizon, ms (> 0, at most 60000)")
     p.add_argument("--method", choices=("velocity", "acceleration"), default="velocity",
                    help="constant angular velocity (default) or constant angular acceleration")
     p.add_argument("--smooth-ms", type=float, default=20.0,
-                   help="time constant of the angular-velocity smoothing, ms (default 20)")
+                   help="time constant of the angular-velocity smoothing, ms (default 20; 0 = none)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
-    p = sub.add_parser("record", help="record a tracker or a replayed trace to a trace file")
+    p = sub.add_parser("record", help="record a tracker or a replayed trace to a trace file",
+                       **_examples("vr-trace record 'serial:/dev/ttyUSB0?framing=teapot' --out head.csv --duration 10"
+                                   "   # 10 s",
+                                   "vr-trace record dk2 --out dk2.npz --samples 5000",
+                                   "vr-trace record imu.csv --out copy.csv --fast --loop --duration 60"))
     p.add_argument("source", help="dk1 | dk2 | serial:URL?framing=teapot|hatire | a trace file (replayed)")
     p.add_argument("--out", required=True, help="trace file to write (.csv or .npz); written as FILE.partial until done")
-    p.add_argument("--duration", type=float, help="stop after this many seconds of samples")
+    p.add_argument("--duration", type=float, help="stop after this many seconds of sample time, s")
     p.add_argument("--samples", type=int, help="stop after this many samples")
     g = p.add_argument_group("replaying a trace")
-    g.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
+    g.add_argument("--speed", type=float, default=1.0,
+                   help=f"playback speed factor, {MIN_SPEED:g}..{MAX_SPEED:g} (default 1 = real time)")
     g.add_argument("--fast", action="store_true", help="as fast as possible, no pacing")
     g.add_argument("--loop", action="store_true", help="loop the trace (stop with --duration/--samples/Ctrl-C)")
     g.add_argument("--format", choices=FORMATS, help="input format of a trace source")
     g.add_argument("--repair-time", action="store_true",
                    help="drop samples whose timestamp repeats or goes backwards instead of failing")
 
-    p = sub.add_parser("replay", help="replay a trace to stdout as m2p CSV, paced to the clock")
+    p = sub.add_parser("replay", help="replay a trace to stdout as m2p CSV, paced to the clock",
+                       **_examples("vr-trace replay imu.csv --speed 0.5 | head   # half real time",
+                                   "vr-trace replay poses.csv --fast --samples 100 > first100.csv"))
     _add_input(p)
-    p.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help=f"playback speed factor, {MIN_SPEED:g}..{MAX_SPEED:g} (default 1 = real time)")
     p.add_argument("--fast", action="store_true", help="as fast as possible, no pacing")
     p.add_argument("--loop", action="store_true", help="loop the trace (stop with --samples or Ctrl-C)")
     p.add_argument("--samples", type=int, help="stop after this many samples")
 
-    p = sub.add_parser("devices", help="list recognised HID trackers and serial ports")
+    p = sub.add_parser("devices", help="list recognised HID trackers and serial ports",
+                       **_examples("vr-trace devices", "vr-trace devices --json"))
     p.add_argument("--json", action="store_true", help="print one JSON object")
     return ap
 
@@ -101,9 +130,35 @@ def _main(args: list[str]) -> int:
         ns = _parser().parse_args([a for a in args if a != "--debug"])
     except SystemExit as exit_:
         return int(exit_.code or 0)
+    _check_options(ns)
     return {"info": _info, "fuse": _fuse, "convert": _convert, "plot": _plot,
             "predict-error": _predict_error, "record": _record, "replay": _replay,
             "devices": _devices}[ns.cmd](ns)
+
+
+def _check_options(ns: argparse.Namespace) -> None:
+    """Refuse option values that cannot work, before anything is read or written."""
+    if ns.cmd == "predict-error":
+        from devices.predict import check_horizon_ms, check_time_constant_s  # scipy: load on demand
+
+        check_horizon_ms(ns.horizon_ms, "--horizon-ms")
+        check_time_constant_s(ns.smooth_ms, "--smooth-ms")
+    if getattr(ns, "speed", None) is not None:
+        check_speed(ns.speed, "--speed")
+    if getattr(ns, "samples", None) is not None and ns.samples < 1:
+        raise DeviceError("--samples", f"must be >= 1, got {ns.samples}")
+    if getattr(ns, "duration", None) is not None and not (math.isfinite(ns.duration) and ns.duration > 0):
+        raise DeviceError("--duration", f"must be > 0 s, got {ns.duration:g}")
+
+
+def _refuse_overwriting_input(inp: str, out: str) -> None:
+    """An output that is the input file (or a link to it) would destroy the input: refuse."""
+    try:
+        same = os.path.samefile(inp, out)
+    except OSError:  # either does not exist (yet): nothing to overwrite
+        same = False
+    if same:
+        raise DeviceError(out, f"is the input file ({inp}); choose another output")
 
 
 def _load(ns: argparse.Namespace, attr: str = "trace") -> Trace:
@@ -167,6 +222,7 @@ def _info(ns: argparse.Namespace) -> int:
 def _fuse(ns: argparse.Namespace) -> int:
     from devices.fusion import FusionSettings, fuse_trace
 
+    _refuse_overwriting_input(ns.trace, ns.out)
     poses = fuse_trace(_load(ns), FusionSettings(use_mag=ns.mag))
     write_trace(poses, ns.out)
     print(f"wrote {len(poses)} poses to {ns.out}", file=sys.stderr)
@@ -174,6 +230,7 @@ def _fuse(ns: argparse.Namespace) -> int:
 
 
 def _convert(ns: argparse.Namespace) -> int:
+    _refuse_overwriting_input(ns.input, ns.output)
     trace = _load(ns, "input")
     write_trace(trace, ns.output)
     print(f"wrote {len(trace)} {trace.kind} samples to {ns.output}", file=sys.stderr)
@@ -186,6 +243,7 @@ def _plot(ns: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    _refuse_overwriting_input(ns.trace, ns.out)
     trace = _load(ns)
     t = (trace.t_ns - trace.t_ns[0]) * 1e-9
     if trace.kind == "imu":
@@ -233,8 +291,11 @@ def _predict_error(ns: argparse.Namespace) -> int:
 
 def _record(ns: argparse.Namespace) -> int:
     from devices.recorder import record
+    from devices.recorder import TraceRecorder
     from devices.sources import open_source
 
+    _refuse_overwriting_input(ns.source, ns.out)
+    _refuse_overwriting_input(ns.source, str(TraceRecorder.partial_path(ns.out)))
     src = open_source(ns.source, speed=ns.speed, fast=ns.fast, loop=ns.loop, format=ns.format,
                       repair_time=ns.repair_time)
     if ns.loop and ns.duration is None and ns.samples is None:
@@ -250,12 +311,13 @@ def _replay(ns: argparse.Namespace) -> int:
     from devices.trace_format import csv_preamble, format_row
 
     trace = _load(ns)
+    source = ReplaySource(trace, speed=ns.speed, fast=ns.fast, loop=ns.loop)  # checks before any output
     cols = trace.columns()
     out = sys.stdout
     out.write(csv_preamble(trace.kind, cols, {"source": f"replay of {trace.path}"}))
     n = 0
     try:
-        for s in ReplaySource(trace, speed=ns.speed, fast=ns.fast, loop=ns.loop):
+        for s in source:
             row = np.zeros(1, dtype=trace.data.dtype)[0]
             if trace.kind == "imu":
                 vals = (*s.gyro, *s.accel, *(s.mag or (np.nan,) * 3))

@@ -24,6 +24,7 @@ from devices.samples import Quat, Vec3
 from devices.trace_format import Trace
 
 __all__ = ["Method", "Predictor", "PredictError", "ema", "angular_velocity_from_poses",
+           "check_horizon_ms", "check_time_constant_s", "MAX_HORIZON_MS",
            "predict_orientations", "trace_motion", "prediction_error", "angles_between_deg"]
 
 Method = Literal["velocity", "acceleration"]
@@ -31,6 +32,24 @@ Method = Literal["velocity", "acceleration"]
 
 class PredictError(DeviceError):
     """A horizon or trace the prediction cannot work with."""
+
+
+MAX_HORIZON_MS = 60_000.0
+"""Longest prediction horizon, ms (a minute: far beyond any display pipeline)."""
+
+
+def check_horizon_ms(horizon_ms: float, where: str = "horizon_ms") -> float:
+    """horizon_ms if it is in (0, MAX_HORIZON_MS], else PredictError(where, ...)."""
+    if not 0 < horizon_ms <= MAX_HORIZON_MS:  # False for nan too
+        raise PredictError(where, f"must be > 0 and at most {MAX_HORIZON_MS:g} ms, got {horizon_ms:g}")
+    return horizon_ms
+
+
+def check_time_constant_s(time_constant_s: float, where: str = "time_constant_s") -> float:
+    """time_constant_s if it is finite and >= 0 (0 = no smoothing), else PredictError."""
+    if not (math.isfinite(time_constant_s) and time_constant_s >= 0):
+        raise PredictError(where, f"must be >= 0 (0 = no smoothing), got {time_constant_s:g}")
+    return time_constant_s
 
 
 def ema(values: np.ndarray, t_ns: np.ndarray, time_constant_s: float) -> np.ndarray:
@@ -103,8 +122,8 @@ def prediction_error(trace: Trace, horizon_ms: float, method: Method = "velocity
 
     Returns {"horizon_ms", "hold": {"p50", "p95", "p99"}, "predicted": {...}, "samples"}.
     """
-    if not (horizon_ms > 0 and math.isfinite(horizon_ms)):
-        raise PredictError(None, f"--horizon-ms must be a positive number, not {horizon_ms}")
+    check_horizon_ms(horizon_ms)
+    check_time_constant_s(time_constant_s)
     t = trace.t_ns
     h_ns = int(round(horizon_ms * 1e6))
     usable = np.flatnonzero(t + h_ns <= t[-1])

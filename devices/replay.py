@@ -24,7 +24,8 @@ from devices.errors import DeviceError
 from devices.source import Sample, SourceBase
 from devices.trace_format import Trace
 
-__all__ = ["ReplaySchedule", "ReplaySource", "ReplayError", "Clock", "precise_sleep_until"]
+__all__ = ["ReplaySchedule", "ReplaySource", "ReplayError", "Clock", "precise_sleep_until", "check_speed",
+           "MIN_SPEED", "MAX_SPEED"]
 
 Clock = Callable[[], int]
 """A clock: returns now, integer ns."""
@@ -38,6 +39,20 @@ def _is_simpy_env(obj: Any) -> bool:
     return hasattr(obj, "timeout") and hasattr(obj, "now") and hasattr(obj, "process")
 
 
+MIN_SPEED = 1e-3
+"""Slowest playback factor: 1000× slower than real time (slower ones overflow the clock)."""
+MAX_SPEED = 1e6
+"""Fastest paced playback factor (use fast=True for no pacing at all)."""
+
+
+def check_speed(speed: float, where: str = "speed") -> float:
+    """speed if it is a usable playback factor, else ReplayError(where, ...)."""
+    if not MIN_SPEED <= speed <= MAX_SPEED:  # False for nan too
+        raise ReplayError(where, f"must be between {MIN_SPEED:g} and {MAX_SPEED:g} "
+                                 f"(1 = real time), got {speed:g}")
+    return speed
+
+
 class ReplaySchedule:
     """Which sample comes next and when (target ns on the replay clock).
 
@@ -48,8 +63,7 @@ class ReplaySchedule:
     def __init__(self, trace: Trace, start_ns: int, speed: float = 1.0, loop: bool = False) -> None:
         if len(trace) == 0:
             raise ReplayError(trace.path, "trace has no samples")
-        if not speed > 0:
-            raise ReplayError(None, f"speed must be positive, not {speed}")
+        check_speed(speed)
         self.trace = trace
         self.start_ns = int(start_ns)
         self.speed = float(speed)
@@ -132,8 +146,7 @@ class ReplaySource(SourceBase):
         clk = self._clock
         self._sleep_until = sleep_until or (lambda t: precise_sleep_until(t, clk, spin_ns))
         self._on_release = on_release
-        if not speed > 0:
-            raise ReplayError(None, f"speed must be positive, not {speed}")
+        check_speed(speed)
         if len(trace) == 0:
             raise ReplayError(trace.path, "trace has no samples")
 

@@ -23,6 +23,8 @@ def test_help(cmd: str, capsys) -> None:
     assert main([cmd, "--help"]) == 0
     out = capsys.readouterr().out
     assert out.startswith(f"usage: vr-trace {cmd}") and "options:" in out
+    examples = out.partition("\nexamples:\n")[2]
+    assert examples.count(f"  vr-trace {cmd}") >= 2  # every subcommand teaches by example
 
 
 def test_top_level_help_lists_commands(capsys) -> None:
@@ -108,6 +110,63 @@ def test_bad_rows_are_one_line_errors(tmp_path: Path, argv: list[str], capsys) -
     err = capsys.readouterr().err
     assert err == f"error: {bad}:3: field 4 is not a number: 'zz'\n"
     assert not list(tmp_path.glob("o.*"))
+
+
+XIO = "{data}/xio-excerpt.csv"
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["predict-error", XIO, "--horizon-ms", "1e300"], "error: --horizon-ms: must be > 0 and at most 60000 ms, got 1e+300"),
+    (["predict-error", XIO, "--horizon-ms", "0"], "error: --horizon-ms: must be > 0 and at most 60000 ms, got 0"),
+    (["predict-error", XIO, "--horizon-ms", "nan"], "error: --horizon-ms: must be > 0"),
+    (["predict-error", XIO, "--horizon-ms", "20", "--smooth-ms", "nan"], "error: --smooth-ms: must be >= 0"),
+    (["predict-error", XIO, "--horizon-ms", "20", "--smooth-ms", "-1"], "error: --smooth-ms: must be >= 0 (0 = no smoothing), got -1"),
+    (["replay", XIO, "--speed", "0", "--samples", "3"], "error: --speed: must be between 0.001 and 1e+06 (1 = real time), got 0"),
+    (["replay", XIO, "--speed", "1e-300", "--samples", "3"], "error: --speed: must be between 0.001"),
+    (["replay", XIO, "--speed", "nan"], "error: --speed: must be between 0.001"),
+    (["replay", XIO, "--samples", "0"], "error: --samples: must be >= 1, got 0"),
+    (["replay", XIO, "--samples", "-1"], "error: --samples: must be >= 1, got -1"),
+    (["record", XIO, "--out", "{tmp}/o.csv", "--fast", "--samples", "0"], "error: --samples: must be >= 1, got 0"),
+    (["record", XIO, "--out", "{tmp}/o.csv", "--fast", "--duration", "nan"], "error: --duration: must be > 0 s, got nan"),
+    (["record", XIO, "--out", "{tmp}/o.csv", "--fast", "--duration", "-1"], "error: --duration: must be > 0 s, got -1"),
+    (["record", XIO, "--out", "{tmp}/o.csv", "--speed", "-1"], "error: --speed: must be between 0.001"),
+    (["record", XIO, "--out", "{tmp}", "--fast"], "error: {tmp}: is a directory; name a file to record to"),
+    (["record", XIO, "--out", "{tmp}/missing/o.csv", "--fast"], "error: {tmp}/missing/o.csv: cannot write here"),
+    (["record", "serial:loop://?framing=teapot&baudrate=abc", "--out", "{tmp}/o.csv", "--duration", "1"],
+     "error: serial loop://?baudrate=abc (teapot): cannot open: pyserial rejects the URL"),
+])
+def test_bad_option_values_are_one_line_and_write_nothing(data_dir: Path, tmp_path: Path, argv: list[str],
+                                                          expected: str, capsys) -> None:
+    fill = {"data": data_dir, "tmp": tmp_path}
+    assert main([a.format(**fill) for a in argv]) == 2
+    cap = capsys.readouterr()
+    assert cap.err.startswith(expected.format(**fill)) and cap.err.count("\n") == 1
+    assert cap.out == ""  # checked before anything (a CSV header) is written
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv", [
+    ["record", "{inp}", "--out", "{out}", "--fast", "--samples", "5"],
+    ["record", "{inp}.partial", "--out", "{inp}", "--fast"],  # the recorder's temporary name
+    ["fuse", "{inp}", "--out", "{out}"],
+    ["convert", "{inp}", "{out}"],
+    ["plot", "{inp}", "--out", "{out}"],
+])
+@pytest.mark.parametrize("link", [False, True])
+def test_output_that_is_the_input_is_refused(data_dir: Path, tmp_path: Path, argv: list[str], link: bool,
+                                             capsys) -> None:
+    original = (data_dir / "xio-excerpt.csv").read_bytes()
+    inp = tmp_path / "victim.csv"
+    inp.write_bytes(original)
+    (tmp_path / "victim.csv.partial").write_bytes(original)
+    out = inp
+    if link:  # another name for the same file
+        out = tmp_path / "alias.csv"
+        out.symlink_to(inp)
+    assert main([a.format(inp=inp, out=out) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "is the input file" in err and err.count("\n") == 1
+    assert inp.read_bytes() == original and (tmp_path / "victim.csv.partial").read_bytes() == original
 
 
 @pytest.mark.parametrize("argv, expected", [

@@ -60,10 +60,12 @@ def test_imu_trace_prediction_beats_holding(data_dir) -> None:
     assert set(res) >= {"horizon_ms", "hold", "predicted"}
 
 
-@pytest.mark.parametrize("h", [0.0, -5.0, float("nan")])
-def test_bad_horizon(h: float) -> None:
-    with pytest.raises(PredictError):
-        prediction_error(_pose_trace(lambda t: t), h)
+@pytest.mark.parametrize("h, tau", [(0.0, 0.02), (-5.0, 0.02), (float("nan"), 0.02), (float("inf"), 0.02),
+                                    (1e300, 0.02), (20.0, float("nan")), (20.0, -0.001), (20.0, float("inf"))])
+def test_bad_horizon_or_smoothing(h: float, tau: float) -> None:
+    with pytest.raises(PredictError) as exc:
+        prediction_error(_pose_trace(lambda t: t), h, time_constant_s=tau)
+    assert exc.value.where == ("horizon_ms" if tau == 0.02 else "time_constant_s")
 
 
 def test_horizon_longer_than_trace() -> None:

@@ -118,7 +118,9 @@ def test_real_clock_replay_is_in_order_and_context_managed() -> None:
     assert np.all(np.diff(out) == 1_000_000) and len(out) == 30
 
 
-@pytest.mark.parametrize("kw", [{"speed": 0.0}, {"speed": -1.0}])
+@pytest.mark.parametrize("kw", [{"speed": 0.0}, {"speed": -1.0}, {"speed": 1e-300}, {"speed": float("nan")},
+                                {"speed": float("inf")}])
 def test_bad_speed(kw) -> None:
-    with pytest.raises(ReplayError):
+    with pytest.raises(ReplayError) as exc:
         ReplaySource(_trace(TIMES), **kw)
+    assert exc.value.where == "speed" and "must be between" in exc.value.what
