@@ -152,7 +152,10 @@ def _check_options(ns: argparse.Namespace) -> None:
 
 
 def _refuse_overwriting_input(inp: str, out: str) -> None:
-    """An output that is the input file (or a link to it) would destroy the input: refuse."""
+    """An output that is the input file (or a link to it) would destroy the input: refuse.
+    An empty output name is refused here too (it would name the current directory)."""
+    if not out:
+        raise DeviceError("output", "empty file name")
     try:
         same = os.path.samefile(inp, out)
     except OSError:  # either does not exist (yet): nothing to overwrite

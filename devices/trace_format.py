@@ -105,10 +105,10 @@ class Trace:
         return PoseSample(t, (float(r["qx"]), float(r["qy"]), float(r["qz"]), float(r["qw"])), pos)
 
     def where(self, i: int) -> str:
-        """"FILE:LINE" of row i (or "FILE" when line numbers are unknown)."""
+        """"FILE:LINE" of row i, or "FILE: row I" (0-based) when it has no line numbers (.npz)."""
         if self.lines is not None and 0 <= i < len(self.lines):
             return f"{self.path}:{int(self.lines[i])}"
-        return self.path
+        return f"{self.path}: row {i}"
 
     def quaternions(self) -> np.ndarray:
         """(N, 4) x,y,z,w (pose traces only)."""

@@ -130,6 +130,8 @@ XIO = "{data}/xio-excerpt.csv"
     (["record", XIO, "--out", "{tmp}/o.csv", "--fast", "--duration", "nan"], "error: --duration: must be > 0 s, got nan"),
     (["record", XIO, "--out", "{tmp}/o.csv", "--fast", "--duration", "-1"], "error: --duration: must be > 0 s, got -1"),
     (["record", XIO, "--out", "{tmp}/o.csv", "--speed", "-1"], "error: --speed: must be between 0.001"),
+    (["convert", XIO, ""], "error: output: empty file name"),
+    (["fuse", XIO, "--out", ""], "error: output: empty file name"),
     (["record", XIO, "--out", "{tmp}", "--fast"], "error: {tmp}: is a directory; name a file to record to"),
     (["record", XIO, "--out", "{tmp}/missing/o.csv", "--fast"], "error: {tmp}/missing/o.csv: cannot write here"),
     (["record", "serial:loop://?framing=teapot&baudrate=abc", "--out", "{tmp}/o.csv", "--duration", "1"],

@@ -112,6 +112,15 @@ def test_npz_timestamp_out_of_range_is_refused(tmp_path: Path) -> None:
     assert exc.value.what.startswith("row 4: timestamp out of range")
 
 
+def test_npz_time_order_error_names_the_row(tmp_path: Path) -> None:
+    trace = _imu_trace(5)
+    trace.data["t_ns"][3] = trace.data["t_ns"][2]
+    write_trace(trace, tmp_path / "r.npz")
+    with pytest.raises(TimeOrderError) as exc:
+        load_trace(tmp_path / "r.npz")
+    assert exc.value.line().startswith(f"{tmp_path / 'r.npz'}: row 3: timestamp repeats")
+
+
 def test_time_order_error_is_specific(tmp_path: Path) -> None:
     p = tmp_path / "t.csv"
     p.write_text(f"{HEADER}\n{GOOD}\n1000,0,0,0,0,9.8,0\n")
