@@ -91,14 +91,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("record", help="record a tracker or a replayed trace to a trace file",
-                       **_examples("vr-trace record 'serial:/dev/ttyUSB0?framing=teapot' --out head.csv --duration 10"
-                                   "   # 10 s",
+                       **_examples("vr-trace record 'serial:/dev/ttyUSB0?framing=teapot' --out head.csv --duration 10",
                                    "vr-trace record dk2 --out dk2.npz --samples 5000",
                                    "vr-trace record imu.csv --out copy.csv --fast --loop --duration 60"))
     p.add_argument("source", help="dk1 | dk2 | serial:URL?framing=teapot|hatire | a trace file (replayed)")
     p.add_argument("--out", required=True, help="trace file to write (.csv or .npz); written as FILE.partial until done")
-    p.add_argument("--duration", type=float, help="stop after this many seconds of sample time, s")
-    p.add_argument("--samples", type=int, help="stop after this many samples")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of sample time")
+    p.add_argument("--samples", type=int, metavar="N", help="stop after N samples (>= 1)")
     g = p.add_argument_group("replaying a trace")
     g.add_argument("--speed", type=float, default=1.0,
                    help=f"playback speed factor, {MIN_SPEED:g}..{MAX_SPEED:g} (default 1 = real time)")
@@ -116,7 +115,7 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"playback speed factor, {MIN_SPEED:g}..{MAX_SPEED:g} (default 1 = real time)")
     p.add_argument("--fast", action="store_true", help="as fast as possible, no pacing")
     p.add_argument("--loop", action="store_true", help="loop the trace (stop with --samples or Ctrl-C)")
-    p.add_argument("--samples", type=int, help="stop after this many samples")
+    p.add_argument("--samples", type=int, metavar="N", help="stop after N samples (>= 1)")
 
     p = sub.add_parser("devices", help="list recognised HID trackers and serial ports",
                        **_examples("vr-trace devices", "vr-trace devices --json"))
@@ -162,6 +161,13 @@ def _refuse_overwriting_input(inp: str, out: str) -> None:
         same = False
     if same:
         raise DeviceError(out, f"is the input file ({inp}); choose another output")
+
+
+def _note_unusual_suffix(out: str, suffixes: tuple[str, ...], written_as: str) -> None:
+    """Say on stderr when OUT's extension will not tell a reader what the file holds."""
+    if not out.lower().endswith(suffixes):
+        print(f"note: {out}: written as {written_as} (a name ending in {' or '.join(suffixes)} would say so)",
+              file=sys.stderr)
 
 
 def _load(ns: argparse.Namespace, attr: str = "trace") -> Trace:
@@ -228,6 +234,7 @@ def _fuse(ns: argparse.Namespace) -> int:
     _refuse_overwriting_input(ns.trace, ns.out)
     poses = fuse_trace(_load(ns), FusionSettings(use_mag=ns.mag))
     write_trace(poses, ns.out)
+    _note_unusual_suffix(ns.out, (".csv", ".npz"), "m2p CSV")
     print(f"wrote {len(poses)} poses to {ns.out}", file=sys.stderr)
     return 0
 
@@ -236,6 +243,7 @@ def _convert(ns: argparse.Namespace) -> int:
     _refuse_overwriting_input(ns.input, ns.output)
     trace = _load(ns, "input")
     write_trace(trace, ns.output)
+    _note_unusual_suffix(ns.output, (".csv", ".npz"), "m2p CSV")
     print(f"wrote {len(trace)} {trace.kind} samples to {ns.output}", file=sys.stderr)
     return 0
 
@@ -273,6 +281,7 @@ def _plot(ns: argparse.Namespace) -> int:
         atomic_write(ns.out, lambda f: fig.savefig(f, format="png", dpi=100), binary=True)
     finally:
         plt.close(fig)
+    _note_unusual_suffix(ns.out, (".png",), "PNG")
     print(f"wrote {ns.out}", file=sys.stderr)
     return 0
 
@@ -305,6 +314,7 @@ def _record(ns: argparse.Namespace) -> int:
         print("looping until Ctrl-C", file=sys.stderr)
     n = record(src, ns.out, duration_s=ns.duration, max_samples=ns.samples, meta={"source": ns.source},
                on_event=lambda ev: print(f"{ev.kind}: {ev.detail}", file=sys.stderr))
+    _note_unusual_suffix(ns.out, (".csv", ".npz"), "m2p CSV")
     print(f"recorded {n} samples to {ns.out}", file=sys.stderr)
     return 0
 

@@ -199,7 +199,13 @@ def record(source: Iterable[Sample], path: str | os.PathLike[str], *, duration_s
     """Record samples from source into path until it ends, duration_s of sample time has
     passed, max_samples were written, or Ctrl-C; returns the number written. Status events
     of sources that have them (``events()``) are passed to on_event as they come."""
-    rec = TraceRecorder(path, meta)
+    try:
+        rec = TraceRecorder(path, meta)
+    except BaseException:
+        close = getattr(source, "close", None)
+        if close is not None:
+            close()  # an opened device is released even when the destination is refused
+        raise
     first: int | None = None
     events = getattr(source, "events", None) if on_event is not None else None
     failed = True

@@ -171,6 +171,19 @@ def test_output_that_is_the_input_is_refused(data_dir: Path, tmp_path: Path, arg
     assert inp.read_bytes() == original and (tmp_path / "victim.csv.partial").read_bytes() == original
 
 
+@pytest.mark.parametrize("argv, out, written_as", [
+    (["convert", XIO, "{tmp}/o.json"], "o.json", "m2p CSV (a name ending in .csv or .npz would say so)"),
+    (["fuse", XIO, "--out", "{tmp}/o.txt"], "o.txt", "m2p CSV (a name ending in .csv or .npz would say so)"),
+    (["record", XIO, "--out", "{tmp}/o", "--fast", "--samples", "3"], "o", "m2p CSV (a name ending in .csv or .npz would say so)"),
+    (["plot", XIO, "--out", "{tmp}/o.txt"], "o.txt", "PNG (a name ending in .png would say so)"),
+])
+def test_output_named_unlike_its_content_gets_a_note(data_dir: Path, tmp_path: Path, argv: list[str], out: str,
+                                                     written_as: str, capsys) -> None:
+    assert main([a.format(data=data_dir, tmp=tmp_path) for a in argv]) == 0
+    assert f"note: {tmp_path / out}: written as {written_as}\n" in capsys.readouterr().err
+    assert (tmp_path / out).is_file()
+
+
 @pytest.mark.parametrize("argv, expected", [
     (["info"], "error: vr-trace info: the following arguments are required: trace\n"),
     (["predict-error", "x.csv", "--horizon-ms", "soon"], "error: vr-trace predict-error: argument --horizon-ms: invalid float value: 'soon'\n"),

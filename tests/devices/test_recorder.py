@@ -151,10 +151,12 @@ def test_transport_latency_summary_from_host_ns(tmp_path: Path) -> None:
 
 def test_directory_as_destination_is_refused_up_front(tmp_path: Path) -> None:
     (tmp_path / "d").mkdir()
+    src = ReplaySource(load_trace(DATA / "xio-excerpt.csv"), fast=True)
     with pytest.raises(RecorderError) as exc:
-        TraceRecorder(tmp_path / "d")
+        record(src, tmp_path / "d")
     assert exc.value.where == str(tmp_path / "d") and "is a directory" in exc.value.what
     assert [p.name for p in tmp_path.iterdir()] == ["d"]  # no d.partial
+    assert src.closed  # the source is released too
 
 
 @pytest.mark.parametrize("name", ["r.csv", "r.npz"])
