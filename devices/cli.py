@@ -302,8 +302,7 @@ def _predict_error(ns: argparse.Namespace) -> int:
 
 
 def _record(ns: argparse.Namespace) -> int:
-    from devices.recorder import record
-    from devices.recorder import TraceRecorder
+    from devices.recorder import TraceRecorder, record
     from devices.sources import open_source
 
     _refuse_overwriting_input(ns.source, ns.out)

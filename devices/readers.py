@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from devices.trace_format import (
-    Trace, TraceError, check_time_order, empty_rows, parse_float_rows, read_m2p_csv, read_npz, unit_quaternions,
+    Trace, TraceError, check_time_order, empty_rows, parse_float_rows, read_m2p_csv, read_npz,
+    unit_quaternions,
 )
 
 __all__ = ["FORMATS", "detect_format", "load_trace", "read_xio", "read_euroc", "read_corbillon",
