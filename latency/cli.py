@@ -13,20 +13,23 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 import time
 from collections.abc import Sequence
 
 from rich.console import Console
+
+import configs
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from devices.errors import CommandLineParser, run_command
-from latency.config import PipelineConfig, load_pipeline
+from latency.config import MAX_FRAMES, PipelineConfig, load_pipeline
 from latency.errors import LatencyError
 from latency.metrics import Budget, measure
 from latency.pipeline import Model
 from latency.report import (budget_json, compare_rows, compare_table, dumps, markdown, stage_rows,
                             stage_table, summary_rows, summary_table)
-from latency.timeline import render_timeline
+from latency.timeline import MAX_TIMELINE_FRAMES, frames_shown, render_timeline
 
 __all__ = ["main", "ARTICLE_ORDER"]
 
@@ -72,35 +75,95 @@ class _Progress:
             self._bar.stop()
 
 
+def _names(kind: str) -> str:
+    """The shipped config names of a kind, wrapped for a help text."""
+    return textwrap.fill(", ".join(configs.names(kind)), width=76, initial_indent="  ", subsequent_indent="  ")
+
+
+def _wrap(text: str) -> str:
+    return textwrap.fill(text, width=78)
+
+
+def _epilog(examples: str) -> str:
+    return (f"examples:\n{textwrap.indent(textwrap.dedent(examples).strip(), '  ')}\n\n"
+            f"pipelines (a name, or any pipeline TOML file):\n{_names('pipelines')}\n"
+            f"headsets (a name, or any headset TOML file):\n{_names('headsets')}\n\n"
+            "--set KEY.PATH=VALUE overrides one config key, in the key's unit (ms, Hz, px), e.g.\n"
+            "  --set display.refresh_hz=90 --set gpu.draw_ms=5.5\n"
+            "  --set 'gpu.draw_ms={dist=\"normal\",mean_ms=9,sd_ms=0.5}'\n"
+            "Every key, its unit, default and limits: docs/config.md. Times in reports are ms.")
+
+
 def _common(p: argparse.ArgumentParser, frames: bool = True) -> None:
-    p.add_argument("--headset", metavar="NAME|FILE", help="combine with a headset (sensor, scanout, display)")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a config key (repeatable)")
+    p.add_argument("--headset", metavar="NAME|FILE",
+                   help="combine with a headset: its sensor, scanout and display sections replace the pipeline's")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override a config key in its unit, e.g. display.refresh_hz=90 (repeatable; keys: docs/config.md)")
     if frames:
-        p.add_argument("--frames", type=int, help="measured refreshes (default: run.frames of the config)")
-    p.add_argument("--seed", type=int, help="seed of the run's random generator (default: run.seed)")
+        p.add_argument("--frames", type=int, metavar="N",
+                       help=f"measured display refreshes, after the warm-up (default: run.frames of the config, "
+                            f"240; at most {MAX_FRAMES:,}: an hour at 277 Hz)")
+    p.add_argument("--seed", type=int, help="seed of the run's random generator, >= 0 (default: run.seed)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = CommandLineParser(prog="vr-latency", description="Motion-to-photon latency budgets of VR pipelines (simulated).")
+    raw = argparse.RawDescriptionHelpFormatter
+    p = CommandLineParser(
+        prog="vr-latency", formatter_class=raw,
+        description=_wrap("Motion-to-photon latency budgets of VR pipelines, simulated in integer nanoseconds and "
+                    "reported in milliseconds per scanline (top, middle, bottom) and per stage."),
+        epilog=_epilog("""
+            vr-latency budget                                  # the article's twelve strategies side by side
+            vr-latency budget timewarp --headset dk2 --json    # one pipeline on one headset, as JSON
+            vr-latency budget vsync --set display.refresh_hz=90 --frames 900
+            vr-latency timeline late-input-view-bypass         # the article-style diagram
+            vr-latency compare vsync timewarp                  # what time warp saves, in ms
+            vr-latency budget --help                           # help of one command
+        """))
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("budget", help="latency budget of pipelines (default: the article's twelve)")
-    b.add_argument("pipelines", nargs="*", metavar="PIPELINE", help="pipeline name or TOML file")
+    b = sub.add_parser("budget", help="latency budget of pipelines (default: the article's twelve)", formatter_class=raw,
+                       description=_wrap("View latency, action latency and content age (ms) of each pipeline; with one "
+                                   "pipeline, a row per stage adding up to the view latency."),
+                       epilog=_epilog("""
+                           vr-latency budget                                   # the twelve, checked against the article
+                           vr-latency budget timewarp continuous-warp --markdown
+                           vr-latency budget timewarp --headset cv1 --json --frames 900
+                           vr-latency budget vsync --set gpu.draw_ms=9 --plot budget.png
+                           vr-latency budget my-pipeline.toml --seed 7
+                       """))
+    b.add_argument("pipelines", nargs="*", metavar="PIPELINE", help="pipeline name or TOML file (default: the article's twelve)")
     _common(b)
     out = b.add_mutually_exclusive_group()
-    out.add_argument("--json", action="store_true", help="print JSON (one object, or a list for several pipelines)")
+    out.add_argument("--json", action="store_true", help="print JSON (one object, or a list for several pipelines); figures in ms")
     out.add_argument("--markdown", action="store_true", help="print markdown tables")
-    b.add_argument("--plot", metavar="FILE.png", help="write latency distributions and a Gantt chart")
-    t = sub.add_parser("timeline", help="ASCII diagram of a pipeline in the article's style")
-    t.add_argument("pipeline", metavar="PIPELINE")
+    b.add_argument("--plot", metavar="FILE.png", help="write latency distributions and a Gantt chart to a PNG file")
+    t = sub.add_parser("timeline", help="ASCII diagram of a pipeline in the article's style", formatter_class=raw,
+                       description=_wrap("Lanes CPU1, CPU2, GPU, WARP and VID; letters I (input), S (simulation), R (render), "
+                                   "G (GPU), W (warp), V (scanout). One character is one millisecond, | is a vsync, "
+                                   "- a wait; the dots under the lanes span from the sensor sample to the photon."),
+                       epilog=_epilog("""
+                           vr-latency timeline vsync
+                           vr-latency timeline pipelined --frames 3
+                           vr-latency timeline timewarp --headset dk2
+                       """))
+    t.add_argument("pipeline", metavar="PIPELINE", help="pipeline name or TOML file")
     _common(t, frames=False)
-    t.add_argument("--frames", type=int, default=1, metavar="N", help="consecutive frames to draw (default 1)")
-    c = sub.add_parser("compare", help="what pipeline B saves over pipeline A")
-    c.add_argument("a", metavar="A")
-    c.add_argument("b", metavar="B")
+    t.add_argument("--frames", type=int, default=1, metavar="N",
+                   help=f"consecutive frames to draw (default 1; at most the frames the run shows, "
+                        f"and at most {MAX_TIMELINE_FRAMES})")
+    c = sub.add_parser("compare", help="what pipeline B saves over pipeline A", formatter_class=raw,
+                       description=_wrap("Per scanline (top, middle, bottom, all) and per stage: A's latency, B's, and "
+                                   "what B saves (ms; negative: B is slower)."),
+                       epilog=_epilog("""
+                           vr-latency compare vsync timewarp
+                           vr-latency compare pipelined view-bypass --headset dk2 --json
+                       """))
+    c.add_argument("a", metavar="A", help="the reference pipeline (name or TOML file)")
+    c.add_argument("b", metavar="B", help="the pipeline compared with A (name or TOML file)")
     _common(c)
-    c.add_argument("--json", action="store_true", help="print JSON")
+    c.add_argument("--json", action="store_true", help="print JSON; figures in ms")
     return p
 
 
@@ -156,10 +219,14 @@ def _budget(args: argparse.Namespace) -> int:
 
 
 def _timeline(args: argparse.Namespace) -> int:
-    if args.frames < 1:
-        raise LatencyError("--frames", f"must be >= 1, got {args.frames}")
+    if not 1 <= args.frames <= MAX_TIMELINE_FRAMES:
+        raise LatencyError("--frames", f"must be between 1 and {MAX_TIMELINE_FRAMES} frames, got {args.frames}")
     (cfg,) = _configs([args.pipeline], args)
     (b,) = _run([cfg])
+    shown = frames_shown(b)
+    if args.frames > shown:
+        raise LatencyError("--frames", f"the run shows only {shown} frames in its {cfg.frames} measured refreshes; "
+                                       f"ask for at most {shown}, or raise them with --set run.frames=N")
     _print(render_timeline(b, frames=args.frames))
     return 0
 

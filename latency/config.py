@@ -17,14 +17,41 @@ from pathlib import Path
 from typing import Any
 
 import configs
-from latency.distributions import NS_PER_MS, DistSpec, parse_dist
+from latency.distributions import LIMIT_WHY, MAX_DURATION_MS, NS_PER_MS, DistSpec, parse_dist
 from latency.errors import LatencyConfigError
 from latency.schema import HEADSET_SECTIONS, SCHEMA, Key, sections
 
 __all__ = [
     "PipelineConfig", "SensorConfig", "CpuConfig", "InputConfig", "GpuConfig", "PresentConfig",
     "WarpConfig", "DisplayConfig", "ScanoutConfig", "ArticleRef", "load_pipeline", "parse_set",
+    "MAX_FRAMES", "MAX_MEMORY_BYTES", "MAX_RATE_HZ", "MIN_RATE_HZ", "memory_estimate",
 ]
+
+#: The most measured refreshes of one run: an hour at 277 Hz (the one-hour benchmark is 324,012
+#: refreshes at 90 Hz). Memory grows with refreshes and measured lines, see :func:`memory_estimate`.
+MAX_FRAMES = 1_000_000
+#: The most memory (bytes, estimated up front) one run may ask for.
+MAX_MEMORY_BYTES = 16 * 2**30
+#: Rates (display refresh, sensor, HID polling) in Hz: at most 10 kHz, faster than any display,
+#: IMU or USB poll (8 kHz), so an hour of samples fits in memory; at least one per
+#: :data:`MAX_DURATION_MS`, so a period is a legal duration.
+MAX_RATE_HZ = 10_000.0
+MIN_RATE_HZ = 1000.0 / MAX_DURATION_MS
+_RATE_WHY = "faster than any display, IMU or 8 kHz USB poll; an hour of samples must fit in memory"
+
+# measured with /usr/bin/time on carmack/timewarp at 9 and 129 lines, 20,000 refreshes: peak memory
+# grows by ~1.3 kB per refresh (event records) plus ~160 B per refresh and measured line (metrics)
+_BYTES_PER_REFRESH = 1300
+_BYTES_PER_CELL = 160
+
+
+def memory_estimate(refreshes: int, lines: int) -> int:
+    """Approximate peak memory (bytes) of a run of ``refreshes`` simulated refreshes measuring ``lines`` lines each."""
+    return refreshes * (_BYTES_PER_REFRESH + _BYTES_PER_CELL * lines)
+
+
+def _gb(n_bytes: float) -> str:
+    return f"{n_bytes / 2**30:.3g} GiB"
 
 
 @dataclass(frozen=True)
@@ -184,6 +211,18 @@ def _is_num(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+def _unit(key: Key) -> str:
+    """`` ms`` for a key in ms; nothing for a unitless key (written ``-`` in the schema)."""
+    return "" if key.unit in ("-", "") else f" {key.unit}"
+
+
+def _check_rate(at: str, value: float) -> float:
+    if not MIN_RATE_HZ <= value <= MAX_RATE_HZ:
+        raise LatencyConfigError(at, f"must be between {MIN_RATE_HZ:.3g} Hz (a period of {MAX_DURATION_MS} ms) "
+                                 f"and {MAX_RATE_HZ:g} Hz ({_RATE_WHY}), got {value!r}")
+    return value
+
+
 def _check(path: str, key: Key, value: Any, where: str, base: Path | None) -> Any:
     """Validate one value against its schema key; return it typed (dists parsed)."""
     at = f"{where}: {path}"
@@ -204,12 +243,18 @@ def _check(path: str, key: Key, value: Any, where: str, base: Path | None) -> An
             return value
         if not _is_num(value) or value <= 0:
             raise LatencyConfigError(at, f"must be > 0 {key.unit} (or {' or '.join(repr(w) for w in words)}), got {value!r}")
+        if k == "rate":
+            return _check_rate(at, float(value))
+        if value > MAX_DURATION_MS:
+            raise LatencyConfigError(at, f"must be <= {MAX_DURATION_MS} ms ({LIMIT_WHY}), got {value!r}")
         return float(value)
     if k == "lines":
         if value == "all":
             return value
         if not isinstance(value, int) or isinstance(value, bool) or value < 3 or value % 2 == 0:
             raise LatencyConfigError(at, f"must be an odd number of lines >= 3 (so there is a middle one) or \"all\", got {value!r}")
+        if key.maximum is not None and value > key.maximum:
+            raise LatencyConfigError(at, f"must be <= {key.maximum:g} lines ({key.why}), got {value!r}")
         return value
     if k == "bool":
         if not isinstance(value, bool):
@@ -231,10 +276,32 @@ def _check(path: str, key: Key, value: Any, where: str, base: Path | None) -> An
             raise LatencyConfigError(at, f"must be a number ({key.unit}), got {value!r}")
         value = float(value)
     if key.positive and value <= 0:
-        raise LatencyConfigError(at, f"must be > 0 {key.unit}, got {value!r}")
+        raise LatencyConfigError(at, f"must be > 0{_unit(key)}, got {value!r}")
     if key.minimum is not None and value < key.minimum:
-        raise LatencyConfigError(at, f"must be >= {key.minimum:g} {key.unit}, got {value!r}")
+        raise LatencyConfigError(at, f"must be >= {key.minimum:g}{_unit(key)}, got {value!r}")
+    if key.maximum is not None and value > key.maximum:
+        raise LatencyConfigError(at, f"must be <= {key.maximum:g}{_unit(key)} ({key.why}), got {value!r}")
+    if k == "float" and key.unit == "ms" and value > MAX_DURATION_MS:
+        raise LatencyConfigError(at, f"must be <= {MAX_DURATION_MS} ms ({LIMIT_WHY}), got {value!r}")
+    if k == "float" and key.unit == "Hz":
+        return _check_rate(at, value)
     return value
+
+
+def _load(kind: str, name: str) -> tuple[Path, dict[str, Any]]:
+    """:func:`configs.load`, with a file that is not UTF-8 text as a one-line error naming its line."""
+    path = configs.find(kind, name)
+    try:
+        return configs.load(kind, str(path))
+    except UnicodeDecodeError as err:
+        data = err.object if isinstance(err.object, bytes) else b""
+        line = data.count(b"\n", 0, err.start) + 1
+        raise LatencyConfigError(f"{path}:{line}", f"not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start}): "
+                                 "a config must be a TOML text file") from None
+
+
+# the later source wins (see the module docstring), and an error about two keys blames the later one
+_RANK = {"--set": 3, "--frames": 4, "--seed": 4}
 
 
 def _ns(ms: float) -> int:
@@ -249,7 +316,7 @@ def load_pipeline(
     seed: int | None = None,
 ) -> PipelineConfig:
     """Load pipeline ``name`` (a shipped name or a file), combined with ``headset`` and overrides."""
-    path, table = configs.load("pipelines", name)
+    path, table = _load("pipelines", name)
     where = str(path)
     flat = _flatten(table, where, tuple(sections()), ("name", "headset"))
     origin = {k: where for k in flat}
@@ -260,7 +327,7 @@ def load_pipeline(
         raise LatencyConfigError(f"{where}: headset", f"must be a string, got {headset_name!r}")
     headset_label = ""
     if headset_name:
-        hpath, htable = configs.load("headsets", headset_name)
+        hpath, htable = _load("headsets", headset_name)
         hflat = _flatten(htable, str(hpath), HEADSET_SECTIONS, ("name",))
         label = hflat.pop("name", hpath.stem)
         headset_label = label if isinstance(label, str) else hpath.stem
@@ -293,23 +360,49 @@ def load_pipeline(
     def at(k: str) -> str:
         return f"{origin.get(k, where)}: {k}"
 
+    def rank(k: str) -> int:
+        o = origin.get(k)
+        return 0 if o is None else _RANK.get(o, 2 if o != where else 1)
+
     v = values
     refresh = Fraction(v["display.refresh_hz"]).limit_denominator(1_000_000)
     period_ns = 1e9 / float(refresh)
+
+    def shorter_than_period(k: str, ns: int) -> None:
+        if ns < period_ns:
+            return
+        if rank("display.refresh_hz") > rank(k):     # the refresh rate came later: it broke the pair
+            raise LatencyConfigError(at("display.refresh_hz"), f"a frame period of {period_ns / 1e6:.3f} ms is not longer "
+                                     f"than {k} = {ns / 1e6:g} ms (from {origin.get(k, 'the defaults')})")
+        raise LatencyConfigError(at(k), f"must be shorter than the frame period ({period_ns / 1e6:.3f} ms)")
+
     vblank_ns = _ns(v["scanout.vblank_ms"])
-    if vblank_ns >= period_ns:
-        raise LatencyConfigError(at("scanout.vblank_ms"), f"must be shorter than the frame period ({period_ns / 1e6:.3f} ms)")
+    shorter_than_period("scanout.vblank_ms", vblank_ns)
     lead = v["input.late_lead_ms"]
     late_lead_ns = None if lead == "off" else _ns(lead)
-    if late_lead_ns is not None and late_lead_ns >= period_ns:
-        raise LatencyConfigError(at("input.late_lead_ms"), f"must be shorter than the frame period ({period_ns / 1e6:.3f} ms)")
+    if late_lead_ns is not None:
+        shorter_than_period("input.late_lead_ms", late_lead_ns)
     warp_lead_ns = _ns(v["warp.lead_ms"])
-    if warp_lead_ns >= period_ns:
-        raise LatencyConfigError(at("warp.lead_ms"), f"must be shorter than the frame period ({period_ns / 1e6:.3f} ms)")
+    if v["warp.mode"] != "none":        # without a warp the lead is never used
+        shorter_than_period("warp.lead_ms", warp_lead_ns)
     if v["cpu.render_offset_ms"] > 0 and v["cpu.threads"] != 2:
         raise LatencyConfigError(at("cpu.render_offset_ms"), "the render thread's offset needs cpu.threads = 2")
     if v["warp.mode"] == "none" and v["present.mode"] == "immediate" and v["gpu.count"] > 1:
         raise LatencyConfigError(at("gpu.count"), "alternate frame rendering needs present.mode = \"vsync\"")
+
+    vertical = v["scanout.direction"] in ("top-to-bottom", "bottom-to-top")
+    scan_lines = (v["display.height_px"] if vertical else v["display.width_px"]) * (2 if v["scanout.eyes"] == "sequential" else 1)
+    lines = scan_lines if v["report.lines"] == "all" else v["report.lines"]
+    n_frames = v["run.frames"]
+    need = memory_estimate(n_frames + v["run.warmup_frames"], lines)
+    frames_at = "--frames" if origin.get("run.frames") == "--frames" else at("run.frames")
+    if n_frames > MAX_FRAMES:
+        raise LatencyConfigError(frames_at, f"{n_frames} refreshes would need ~{_gb(need)} of memory at {lines} lines each; "
+                                 f"at most {MAX_FRAMES} (an hour at 277 Hz)")
+    if need > MAX_MEMORY_BYTES:
+        raise LatencyConfigError(frames_at, f"{n_frames} refreshes at {lines} measured lines each would need ~{_gb(need)} of "
+                                 f"memory, more than the {_gb(MAX_MEMORY_BYTES)} limit: measure fewer refreshes or "
+                                 "fewer lines (report.lines)")
 
     rate = v["sensor.rate_hz"]
     poll = v["sensor.transport_poll_hz"]

@@ -17,18 +17,30 @@ so the same seed gives the same run.
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+import io
+from dataclasses import dataclass, field, replace
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from latency.errors import LatencyConfigError
+from latency.errors import LatencyConfigError, LatencyError
 
-__all__ = ["DistSpec", "Sampler", "parse_dist", "NS_PER_MS"]
+__all__ = ["DistSpec", "Sampler", "parse_dist", "NS_PER_MS", "MAX_DURATION_MS", "MAX_SIGMA", "LIMIT_WHY"]
 
 NS_PER_MS = 1_000_000
 _BLOCK = 512
+
+#: The longest duration (ms) any one config value or draw may take: one minute. A stage or delay
+#: longer than that is no part of a frame pipeline, and the bound keeps every simulated time
+#: (hours of refreshes plus a few such durations) far inside the int64 nanosecond range (292 years).
+MAX_DURATION_MS = 60_000
+MAX_DURATION_NS = MAX_DURATION_MS * NS_PER_MS
+LIMIT_WHY = "one minute: longer is no stage of a frame pipeline, and simulated int64 ns times must not overflow"
+#: The widest lognormal (sigma of the natural log): one draw in 10^4 is already e^(4 * 3.7) ~ 3e6
+#: times the median, so a wider one draws durations beyond :data:`MAX_DURATION_MS`.
+MAX_SIGMA = 4.0
 
 _PARAMS = {
     "fixed": ("ms",),
@@ -47,6 +59,7 @@ class DistSpec:
     a: float = 0.0                      # fixed value, low, mean or median (ns)
     b: float = 0.0                      # high, sd (ns) or sigma
     values_ns: tuple[int, ...] = ()
+    where: str = field(default="", compare=False)   # ``FILE: key.path`` it came from, for errors
 
     @property
     def mean_ns(self) -> float:
@@ -102,6 +115,11 @@ class Sampler:
             x = s.a * np.exp(rng.normal(0.0, s.b, _BLOCK))
         else:
             x = rng.choice(np.asarray(s.values_ns, dtype=np.float64), _BLOCK)
+        # a legal normal or lognormal can still draw past the limit; never let it wrap int64
+        top = float(np.max(x))
+        if not top <= MAX_DURATION_NS:
+            raise LatencyError(s.where or s.kind, f"a {s.kind} draw of {top / NS_PER_MS:.4g} ms exceeds the "
+                               f"{MAX_DURATION_MS} ms limit of one duration ({LIMIT_WHY}): narrow the distribution")
         return np.rint(x).astype(np.int64).tolist()
 
 
@@ -111,12 +129,25 @@ def _num(value: Any, where: str, name: str) -> float:
     return float(value)
 
 
+def _read_text(path: Path) -> str:
+    """The file's text, which must be UTF-8; bad bytes are a one-line error naming their line."""
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise LatencyConfigError(str(path), err.strerror or str(err)) from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = data.count(b"\n", 0, err.start) + 1
+        raise LatencyConfigError(f"{path}:{line}", f"not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start})") from None
+
+
 def _read_csv(path: Path, column: str, where: str, positive: bool) -> tuple[int, ...]:
     if not path.is_file():
         raise LatencyConfigError(where, f"empirical csv {str(path)!r}: no such file")
     values: list[int] = []
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
+    reader = csv.DictReader(io.StringIO(_read_text(path), newline=""))
+    try:
         if reader.fieldnames is None or column not in reader.fieldnames:
             raise LatencyConfigError(where, f"{path}: no column {column!r} (columns: {reader.fieldnames})")
         for row in reader:
@@ -127,7 +158,11 @@ def _read_csv(path: Path, column: str, where: str, positive: bool) -> tuple[int,
                 raise LatencyConfigError(f"{path}:{line}", f"{column}: not a number: {row[column]!r}") from None
             if ms < 0 or (positive and ms == 0) or not np.isfinite(ms):
                 raise LatencyConfigError(f"{path}:{line}", f"{column}: must be {'> 0' if positive else '>= 0'} ms, got {ms}")
+            if ms > MAX_DURATION_MS:
+                raise LatencyConfigError(f"{path}:{line}", f"{column}: must be <= {MAX_DURATION_MS} ms ({LIMIT_WHY}), got {ms:g}")
             values.append(int(round(ms * NS_PER_MS)))
+    except csv.Error as err:
+        raise LatencyConfigError(f"{path}:{reader.line_num}", f"not a CSV file: {err}") from None
     if not values:
         raise LatencyConfigError(where, f"{path}: no rows")
     return tuple(values)
@@ -143,8 +178,16 @@ def parse_dist(value: Any, where: str, positive: bool, base: Path | None = None)
     def check(ms: float, name: str) -> float:
         if not np.isfinite(ms) or ms < 0 or (positive and ms == 0):
             raise LatencyConfigError(where, f"{name} must be {bound} ms, got {ms:g}")
+        if ms > MAX_DURATION_MS:
+            raise LatencyConfigError(where, f"{name} must be <= {MAX_DURATION_MS} ms ({LIMIT_WHY}), got {ms:g}")
         return ms * NS_PER_MS
 
+    return replace(_parse(value, where, positive, base, check), where=where)
+
+
+def _parse(value: Any, where: str, positive: bool, base: Path | None,
+           check: Callable[[float, str], float]) -> DistSpec:
+    """The body of :func:`parse_dist`; ``check(ms, name)`` bounds one duration and returns it in ns."""
     if not isinstance(value, dict):
         return DistSpec("fixed", check(_num(value, where, "duration"), "duration"))
     kind = value.get("dist")
@@ -161,7 +204,7 @@ def parse_dist(value: Any, where: str, positive: bool, base: Path | None = None)
         return DistSpec("fixed", check(_num(value["ms"], where, "ms"), "ms"))
     if kind == "uniform":
         lo = _num(value["low_ms"], where, "low_ms") * NS_PER_MS
-        if lo < 0:
+        if not lo >= 0:
             raise LatencyConfigError(where, f"low_ms must be >= 0 ms, got {lo / NS_PER_MS:g}")
         hi = check(_num(value["high_ms"], where, "high_ms"), "high_ms")
         if hi <= lo:
@@ -172,6 +215,8 @@ def parse_dist(value: Any, where: str, positive: bool, base: Path | None = None)
         sd = _num(value["sd_ms"], where, "sd_ms")
         if sd < 0:
             raise LatencyConfigError(where, f"sd_ms must be >= 0 ms, got {sd:g}")
+        if not sd <= MAX_DURATION_MS:
+            raise LatencyConfigError(where, f"sd_ms must be <= {MAX_DURATION_MS} ms ({LIMIT_WHY}), got {sd:g}")
         if positive and mean == 0:
             raise LatencyConfigError(where, "mean_ms must be > 0 ms, got 0")
         return DistSpec("normal", mean, sd * NS_PER_MS)
@@ -179,9 +224,13 @@ def parse_dist(value: Any, where: str, positive: bool, base: Path | None = None)
         median = _num(value["median_ms"], where, "median_ms")
         if median <= 0:
             raise LatencyConfigError(where, f"median_ms must be > 0 ms, got {median:g}")
+        check(median, "median_ms")
         sigma = _num(value["sigma"], where, "sigma")
         if sigma < 0:
             raise LatencyConfigError(where, f"sigma must be >= 0, got {sigma:g}")
+        if not sigma <= MAX_SIGMA:
+            raise LatencyConfigError(where, f"sigma must be <= {MAX_SIGMA:g} (a wider lognormal draws durations "
+                                     f"beyond the {MAX_DURATION_MS} ms limit), got {sigma:g}")
         return DistSpec("lognormal", median * NS_PER_MS, sigma)
     name = value["csv"]
     column = value.get("column", "frame_ms")

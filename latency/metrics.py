@@ -93,6 +93,10 @@ def _frame_stages(log: EventLog) -> tuple[dict[str, np.ndarray], np.ndarray]:
     return parts, cursor
 
 
+def _no_frame(cfg: PipelineConfig, n: int) -> LatencyError:
+    return LatencyError(cfg.path, f"refresh {n} shows no frame yet: raise run.warmup_frames")
+
+
 def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
     """Compute the :class:`Budget` of a finished run."""
     if not log.frames:
@@ -122,6 +126,8 @@ def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
         if cfg.present.mode == "vsync":
             present = log.frame_array("present")
             shown = np.flatnonzero(present >= 0)
+            if shown.size == 0 or present[shown[0]] > vsync[0]:   # a stage longer than the warm-up
+                raise _no_frame(cfg, w0)
             pick = np.searchsorted(present[shown], vsync, side="right") - 1
             fid = np.where(pick >= 0, shown[np.maximum(pick, 0)], -1)
             fid = np.broadcast_to(fid[:, None], shape).copy()
@@ -129,6 +135,8 @@ def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
         else:
             end = log.frame_array("gpu_end")
             done = np.flatnonzero(end >= 0)
+            if done.size == 0:
+                raise _no_frame(cfg, w0)
             order = done[np.argsort(end[done], kind="stable")]
             newest = np.maximum.accumulate(order)          # newest frame id finished by each end time
             pick = np.searchsorted(end[order], scan, side="right") - 1
@@ -142,6 +150,8 @@ def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
         parts["wait"] = parts["wait"] + (seg - frame_done[f])
     else:
         warp_ref = log.warp_array("refresh")
+        if warp_ref.size == 0:
+            raise _no_frame(cfg, w0)
         warp_band = log.warp_array("band")
         bands = cfg.warp.bands if mode == "continuous" else 1
         table = -np.ones((int(warp_ref.max()) + 2, bands), dtype=np.int64)
@@ -172,7 +182,7 @@ def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
         parts["wait"] = (w_start - read) + (seg - w_end)
     if bad.any():
         n = int(n_idx[np.argmax(bad.any(axis=1))])
-        raise LatencyError(cfg.path, f"refresh {n} shows no frame yet: raise run.warmup_frames")
+        raise _no_frame(cfg, n)
     parts["scanout"] = scan - seg
     parts["display"] = np.full(shape, display_ns, dtype=np.int64)
     view = photon - measured

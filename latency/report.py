@@ -29,7 +29,7 @@ def budget_json(b: Budget) -> dict[str, Any]:
     cfg = b.cfg
     out: dict[str, Any] = {
         "pipeline": cfg.name,
-        "headset": cfg.headset,
+        "headset": cfg.headset or None,     # null: no headset given
         "frame_ms": round(cfg.display.period_ns / 1e6, 4),
         "frames": int(b.view.shape[0]),
         "lines": int(b.view.shape[1]),

@@ -37,6 +37,8 @@ class Key:
     minimum: float | None = None      # inclusive lower bound
     positive: bool = False            # strictly greater than zero
     optional: bool = False            # may be absent (default None)
+    maximum: float | None = None      # inclusive upper bound (ints); ms and Hz keys share MAX_* below
+    why: str = ""                     # why the upper bound is there, said in the error
 
 
 _K = Key
@@ -49,9 +51,9 @@ SCHEMA: dict[str, Key] = {
     "article.lowest_ms": _K("float", None, "ms", "The article's lowest latency of any scanline (when it gives one).", optional=True),
     "article.highest_ms": _K("float", None, "ms", "The article's highest latency of any scanline (when it gives one).", optional=True),
     "run.frames": _K("int", 240, "refreshes", "Displayed refreshes measured (after the warm-up); `--frames` overrides it.", minimum=1),
-    "run.warmup_frames": _K("int", 12, "refreshes", "Refreshes simulated and discarded before measuring, so the pipeline is full.", minimum=0),
+    "run.warmup_frames": _K("int", 12, "refreshes", "Refreshes simulated and discarded before measuring, so the pipeline is full.", minimum=0, maximum=100_000, why="more is no warm-up; the records of every refresh stay in memory"),
     "run.seed": _K("int", 1, "-", "Seed of the run's one random generator; `--seed` overrides it.", minimum=0),
-    "report.lines": _K("lines", 129, "scanlines", "Scanlines measured per refresh, evenly spaced from the first to the last (odd, so there is a middle one), or `\"all\"`: every line of the panel.", minimum=3),
+    "report.lines": _K("lines", 129, "scanlines", "Scanlines measured per refresh, evenly spaced from the first to the last (odd, so there is a middle one), or `\"all\"`: every line of the panel.", minimum=3, maximum=32_769, why="both eyes of a 16384-line panel, plus one"),
     # sensor
     "sensor.rate_hz": _K("rate", "ideal", "Hz", "Sensor sample rate, or `\"ideal\"`: sampled exactly when read (the article's diagrams).", choices=("ideal",)),
     "sensor.jitter_ms": _K("float", 0.0, "ms", "Standard deviation of each sample interval: the sensor's clock is not locked to the display's, so the sample phase wanders.", minimum=0),
@@ -73,25 +75,25 @@ SCHEMA: dict[str, Key] = {
     "gpu.draw_ms": _K("dist", 4.0, "ms", "G: GPU drawing time of one frame (on one GPU).", positive=True),
     "gpu.start": _K("str", "after-submit", "-", "`streaming`: the GPU draws while commands arrive; `after-submit`: only once the whole frame is submitted (tile-based deferral); `vsync`: the driver kicks buffered commands off at the next vsync.", choices=("streaming", "after-submit", "vsync")),
     "gpu.stream_lag_ms": _K("float", 1.0, "ms", "Streaming: the GPU starts this long after the render submission starts.", minimum=0),
-    "gpu.buffered_frames": _K("int", 1, "frames", "Frames of commands the driver may queue per GPU before the submitting thread blocks.", minimum=1),
+    "gpu.buffered_frames": _K("int", 1, "frames", "Frames of commands the driver may queue per GPU before the submitting thread blocks.", minimum=1, maximum=16, why="no driver or display queues more"),
     "gpu.sync_after_swap": _K("bool", False, "-", "Minimal buffering: after each swap the render thread waits until the GPU has finished the frame.", ),
-    "gpu.count": _K("int", 1, "GPUs", "Alternate frame rendering: frame k is drawn by GPU k mod count.", minimum=1),
+    "gpu.count": _K("int", 1, "GPUs", "Alternate frame rendering: frame k is drawn by GPU k mod count.", minimum=1, maximum=16, why="one simulated process and queue per GPU"),
     # present
     "present.mode": _K("str", "vsync", "-", "`vsync`: frames flip at vsync, in order; `immediate`: unsynchronized, a new frame appears from the current scanout position down (tearing).", choices=("vsync", "immediate")),
-    "present.swap_chain": _K("int", 2, "buffers", "Swap-chain depth (front buffer included): the GPU may not draw frame k before frame k - depth + 1 is on screen.", minimum=2),
+    "present.swap_chain": _K("int", 2, "buffers", "Swap-chain depth (front buffer included): the GPU may not draw frame k before frame k - depth + 1 is on screen.", minimum=2, maximum=16, why="no driver or display queues more"),
     # warp
     "warp.mode": _K("str", "none", "-", "`none`; `late`: late-scheduled time warp before each vsync; `continuous`: band by band just before scanout reaches each band.", choices=("none", "late", "continuous")),
     "warp.lead_ms": _K("float", 2.0, "ms", "The warp samples fresh input this long before the vsync (late) or before its band's scanout (continuous).", positive=True),
     "warp.duration_ms": _K("dist", 1.0, "ms", "W: time one warp (or one band) takes; a warp that ends after its deadline is not shown (the previous image repeats).", positive=True),
     "warp.interpolate_scanlines": _K("bool", False, "-", "Per-scanline interpolation between a top and a bottom warp matrix predicted from the same sample; it corrects the shear, not the sample age, so view latency is unchanged.", ),
-    "warp.bands": _K("int", 16, "bands", "Continuous warp: bands per refresh, each warped with the newest sensor sample.", minimum=1),
+    "warp.bands": _K("int", 16, "bands", "Continuous warp: bands per refresh, each warped with the newest sensor sample.", minimum=1, maximum=1024, why="one simulated warp per band per refresh"),
     # display (contract keys with warp/: refresh_hz, width_px, height_px, fov_deg)
     "display.refresh_hz": _K("float", 60.0, "Hz", "Refresh rate; sets the frame period.", positive=True),
-    "display.width_px": _K("int", 1920, "px", "Width of one eye's image.", minimum=1),
-    "display.height_px": _K("int", 1080, "px", "Height of one eye's image.", minimum=1),
+    "display.width_px": _K("int", 1920, "px", "Width of one eye's image.", minimum=1, maximum=16_384, why="the largest GL framebuffer warp/ allows"),
+    "display.height_px": _K("int", 1080, "px", "Height of one eye's image.", minimum=1, maximum=16_384, why="the largest GL framebuffer warp/ allows"),
     "display.fov_deg": _K("fov", None, "degrees", "Per-eye field of view `{left, right, up, down}` (left and down negative); used by warp/, checked here.", optional=True),
     "display.processing_ms": _K("float", 0.0, "ms", "Display processing delay before pixels change.", minimum=0),
-    "display.buffered_frames": _K("int", 0, "frames", "Whole frames the display buffers internally (each adds one frame period).", minimum=0),
+    "display.buffered_frames": _K("int", 0, "frames", "Whole frames the display buffers internally (each adds one frame period).", minimum=0, maximum=16, why="no driver or display queues more"),
     "display.switching_ms": _K("float", 0.0, "ms", "Pixel switching time; the photon time is when the transition is half done.", minimum=0),
     "display.persistence": _K("str", "full", "-", "`full`, or `low`: pixels lit for an illumination window, latency measured to its middle.", choices=("full", "low")),
     "display.illumination_ms": _K("float", 2.0, "ms", "Low persistence: how long each line is lit.", positive=True),

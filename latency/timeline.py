@@ -19,9 +19,11 @@ from latency.clock import VsyncClock
 from latency.metrics import Budget
 from latency.records import FRAME_STAGES
 
-__all__ = ["render_timeline"]
+__all__ = ["render_timeline", "frames_shown", "MAX_TIMELINE_FRAMES"]
 
 _MS = 1_000_000
+#: The most frames one diagram draws: at 60 Hz, a line of about 17,000 characters.
+MAX_TIMELINE_FRAMES = 1000
 
 
 class _Grid:
@@ -86,13 +88,23 @@ class _Lane:
         return "".join(out)
 
 
+def _first(b: Budget) -> int:
+    """The first frame drawn: the first whose whole display lies in the measured window."""
+    immediate = b.cfg.present.mode == "immediate" and b.cfg.warp.mode == "none"
+    return int(b.frame[0, 0]) + (1 if immediate else 0)
+
+
+def frames_shown(b: Budget) -> int:
+    """How many consecutive frames, from the first one drawn, the measured window shows."""
+    return max(0, int(b.frame.max()) - _first(b) + 1)
+
+
 def render_timeline(b: Budget, frames: int = 1) -> str:
     """The diagram of ``frames`` consecutive frames, from the first one shown in the measured window."""
     cfg, log = b.cfg, b.log
     clock = VsyncClock(cfg.display.refresh_hz)
     immediate = cfg.present.mode == "immediate" and cfg.warp.mode == "none"
-    # the first frame whose whole display lies in the measured window
-    first = int(b.frame[0, 0]) + (1 if immediate else 0)
+    first = _first(b)
     ids = [i for i in range(first, first + frames) if i < len(log.frames)]
     fr = [log.frames[i] for i in ids]
     # the first line that shows it: its sample and photon time
