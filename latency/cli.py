@@ -77,7 +77,8 @@ class _Progress:
 
 def _names(kind: str) -> str:
     """The shipped config names of a kind, wrapped for a help text."""
-    return textwrap.fill(", ".join(configs.names(kind)), width=76, initial_indent="  ", subsequent_indent="  ")
+    return textwrap.fill(", ".join(configs.names(kind)), width=76, initial_indent="  ", subsequent_indent="  ",
+                         break_on_hyphens=False)
 
 
 def _wrap(text: str) -> str:

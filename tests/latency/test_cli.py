@@ -8,6 +8,8 @@ import json
 import pytest
 from rich.console import Console
 
+import configs
+
 from latency.cli import ARTICLE_ORDER, _Progress
 
 STATS = {"min", "mean", "p50", "p99", "max"}
@@ -95,3 +97,26 @@ def test_progress_bar_appears_on_stderr_after_a_second():
     bar.update(0.5)
     bar.close()
     assert "simulating" in buf.getvalue()
+
+
+def test_budget_json_headset_is_null_without_a_headset(cli):
+    rc, out, _ = cli("budget", "vsync", "--json", "--frames", "20")
+    o = json.loads(out)
+    assert rc == 0 and "headset" in o and o["headset"] is None
+
+
+@pytest.mark.parametrize("argv", [(), ("budget",), ("timeline",), ("compare",)])
+def test_help_teaches_examples_names_units_and_where_the_keys_are(capsys, argv):
+    from latency.cli import main
+    with pytest.raises(SystemExit) as exit_:
+        main([*argv, "--help"])
+    text = capsys.readouterr().out
+    assert exit_.value.code == 0
+    prog = " ".join(("vr-latency", *argv))
+    examples = text.split("examples:\n", 1)[1].split("\n\n", 1)[0].splitlines()
+    assert examples and all(line.startswith(f"  {prog}") or line.startswith("  vr-latency ") for line in examples)
+    if argv:
+        assert all(line.startswith(f"  {prog}") for line in examples)
+    for name in configs.names("pipelines") + configs.names("headsets"):
+        assert name in text
+    assert "--set display.refresh_hz=90" in text and "ms" in text and "docs/config.md" in text

@@ -56,6 +56,20 @@ def _one_error_line(rc: int, out: str, err: str) -> str:
     ("", "[gpu.sync_after_swap]\n", "gpu.sync_after_swap", "must be true or false"),
     ("render_ms = 2.0", "render_ms = 2.0\nrender_offset_ms = 4.0", "cpu.render_offset_ms", "needs cpu.threads = 2"),
     ("", '[present]\nmode = "immediate"\n[gpu.x]\n', "gpu.x", "unknown key"),
+    # upper bounds: each says its limit, its unit and why
+    ("draw_ms = 2.0", "draw_ms = 1e9", "gpu.draw_ms", "duration must be <= 60000 ms (one minute"),
+    ("draw_ms = 2.0", 'draw_ms = { dist = "lognormal", median_ms = 1.0, sigma = 100.0 }', "gpu.draw_ms", "sigma must be <= 4"),
+    ("draw_ms = 2.0", 'draw_ms = { dist = "normal", mean_ms = 1.0, sd_ms = 1e30 }', "gpu.draw_ms", "sd_ms must be <= 60000 ms"),
+    ("draw_ms = 2.0", 'draw_ms = { dist = "uniform", low_ms = nan, high_ms = 1.0 }', "gpu.draw_ms", "low_ms must be >= 0 ms"),
+    ("refresh_hz = 60.0", "refresh_hz = 1e300", "display.refresh_hz", "must be between 0.0167 Hz (a period of 60000 ms) and 10000 Hz"),
+    ("refresh_hz = 60.0", "refresh_hz = 1e-300", "display.refresh_hz", "must be between 0.0167 Hz"),
+    ("refresh_hz = 60.0", "refresh_hz = 60.0\n[sensor]\nrate_hz = 1e300", "sensor.rate_hz", "and 10000 Hz"),
+    ("refresh_hz = 60.0", "refresh_hz = 60.0\n[sensor]\njitter_ms = 1e30", "sensor.jitter_ms", "must be <= 60000 ms"),
+    ("refresh_hz = 60.0", "refresh_hz = 60.0\nheight_px = 100000", "display.height_px", "must be <= 16384 px"),
+    ("draw_ms = 2.0", "draw_ms = 2.0\ncount = 1000", "gpu.count", "must be <= 16 GPUs (one simulated process"),
+    ("", "[run]\nwarmup_frames = 1000000\n", "run.warmup_frames", "must be <= 100000 refreshes"),
+    ("", "[run]\nframes = 2000000\n", "run.frames", "2000000 refreshes would need ~"),
+    ("", "[run]\nseed = -1\n", "run.seed", "must be >= 0, got -1"),
 ])
 def test_bad_config_value(cli, tmp_path, replace, add, key, what):
     text = GOOD.replace(replace, add) if replace else GOOD + add
@@ -65,11 +79,20 @@ def test_bad_config_value(cli, tmp_path, replace, add, key, what):
     assert what in line, line
 
 
-def test_malformed_toml(cli, tmp_path):
-    p = _write(tmp_path, "[cpu\nthreads = 1\n")
-    line = _one_error_line(*cli("budget", str(p)))
-    assert line.startswith(f"error: {p}: malformed TOML"), line
-    assert "line 1" in line
+@pytest.mark.parametrize("data, where, what", [
+    (b"[cpu\nthreads = 1\n", "", "malformed TOML"),
+    (b'\xff\xfe\x00name="x"', ":1", "not UTF-8 text (byte 0xff at offset 0)"),
+    (b'name = "t"\n[cpu]\nrender_ms = 2.0 # \xe9t\xe9\n', ":3", "not UTF-8 text (byte 0xe9 at offset 35)"),
+])
+@pytest.mark.parametrize("as_headset", [False, True])
+def test_malformed_toml(cli, tmp_path, data, where, what, as_headset):
+    p = tmp_path / "p.toml"
+    p.write_bytes(data)
+    argv = ("budget", "vsync", "--headset", str(p)) if as_headset else ("budget", str(p))
+    line = _one_error_line(*cli(*argv))
+    assert line.startswith(f"error: {p}{where}: {what}"), line
+    if not where:
+        assert "line 1" in line
 
 
 @pytest.mark.parametrize("argv, where", [
@@ -91,11 +114,39 @@ def test_missing_file(cli, argv, where):
     ("display.refresh_hz=0", "display.refresh_hz", "must be > 0 Hz"),
     ("cpu.render_ms=-2", "cpu.render_ms", "must be > 0 ms"),
     ("warp.mode=sideways", "warp.mode", "must be one of none, late, continuous"),
+    ("display.refresh_hz=1e300", "display.refresh_hz", "must be between 0.0167 Hz"),
+    ("gpu.draw_ms=1e30", "gpu.draw_ms", "duration must be <= 60000 ms"),
+    ('gpu.draw_ms={dist="lognormal",median_ms=1,sigma=100}', "gpu.draw_ms", "sigma must be <= 4"),
+    ('gpu.draw_ms={dist="normal",mean_ms=1,sd_ms=1e30}', "gpu.draw_ms", "sd_ms must be <= 60000 ms"),
+    ("run.seed=-1", "run.seed", "must be >= 0, got -1"),
+    # legal parameters whose draws still pass the limit: caught when drawn, never an int64 wrap
+    ('gpu.draw_ms={dist="lognormal",median_ms=100,sigma=4}', "gpu.draw_ms", "a lognormal draw of "),
+    ('gpu.draw_ms={dist="normal",mean_ms=1,sd_ms=50000}', "gpu.draw_ms", "a normal draw of "),
 ])
 def test_bad_set(cli, item, key, what):
     line = _one_error_line(*cli("budget", "vsync", "--set", item))
     assert line.startswith(f"error: --set: {key}: "), line
     assert what in line, line
+
+
+@pytest.mark.parametrize("pipeline, sets, where, what", [
+    # the refresh rate set last shortened the period under a lead from the file: blame the --set
+    ("timewarp", ("display.refresh_hz=1000",), "--set", "display.refresh_hz: a frame period of 1.000 ms is not longer than warp.lead_ms = 2 ms"),
+    ("timewarp", ("display.refresh_hz=1000", "warp.lead_ms=1.5"), "--set", "warp.lead_ms: must be shorter than the frame period (1.000 ms)"),
+    # a legal stage longer than the warm-up: the model shows no frame, said in one line
+    ("vsync", ("gpu.draw_ms=5000",), "vsync.toml", "refresh 12 shows no frame yet: raise run.warmup_frames"),
+    ("front-buffer", ("gpu.draw_ms=5000",), "front-buffer.toml", "refresh 12 shows no frame yet"),
+    ("unsynchronized", ("gpu.draw_ms=59000",), "unsynchronized.toml", "refresh 12 shows no frame yet"),
+    ("timewarp", ("gpu.draw_ms=5000",), "timewarp.toml", "refresh 12 shows no frame yet"),
+    ("continuous-warp", ("gpu.draw_ms=5000",), "continuous-warp.toml", "refresh 12 shows no frame yet"),
+])
+def test_bad_combination_blames_the_right_place(cli, pipeline, sets, where, what):
+    argv = ["budget", pipeline, "--frames", "20"]
+    for item in sets:
+        argv += ["--set", item]
+    line = _one_error_line(*cli(*argv))
+    place, _, what_said = line.removeprefix("error: ").partition(": ")
+    assert place.endswith(where) and what_said.startswith(what), line
 
 
 def test_bad_headset_file(cli, tmp_path):
@@ -104,11 +155,17 @@ def test_bad_headset_file(cli, tmp_path):
     assert line == f"error: {h}: cpu: unknown key"
 
 
-def test_bad_empirical_csv_names_the_line(cli, tmp_path):
-    _write(tmp_path, "frame_ms\n9.1\n9.4\nlate\n", "times.csv")
+@pytest.mark.parametrize("data, line_no, what", [
+    (b"frame_ms\n9.1\n9.4\nlate\n", 4, "frame_ms: not a number"),
+    (b"frame_ms\n\xff\xfe\n", 2, "not UTF-8 text (byte 0xff at offset 9)"),
+    (b"\xf1\x00\x9c\xff", 1, "not UTF-8 text (byte 0xf1 at offset 0)"),
+    (b"frame_ms\n9.1\n1e30\n", 3, "frame_ms: must be <= 60000 ms (one minute"),
+])
+def test_bad_empirical_csv_names_the_line(cli, tmp_path, data, line_no, what):
+    (tmp_path / "times.csv").write_bytes(data)
     p = _write(tmp_path, GOOD.replace("draw_ms = 2.0", 'draw_ms = { dist = "empirical", csv = "times.csv" }'))
     line = _one_error_line(*cli("budget", str(p)))
-    assert line.startswith(f"error: {tmp_path / 'times.csv'}:4: frame_ms: not a number"), line
+    assert line.startswith(f"error: {tmp_path / 'times.csv'}:{line_no}: {what}"), line
 
 
 @pytest.mark.parametrize("argv, where", [
@@ -116,6 +173,12 @@ def test_bad_empirical_csv_names_the_line(cli, tmp_path):
     (("budget", "vsync", "--frames", "ten"), "vr-latency budget: argument --frames"),
     (("budget", "vsync", "--json", "--markdown"), "vr-latency budget: argument --markdown"),
     (("frobnicate",), "vr-latency: argument command"),
+    (("budget", "vsync", "--frames", "99999999999"),
+     "--frames: 99999999999 refreshes would need ~2.04e+06 GiB of memory at 129 lines each; at most 1000000"),
+    (("budget", "vsync", "--frames", "100000", "--set", "report.lines=all"),
+     "--frames: 100000 refreshes at 1080 measured lines each would need ~16.2 GiB of memory, more than the 16 GiB limit"),
+    (("timeline", "vsync", "--frames", "100000"), "--frames: must be between 1 and 1000 frames, got 100000"),
+    (("timeline", "vsync", "--frames", "500"), "--frames: the run shows only 240 frames in its 240 measured refreshes"),
 ])
 def test_bad_command_line(cli, argv, where):
     line = _one_error_line(*cli(*argv))
