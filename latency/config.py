@@ -289,10 +289,17 @@ def _check(path: str, key: Key, value: Any, where: str, base: Path | None) -> An
 
 
 def _load(kind: str, name: str) -> tuple[Path, dict[str, Any]]:
-    """:func:`configs.load`, with a file that is not UTF-8 text as a one-line error naming its line."""
-    path = configs.find(kind, name)
+    """:func:`configs.load`, with a file that is not UTF-8 text as a one-line error naming its line,
+    and a directory or FIFO said as such (not "no such file")."""
+    given = Path(name)
+    if given.exists() and not given.is_file():
+        raise LatencyConfigError(name, "is a directory, not a config file" if given.is_dir()
+                                 else "not a regular file (a FIFO or device?), not a config file")
     try:
+        path = configs.find(kind, name)
         return configs.load(kind, str(path))
+    except configs.ConfigError as err:        # re-raised so that control characters are escaped
+        raise LatencyConfigError(err.where, err.what) from None
     except UnicodeDecodeError as err:
         data = err.object if isinstance(err.object, bytes) else b""
         line = data.count(b"\n", 0, err.start) + 1

@@ -144,7 +144,8 @@ def _read_text(path: Path) -> str:
 
 def _read_csv(path: Path, column: str, where: str, positive: bool) -> tuple[int, ...]:
     if not path.is_file():
-        raise LatencyConfigError(where, f"empirical csv {str(path)!r}: no such file")
+        what = "no such file" if not path.exists() else "is a directory" if path.is_dir() else "not a regular file"
+        raise LatencyConfigError(where, f"empirical csv {str(path)!r}: {what}")
     values: list[int] = []
     reader = csv.DictReader(io.StringIO(_read_text(path), newline=""))
     try:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 GOOD = """
@@ -100,10 +102,18 @@ def test_malformed_toml(cli, tmp_path, data, where, what, as_headset):
     (("budget", "no-such-pipeline"), "no-such-pipeline: unknown pipeline"),
     (("budget", "vsync", "--headset", "no-such-headset"), "no-such-headset: unknown headset"),
     (("timeline", "missing.toml"), "missing.toml: no such file"),
+    (("budget", "{tmp}"), "{tmp}: is a directory, not a config file"),
+    (("budget", "{tmp}/fifo.toml"), "{tmp}/fifo.toml: not a regular file (a FIFO or device?)"),
+    (("budget", "vsync", "--headset", "{tmp}/fifo.toml"), "{tmp}/fifo.toml: not a regular file"),
+    (("budget", "vsync", "--set", 'gpu.draw_ms={{dist="empirical",csv="{tmp}"}}'), "--set: gpu.draw_ms: empirical csv '{tmp}': is a directory"),
+    # control characters of an argument are escaped, never sent to the terminal
+    (("budget", "vsync", "--headset", "\x1b[31m"), "\\x1b[31m: unknown headset"),
+    (("budget", "vsync", "--set", "x\x1b\ny=1"), "--set: x\\x1b\\ny: unknown key"),
 ])
-def test_missing_file(cli, argv, where):
-    line = _one_error_line(*cli(*argv))
-    assert line.startswith(f"error: {where}"), line
+def test_missing_file(cli, tmp_path, argv, where):
+    os.mkfifo(tmp_path / "fifo.toml")
+    line = _one_error_line(*cli(*(a.format(tmp=tmp_path) for a in argv)))
+    assert line.startswith(f"error: {where.format(tmp=tmp_path)}"), line
 
 
 @pytest.mark.parametrize("item, key, what", [
