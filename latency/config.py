@@ -43,11 +43,13 @@ _RATE_WHY = "faster than any display, IMU or 8 kHz USB poll; an hour of samples 
 # grows by ~1.3 kB per refresh (event records) plus ~160 B per refresh and measured line (metrics)
 _BYTES_PER_REFRESH = 1300
 _BYTES_PER_CELL = 160
+_BYTES_PER_SAMPLE = 64      # a jittered sensor's sample times: a list of Python ints, built from numpy
 
 
-def memory_estimate(refreshes: int, lines: int) -> int:
-    """Approximate peak memory (bytes) of a run of ``refreshes`` simulated refreshes measuring ``lines`` lines each."""
-    return refreshes * (_BYTES_PER_REFRESH + _BYTES_PER_CELL * lines)
+def memory_estimate(refreshes: int, lines: int, sensor_samples: int = 0) -> int:
+    """Approximate peak memory (bytes) of a run of ``refreshes`` simulated refreshes measuring ``lines``
+    lines each, with ``sensor_samples`` jittered sensor sample times drawn up front."""
+    return refreshes * (_BYTES_PER_REFRESH + _BYTES_PER_CELL * lines) + sensor_samples * _BYTES_PER_SAMPLE
 
 
 def _gb(n_bytes: float) -> str:
@@ -401,15 +403,19 @@ def load_pipeline(
     scan_lines = (v["display.height_px"] if vertical else v["display.width_px"]) * (2 if v["scanout.eyes"] == "sequential" else 1)
     lines = scan_lines if v["report.lines"] == "all" else v["report.lines"]
     n_frames = v["run.frames"]
-    need = memory_estimate(n_frames + v["run.warmup_frames"], lines)
+    refreshes = n_frames + v["run.warmup_frames"]
+    jittered = v["sensor.rate_hz"] != "ideal" and v["sensor.jitter_ms"] > 0
+    samples = int((refreshes + 1) * period_ns / 1e9 * v["sensor.rate_hz"]) if jittered else 0
+    need = memory_estimate(refreshes, lines, samples)
     frames_at = "--frames" if origin.get("run.frames") == "--frames" else at("run.frames")
     if n_frames > MAX_FRAMES:
         raise LatencyConfigError(frames_at, f"{n_frames} refreshes would need ~{_gb(need)} of memory at {lines} lines each; "
                                  f"at most {MAX_FRAMES} (an hour at 277 Hz)")
     if need > MAX_MEMORY_BYTES:
-        raise LatencyConfigError(frames_at, f"{n_frames} refreshes at {lines} measured lines each would need ~{_gb(need)} of "
-                                 f"memory, more than the {_gb(MAX_MEMORY_BYTES)} limit: measure fewer refreshes or "
-                                 "fewer lines (report.lines)")
+        sensor = f" and {samples} jittered sensor samples" if samples else ""
+        raise LatencyConfigError(frames_at, f"{n_frames} refreshes at {lines} measured lines each{sensor} would need "
+                                 f"~{_gb(need)} of memory, more than the {_gb(MAX_MEMORY_BYTES)} limit: measure fewer "
+                                 "refreshes or fewer lines (report.lines)" + (", or a slower sensor" if samples else ""))
 
     rate = v["sensor.rate_hz"]
     poll = v["sensor.transport_poll_hz"]
