@@ -13,7 +13,31 @@ from scipy.spatial.transform import Rotation
 
 from devices.samples import Quat, Vec3
 
-__all__ = ["Pose", "IDENTITY", "slerp", "angle_between_deg"]
+__all__ = ["Pose", "IDENTITY", "slerp", "angle_between_deg", "unit_quaternion"]
+
+
+def _shown(q: object) -> object:
+    return q if isinstance(q, tuple) else tuple(np.ravel(np.asarray(q, dtype=float)).tolist())
+
+
+def unit_quaternion(q: Quat | np.ndarray) -> np.ndarray:
+    """``q`` scaled to unit length, without overflow or underflow for any finite components
+    (it is divided by its largest absolute component first, so 1e300 or 1e-300 are fine).
+
+    ValueError when ``q`` is not 4 finite numbers, is all zero (norm below 1e-9), or the
+    result is not finite.
+    """
+    v = np.asarray(q, dtype=float)
+    if v.shape != (4,) or not np.isfinite(v).all():
+        raise ValueError(f"orientation must be 4 finite numbers, not all zero: {_shown(q)}")
+    scale = float(np.abs(v).max())
+    norm = scale * float(np.linalg.norm(v / scale)) if scale > 0 else 0.0
+    if norm < 1e-9:
+        raise ValueError(f"orientation must be 4 finite numbers, not all zero: {_shown(q)}")
+    u = (v / scale) / float(np.linalg.norm(v / scale))
+    if not np.isfinite(u).all():
+        raise ValueError(f"orientation cannot be normalised to unit length: {_shown(q)}")
+    return u
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,13 +48,10 @@ class Pose:
     position: Vec3 = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        q = np.asarray(self.orientation, dtype=float)
-        n = float(np.linalg.norm(q))
-        if q.shape != (4,) or not np.isfinite(q).all() or n < 1e-9:
-            raise ValueError(f"orientation must be 4 finite numbers, not all zero: {self.orientation}")
+        q = unit_quaternion(self.orientation)
         if len(self.position) != 3 or not np.isfinite(self.position).all():
             raise ValueError(f"position must be 3 finite numbers: {self.position}")
-        object.__setattr__(self, "orientation", tuple(float(v) for v in q / n))
+        object.__setattr__(self, "orientation", tuple(float(v) for v in q))
         object.__setattr__(self, "position", tuple(float(v) for v in self.position))
 
     @property
@@ -74,5 +95,5 @@ def slerp(a: Pose, b: Pose, t: float) -> Pose:
 
 def angle_between_deg(a: Quat, b: Quat) -> float:
     """The rotation angle from orientation a to orientation b, degrees, in [0, 180]."""
-    d = abs(float(np.dot(np.asarray(a) / np.linalg.norm(a), np.asarray(b) / np.linalg.norm(b))))
+    d = abs(float(np.dot(unit_quaternion(a), unit_quaternion(b))))
     return float(np.degrees(2.0 * np.arccos(min(1.0, d))))

@@ -9,18 +9,27 @@ import re
 import sys
 from collections.abc import Sequence
 
+import moderngl
+
 from devices.errors import CommandLineParser, run_command
 from devices.pose import Pose, angle_between_deg
 from warp.errors import WarpError
 from warp.eye import SCAN_DIRECTIONS, DisplaySpec, EyeBuffer, Fov, check_depth_range
 
-__all__ = ["main", "build_parser", "parse_fov", "parse_pose", "parse_size", "parse_depth_range"]
+__all__ = ["main", "build_parser", "parse_fov", "parse_pose", "parse_size", "parse_depth_range", "MAX_POSITION_M", "MAX_SIZE_PX"]
+
+MAX_POSITION_M = 1000.0
+"""The largest position component a pose option takes, metres: far beyond any tracking space,
+yet small enough for float32 on the GPU (0.06 mm steps at 1 km)."""
+
+MAX_SIZE_PX = 65536
+"""The largest side a size option parses, pixels; the GL context's own limit is checked next."""
 
 CONVENTIONS = """\
 Conventions: angles in degrees, field of view as L,R,U,D tangent angles (left and down negative,
 write --fov=-50,50,40,-40); poses are world-from-eye in OpenXR axes (+X right, +Y up, -Z forward),
-QX,QY,QZ,QW[,PX,PY,PZ] with the quaternion scalar last and positions in metres; images have row 0
-at the top."""
+QX,QY,QZ,QW[,PX,PY,PZ] with the quaternion scalar last and positions in metres (within +-1000);
+images have row 0 at the top."""
 
 DESCRIPTION = """\
 warpd: the m2p late-warp compositor, headless (OpenGL 3.3 through EGL; Mesa llvmpipe without a GPU).
@@ -89,8 +98,11 @@ def parse_fov(text: str, name: str = "--fov") -> Fov:
 
 
 def parse_pose(text: str, name: str) -> Pose:
-    """'QX,QY,QZ,QW[,PX,PY,PZ]' → Pose (the quaternion is normalised; zero is an error)."""
+    """'QX,QY,QZ,QW[,PX,PY,PZ]' → Pose (the quaternion is normalised; zero is an error;
+    position components in metres, at most :data:`MAX_POSITION_M` in magnitude)."""
     v = _floats(text, name, (4, 7))
+    if any(abs(p) > MAX_POSITION_M for p in v[4:]):
+        raise WarpError(name, f"position components must be within +-{MAX_POSITION_M:g} m, got {text!r}")
     try:
         return Pose(tuple(v[:4]), tuple(v[4:]) if len(v) == 7 else (0.0, 0.0, 0.0))
     except ValueError as err:
@@ -104,10 +116,11 @@ def parse_depth_range(text: str, name: str = "--depth-range") -> tuple[float, fl
 
 
 def parse_size(text: str, name: str = "--display-size") -> tuple[int, int]:
-    """'WxH' → (width, height) positive integers."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    if not m or int(m[1]) <= 0 or int(m[2]) <= 0 or int(m[1]) > 16384 or int(m[2]) > 16384:
-        raise WarpError(name, f"expected WIDTHxHEIGHT in pixels (1..16384), got {text!r}")
+    """'WxH' → (width, height) positive integers, each at most :data:`MAX_SIZE_PX` (the GL
+    context's limits are checked when it exists: :func:`warp.gl_limits.check_image_size`)."""
+    m = re.fullmatch(r"\s*(\d{1,9})\s*[xX]\s*(\d{1,9})\s*", text)
+    if not m or int(m[1]) <= 0 or int(m[2]) <= 0 or int(m[1]) > MAX_SIZE_PX or int(m[2]) > MAX_SIZE_PX:
+        raise WarpError(name, f"expected WIDTHxHEIGHT in pixels (1..{MAX_SIZE_PX}), got {text!r}")
     return int(m[1]), int(m[2])
 
 
@@ -115,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.RawDescriptionHelpFormatter
     p = CommandLineParser(prog="warpd", description=DESCRIPTION, epilog=EPILOG, formatter_class=fmt)
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandLineParser)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=CommandLineParser)
 
     w = sub.add_parser("warp", help="re-project one captured frame to new display poses (offline)", description="Re-project one frame: read a colour PNG (and a depth .npy), warp it from --render-pose to\n--display-pose (and --display-pose-end for the last scanline), write a PNG.\n\n" + CONVENTIONS, epilog=EPILOG, formatter_class=fmt)
     w.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
@@ -168,6 +181,7 @@ def _pose_json(p: Pose | None) -> dict | None:
 def _warp(a: argparse.Namespace) -> int:
     from warp.context import create_context
     from warp.compositor import Compositor
+    from warp.gl_limits import check_image_size, max_image_size
     from warp.gpu import EyeTextures
     from warp.image_io import read_depth, read_png, read_window_depth, write_png
 
@@ -185,21 +199,24 @@ def _warp(a: argparse.Namespace) -> int:
     depth_range = parse_depth_range(a.depth_range) if a.depth_range else None
     if depth_range is not None and not a.depth:
         raise WarpError("--depth-range", "says how to read --depth, which is missing")
-    color = read_png(a.color)
-    if not a.depth:
-        depth = None
-    elif depth_range is not None:
-        depth = read_window_depth(a.depth, *depth_range)
-    else:
-        depth = read_depth(a.depth)
-    if depth is not None and depth.shape != color.shape[:2]:
-        raise WarpError(a.depth, f"depth is {depth.shape[1]}x{depth.shape[0]}, colour {a.color} is {color.shape[1]}x{color.shape[0]}")
-    width, height = parse_size(a.display_size) if a.display_size else (color.shape[1], color.shape[0])
-    display = DisplaySpec(width, height, display_fov, a.scan)
-    eye = EyeBuffer(color, render_pose, fov, depth)
+    display_size = parse_size(a.display_size) if a.display_size else None
 
-    ctx = create_context()
+    ctx = create_context()  # first: its limits bound the images read next
     try:
+        color = read_png(a.color, max_size=max_image_size(ctx))
+        if not a.depth:
+            depth = None
+        elif depth_range is not None:
+            depth = read_window_depth(a.depth, *depth_range)
+        else:
+            depth = read_depth(a.depth)
+        if depth is not None and depth.shape != color.shape[:2]:
+            raise WarpError(a.depth, f"depth is {depth.shape[1]}x{depth.shape[0]}, colour {a.color} is {color.shape[1]}x{color.shape[0]}")
+        width, height = display_size or (color.shape[1], color.shape[0])
+        if display_size:
+            check_image_size(ctx, width, height, "--display-size")
+        display = DisplaySpec(width, height, display_fov, a.scan)
+        eye = EyeBuffer(color, render_pose, fov, depth)
         options: dict[str, object] = {"edge": a.edge}
         if a.mode == "rotation":
             options.update(interp=a.interp, blur_samples=a.blur_samples)
@@ -209,6 +226,8 @@ def _warp(a: argparse.Namespace) -> int:
         renderer = ctx.info.get("GL_RENDERER", "unknown")
         source.release()
         comp.release()
+    except moderngl.Error as err:  # a driver refusal the size checks did not foresee
+        raise WarpError("GL", f"{err} (warping a {color.shape[1]}x{color.shape[0]} frame to {width}x{height})") from None
     finally:
         ctx.release()
     write_png(a.out, image)
@@ -236,7 +255,8 @@ def _warp(a: argparse.Namespace) -> int:
 
 def _scene(a: argparse.Namespace) -> int:
     from warp.context import create_context
-    from warp.image_io import write_depth, write_png
+    from warp.gl_limits import check_image_size
+    from warp.image_io import write_png, write_png_and_depth
     from warp.scene import Scene
 
     pose, fov = parse_pose(a.pose, "--pose"), parse_fov(a.fov, "--fov")
@@ -244,13 +264,19 @@ def _scene(a: argparse.Namespace) -> int:
     ctx = create_context()
     try:
         scene = Scene(ctx)
+        # the largest buffer is the multisampled colour (RGBA8 per sample; its depth is as large)
+        check_image_size(ctx, width, height, "--size", bytes_per_pixel=4 * max(1, scene.samples),
+                         buffer=f"{max(1, scene.samples)}x multisampled colour buffer")
         eye = scene.render(pose, fov, width, height)
         scene.release()
+    except moderngl.Error as err:  # a driver refusal the size check did not foresee
+        raise WarpError("--size", f"{width}x{height}: {err}") from None
     finally:
         ctx.release()
-    write_png(a.out, eye.color)
     if a.depth_out:
-        write_depth(a.depth_out, eye.depth)
+        write_png_and_depth(a.out, eye.color, a.depth_out, eye.depth)  # both or neither
+    else:
+        write_png(a.out, eye.color)
     print(f"wrote {a.out}" + (f" and {a.depth_out}" if a.depth_out else ""), file=sys.stderr)
     return 0
 
@@ -276,8 +302,7 @@ def _main(args: list[str]) -> int:
         return _bench(a)
     if a.command == "scene":
         return _scene(a)
-    parser.print_help(sys.stdout)
-    return 0
+    raise AssertionError(f"unhandled command {a.command!r}")  # argparse requires one of the above
 
 
 def main(argv: Sequence[str] | None = None) -> int:

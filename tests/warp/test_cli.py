@@ -2,6 +2,7 @@
 report, its one-line errors, and the help that teaches."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from devices.pose import Pose
-from warp.cli import main
+from devices.pose import Pose, angle_between_deg
+from warp.cli import main, parse_pose
 from warp.eye import DisplaySpec, EyeBuffer, Fov
 from warp.image_io import read_png, write_depth, write_png
 from warp.reference import reference_rotation_warp
@@ -77,14 +78,57 @@ BAD = [
     ({"--scan": "diagonal"}, "invalid choice"),
     ({"--blur-samples": "0"}, "--blur-samples"),
     ({"--out": None}, "required: --out"),
+    # positions are bounded (metres), so a huge one is refused rather than overflowing in numpy
+    ({"--render-pose": "0,0,0,1,1e300,0,0"}, "--render-pose: position components must be within +-1000 m"),
+    ({"--display-pose": "0,0,0,1,0,0,-1000.5", "--mode": "reverse-depth", "--depth": "{tmp}/in.npy"}, "--display-pose: position components must be within +-1000 m"),
+    # sizes beyond the GL context's limits ({over} = its largest side + 1): checked before GL allocates
+    ({"--color": "{tmp}/wide.png"}, "wide.png: image is {over}x1 pixels; this GL driver takes at most"),
+    ({"--display-size": "{over}x4"}, "--display-size: {over}x4 pixels is more than this GL driver allows: at most"),
+    # not a regular file: refused before opening (a FIFO would block forever)
+    ({"--color": "{tmp}/fifo"}, "fifo: not a regular file (a FIFO)"),
+    ({"--color": "{tmp}/folder"}, "folder: is a directory"),
+    ({"--color": "/dev/null"}, "/dev/null: not a regular file (a device)"),
+    ({"--color": "{tmp}/float.tiff"}, "float.tiff: 32-bit float images are not supported"),
+    ({"--mode": "reverse-depth", "--depth": "{tmp}/fifo"}, "fifo: not a regular file (a FIFO)"),
+    ({"--mode": "reverse-depth", "--depth": "{tmp}/folder"}, "folder: is a directory"),
+    ({"--mode": "reverse-depth", "--depth": "{tmp}/random.npy"}, "random.npy: not an .npy file (no NumPy header)"),
+    ({"--mode": "reverse-depth", "--depth": "{tmp}/in.png"}, "in.png: not an .npy file (no NumPy header)"),
+    ({"--mode": "reverse-depth", "--depth": "{tmp}/arrays.npz"}, "arrays.npz: not an .npy file (no NumPy header)"),
+    ({"--mode": "reverse-depth", "--depth": "{tmp}/truncated.npy"}, "truncated.npy: not a readable .npy array"),
 ]
 
 
-@pytest.mark.parametrize("override,message", BAD)
-def test_bad_arguments_are_one_line_and_exit_2(frame, capsys, override, message):
+@pytest.fixture(scope="session")
+def over_limit(gl_session):
+    """One pixel more than the largest image side the GL context takes."""
+    from warp.gl_limits import max_image_size
+
+    gl_session.__enter__()
+    return max(max_image_size(gl_session)) + 1
+
+
+@pytest.fixture
+def odd_inputs(frame, over_limit):
+    """Files that are not what --color or --depth expect, beside the good frame."""
+    from PIL import Image
+
     tmp, _ = frame
+    os.mkfifo(tmp / "fifo")
+    (tmp / "folder").mkdir()
+    Image.new("RGB", (over_limit, 1)).save(tmp / "wide.png")
+    Image.fromarray(np.ones((4, 5), np.float32)).save(tmp / "float.tiff")
+    (tmp / "random.npy").write_bytes(np.random.default_rng(3).bytes(300))
+    np.savez(tmp / "arrays.npz", depth=np.ones((80, 96), np.float32))
+    (tmp / "truncated.npy").write_bytes((tmp / "in.npy").read_bytes()[:200])
+    return tmp, over_limit
+
+
+@pytest.mark.parametrize("override,message", BAD)
+def test_bad_arguments_are_one_line_and_exit_2(odd_inputs, capsys, override, message):
+    tmp, over = odd_inputs
     options = {"--color": str(tmp / "in.png"), "--fov": "-50,50,40,-40", "--render-pose": "0,0,0,1", "--display-pose": "0,0,0,1", "--out": str(tmp / "bad.png")}
-    options.update(override)
+    options.update({k: v if v is None else v.format(tmp=tmp, over=over) for k, v in override.items()})
+    message = message.format(tmp=tmp, over=over)
     args = ["warp"] + [f"{k}={v}" for k, v in options.items() if v is not None]
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -110,9 +154,49 @@ def test_help_teaches_with_examples(capsys, argv):
     assert "world-from-eye" in text and "examples:" in text
 
 
-def test_no_command_prints_help(capsys):
-    assert main([]) == 0
-    assert "warp " in capsys.readouterr().out
+def test_no_command_is_a_usage_error(capsys):
+    """Like vr-latency and vr-trace: a missing subcommand is a usage error (exit 2), not help."""
+    assert main([]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "error: warpd: the following arguments are required: COMMAND"
+
+
+@pytest.mark.parametrize("text,orientation", [
+    ("0,0,0,1e300", (0.0, 0.0, 0.0, 1.0)),  # the norm would overflow to inf without scaling first
+    ("0,0,1e300,1e300", (0.0, 0.0, 0.5 ** 0.5, 0.5 ** 0.5)),
+    ("1.7e308,1.7e308,-1.7e308,1.7e308", (0.5, 0.5, -0.5, 0.5)),
+    ("0,2e-5,0,1e-5", (0.0, 2 / 5 ** 0.5, 0.0, 1 / 5 ** 0.5)),
+])
+def test_huge_quaternion_components_normalise_without_overflow(text, orientation):
+    np.testing.assert_allclose(parse_pose(text, "--pose").orientation, orientation, rtol=1e-12)
+
+
+@pytest.mark.parametrize("orientation", [(0, 0, 0, 0), (0, 1e-12, 0, 0), (float("inf"), 0, 0, 1), (0, float("nan"), 0, 1), (0, 0, 1)])
+def test_pose_rejects_zero_or_non_finite_quaternions(orientation):
+    with pytest.raises(ValueError, match="orientation"):
+        Pose(orientation)
+
+
+def test_angle_between_huge_quaternions():
+    assert angle_between_deg((0, 0, 0, 1e300), (0, 1e300, 0, 1e300)) == pytest.approx(90.0)
+
+
+def test_16_bit_png_is_scaled_to_8_bits_not_clamped(tmp_path):
+    """The review's gradient: Pillow writes it as a 16-bit greyscale PNG; the identity warp must
+    give v / 257 (the sRGB encoding kept), not 255 wherever v > 255."""
+    from PIL import Image
+
+    v = np.linspace(0, 65535, 3000).reshape(50, 60).astype(np.uint16)
+    Image.fromarray(v).save(tmp_path / "g16.png")
+    with Image.open(tmp_path / "g16.png") as im:
+        assert im.mode.startswith("I")  # a real 16-bit file
+    assert main(["warp", "--color", str(tmp_path / "g16.png"), "--fov=-45,45,45,-45", "--render-pose", "0,0,0,1",
+                 "--display-pose", "0,0,0,1", "--out", str(tmp_path / "o.png")]) == 0
+    out = read_png(tmp_path / "o.png")
+    want = np.round(v / 257.0)
+    for c in range(3):
+        np.testing.assert_allclose(out[..., c].astype(float), want, atol=0)
+    assert len(np.unique(out[..., 0])) == 256
 
 
 def test_scene_writes_the_ground_truth_frame(ctx, tmp_path, capsys):
@@ -134,9 +218,20 @@ def test_scene_writes_the_ground_truth_frame(ctx, tmp_path, capsys):
     (["--size", "0x4"], "--size"),
     (["--fov=-50,50"], "--fov"),
     (["--pose", "0,0,0"], "--pose"),
+    (["--pose", "0,0,0,1,0,1e300,0"], "--pose: position components must be within +-1000 m"),
+    # within the side limits of llvmpipe, but its 4x multisampled colour buffer would be 4 GiB
+    (["--size", "16384x16384"], "--size: 16384x16384 pixels needs a 4096 MiB 4x multisampled colour buffer; at most 2048 MiB"),
+    (["--size", "{over}x4"], "--size: {over}x4 pixels is more than this GL driver allows: at most"),
+    # --out and --depth-out are written both or neither: s.png must not appear when the depth fails
+    (["--size", "8x6", "--depth-out", "{tmp}/no/such/d.npy"], "d.npy: cannot write here"),
+    (["--size", "8x6", "--depth-out", "{tmp}/folder"], "folder: cannot write: is a directory"),
+    (["--size", "8x6", "--depth-out", "{tmp}/s.png"], "s.png: named twice among the outputs"),
 ])
-def test_scene_bad_arguments_are_one_line(tmp_path, capsys, args, message):
+def test_scene_bad_arguments_are_one_line(tmp_path, capsys, over_limit, args, message):
+    (tmp_path / "folder").mkdir()
+    args = [a.format(tmp=tmp_path, over=over_limit) for a in args]
     assert main(["scene", "--out", str(tmp_path / "s.png"), *args]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: ") and message in err and "\n" not in err
+    assert err.startswith("error: ") and message.format(tmp=tmp_path, over=over_limit) in err and "\n" not in err, err
     assert not (tmp_path / "s.png").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder"] and list((tmp_path / "folder").iterdir()) == []

@@ -60,3 +60,34 @@ def test_failed_write_leaves_nothing(tmp_path):
     with pytest.raises(WarpError, match="uint8"):
         write_png(tmp_path / "b.png", np.zeros((2, 2, 4), np.float32))
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("values,name", [
+    (np.array([[0, 1, 128, 129], [257, 32767, 65278, 65535]], np.uint16), "g.png"),  # Pillow: I;16
+    (np.array([[0, 1, 128, 129], [257, 32767, 65278, 65535]], np.int32), "g.tiff"),  # Pillow: I
+])
+def test_16_bit_greyscale_is_scaled_to_8_bits(tmp_path, values, name):
+    from PIL import Image
+
+    Image.fromarray(values).save(tmp_path / name)
+    with Image.open(tmp_path / name) as im:
+        assert im.mode in ("I;16", "I")
+    got = read_png(tmp_path / name)
+    np.testing.assert_array_equal(got[..., 0], np.round(values / 257.0).astype(np.uint8))
+    np.testing.assert_array_equal(got[..., 1], got[..., 0])
+    assert (got[..., 3] == 255).all()
+
+
+def test_32_bit_values_beyond_16_bits_are_refused(tmp_path):
+    from PIL import Image
+
+    Image.fromarray(np.array([[0, 70000]], np.int32)).save(tmp_path / "i32.tiff")
+    with pytest.raises(WarpError, match="outside 0..65535"):
+        read_png(tmp_path / "i32.tiff")
+
+
+def test_image_larger_than_max_size_is_refused_before_decoding(tmp_path, pattern):
+    write_png(tmp_path / "a.png", pattern(12, 7))
+    with pytest.raises(WarpError, match="image is 12x7 pixels; this GL driver takes at most 11x100"):
+        read_png(tmp_path / "a.png", max_size=(11, 100))
+    assert read_png(tmp_path / "a.png", max_size=(12, 7)).shape == (7, 12, 4)
