@@ -288,7 +288,19 @@ def _bench(a: argparse.Namespace) -> int:
     repeats = a.repeats if a.repeats is not None else (3 if a.quick else 9)
     if repeats < 1:
         raise WarpError("--repeats", f"must be >= 1, got {repeats}")
-    results = run_benchmark(size, repeats=repeats)
+    from warp.context import create_context
+    from warp.gl_limits import check_image_size
+
+    ctx = create_context()
+    try:
+        # the benchmark renders its frames with the scene, whose 4x multisampled colour is the largest buffer
+        samples = max(1, min(4, ctx.max_samples))
+        check_image_size(ctx, *size, "--size", bytes_per_pixel=4 * samples, buffer=f"{samples}x multisampled colour buffer")
+        results = run_benchmark(size, repeats=repeats, ctx=ctx)
+    except moderngl.Error as err:  # a driver refusal the size check did not foresee
+        raise WarpError("--size", f"{size[0]}x{size[1]}: {err}") from None
+    finally:
+        ctx.release()
     print(json.dumps(results, indent=2) if a.json else format_results(results))
     return 0
 

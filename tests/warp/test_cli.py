@@ -235,3 +235,15 @@ def test_scene_bad_arguments_are_one_line(tmp_path, capsys, over_limit, args, me
     assert err.startswith("error: ") and message.format(tmp=tmp_path, over=over_limit) in err and "\n" not in err, err
     assert not (tmp_path / "s.png").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["folder"] and list((tmp_path / "folder").iterdir()) == []
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--repeats", "0"], "--repeats: must be >= 1"),
+    (["--size", "0x4"], "--size: expected WIDTHxHEIGHT"),
+    (["--size", "{over}x4"], "--size: {over}x4 pixels is more than this GL driver allows: at most"),
+    (["--size", "16384x16384"], "--size: 16384x16384 pixels needs a 4096 MiB 4x multisampled colour buffer"),
+])
+def test_bench_bad_arguments_are_one_line(capsys, over_limit, args, message):
+    assert main(["bench", *[a.format(over=over_limit) for a in args]]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message.format(over=over_limit) in err and "\n" not in err, err
