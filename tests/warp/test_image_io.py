@@ -91,3 +91,33 @@ def test_image_larger_than_max_size_is_refused_before_decoding(tmp_path, pattern
     with pytest.raises(WarpError, match="image is 12x7 pixels; this GL driver takes at most 11x100"):
         read_png(tmp_path / "a.png", max_size=(11, 100))
     assert read_png(tmp_path / "a.png", max_size=(12, 7)).shape == (7, 12, 4)
+
+
+def _png16(path, a: np.ndarray) -> None:
+    """Write (H, W, C) uint16 as a 16-bit PNG by hand (Pillow cannot write 16-bit colour): the
+    PNG layout of IHDR (bit depth 16, colour type 4 = grey+alpha, 2 = RGB, 6 = RGBA), one
+    zlib-compressed IDAT of filter-0 big-endian rows, IEND."""
+    import struct
+    import zlib
+
+    h, w, c = a.shape
+    raw = b"".join(b"\0" + a[y].astype(">u2").tobytes() for y in range(h))
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", w, h, 16, {2: 4, 3: 2, 4: 6}[c], 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+@pytest.mark.parametrize("channels", [2, 3, 4])
+def test_16_bit_colour_and_alpha_pngs_keep_their_levels(tmp_path, channels):
+    rng = np.random.default_rng(channels)
+    a = rng.integers(0, 65536, size=(6, 7, channels), dtype=np.uint16)
+    _png16(tmp_path / "c16.png", a)
+    got = read_png(tmp_path / "c16.png").astype(float)
+    want = np.round(a / 257.0)
+    rgb = np.repeat(want[..., :1], 3, axis=2) if channels == 2 else want[..., :3]
+    alpha = want[..., -1] if channels in (2, 4) else np.full(a.shape[:2], 255.0)
+    np.testing.assert_allclose(got[..., :3], rgb, atol=1)  # Pillow keeps the high byte: v // 256
+    np.testing.assert_allclose(got[..., 3], alpha, atol=1)
