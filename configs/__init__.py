@@ -37,6 +37,10 @@ def find(kind: str, name: str) -> Path:
     """The path of config ``name`` of ``kind``: an existing file path, or a shipped name."""
     path = Path(name)
     if path.suffix == ".toml" or path.exists():
+        if path.is_dir():
+            raise ConfigError(str(path), "is a directory, not a config file")
+        if path.exists() and not path.is_file():
+            raise ConfigError(str(path), "not a regular file (a FIFO or device?), not a config file")
         if not path.is_file():
             raise ConfigError(str(path), "no such file")
         return path
@@ -57,9 +61,16 @@ def load(kind: str, name: str) -> tuple[Path, dict[str, Any]]:
     """Find and parse a config; returns its path and its table. Malformed TOML is a ConfigError."""
     path = find(kind, name)
     try:
-        with path.open("rb") as f:
-            return path, tomllib.load(f)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(str(path), f"malformed TOML: {err}") from None
+        data = path.read_bytes()
     except OSError as err:
         raise ConfigError(str(path), err.strerror or str(err)) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = data.count(b"\n", 0, err.start) + 1
+        raise ConfigError(f"{path}:{line}", f"not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start}): "
+                          "a config must be a TOML text file") from None
+    try:
+        return path, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(str(path), f"malformed TOML: {err}") from None

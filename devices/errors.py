@@ -13,18 +13,32 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 
-__all__ = ["M2PError", "DeviceError", "CommandLineParser", "run_command", "EXIT_USAGE"]
+__all__ = ["M2PError", "DeviceError", "CommandLineParser", "run_command", "printable", "EXIT_USAGE"]
 
 EXIT_USAGE = 2
 
 
+def printable(text: str) -> str:
+    """``text`` with control characters (ESC, newlines...) written as ``\\x1b``: an argument echoed
+    in an error line must not drive the terminal or break the line in two."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class M2PError(Exception):
-    """An error a user can act on: ``where`` names the place, ``what`` says what is wrong."""
+    """An error a user can act on: ``where`` names the place, ``what`` says what is wrong.
+
+    Both are kept printable (control characters escaped), and both are the exception's
+    ``args``, so code that rebuilds an exception as ``type(err)(*err.args)`` (simpy does, when
+    a process fails) gets the same error back.
+    """
 
     def __init__(self, where: str | None, what: str) -> None:
-        self.where = where
-        self.what = what
-        super().__init__(self.line())
+        self.where = None if where is None else printable(str(where))
+        self.what = printable(str(what))
+        super().__init__(self.where, self.what)
+
+    def __str__(self) -> str:
+        return self.line()
 
     def line(self) -> str:
         return f"{self.where}: {self.what}" if self.where else self.what

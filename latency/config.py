@@ -291,22 +291,11 @@ def _check(path: str, key: Key, value: Any, where: str, base: Path | None) -> An
 
 
 def _load(kind: str, name: str) -> tuple[Path, dict[str, Any]]:
-    """:func:`configs.load`, with a file that is not UTF-8 text as a one-line error naming its line,
-    and a directory or FIFO said as such (not "no such file")."""
-    given = Path(name)
-    if given.exists() and not given.is_file():
-        raise LatencyConfigError(name, "is a directory, not a config file" if given.is_dir()
-                                 else "not a regular file (a FIFO or device?), not a config file")
+    """:func:`configs.load`, its errors raised as latency's own type."""
     try:
-        path = configs.find(kind, name)
-        return configs.load(kind, str(path))
-    except configs.ConfigError as err:        # re-raised so that control characters are escaped
+        return configs.load(kind, name)
+    except configs.ConfigError as err:        # the same error, as latency's own type
         raise LatencyConfigError(err.where, err.what) from None
-    except UnicodeDecodeError as err:
-        data = err.object if isinstance(err.object, bytes) else b""
-        line = data.count(b"\n", 0, err.start) + 1
-        raise LatencyConfigError(f"{path}:{line}", f"not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start}): "
-                                 "a config must be a TOML text file") from None
 
 
 # the later source wins (see the module docstring), and an error about two keys blames the later one
