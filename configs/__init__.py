@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from devices.errors import M2PError
+from devices.files import file_problem
 
 __all__ = ["ConfigError", "find", "load", "names", "config_root"]
 
@@ -37,12 +38,8 @@ def find(kind: str, name: str) -> Path:
     """The path of config ``name`` of ``kind``: an existing file path, or a shipped name."""
     path = Path(name)
     if path.suffix == ".toml" or path.exists():
-        if path.is_dir():
-            raise ConfigError(str(path), "is a directory, not a config file")
-        if path.exists() and not path.is_file():
-            raise ConfigError(str(path), "not a regular file (a FIFO or device?), not a config file")
-        if not path.is_file():
-            raise ConfigError(str(path), "no such file")
+        if (problem := file_problem(path, "config file")):
+            raise ConfigError(str(path), problem)
         return path
     root = config_root() / kind
     exact = root / f"{name}.toml"

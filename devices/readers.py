@@ -17,11 +17,11 @@ Corbillon's, which converts Unity's left-handed frame to OpenXR's right-handed o
 from __future__ import annotations
 
 import os
-import stat
 from pathlib import Path
 
 import numpy as np
 
+from devices.files import file_problem
 from devices.trace_format import (
     Trace, TraceError, check_time_order, empty_rows, parse_float_rows, read_m2p_csv, read_npz,
     unit_quaternions,
@@ -165,23 +165,6 @@ def _non_glitches(q: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
     return keep
 
 
-def _check_regular_file(p: str) -> None:
-    """Refuse what is not a regular file by its type alone (stat, never open: a FIFO would
-    block), saying what it is."""
-    try:
-        st = os.stat(p)
-    except FileNotFoundError:
-        raise TraceError(p, "no such file") from None
-    except OSError as err:
-        raise TraceError(p, err.strerror or str(err)) from None
-    if stat.S_ISDIR(st.st_mode):
-        raise TraceError(p, "is a directory, not a trace file")
-    if not stat.S_ISREG(st.st_mode):
-        what = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
-                or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "special")
-        raise TraceError(p, f"not a regular file ({what})")
-
-
 _READERS = {"m2p": read_m2p_csv, "xio": read_xio, "euroc": read_euroc, "corbillon": read_corbillon}
 
 
@@ -195,7 +178,8 @@ def load_trace(path: str | os.PathLike[str], format: str | None = None, repair_t
     p = str(path)
     if format is not None and format not in FORMATS:
         raise TraceError(p, f"unknown format {format!r}; choose one of {', '.join(FORMATS)}")
-    _check_regular_file(p)
+    if (problem := file_problem(p, "trace file")):
+        raise TraceError(p, problem)
     is_npz = format == "npz" or (format is None and p.endswith(".npz"))
     if is_npz:
         trace = read_npz(p)

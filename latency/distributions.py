@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from devices.files import file_problem
 from latency.errors import LatencyConfigError, LatencyError
 
 __all__ = ["DistSpec", "Sampler", "parse_dist", "NS_PER_MS", "MAX_DURATION_MS", "MAX_SIGMA", "LIMIT_WHY"]
@@ -143,9 +144,8 @@ def _read_text(path: Path) -> str:
 
 
 def _read_csv(path: Path, column: str, where: str, positive: bool) -> tuple[int, ...]:
-    if not path.is_file():
-        what = "no such file" if not path.exists() else "is a directory" if path.is_dir() else "not a regular file"
-        raise LatencyConfigError(where, f"empirical csv {str(path)!r}: {what}")
+    if (problem := file_problem(path, "CSV file")):
+        raise LatencyConfigError(where, f"empirical csv {str(path)!r}: {problem}")
     values: list[int] = []
     reader = csv.DictReader(io.StringIO(_read_text(path), newline=""))
     try:

@@ -9,33 +9,17 @@ Every problem is a WarpError naming the file.
 from __future__ import annotations
 
 import os
-import stat
 import warnings
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from devices.files import file_problem
 from devices.atomic import Writer, atomic_write_many
 from warp.errors import WarpError
 from warp.eye import linear_depth_from_window
 
 __all__ = ["read_png", "write_png", "read_depth", "read_window_depth", "write_depth", "write_png_and_depth"]
-
-
-def _check_regular_file(path: str | os.PathLike) -> None:
-    """WarpError naming ``path`` unless it is a regular file: checked before opening, so a FIFO
-    never blocks and a folder or device gets a precise message."""
-    try:
-        mode = os.stat(path).st_mode
-    except FileNotFoundError:
-        raise WarpError(str(path), "no such file") from None
-    except OSError as err:
-        raise WarpError(str(path), f"cannot read ({err.strerror or err})") from None
-    if stat.S_ISDIR(mode):
-        raise WarpError(str(path), "is a directory, not a file")
-    if not stat.S_ISREG(mode):
-        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "a socket" if stat.S_ISSOCK(mode) else "special"
-        raise WarpError(str(path), f"not a regular file ({kind})")
 
 
 def _to_rgba8(im: Image.Image, path: str) -> np.ndarray:
@@ -58,7 +42,8 @@ def read_png(path: str | os.PathLike, max_size: tuple[int, int] | None = None) -
 
     16-bit greyscale is scaled to 8 bits (not clamped). ``max_size`` ``(width, height)`` in
     pixels, when given, is checked before the pixels are decoded (the GL texture limit)."""
-    _check_regular_file(path)
+    if (problem := file_problem(path)):
+        raise WarpError(str(path), problem)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # max_size bounds it
@@ -78,7 +63,8 @@ _NPY_MAGIC = b"\x93NUMPY"
 
 def _load_depth_array(path: str | os.PathLike) -> np.ndarray:
     """A .npy file holding a 2-D float array (anything else is a WarpError naming the file)."""
-    _check_regular_file(path)
+    if (problem := file_problem(path)):
+        raise WarpError(str(path), problem)
     try:
         with open(path, "rb") as f:
             if f.read(len(_NPY_MAGIC)) != _NPY_MAGIC:

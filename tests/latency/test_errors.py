@@ -103,7 +103,7 @@ def test_malformed_toml(cli, tmp_path, data, where, what, as_headset):
     (("budget", "vsync", "--headset", "no-such-headset"), "no-such-headset: unknown headset"),
     (("timeline", "missing.toml"), "missing.toml: no such file"),
     (("budget", "{tmp}"), "{tmp}: is a directory, not a config file"),
-    (("budget", "{tmp}/fifo.toml"), "{tmp}/fifo.toml: not a regular file (a FIFO or device?)"),
+    (("budget", "{tmp}/fifo.toml"), "{tmp}/fifo.toml: not a regular file (a FIFO)"),
     (("budget", "vsync", "--headset", "{tmp}/fifo.toml"), "{tmp}/fifo.toml: not a regular file"),
     (("budget", "vsync", "--set", 'gpu.draw_ms={{dist="empirical",csv="{tmp}"}}'), "--set: gpu.draw_ms: empirical csv '{tmp}': is a directory"),
     # control characters of an argument are escaped, never sent to the terminal
