@@ -20,6 +20,7 @@ import configs
 from latency.distributions import LIMIT_WHY, MAX_DURATION_MS, NS_PER_MS, DistSpec, parse_dist
 from latency.errors import LatencyConfigError
 from latency.schema import HEADSET_SECTIONS, SCHEMA, Key, sections
+from warp.pacing import DisplayTiming, photon_delay_ns
 
 __all__ = [
     "PipelineConfig", "SensorConfig", "CpuConfig", "InputConfig", "GpuConfig", "PresentConfig",
@@ -173,6 +174,14 @@ class PipelineConfig:
         vertical = self.scanout.direction in ("top-to-bottom", "bottom-to-top")
         n = self.display.height_px if vertical else self.display.width_px
         return 2 * n if self.scanout.eyes == "sequential" else n
+
+    @property
+    def timing(self) -> DisplayTiming:
+        """The panel's scanout and photon timing (:mod:`warp.pacing`, shared with the compositor)."""
+        d = self.display
+        delay = photon_delay_ns(d.processing_ns, d.buffered_frames, d.period_ns, d.switching_ns,
+                                d.illumination_ns if d.persistence == "low" else None)
+        return DisplayTiming(self.scan_lines, self.scanout.vblank_ns, delay)
 
 
 def _flatten(table: dict[str, Any], where: str, allowed_sections: tuple[str, ...], allowed_top: tuple[str, ...]) -> dict[str, Any]:

@@ -21,10 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from latency.clock import VsyncClock
 from latency.config import PipelineConfig
-from latency.errors import LatencyError
 from latency.records import FRAME_STAGES, EventLog
+from latency.shown import Showing, scan_positions
 
 __all__ = ["Budget", "measure", "STAGES", "POSITIONS", "stats"]
 
@@ -71,15 +70,6 @@ class Budget:
         return {p: stats(v) for p, v in self.positions(x).items()}
 
 
-def _line_offsets(cfg: PipelineConfig) -> np.ndarray:
-    """Scan position (0 = first scanned) of each sampled line, the lines in image order."""
-    lines = cfg.scan_lines
-    idx = np.arange(lines) if cfg.lines == 0 else np.rint(np.linspace(0, lines - 1, cfg.lines)).astype(np.int64)
-    if cfg.scanout.direction in ("bottom-to-top", "right-to-left"):
-        idx = lines - 1 - idx
-    return idx
-
-
 def _frame_stages(log: EventLog) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Per frame: each stage's part of the path from the view read to the GPU's end, and that end."""
     cursor = log.frame_array("view_read").copy()
@@ -93,99 +83,28 @@ def _frame_stages(log: EventLog) -> tuple[dict[str, np.ndarray], np.ndarray]:
     return parts, cursor
 
 
-def _no_frame(cfg: PipelineConfig, n: int) -> LatencyError:
-    return LatencyError(cfg.path, f"refresh {n} shows no frame yet: raise run.warmup_frames")
-
-
 def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
     """Compute the :class:`Budget` of a finished run."""
-    if not log.frames:
-        raise LatencyError(cfg.path, "the model produced no frames")
-    clock = VsyncClock(cfg.display.refresh_hz)
-    w0, n_ref = cfg.warmup_frames, cfg.frames
-    n_idx = np.arange(w0, w0 + n_ref + 1, dtype=np.int64)
-    vs = np.array([clock.time(int(n)) for n in n_idx], dtype=np.int64)
-    vsync, active = vs[:-1], vs[1:] - vs[:-1] - cfg.scanout.vblank_ns
-    lines = cfg.scan_lines
-    pos = _line_offsets(cfg)
-    scan_start = vsync + cfg.scanout.vblank_ns
-    scan = scan_start[:, None] + (pos[None, :] * active[:, None]) // lines
-    d = cfg.display
-    display_ns = d.processing_ns + int(round(d.buffered_frames * d.period_ns)) + d.switching_ns // 2
-    if d.persistence == "low":
-        display_ns += d.illumination_ns // 2
-    photon = scan + display_ns
-
+    showing = Showing(cfg, log)
+    w0 = cfg.warmup_frames
+    sh = showing.refreshes(w0, cfg.frames, scan_positions(cfg))
     frame_parts, frame_done = _frame_stages(log)
-    view_measured = log.frame_array("view_measured")
-    view_read = log.frame_array("view_read")
-    shape = scan.shape
-    warps_missed = 0
-    mode = cfg.warp.mode
-    if mode == "none":
-        if cfg.present.mode == "vsync":
-            present = log.frame_array("present")
-            shown = np.flatnonzero(present >= 0)
-            if shown.size == 0 or present[shown[0]] > vsync[0]:   # a stage longer than the warm-up
-                raise _no_frame(cfg, w0)
-            pick = np.searchsorted(present[shown], vsync, side="right") - 1
-            fid = np.where(pick >= 0, shown[np.maximum(pick, 0)], -1)
-            fid = np.broadcast_to(fid[:, None], shape).copy()
-            seg = np.broadcast_to(scan_start[:, None], shape)
-        else:
-            end = log.frame_array("gpu_end")
-            done = np.flatnonzero(end >= 0)
-            if done.size == 0:
-                raise _no_frame(cfg, w0)
-            order = done[np.argsort(end[done], kind="stable")]
-            newest = np.maximum.accumulate(order)          # newest frame id finished by each end time
-            pick = np.searchsorted(end[order], scan, side="right") - 1
-            fid = np.where(pick >= 0, newest[np.maximum(pick, 0)], -1)
-            seg = np.maximum(end[np.maximum(fid, 0)], scan_start[:, None])
-        bad = fid < 0
-        f = np.maximum(fid, 0)
-        measured = view_measured[f]
+    f, shape = sh.frame, sh.scan.shape
+    if cfg.warp.mode == "none":
         parts = {name: frame_parts[name][f] for name in STAGES}
-        parts["sensor"] = view_read[f] - measured
-        parts["wait"] = parts["wait"] + (seg - frame_done[f])
+        parts["wait"] = parts["wait"] + (sh.segment - frame_done[f])
     else:
-        warp_ref = log.warp_array("refresh")
-        if warp_ref.size == 0:
-            raise _no_frame(cfg, w0)
-        warp_band = log.warp_array("band")
-        bands = cfg.warp.bands if mode == "continuous" else 1
-        table = -np.ones((int(warp_ref.max()) + 2, bands), dtype=np.int64)
-        table[warp_ref, warp_band] = np.arange(len(warp_ref))
-        on_time = log.warp_array("on_time").astype(bool)
-        # a warp that missed its deadline is not shown: the last image that made it stays up
-        flat = table.ravel()
-        shown = np.where((flat >= 0) & on_time[np.maximum(flat, 0)], flat, -1)
-        idx = np.arange(shown.size)
-        last_ok = np.maximum.accumulate(np.where(shown >= 0, idx, -1))
-        filled = np.where(last_ok >= 0, flat[np.maximum(last_ok, 0)], -1).reshape(table.shape)
-        band = (pos * bands) // lines if bands > 1 else np.zeros_like(pos)
-        wid = filled[n_idx[:-1][:, None], band[None, :]]
-        valid = (table[n_idx[:-1]] >= 0) & on_time[np.maximum(table[n_idx[:-1]], 0)]
-        warps_missed = int((~valid).sum())
-        bad = wid < 0
-        wi = np.maximum(wid, 0)
-        fid = log.warp_array("frame")[wi]
-        bad |= fid < 0
-        f = np.maximum(fid, 0)
-        read, measured = log.warp_array("read")[wi], log.warp_array("measured")[wi]
-        w_start, w_end, deadline = log.warp_array("start")[wi], log.warp_array("end")[wi], log.warp_array("deadline")[wi]
-        seg = np.maximum(scan_start[:, None] + (band[None, :] * active[:, None]) // bands, deadline) if bands > 1 else scan_start[:, None]
+        w = sh.warp
+        w_start, w_end = log.warp_array("start")[w], log.warp_array("end")[w]
         zero = np.zeros(shape, dtype=np.int64)
         parts = {name: zero for name in STAGES}
-        parts["sensor"] = read - measured
         parts["warp"] = w_end - w_start
-        parts["wait"] = (w_start - read) + (seg - w_end)
-    if bad.any():
-        n = int(n_idx[np.argmax(bad.any(axis=1))])
-        raise _no_frame(cfg, n)
-    parts["scanout"] = scan - seg
-    parts["display"] = np.full(shape, display_ns, dtype=np.int64)
-    view = photon - measured
+        parts["wait"] = (w_start - sh.read) + (sh.segment - w_end)
+    parts["sensor"] = sh.read - sh.measured
+    parts["scanout"] = sh.scan - sh.segment
+    parts["display"] = np.full(shape, cfg.timing.delay_ns, dtype=np.int64)
+    photon = sh.photon
+    view = photon - sh.measured
     action = photon - log.frame_array("action_measured")[f]
     age = photon - log.frame_array("sim_start")[f]
 
@@ -194,5 +113,5 @@ def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
     repeated = int(np.all(f[1:] == f[:-1, -1:], axis=1).sum())
     busy = log.frame_array("busy_wait")[ids]
     stages = {name: np.ascontiguousarray(parts[name]) for name in STAGES if np.any(parts[name])}
-    return Budget(cfg, log, vsync, photon, view, action, age, f, stages, dropped, repeated,
-                  warps_missed, float(busy.mean()))
+    return Budget(cfg, log, sh.vsync, photon, view, action, age, f, stages, dropped, repeated,
+                  showing.missed(w0, cfg.frames), float(busy.mean()))

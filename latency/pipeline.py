@@ -13,7 +13,7 @@ Processes (one concept each):
 
 A stage computes its own end time from its drawn duration and yields one timeout to get there;
 the sensor and the vsync clock are computed, not simulated (see :mod:`latency.sensor`,
-:mod:`latency.clock`). Everything is logged as records (:mod:`latency.records`).
+:mod:`warp.pacing`). Everything is logged as records (:mod:`latency.records`).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 import simpy
 
 from latency.channel import Channel
-from latency.clock import VsyncClock
+from warp.pacing import VsyncClock, late_warp_start_ns
 from latency.config import PipelineConfig
 from latency.records import EventLog, FrameRecord, WarpRecord, no_cyclic_gc
 from latency.sensor import Sensor
@@ -224,7 +224,7 @@ class Model:
         n = 1
         while True:
             v = clock.time(n)
-            t = v - lead
+            t = late_warp_start_ns(v, lead)
             if t > env.now:
                 yield env.timeout(t - env.now)
             w = t + self._warp.draw()
@@ -233,15 +233,13 @@ class Model:
 
     def _continuous_warp(self) -> Proc:
         env, clock, cfg = self.env, self.clock, self.cfg
-        lead, bands, vblank = cfg.warp.lead_ns, cfg.warp.bands, cfg.scanout.vblank_ns
+        lead, bands, timing = cfg.warp.lead_ns, cfg.warp.bands, cfg.timing
         warps = self.log.warps
         n = 1
         while True:
             v = clock.time(n)
-            active = clock.time(n + 1) - v - vblank
-            for b in range(bands):
-                deadline = v + vblank + b * active // bands
-                t = deadline - lead
+            for b, deadline in enumerate(timing.band_starts_ns(v, clock.time(n + 1), bands).tolist()):
+                t = late_warp_start_ns(deadline, lead)
                 if t > env.now:
                     yield env.timeout(t - env.now)
                 w = t + self._warp.draw()

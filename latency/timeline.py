@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from latency.clock import VsyncClock
+from warp.pacing import VsyncClock
 from latency.metrics import Budget
 from latency.records import FRAME_STAGES
 

@@ -5,33 +5,30 @@ The core: :class:`Compositor` (one display: a warp, the warp-age limits, layers)
 of one interface (``RotationWarp`` here; ``ForwardDepthWarp``, ``ReverseDepthWarp`` by mode
 name), GPU resources in :mod:`warp.gpu` (the one place GL's bottom-left origin is converted),
 and :class:`ContinuousWarp` for band-by-band warping that races the beam.
+
+Exports are loaded lazily (PEP 562), so the pure parts (pacing, limits, scan geometry) can be
+imported without moderngl: the latency model uses them on machines with no GL stack.
 """
 
-from warp.compositor import MODES, Compositor, warp_class
-from warp.context import create_context
-from warp.continuous import ContinuousWarp
-from warp.errors import GLContextError, WarpError
-from warp.eye import SCAN_DIRECTIONS, DisplaySpec, EyeBuffer, Fov
-from warp.gpu import DisplayTarget, EyeTextures, load_program
-from warp.limits import DEFAULT_LIMITS, WarpLimits
-from warp.rotation import RotationWarp
+from importlib import import_module
 
-__all__ = [
-    "create_context",
-    "WarpError",
-    "GLContextError",
-    "Fov",
-    "EyeBuffer",
-    "DisplaySpec",
-    "SCAN_DIRECTIONS",
-    "EyeTextures",
-    "DisplayTarget",
-    "load_program",
-    "Compositor",
-    "MODES",
-    "warp_class",
-    "RotationWarp",
-    "ContinuousWarp",
-    "WarpLimits",
-    "DEFAULT_LIMITS",
-]
+_EXPORTS = {
+    "Compositor": "warp.compositor", "MODES": "warp.compositor", "warp_class": "warp.compositor",
+    "create_context": "warp.context",
+    "ContinuousWarp": "warp.continuous",
+    "GLContextError": "warp.errors", "WarpError": "warp.errors",
+    "SCAN_DIRECTIONS": "warp.eye", "DisplaySpec": "warp.eye", "EyeBuffer": "warp.eye", "Fov": "warp.eye",
+    "DisplayTarget": "warp.gpu", "EyeTextures": "warp.gpu", "load_program": "warp.gpu",
+    "DEFAULT_LIMITS": "warp.limits", "WarpLimits": "warp.limits",
+    "RotationWarp": "warp.rotation",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'warp' has no attribute {name!r}")

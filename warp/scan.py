@@ -14,6 +14,7 @@ import numpy as np
 
 from warp.eye import SCAN_DIRECTIONS
 from warp.errors import WarpError
+from warp.pacing import band_edges
 
 __all__ = ["scanline_count", "scanline_of", "scan_fractions", "gl_scan_coefficients", "Band", "bands"]
 
@@ -70,11 +71,12 @@ class Band:
 
 
 def bands(width: int, height: int, direction: str, count: int) -> list[Band]:
-    """Split the display into ``count`` bands of (nearly) equal scanline counts, in scan order."""
+    """Split the display into ``count`` bands of (nearly) equal scanline counts, in scan order:
+    band b starts at scanline ``ceil(b * N / count)`` (:func:`warp.pacing.band_edges`)."""
     n = scanline_count(width, height, direction)
     if not 1 <= count <= n:
         raise WarpError("bands", f"need 1 <= bands <= {n} scanlines, got {count}")
-    edges = np.linspace(0, n, count + 1).round().astype(int)
+    edges = band_edges(n, count)          # the model's band geometry (warp.pacing)
     k = 1.0 / max(n - 1, 1)
     out = []
     for i in range(count):

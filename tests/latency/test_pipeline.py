@@ -43,7 +43,10 @@ def test_continuous_warp_has_a_warp_per_band():
     log = simulate(load_pipeline("continuous-warp", frames=10))
     ref = [w for w in log.warps if w.refresh == 5]
     assert [w.band for w in ref] == list(range(16))
-    assert [w.deadline / MS for w in ref] == [80 + b for b in range(16)]
+    # each band's deadline is the scanout of its first line: band b starts at line ceil(b * 1080 / 16)
+    # of a 16 ms scan (62.5 Hz, no vblank), e.g. line 68 at 81.0074 ms
+    first_lines = [-(-b * 1080 // 16) for b in range(16)]
+    assert [w.deadline for w in ref] == [80 * MS + line * 16 * MS // 1080 for line in first_lines]
     assert all(w.deadline - w.read == MS for w in ref)
 
 

@@ -1,0 +1,164 @@
+"""What each scanline of each measured refresh shows: which frame, through which warp, set by
+which sensor sample, at which photon time.
+
+Everything that judges a run (latency budgets, registration error on a head trace) starts from
+here. :class:`Showing` prepares the event log once; :meth:`Showing.refreshes` answers for any
+range of refreshes, so a long run can be measured chunk by chunk in bounded memory.
+
+Sampled lines are given as scan positions (0 = first scanned line, see :func:`scan_positions`);
+all times are int64 ns of the simulation clock. Scanout and photon times come from
+:mod:`warp.pacing`, the policy the compositor itself runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from latency.config import PipelineConfig
+from latency.errors import LatencyError
+from latency.records import EventLog
+from warp.pacing import VsyncClock, band_edges, band_of
+
+__all__ = ["Shown", "Showing", "shown", "scan_positions"]
+
+
+def scan_positions(cfg: PipelineConfig) -> np.ndarray:
+    """(K,) scan position (0 = first scanned) of each sampled line, the lines in image order
+    (top to bottom, or left to right): every line, or ``report.lines`` evenly spread."""
+    lines = cfg.scan_lines
+    idx = np.arange(lines) if cfg.lines == 0 else np.rint(np.linspace(0, lines - 1, cfg.lines)).astype(np.int64)
+    if cfg.scanout.direction in ("bottom-to-top", "right-to-left"):
+        idx = lines - 1 - idx
+    return idx.astype(np.int64)
+
+
+@dataclass
+class Shown:
+    """Refreshes ``refresh`` (N,) at sampled scan positions ``positions`` (K,): arrays of int64 ns
+    (ids for ``frame`` and ``warp``), (N, K) unless said otherwise.
+
+    ``vsync``/``next_vsync`` (N,): the refresh's bounds; ``scan``/``photon``: each line's scanout
+    and photon time; ``segment``: when the image the line shows started being scanned out (the
+    scan start, its band's start, or a torn-in frame's end); ``frame``: the frame shown;
+    ``warp``: index into ``log.warps`` of the warp that drew the line (-1: no warp);
+    ``read``/``measured``: when the sample that set the line's view was read and measured;
+    ``band`` (K,): each position's warp band (0 without continuous warp)."""
+
+    refresh: np.ndarray
+    vsync: np.ndarray
+    next_vsync: np.ndarray
+    positions: np.ndarray
+    band: np.ndarray
+    scan: np.ndarray
+    photon: np.ndarray
+    segment: np.ndarray
+    frame: np.ndarray
+    warp: np.ndarray
+    read: np.ndarray
+    measured: np.ndarray
+
+
+class Showing:
+    """The event log of a finished run of ``cfg``, prepared to answer :meth:`refreshes`."""
+
+    def __init__(self, cfg: PipelineConfig, log: EventLog) -> None:
+        if not log.frames:
+            raise LatencyError(cfg.path, "the model produced no frames")
+        self.cfg, self.log = cfg, log
+        self.clock = VsyncClock(cfg.display.refresh_hz)
+        self.timing = cfg.timing
+        mode = cfg.warp.mode
+        self.bands = cfg.warp.bands if mode == "continuous" else 1
+        if mode == "none":
+            self._warp_table = None
+            if cfg.present.mode == "vsync":
+                present = log.frame_array("present")
+                self._shown = np.flatnonzero(present >= 0)
+                self._present = present[self._shown]
+            else:
+                end = log.frame_array("gpu_end")
+                done = np.flatnonzero(end >= 0)
+                order = done[np.argsort(end[done], kind="stable")]
+                self._order_end = end[order]
+                self._newest = np.maximum.accumulate(order) if order.size else order  # newest id done by each end
+        else:
+            warp_ref = log.warp_array("refresh")
+            if warp_ref.size == 0:
+                raise self.no_frame(cfg.warmup_frames)
+            table = -np.ones((int(warp_ref.max()) + 2, self.bands), dtype=np.int64)
+            table[warp_ref, log.warp_array("band")] = np.arange(len(warp_ref))
+            on_time = log.warp_array("on_time").astype(bool)
+            # a warp that missed its deadline is not shown: the last image that made it stays up
+            flat = table.ravel()
+            ok = (flat >= 0) & on_time[np.maximum(flat, 0)]
+            last_ok = np.maximum.accumulate(np.where(ok, np.arange(flat.size), -1))
+            self._warp_table = table
+            self._warp_ok = ok.reshape(table.shape)
+            self._warp_filled = np.where(last_ok >= 0, flat[np.maximum(last_ok, 0)], -1).reshape(table.shape)
+
+    def no_frame(self, n: int) -> LatencyError:
+        return LatencyError(self.cfg.path, f"refresh {n} shows no frame yet: raise run.warmup_frames")
+
+    def missed(self, first: int, count: int) -> int:
+        """How many (refresh, band) warps of refreshes ``first .. first + count - 1`` were not
+        shown (late or never run)."""
+        if self._warp_table is None:
+            return 0
+        n = np.arange(first, first + count)
+        return int((~self._warp_ok[np.minimum(n, len(self._warp_ok) - 1)]).sum() + self.bands * (n >= len(self._warp_ok)).sum())
+
+    def refreshes(self, first: int, count: int, positions: np.ndarray) -> Shown:
+        """What refreshes ``first .. first + count - 1`` show at scan ``positions``."""
+        cfg, log, clock, timing = self.cfg, self.log, self.clock, self.timing
+        pos = np.asarray(positions, dtype=np.int64)
+        n_idx = np.arange(first, first + count + 1, dtype=np.int64)
+        vs = np.fromiter((clock.time(int(n)) for n in n_idx), dtype=np.int64, count=n_idx.size)
+        vsync, next_vsync = vs[:-1], vs[1:]
+        scan = timing.scan_ns(vsync[:, None], next_vsync[:, None], pos[None, :])
+        scan_start = vsync + timing.vblank_ns
+        shape = scan.shape
+        band = band_of(pos, timing.lines, self.bands) if self.bands > 1 else np.zeros_like(pos)
+        warp = np.full(shape, -1, dtype=np.int64)
+        if self._warp_table is None:
+            if cfg.present.mode == "vsync":
+                if self._shown.size == 0 or self._present[0] > vsync[0]:   # a stage longer than the warm-up
+                    raise self.no_frame(first)
+                pick = np.searchsorted(self._present, vsync, side="right") - 1
+                fid = np.where(pick >= 0, self._shown[np.maximum(pick, 0)], -1)
+                fid = np.broadcast_to(fid[:, None], shape).copy()
+                segment = np.broadcast_to(scan_start[:, None], shape).copy()
+            else:
+                if self._order_end.size == 0:
+                    raise self.no_frame(first)
+                pick = np.searchsorted(self._order_end, scan, side="right") - 1
+                fid = np.where(pick >= 0, self._newest[np.maximum(pick, 0)], -1)
+                end = log.frame_array("gpu_end")
+                segment = np.maximum(end[np.maximum(fid, 0)], scan_start[:, None])
+            bad = fid < 0
+            f = np.maximum(fid, 0)
+            read, measured = log.frame_array("view_read")[f], log.frame_array("view_measured")[f]
+        else:
+            rows = np.minimum(n_idx[:-1], len(self._warp_filled) - 1)
+            wid = self._warp_filled[rows[:, None], band[None, :]]
+            bad = wid < 0
+            warp = np.maximum(wid, 0)
+            fid = log.warp_array("frame")[warp]
+            bad |= fid < 0
+            f = np.maximum(fid, 0)
+            read, measured = log.warp_array("read")[warp], log.warp_array("measured")[warp]
+            if self.bands > 1:
+                starts = timing.scan_ns(vsync[:, None], next_vsync[:, None], band_edges(timing.lines, self.bands)[None, band])
+                segment = np.maximum(starts, log.warp_array("deadline")[warp])
+            else:
+                segment = np.broadcast_to(scan_start[:, None], shape).copy()
+        if bad.any():
+            raise self.no_frame(int(n_idx[np.argmax(bad.any(axis=1))]))
+        return Shown(n_idx[:-1], vsync, next_vsync, pos, band, scan, scan + timing.delay_ns, segment, f, warp, read, measured)
+
+
+def shown(cfg: PipelineConfig, log: EventLog, first_refresh: int, count: int, positions: np.ndarray) -> Shown:
+    """What refreshes ``first_refresh .. first_refresh + count - 1`` of a run show at scan
+    ``positions`` (one-off; prepare a :class:`Showing` to ask for many ranges)."""
+    return Showing(cfg, log).refreshes(first_refresh, count, positions)
