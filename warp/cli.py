@@ -167,7 +167,61 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--size", default=None, metavar="WxH", help="per-eye size (default 1080x1200; --quick: 270x300)")
     b.add_argument("--repeats", type=int, default=None, metavar="N", help="timed repeats per case (median is reported)")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
+    _add_daemon_parsers(sub, fmt)
     return p
+
+
+SERVE_EPILOG = """\
+examples:
+  # a DK2 at a size this machine's CPU renderer keeps up with, a synthetic head, 600 refreshes:
+  warpd serve --headset dk2 --set display.width_px=240 --set display.height_px=270 --frames 600 --stats-out s.json
+  # in another shell: an application that stalls 50 ms every 100 frames (the display keeps going):
+  warpd demo-client --stall-every 100 --stall-ms 50 --frames 1000
+  warpd stats
+  # race the beam in 8 bands, record what the user saw:
+  warpd serve --continuous 8 --sink video:seen.mp4 --frames 300
+
+SIGINT/SIGTERM stop it cleanly (socket, shared memory and sinks closed, stats written).
+errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows the traceback)."""
+
+
+def _add_daemon_parsers(sub, fmt) -> None:
+    s = sub.add_parser("serve", help="run the compositor daemon: a virtual display fed by client applications",
+                       description="Run the warp compositor daemon: keep a virtual display's vsync on the monotonic clock, take\n"
+                                   "frames from client applications (warp.client, docs/warpd-protocol.md), and warp the newest to\n"
+                                   "the newest head pose just before each scanout, re-warping the last one when a client is late.",
+                       epilog=SERVE_EPILOG, formatter_class=fmt)
+    s.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    s.add_argument("--headset", default=None, metavar="NAME|FILE", help="headset config (default dk2): its panel, refresh and scanout timing")
+    s.add_argument("--set", action="append", default=[], metavar="key=value", help="override a headset key, e.g. --set display.width_px=540 (repeatable)")
+    s.add_argument("--config", metavar="FILE", help="a TOML file with a [serve] table of these options (the command line wins)")
+    s.add_argument("--socket", metavar="PATH", help="Unix socket (default $XDG_RUNTIME_DIR/m2p/warpd.sock)")
+    s.add_argument("--tracker", default=None, metavar="SPEC", help="dk1 | dk2 | serial:URL?framing=... | replay:TRACE | synthetic[:yaw_deg=20,hz=0.5,rate_hz=1000] (default synthetic)")
+    s.add_argument("--mode", choices=("rotation", "forward-depth", "reverse-depth"), default=None, help="warp: rotation (default) or a depth-aware one (clients must send depth)")
+    s.add_argument("--continuous", type=int, default=None, metavar="BANDS", help="race the beam: warp each eye in BANDS bands, each just before scanout reaches it")
+    s.add_argument("--predict", choices=("velocity", "none"), default=None, help="pose prediction to each scanline's photon time: velocity (default) or none (newest pose held)")
+    s.add_argument("--sink", default=None, metavar="SPEC", help="null (default) | png:DIR | video:FILE.mp4 | shm:NAME: where the displayed images go")
+    s.add_argument("--metrics", default=None, metavar="HOST:PORT", help="serve /metrics (Prometheus) and a live frame-timing page at http://HOST:PORT/ (default off; HOST 127.0.0.1)")
+    s.add_argument("--frames", type=int, default=None, metavar="N", help="stop after N refreshes and write the stats")
+    s.add_argument("--stats-out", default=None, metavar="FILE.json", help="write the summary here and the per-refresh records to FILE.csv beside it")
+
+    d = sub.add_parser("demo-client", help="an application stand-in: renders the test scene at the predicted display pose",
+                       description="Connect to 'warpd serve' and render warp/scene.py for each frame at the display pose the daemon\n"
+                                   "predicts, optionally stalling, so you can watch time warp keep the display alive.",
+                       epilog="example:\n  warpd demo-client --render-ms 4 --stall-every 100 --stall-ms 50 --frames 600\n", formatter_class=fmt)
+    d.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    d.add_argument("--socket", metavar="PATH", help="the daemon's socket (default $XDG_RUNTIME_DIR/m2p/warpd.sock)")
+    d.add_argument("--render-ms", type=float, default=0.0, metavar="MS", help="extra time each frame takes, ms (on top of the real rendering)")
+    d.add_argument("--stall-every", type=int, default=0, metavar="N", help="stall every N-th frame (0: never)")
+    d.add_argument("--stall-ms", type=float, default=0.0, metavar="MS", help="how long a stall lasts, ms")
+    d.add_argument("--frames", type=int, default=None, metavar="N", help="end after N frames (default: until the daemon stops)")
+
+    st = sub.add_parser("stats", help="the daemon's last second: refreshes, new vs re-warped frames, missed, timings",
+                        description="Ask a running 'warpd serve' for its last second of refreshes.", formatter_class=fmt)
+    st.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    st.add_argument("--socket", metavar="PATH", help="the daemon's socket (default $XDG_RUNTIME_DIR/m2p/warpd.sock)")
+    st.add_argument("--json", action="store_true", help="print the summary as JSON")
+    st.add_argument("--watch", action="store_true", help="refresh the table every second until Ctrl-C")
 
 
 def _deg(fov: Fov) -> list[float]:
@@ -314,6 +368,10 @@ def _main(args: list[str]) -> int:
         return _bench(a)
     if a.command == "scene":
         return _scene(a)
+    if a.command in ("serve", "demo-client", "stats"):
+        from warp import daemon_cli
+
+        return {"serve": daemon_cli.serve, "demo-client": daemon_cli.demo_client, "stats": daemon_cli.stats}[a.command](a)
     raise AssertionError(f"unhandled command {a.command!r}")  # argparse requires one of the above
 
 

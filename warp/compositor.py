@@ -144,17 +144,24 @@ class Compositor:
         used = []
         for band, due in band_views(target.width, target.height, self.display.scan_direction, bands, band_poses):
             view = due()
-            first = self._limited(source, view.pose_first, view.age_first_ns)
-            last = self._limited(source, view.pose_last, view.age_last_ns)
-            limited = BandView(band, first, last, view.age_first_ns, view.age_last_ns)
-            start, end = frame_poses_for_band(limited)
-            self.warp.render(source, self.display, start, end, target, scissor=band.rect)
-            if view.age_first_ns is not None:
-                gains = (fade_gain(view.age_first_ns, self.limits), fade_gain(view.age_last_ns, self.limits))
-                self._apply_fade(target, gains, (band.t_first, band.t_last), band.rect)
-            self._layers(start, end, target, band.rect)
+            self.composite_band(source, view, target)
             used.append(view)
         return target, used
+
+    def composite_band(self, source: EyeTextures, view: BandView, target: DisplayTarget) -> None:
+        """Warp one band (``view.band``, with its poses and ages) into ``target`` without clearing
+        anything else: limits, fade and layers applied to the band only. The caller clears the
+        target once per refresh; the daemon uses this to race the beam across both eyes."""
+        band = view.band
+        first = self._limited(source, view.pose_first, view.age_first_ns)
+        last = self._limited(source, view.pose_last, view.age_last_ns)
+        limited = BandView(band, first, last, view.age_first_ns, view.age_last_ns)
+        start, end = frame_poses_for_band(limited)
+        self.warp.render(source, self.display, start, end, target, scissor=band.rect)
+        if view.age_first_ns is not None:
+            gains = (fade_gain(view.age_first_ns, self.limits), fade_gain(view.age_last_ns, self.limits))
+            self._apply_fade(target, gains, (band.t_first, band.t_last), band.rect)
+        self._layers(start, end, target, band.rect)
 
     def release(self) -> None:
         for obj in (self.warp, self._fade_vao, self._fade, self._target):

@@ -16,7 +16,8 @@ from fractions import Fraction
 
 import numpy as np
 
-__all__ = ["VsyncClock", "band_edges", "band_of", "photon_delay_ns", "DisplayTiming", "late_warp_start_ns"]
+__all__ = ["VsyncClock", "band_edges", "band_of", "photon_delay_ns", "DisplayTiming", "late_warp_start_ns",
+           "CompositorPacer", "PacerPrediction", "PacerInfo"]
 
 
 class VsyncClock:
@@ -112,3 +113,132 @@ def late_warp_start_ns(vsync_ns: int, lead_ns: int) -> int:
     """When the warp of the refresh starting at ``vsync_ns`` (or of a band whose scanout starts
     then) begins: ``lead_ns`` before it."""
     return vsync_ns - lead_ns
+
+
+# -- the compositor's own pacing (the daemon's wake-up; the model's warpd pipeline) --------------
+
+@dataclass(frozen=True, slots=True)
+class PacerPrediction:
+    """What :meth:`CompositorPacer.predict` says for one compositor frame (all ns):
+    ``wake_up_ns``: when to wake and start the warp; ``desired_present_ns``: the vsync (or band
+    start) the warp must be done by; ``predicted_display_ns``: when its photons are predicted
+    (present + present-to-display); ``period_ns``: the refresh period; ``lead_ns`` = present - wake."""
+
+    frame_id: int
+    wake_up_ns: int
+    desired_present_ns: int
+    predicted_display_ns: int
+    period_ns: int
+    lead_ns: int
+
+
+@dataclass(frozen=True, slots=True)
+class PacerInfo:
+    """What happened to one predicted frame (the feedback of :meth:`CompositorPacer.info`, ns):
+    ``actual_present_ns``: when the warp was done (the image could be scanned out from then on);
+    ``present_margin_ns`` = desired - actual (negative: missed); ``work_ns``: compositor time spent."""
+
+    frame_id: int
+    desired_present_ns: int
+    actual_present_ns: int
+    present_margin_ns: int
+    work_ns: int
+    missed: bool
+    comp_time_ns: int
+
+
+class CompositorPacer:
+    """When the compositor wakes for each refresh, learning from what happened (Monado's
+    ``u_pacing_compositor`` habit: predict, then info; defaults from its published ones).
+
+    The compositor wakes ``comp_time + margin`` before the vsync it targets. ``comp_time`` starts
+    at ``comp_fraction`` (10 %) of the period and stays within [that, ``max_fraction`` (30 %)];
+    after a miss it grows by ``miss_fraction`` (4 %) of the period. m2p adds two rules: it never
+    falls below ``work_headroom`` x the longest compositor time of the last ``history`` frames
+    (so a known cost is covered before it misses), and when frames are comfortably early it
+    shrinks by ``relax_fraction`` of the period a frame back toward that need.
+    ``present_to_display_ns`` (default 4 ms) turns a present time into a display time where the
+    caller has no better figure (the daemon passes its panel's own photon delay).
+    Pure: time is passed in; nothing reads a clock.
+    """
+
+    def __init__(self, period_ns: float, *, present_to_display_ns: int = 4_000_000, margin_ns: int = 1_000_000,
+                 comp_fraction: float = 0.10, max_fraction: float = 0.30, miss_fraction: float = 0.04,
+                 relax_fraction: float = 0.005, work_headroom: float = 1.2, history: int = 60) -> None:
+        if not period_ns > 0:
+            raise ValueError(f"period must be positive, got {period_ns!r}")
+        if not 0 < comp_fraction <= max_fraction < 1:
+            raise ValueError(f"need 0 < comp_fraction <= max_fraction < 1, got {comp_fraction}, {max_fraction}")
+        if margin_ns < 0 or present_to_display_ns < 0:
+            raise ValueError("margin and present-to-display must be >= 0 ns")
+        self.period_ns = float(period_ns)
+        self.present_to_display_ns = int(present_to_display_ns)
+        self.margin_ns = int(margin_ns)
+        self.min_comp_ns = int(round(comp_fraction * period_ns))
+        self.max_comp_ns = int(round(max_fraction * period_ns))
+        self.miss_step_ns = int(round(miss_fraction * period_ns))
+        self.relax_step_ns = int(round(relax_fraction * period_ns))
+        self.work_headroom = float(work_headroom)
+        self._comp_ns = self.min_comp_ns
+        self._work: list[int] = []
+        self._history = int(history)
+        self._frame_id = -1
+        self._last_present = None  # never target the same present twice
+        self.missed = 0
+        self.frames = 0
+
+    @property
+    def comp_time_ns(self) -> int:
+        """The compositor time currently budgeted (ns)."""
+        return self._comp_ns
+
+    @property
+    def lead_ns(self) -> int:
+        """How long before its deadline the compositor wakes: comp_time + margin (ns)."""
+        return self._comp_ns + self.margin_ns
+
+    def _need_ns(self) -> int:
+        return int(round(max(self._work) * self.work_headroom)) if self._work else 0
+
+    def observe_work(self, work_ns: int) -> None:
+        """Learn a compositor time (ns) without a frame (e.g. a calibration warp before the first
+        refresh); comp_time rises to cover it, within the bounds."""
+        self._work.append(int(work_ns))
+        del self._work[:-self._history]
+        self._comp_ns = min(self.max_comp_ns, max(self._comp_ns, self._need_ns()))
+
+    def predict(self, now_ns: int, clock: VsyncClock) -> PacerPrediction:
+        """The next frame: the first vsync whose wake-up (vsync - lead) is at or after ``now_ns``
+        and later than the previous prediction's."""
+        lead = self.lead_ns
+        n = clock.index_at_or_after(now_ns + lead)
+        present = clock.time(n)
+        if self._last_present is not None and present <= self._last_present:
+            n = clock.index_at_or_after(self._last_present + 1)
+            present = clock.time(n)
+        self._last_present = present
+        self._frame_id += 1
+        return PacerPrediction(self._frame_id, present - lead, present, present + self.present_to_display_ns,
+                               int(round(clock.period_ns)), lead)
+
+    def deadline(self, deadline_ns: int) -> int:
+        """When to wake for a deadline that is not a vsync (a band start): deadline - lead (ns)."""
+        return late_warp_start_ns(deadline_ns, self.lead_ns)
+
+    def info(self, frame_id: int, desired_present_ns: int, actual_present_ns: int, work_ns: int) -> PacerInfo:
+        """Feed back what happened to frame ``frame_id`` and adapt comp_time (see the class)."""
+        margin = int(desired_present_ns) - int(actual_present_ns)
+        missed = margin < 0
+        self.frames += 1
+        self._work.append(int(work_ns))
+        del self._work[:-self._history]
+        need = self._need_ns()
+        comp = self._comp_ns
+        if missed:
+            self.missed += 1
+            comp += self.miss_step_ns
+        elif margin > self.margin_ns + self.relax_step_ns and comp > need:
+            comp -= self.relax_step_ns
+        comp = max(comp, need, self.min_comp_ns)
+        self._comp_ns = min(comp, self.max_comp_ns)
+        return PacerInfo(frame_id, int(desired_present_ns), int(actual_present_ns), margin, int(work_ns), missed, self._comp_ns)

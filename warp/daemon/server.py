@@ -1,0 +1,637 @@
+"""``warpd serve``: the compositor daemon's loop.
+
+One thread does everything that decides when (the tracker reads its device on its own thread):
+
+1. ask the pacer (:class:`warp.pacing.CompositorPacer`) when to wake for the next vsync;
+2. until then serve the clients (a ``selectors`` loop whose timeout ends ``spin_ns`` before the
+   wake-up), then spin the last fraction of a millisecond;
+3. take the newest complete client frame (uploaded to GPU textures when its END_FRAME arrived),
+   else the last one again (re-warp); take the newest pose and predict it to the first and last
+   scanline's photon time of each eye (per band, racing the beam, with ``--continuous``); warp;
+   past the maximum warp age fade to black (warp.limits); wait for the GPU;
+4. record the refresh (warp.daemon.records), tell the pacer what happened, feed the sink.
+
+The display is virtual: vsyncs on the monotonic clock at the headset's refresh, photon times per
+scanline from warp.pacing.DisplayTiming, exactly as the model computes them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from devices.atomic import atomic_write_many
+from devices.errors import M2PError
+from devices.pose import IDENTITY, Pose
+from warp import protocol as P
+from warp.compositor import Compositor
+from warp.continuous import BandView
+from warp.daemon.headset import VirtualDisplay
+from warp.daemon.records import SAMPLED_LINES, RecordRing, summary
+from warp.daemon.session import IMAGE_COUNT, FrameGrant, Session
+from warp.daemon.wire import Connection, listen, peer_credentials
+from warp.errors import WarpError
+from warp.eye import EyeBuffer, Fov, linear_depth_from_window
+from warp.gpu import DisplayTarget, EyeTextures
+from warp.limits import DEFAULT_LIMITS
+from warp.pacing import CompositorPacer, VsyncClock
+from warp.scan import bands as scan_bands
+
+__all__ = ["Daemon", "ServeOptions", "IPD_M", "eye_pose"]
+
+IPD_M = 0.064
+"""Distance between the eyes, metres: eye poses are the head pose moved -IPD/2 (left) and
++IPD/2 (right) along the head's +X (the client library uses the same figure)."""
+
+SPIN_NS = 500_000
+"""The loop sleeps in select() until this long before a wake-up, then spins (busy-waits)."""
+SWITCH_INTERVAL_S = 0.0005
+"""Python's thread switch interval while serving (default 5 ms): how long the tracker's thread may
+keep the interpreter lock when the refresh loop wants it back."""
+
+
+def eye_pose(head: Pose, eye: int) -> Pose:
+    """World-from-eye pose of eye ``eye`` (0 left, 1 right) for a world-from-head pose."""
+    dx = (-0.5 if eye == 0 else 0.5) * IPD_M
+    offset = head.rotation.apply((dx, 0.0, 0.0))
+    return Pose(head.orientation, tuple(np.asarray(head.position) + offset))
+
+
+@dataclass
+class ServeOptions:
+    socket_path: Path
+    mode: str = "rotation"
+    bands: int = 0                     # 0: one warp per refresh; N: continuous warp in N bands
+    predict: str = "velocity"          # velocity | none
+    frames: int | None = None          # stop after N refreshes
+    stats_out: Path | None = None
+    margin_ns: int = 1_000_000
+    spin_ns: int = SPIN_NS
+    ring: int = 65536
+    log: object = None                 # callable(str) for status lines (stderr)
+
+
+@dataclass
+class _Frame:
+    """A client frame on the GPU: textures per eye, render poses, its grant, its quads."""
+
+    textures: list
+    grant: FrameGrant | None = None
+    session_id: int = -1
+    depth: bool = False
+    quads: list = field(default_factory=list)   # [(eyeVisibility, HeadLockedQuad)]
+
+
+class Daemon:
+    """The compositor daemon: ``run()`` serves until ``--frames`` refreshes or a signal."""
+
+    def __init__(self, ctx, display: VirtualDisplay, tracker, options: ServeOptions, sink=None, head=None, metrics=None, clock=time.monotonic_ns) -> None:
+        self.ctx, self.display, self.tracker, self.opt = ctx, display, tracker, options
+        self.sink, self.head, self.metrics, self.now = sink, head, metrics, clock
+        d = display
+        self.spec = d.spec
+        self.comps = [Compositor(ctx, d.spec, mode=options.mode) for _ in range(2)]
+        self.targets = [DisplayTarget(ctx, d.spec.width_px, d.spec.height_px) for _ in range(2)]
+        if options.bands and not 1 <= options.bands <= d.eye_lines:
+            raise WarpError("--continuous", f"need 1..{d.eye_lines} bands (the scanlines of one eye), got {options.bands}")
+        self.pacer = CompositorPacer(d.period_ns, present_to_display_ns=d.timing.delay_ns, margin_ns=options.margin_ns)
+        if options.bands:
+            band_period = d.period_ns / (options.bands * (2 if d.eyes == "sequential" else 1))
+            self.band_pacer = CompositorPacer(band_period, present_to_display_ns=d.timing.delay_ns,
+                                              margin_ns=min(options.margin_ns, int(band_period // 4)))
+        self.ring = RecordRing(options.ring)
+        self.counters = {"clients_connected": 0, "clients_dropped": 0, "clients_left": 0, "tracker_errors": 0,
+                         "tracker_error": None, "tracker_ended": False, "tracker_stale_refreshes": 0,
+                         "tracker_events": {}, "errors": [], "stopped_by": None}
+        self.sessions: dict[int, Session] = {}
+        self._next_session = 1
+        self.current: _Frame | None = None
+        self.pending: _Frame | None = None
+        self._spare: list[_Frame] = []
+        self._stop: str | None = None
+        self._sel = selectors.DefaultSelector()
+        self.sock: socket.socket | None = None
+        self.clock: VsyncClock | None = None
+        self._held_pose: tuple[int, Pose] | None = None
+        self._positions = np.rint(np.linspace(0, d.timing.lines - 1, SAMPLED_LINES)).astype(np.int64)
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def _log(self, text: str) -> None:
+        if self.opt.log is not None:
+            self.opt.log(text)
+
+    def request_stop(self, why: str) -> None:
+        self._stop = why
+
+    def open(self) -> None:
+        self.sock = listen(self.opt.socket_path)
+        self._sel.register(self.sock, selectors.EVENT_READ, None)
+
+    def _calibrate(self) -> None:
+        """Warm the GL pipeline up (shader compilation, first-use costs) and seed the pacer with the
+        measured cost of a whole refresh's warp, before the first vsync is targeted."""
+        w, h = self.spec.width_px, self.spec.height_px
+        color = np.zeros((h, w, 4), np.uint8)
+        color[..., 3] = 255
+        depth = np.full((h, w), 5.0, np.float32) if self.opt.mode != "rotation" else None
+        frame = self._new_frame(depth is not None)
+        for e in range(2):
+            frame.textures[e].update(EyeBuffer(color, IDENTITY, self.spec.fov, depth))
+        times = []
+        for _ in range(8):
+            t0 = self.now()
+            self._warp_all(frame, lambda pos: (IDENTITY, 0), 0, self.clock.time(1), self.clock.time(2), measure_only=True)
+            self.ctx.finish()
+            times.append(self.now() - t0)
+        self._spare.append(frame)
+        work = int(np.median(times[2:]))
+        if self.opt.bands:
+            per_band = work / (self.opt.bands * (2 if self.display.eyes == "sequential" else 1))
+            self.band_pacer.observe_work(int(per_band * 1.5))
+        self.pacer.observe_work(work)
+        self._log(f"warpd: calibrated: a refresh's warp takes {work / 1e6:.2f} ms ({100 * work / self.display.period_ns:.0f}% of the period); compositor time {self.pacer.comp_time_ns / 1e6:.2f} ms")
+
+    def close(self) -> None:
+        for s in list(self.sessions.values()):
+            self._drop(s, None, counted=False)
+        if self.sock is not None:
+            try:
+                self._sel.unregister(self.sock)
+            except (KeyError, ValueError):
+                pass
+            self.sock.close()
+            self.sock = None
+            try:
+                os.unlink(self.opt.socket_path)
+            except FileNotFoundError:
+                pass
+        self._sel.close()
+        for f in [self.current, self.pending, *self._spare]:
+            if f is not None:
+                self._release_frame(f)
+        self.current = self.pending = None
+        self._spare = []
+        for c in self.comps:
+            c.release()
+        for t in self.targets:
+            t.release()
+        if self.sink is not None:
+            self.sink.close()
+
+    # -- statistics --------------------------------------------------------------------------------
+    def stats(self, last: int | None = None) -> dict:
+        c = dict(self.counters)
+        c["clients"] = len(self.sessions)
+        c["comp_time_ms"] = round(self.pacer.comp_time_ns / 1e6, 4)
+        c["period_ms"] = round(self.display.period_ns / 1e6, 4)
+        c["mode"] = self.opt.mode
+        c["bands"] = self.opt.bands
+        c["headset"] = self.display.name
+        c["size"] = [self.spec.width_px, self.spec.height_px]
+        return summary(self.ring.rows(last), self.ring.lines(last), c)
+
+    def write_stats(self) -> None:
+        if self.opt.stats_out is None:
+            return
+        out = Path(self.opt.stats_out)
+        csv_path = out.with_suffix(".csv")
+        text, rows = json.dumps(self.stats(), indent=2) + "\n", self.ring.csv_text()
+        atomic_write_many([(out, lambda f: f.write(text), False), (csv_path, lambda f: f.write(rows), False)], error=WarpError)
+
+    # -- clients -----------------------------------------------------------------------------------
+    def _accept(self) -> None:
+        while True:
+            try:
+                s, _ = self.sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            s.setblocking(False)
+            try:
+                pid, uid, _gid = peer_credentials(s)
+            except OSError:
+                s.close()
+                continue
+            sid = self._next_session
+            self._next_session += 1
+            session = Session(Connection(s, f"client {sid} (pid {pid})"), sid, pid, uid)
+            self.counters["clients_connected"] += 1
+            if uid != os.getuid():
+                self._drop(session, P.ProtocolError(f"{session.peer}: uid", f"uid {uid} is not the daemon's ({os.getuid()})", "denied"))
+                continue
+            self.sessions[sid] = session
+            self._sel.register(s, selectors.EVENT_READ, sid)
+            if self.metrics is not None:
+                self.metrics.client_connected()
+
+    def _drop(self, session: Session, err: M2PError | None, counted: bool = True) -> None:
+        """Send ``err`` (if any) and close the client; its shared memory is unlinked."""
+        if err is not None:
+            code = P.ERROR_CODES.get(getattr(err, "code", "malformed"), 1)
+            field_name = (err.where or "").rsplit(": ", 1)[-1][: P.MAX_NAME_BYTES]
+            try:
+                session.conn.send(P.Error(code, field_name, err.line()))
+            except (ConnectionError, M2PError):
+                pass
+            if counted:
+                self.counters["clients_dropped"] += 1
+                errors = self.counters["errors"]
+                if len(errors) < 20:
+                    errors.append(err.line())
+                if self.metrics is not None:
+                    self.metrics.client_dropped()
+        elif counted:
+            self.counters["clients_left"] += 1
+        if session.id in self.sessions:
+            del self.sessions[session.id]
+            try:
+                self._sel.unregister(session.conn.sock)
+            except (KeyError, ValueError):
+                pass
+        session.close()
+
+    def _serve(self, session: Session) -> None:
+        try:
+            messages = session.conn.read_messages()
+            for m in messages:
+                self._handle(session, m)
+                if session.id not in self.sessions:
+                    return
+        except M2PError as err:
+            self._drop(session, err)
+            return
+        except ConnectionError:
+            self._drop(session, None)
+            return
+        if session.conn.closed and session.id in self.sessions:
+            self._drop(session, None)
+
+    def _handle(self, s: Session, m: object) -> None:
+        if isinstance(m, P.StatsRequest):
+            s.conn.send(P.Stats(json.dumps(self.stats(last=int(round(1e9 / self.display.period_ns))))))
+            return
+        if isinstance(m, P.Bye):
+            self._drop(s, None)
+            return
+        if s.hello is None:
+            if not isinstance(m, P.Hello):
+                raise P.ProtocolError(f"{s.peer}: {type(m).__name__}", "the first message must be HELLO (or STATS_REQUEST)", "state")
+            self._hello(s, m)
+            return
+        if isinstance(m, P.Hello):
+            raise P.ProtocolError(f"{s.peer}: HELLO", "sent twice", "state")
+        if isinstance(m, P.WaitFrame):
+            s.conn.send(self._wait_frame(s))
+        elif isinstance(m, P.Locate):
+            s.conn.send(self._locate(m.time))
+        elif isinstance(m, P.Acquire):
+            s.conn.send(P.ImageIndex(m.swapchain, s.acquire(m.swapchain)))
+        elif isinstance(m, P.Release):
+            s.release(m.swapchain, m.index)
+            s.conn.send(P.Ok(int(P.MessageType.RELEASE)))
+        elif isinstance(m, P.EndFrame):
+            self._end_frame(s, m)
+            s.conn.send(P.Ok(int(P.MessageType.END_FRAME)))
+        else:
+            raise P.ProtocolError(f"{s.peer}: {type(m).__name__}", "not a request a client may send")
+
+    def _hello(self, s: Session, m: P.Hello) -> None:
+        from warp.shm import SharedImages
+
+        w, h = self.spec.width_px, self.spec.height_px
+        s.hello, s.name = m, m.name
+        s.color = SharedImages.create("color", IMAGE_COUNT, (2, h, w, 4), "u1")
+        if m.flags & P.HELLO_WANTS_DEPTH:
+            s.depth = SharedImages.create("depth", IMAGE_COUNT, (2, h, w), "<f4")
+        if m.flags & P.HELLO_WANTS_QUADS:
+            s.quad = SharedImages.create("quad", IMAGE_COUNT, (m.quadHeight, m.quadWidth, 4), "u1")
+        hz = self.display.refresh_hz
+        fov = self.spec.fov
+        s.conn.send(P.Welcome(s.id, w, h, hz.numerator, hz.denominator, (fov.left, fov.right, fov.up, fov.down) * 2,
+                              P.SCAN_CODES[self.spec.scan_direction], IMAGE_COUNT, m.quadWidth, m.quadHeight,
+                              s.color.name, s.depth.name if s.depth else "", s.quad.name if s.quad else ""))
+
+    def _display_time(self, n: int) -> int:
+        """OpenXR's predicted display time of refresh ``n``: the photon time of the panel's middle
+        line (the middle of the interval the frame is shown in)."""
+        c, t = self.clock, self.display.timing
+        return int(t.photon_ns(c.time(n), c.time(n + 1), t.lines // 2))
+
+    def _wait_frame(self, s: Session) -> P.FrameTiming:
+        now = self.now()
+        c = self.clock
+        lead = self.pacer.lead_ns
+        app = int(s.app_time_ns) + self.opt.margin_ns
+        n = max(c.index_at_or_after(now + lead + app), s.last_vsync_index + 1)
+        s.last_vsync_index = n
+        fid = s.next_frame_id
+        s.next_frame_id += 1
+        grant = FrameGrant(fid, n, self._display_time(n), now)
+        s.grants[fid] = grant
+        if len(s.grants) > 8:  # a client that never ends its frames keeps only the newest grants
+            for k in sorted(s.grants)[:-8]:
+                del s.grants[k]
+        return P.FrameTiming(fid, grant.display_ns, int(round(c.period_ns)), max(now, c.time(n) - lead - app), 1)
+
+    def _pose_sample(self) -> tuple[int, Pose]:
+        """(time, pose) of the newest tracker sample; the last one held when the tracker fails."""
+        try:
+            st = self.tracker.state()
+            if st.samples > 0:
+                self._held_pose = (st.t_ns, st.pose)
+            if st.stale:
+                self.counters["tracker_stale_refreshes"] += 1
+        except M2PError as err:
+            self._tracker_failed(err)
+        except Exception as err:  # noqa: BLE001 - a driver's own error type: the display goes on
+            self._tracker_failed(WarpError("tracker", repr(err)))
+        if self._held_pose is None:
+            return self.now(), IDENTITY
+        return self._held_pose
+
+    def _tracker_failed(self, err: M2PError) -> None:
+        self.counters["tracker_errors"] += 1
+        if self.counters["tracker_error"] is None:
+            self.counters["tracker_error"] = err.line()
+            self._log(f"warpd: tracker failed, holding the last pose: {err.line()}")
+
+    def _predicted(self, sample: tuple[int, Pose], t_ns: int) -> Pose:
+        if self.opt.predict == "none" or self.counters["tracker_error"] is not None:
+            return sample[1]
+        try:
+            return self.tracker.pose_at(int(t_ns)).pose
+        except M2PError:
+            return sample[1]
+
+    def _locate(self, t_ns: int) -> P.Location:
+        sample = self._pose_sample()
+        pose = self._predicted(sample, t_ns)
+        flags = P.LOCATION_ORIENTATION_VALID
+        try:
+            if self.tracker.state().stale:
+                flags |= P.LOCATION_STALE
+        except Exception:  # noqa: BLE001
+            flags |= P.LOCATION_STALE
+        return P.Location(t_ns, pose.orientation, pose.position, flags)
+
+    # -- frames on the GPU -------------------------------------------------------------------------
+    def _new_frame(self, depth: bool) -> _Frame:
+        for i, f in enumerate(self._spare):
+            if f.depth == depth:
+                return self._spare.pop(i)
+        w, h = self.spec.width_px, self.spec.height_px
+        color = np.zeros((h, w, 4), np.uint8)
+        d = np.ones((h, w), np.float32) if depth else None
+        return _Frame([EyeTextures(self.ctx, EyeBuffer(color, IDENTITY, self.spec.fov, d)) for _ in range(2)], depth=depth)
+
+    def _release_frame(self, f: _Frame) -> None:
+        for t in f.textures:
+            t.release()
+        for _, q in f.quads:
+            q.release()
+
+    def _recycle(self, f: _Frame | None) -> None:
+        if f is None:
+            return
+        for _, q in f.quads:
+            q.release()
+        f.quads = []
+        self._spare.append(f)
+
+    def _end_frame(self, s: Session, m: P.EndFrame) -> None:
+        grant = s.grants.pop(m.frameId, None)
+        if grant is None:
+            raise P.ProtocolError(f"{s.peer}: END_FRAME.frameId", f"frame {m.frameId} was not given by WAIT_FRAME (or was ended already)", "state")
+        proj = m.layers[0]
+        s.check_ready(P.SWAPCHAIN_PROJECTION, proj.imageIndex, "END_FRAME.layers[0].imageIndex")
+        quads = [q for q in m.layers[1:]]
+        for i, q in enumerate(quads, start=1):
+            s.check_ready(P.SWAPCHAIN_QUAD, q.imageIndex, f"END_FRAME.layers[{i}].imageIndex")
+        if proj.depth and s.depth is None:
+            raise P.ProtocolError(f"{s.peer}: END_FRAME.layers[0].flags", "depth given but the session has no depth plane (HELLO flags)", "state")
+        if self.opt.mode != "rotation" and not proj.depth:
+            raise P.ProtocolError(f"{s.peer}: END_FRAME.layers[0].flags", f"the daemon runs --mode {self.opt.mode}, which needs depth", "unsupported")
+        frame = self._new_frame(proj.depth and self.opt.mode != "rotation")
+        try:
+            color = s.color.image(proj.imageIndex)  # a view onto the client's shared memory
+            for e in range(2):
+                v = proj.views[e]
+                depth = None
+                if frame.depth:
+                    depth = linear_depth_from_window(s.depth.image(proj.imageIndex)[e], v.nearZ, v.farZ)
+                frame.textures[e].update(EyeBuffer(color[e], Pose(v.orientation, v.position), Fov(*v.fov), depth))
+            if quads:
+                from warp.layers import HeadLockedQuad
+
+                for q in quads:
+                    img = np.array(s.quad.image(q.imageIndex))
+                    frame.quads.append((q.eyeVisibility, HeadLockedQuad(self.ctx, img, center_m=q.position, size_m=q.size, orientation=q.orientation)))
+        except M2PError as err:
+            self._recycle(frame)
+            raise P.ProtocolError(f"{s.peer}: END_FRAME", err.line()) from None
+        except Exception:
+            self._recycle(frame)
+            raise
+        s.consumed(P.SWAPCHAIN_PROJECTION, proj.imageIndex)
+        for q in quads:
+            s.consumed(P.SWAPCHAIN_QUAD, q.imageIndex)
+        frame.grant, frame.session_id = grant, s.id
+        now = self.now()
+        took = now - grant.issued_ns
+        s.app_time_ns = took if s.frames_ended == 0 else 0.9 * s.app_time_ns + 0.1 * took
+        s.frames_ended += 1
+        self._recycle(self.pending)
+        self.pending = frame
+
+    # -- the refresh ---------------------------------------------------------------------------------
+    def _wait_until(self, t_ns: int) -> None:
+        """Serve clients until ``spin_ns`` before ``t_ns``, then spin to it."""
+        spin = self.opt.spin_ns
+        while self._stop is None:
+            left = t_ns - self.now()
+            if left <= spin:
+                break
+            for key, _ in self._sel.select(timeout=(left - spin) * 1e-9):
+                if key.data is None:
+                    self._accept()
+                else:
+                    s = self.sessions.get(key.data)
+                    if s is not None:
+                        self._serve(s)
+        while self.now() < t_ns:
+            pass
+
+    def _photon(self, v: int, v_next: int, positions):
+        return self.display.timing.photon_ns(v, v_next, positions)
+
+    def _eye_positions(self, eye: int) -> tuple[int, int]:
+        off = self.display.eye_offset(eye)
+        return off, off + self.display.eye_lines - 1
+
+    def _age(self, frame: _Frame, photon_ns: int) -> int:
+        return int(photon_ns - frame.grant.display_ns) if frame.grant is not None else 0
+
+    def _layers_for(self, frame: _Frame, eye: int) -> list:
+        return [q for vis, q in frame.quads if vis in (0, eye + 1)]
+
+    def _warp_all(self, frame: _Frame, pose_for, n: int, v: int, v_next: int, measure_only: bool = False) -> dict:
+        """Warp both eyes of ``frame`` for the refresh at ``v``; ``pose_for(t)`` gives (pose,
+        sample time) for a photon time. Returns what was used per sampled line."""
+        limits = self.comps[0].limits
+        faded = False
+        sample_of_line = np.zeros(SAMPLED_LINES, np.int64)
+        for e in range(2):
+            self.comps[e].layers = self._layers_for(frame, e)
+        if not self.opt.bands:
+            first_sample = None
+            for e in range(2):
+                a, b = self._eye_positions(e)
+                pa, pb = int(self._photon(v, v_next, a)), int(self._photon(v, v_next, b))
+                head_a, ts = pose_for(pa)
+                head_b, _ = pose_for(pb)
+                first_sample = ts if first_sample is None else first_sample
+                age_a, age_b = self._age(frame, pa), self._age(frame, pb)
+                faded |= max(age_a, age_b) > limits.max_age_ns
+                self.comps[e].composite(frame.textures[e], eye_pose(head_a, e), eye_pose(head_b, e), self.targets[e],
+                                        age_ns=age_a if frame.grant else None, age_end_ns=age_b if frame.grant else None)
+            sample_of_line[:] = first_sample
+            return {"faded": faded, "samples": sample_of_line, "first_sample": first_sample, "missed_bands": 0}
+        # continuous: bands in scan order across the panel, each drawing its eye(s) just in time
+        for t in self.targets:
+            t.clear()
+        eyes_in_band = [(0, 1)] if self.display.eyes != "sequential" else [((0,) if self.display.eye_offset(0) == 0 else (1,)), ((1,) if self.display.eye_offset(0) == 0 else (0,))]
+        bands = scan_bands(self.spec.width_px, self.spec.height_px, self.spec.scan_direction, self.opt.bands)
+        missed_bands = 0
+        first_sample = None
+        for group in eyes_in_band:
+            off = self.display.eye_offset(group[0])
+            for band in bands:
+                deadline = int(self.display.timing.scan_ns(v, v_next, off + band.first_line))
+                if not measure_only:
+                    self._wait_until(self.band_pacer.deadline(deadline))
+                t0 = self.now()
+                pa = int(self._photon(v, v_next, off + band.first_line))
+                pb = int(self._photon(v, v_next, off + band.last_line))
+                head_a, ts = pose_for(pa)
+                head_b, _ = pose_for(pb)
+                first_sample = ts if first_sample is None else first_sample
+                age_a, age_b = self._age(frame, pa), self._age(frame, pb)
+                faded |= max(age_a, age_b) > limits.max_age_ns
+                for e in group:
+                    view = BandView(band, eye_pose(head_a, e), eye_pose(head_b, e), age_a if frame.grant else None, age_b if frame.grant else None)
+                    self.comps[e].composite_band(frame.textures[e], view, self.targets[e])
+                in_band = (self._positions >= off + band.first_line) & (self._positions <= off + band.last_line)
+                sample_of_line[in_band] = ts
+                if not measure_only:
+                    self.ctx.finish()
+                    end = self.now()
+                    info = self.band_pacer.info(0, deadline, end, end - t0)
+                    missed_bands += int(info.missed)
+        return {"faded": faded, "samples": sample_of_line, "first_sample": first_sample, "missed_bands": missed_bands}
+
+    def _refresh(self) -> None:
+        c = self.clock
+        pred = self.pacer.predict(self.now(), c)
+        v = pred.desired_present_ns
+        n = c.index_at_or_after(v)
+        v_next = c.time(n + 1)
+        self._wait_until(pred.wake_up_ns)
+        if self._stop is not None:
+            return
+        wake = self.now()
+        new = False
+        if self.pending is not None:
+            self._recycle(self.current)
+            self.current, self.pending = self.pending, None
+            new = True
+        frame = self.current
+
+        def pose_for(t_ns: int) -> tuple[Pose, int]:
+            sample = self._pose_sample()
+            return self._predicted(sample, t_ns), sample[0]
+
+        warp_start = self.now()
+        if frame is None:
+            for t in self.targets:
+                t.clear()
+            sample = self._pose_sample()
+            used = {"faded": False, "samples": np.full(SAMPLED_LINES, sample[0], np.int64), "first_sample": sample[0], "missed_bands": 0}
+        else:
+            used = self._warp_all(frame, pose_for, n, v, v_next)
+        self.ctx.finish()
+        warp_end = self.now()
+        info = self.pacer.info(pred.frame_id, v, warp_end, warp_end - warp_start)
+        missed = info.missed or used["missed_bands"] > 0
+        photon_lines = self._photon(v, v_next, self._positions)
+        p2p = photon_lines - used["samples"]
+        pf = int(self._photon(v, v_next, 0))
+        pl = int(self._photon(v, v_next, self.display.timing.lines - 1))
+        row = {
+            "refresh": self.ring.count, "vsync": v, "wake_target": pred.wake_up_ns, "wake": wake,
+            "pose_sample": used["first_sample"], "warp_start": warp_start, "warp_end": warp_end,
+            "photon_first": pf, "photon_last": pl,
+            "content_age": pf - frame.grant.issued_ns if frame is not None and frame.grant else -1,
+            "frame": frame.grant.frame_id if frame is not None and frame.grant else -1,
+            "new": int(new), "missed": int(missed), "faded": int(used["faded"]),
+            "comp_time": self.pacer.comp_time_ns, "p2p_mean": int(p2p.mean()),
+        }
+        self.ring.add(row, p2p)
+        if self.metrics is not None:
+            self.metrics.refresh(row, p2p)
+        if self.sink is not None and self.sink.needs_pixels:
+            self.sink.write(row["refresh"], v, np.concatenate([t.read() for t in self.targets], axis=1))
+        self._poll_tracker_events()
+
+    def _poll_tracker_events(self) -> None:
+        src = getattr(self.tracker, "source", None)
+        events = getattr(src, "events", None)
+        if callable(events):
+            for ev in events():
+                counts = self.counters["tracker_events"]
+                counts[ev.kind] = counts.get(ev.kind, 0) + 1
+        if not self.counters["tracker_ended"] and not self.tracker.running:
+            self.counters["tracker_ended"] = True
+            self._pose_sample()  # picks up a source error, if that is why it ended
+            self._log("warpd: the tracker's source ended; holding the last pose")
+
+    def run(self) -> dict:
+        """Serve until ``frames`` refreshes or :meth:`request_stop`; returns the stats (written to
+        ``--stats-out`` too). Signals SIGINT/SIGTERM stop it cleanly."""
+        old = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                old[sig] = signal.signal(sig, lambda num, _f: self.request_stop(signal.Signals(num).name))
+            except ValueError:  # not the main thread (tests run the daemon in a thread)
+                pass
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)  # the tracker thread hands the GIL back sooner
+        try:
+            if self.sock is None:
+                self.open()
+            now = self.now()
+            self.clock = self.display.clock().locked_to(now)
+            self._calibrate()
+            self.clock = self.display.clock().locked_to(self.now() + int(self.display.period_ns))
+            self._log(f"warpd: serving {self.opt.socket_path} ({self.display.name}, {self.spec.width_px}x{self.spec.height_px} per eye, {float(self.display.refresh_hz):g} Hz, {self.opt.mode}{f', {self.opt.bands} bands' if self.opt.bands else ''})")
+            while self._stop is None:
+                if self.opt.frames is not None and self.ring.count >= self.opt.frames:
+                    self._stop = "frames"
+                    break
+                self._refresh()
+            self.counters["stopped_by"] = self._stop
+            stats = self.stats()
+            self.write_stats()
+            return stats
+        finally:
+            sys.setswitchinterval(switch)
+            for sig, h in old.items():
+                signal.signal(sig, h)
+            self.close()
