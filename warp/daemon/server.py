@@ -109,7 +109,7 @@ class Daemon:
             self.band_pacer = CompositorPacer(band_period, present_to_display_ns=d.timing.delay_ns,
                                               margin_ns=min(options.margin_ns, int(band_period // 4)))
         self.ring = RecordRing(options.ring)
-        self.counters = {"clients_connected": 0, "clients_dropped": 0, "clients_left": 0, "tracker_errors": 0,
+        self.counters = {"connections": 0, "clients_connected": 0, "clients_dropped": 0, "clients_left": 0, "tracker_errors": 0,
                          "tracker_error": None, "tracker_ended": False, "tracker_stale_refreshes": 0,
                          "tracker_events": {}, "errors": [], "stopped_by": None}
         self.sessions: dict[int, Session] = {}
@@ -122,6 +122,7 @@ class Daemon:
         self.sock: socket.socket | None = None
         self.clock: VsyncClock | None = None
         self._held_pose: tuple[int, Pose] | None = None
+        self._tracker_samples = 0
         self._positions = np.rint(np.linspace(0, d.timing.lines - 1, SAMPLED_LINES)).astype(np.int64)
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -196,6 +197,7 @@ class Daemon:
         c["mode"] = self.opt.mode
         c["bands"] = self.opt.bands
         c["headset"] = self.display.name
+        c["tracker_samples"] = self._tracker_samples
         c["size"] = [self.spec.width_px, self.spec.height_px]
         return summary(self.ring.rows(last), self.ring.lines(last), c)
 
@@ -223,7 +225,7 @@ class Daemon:
             sid = self._next_session
             self._next_session += 1
             session = Session(Connection(s, f"client {sid} (pid {pid})"), sid, pid, uid)
-            self.counters["clients_connected"] += 1
+            self.counters["connections"] += 1
             if uid != os.getuid():
                 self._drop(session, P.ProtocolError(f"{session.peer}: uid", f"uid {uid} is not the daemon's ({os.getuid()})", "denied"))
                 continue
@@ -248,7 +250,7 @@ class Daemon:
                     errors.append(err.line())
                 if self.metrics is not None:
                     self.metrics.client_dropped()
-        elif counted:
+        elif counted and session.hello is not None:
             self.counters["clients_left"] += 1
         if session.id in self.sessions:
             del self.sessions[session.id]
@@ -308,6 +310,7 @@ class Daemon:
 
         w, h = self.spec.width_px, self.spec.height_px
         s.hello, s.name = m, m.name
+        self.counters["clients_connected"] += 1
         s.color = SharedImages.create("color", IMAGE_COUNT, (2, h, w, 4), "u1")
         if m.flags & P.HELLO_WANTS_DEPTH:
             s.depth = SharedImages.create("depth", IMAGE_COUNT, (2, h, w), "<f4")
@@ -345,6 +348,7 @@ class Daemon:
         """(time, pose) of the newest tracker sample; the last one held when the tracker fails."""
         try:
             st = self.tracker.state()
+            self._tracker_samples = st.samples
             if st.samples > 0:
                 self._held_pose = (st.t_ns, st.pose)
             if st.stale:

@@ -149,8 +149,18 @@ class Connection:
             raise ConnectionError(f"{self.peer}: does not read its socket")
 
     def close(self) -> None:
+        """Close, first discarding (at most 64 KiB of) unread input: closing a Unix socket with
+        unread data resets the peer, which would lose the ERROR message just sent to it."""
         if not self.closed or self.sock.fileno() >= 0:
             self.closed = True
+            try:
+                self.sock.shutdown(socket.SHUT_WR)
+                self.sock.setblocking(False)
+                for _ in range(16):
+                    if not self.sock.recv(4096):
+                        break
+            except OSError:
+                pass
             try:
                 self.sock.close()
             except OSError as err:  # pragma: no cover

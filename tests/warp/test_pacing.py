@@ -1,0 +1,84 @@
+"""The compositor pacer (warp.pacing.CompositorPacer) under a fake clock: Monado's defaults,
+adaptation after misses and to measured work, bounds, never the same vsync twice."""
+
+from fractions import Fraction
+
+import pytest
+
+from warp.pacing import CompositorPacer, VsyncClock
+
+HZ = Fraction(75)
+PERIOD = 1e9 / 75
+
+
+def _pacer(**kw):
+    return CompositorPacer(PERIOD, **kw), VsyncClock(HZ, phase_ns=1_000_000)
+
+
+def test_defaults_are_monados():
+    p, clock = _pacer()
+    assert p.present_to_display_ns == 4_000_000 and p.margin_ns == 1_000_000
+    assert p.comp_time_ns == round(0.10 * PERIOD)
+    pred = p.predict(0, clock)
+    assert pred.desired_present_ns == clock.next(p.lead_ns)  # the first vsync it can still wake for
+    assert pred.wake_up_ns == pred.desired_present_ns - round(0.10 * PERIOD) - 1_000_000
+    assert pred.predicted_display_ns == pred.desired_present_ns + 4_000_000
+    assert pred.period_ns == round(PERIOD)
+
+
+def test_wake_is_never_in_the_past_and_vsyncs_advance():
+    p, clock = _pacer()
+    now = 0
+    last = -1
+    for _ in range(200):
+        pred = p.predict(now, clock)
+        assert pred.wake_up_ns >= now
+        assert pred.desired_present_ns > last
+        last = pred.desired_present_ns
+        now = pred.desired_present_ns - 1  # asking again just before that vsync gives the next one
+        p.info(pred.frame_id, pred.desired_present_ns, pred.wake_up_ns + 100_000, 100_000)
+
+
+@pytest.mark.parametrize("misses, expect_fraction", [(0, 0.10), (1, 0.14), (3, 0.22), (10, 0.30)])
+def test_a_miss_adds_four_percent_up_to_thirty(misses, expect_fraction):
+    p, clock = _pacer(relax_fraction=0.0)
+    for _ in range(misses):
+        pred = p.predict(0, clock)
+        p.info(pred.frame_id, pred.desired_present_ns, pred.desired_present_ns + 1, 1)
+    assert p.comp_time_ns == pytest.approx(expect_fraction * PERIOD, abs=2)
+    assert p.missed == misses
+
+
+def test_measured_work_is_covered_before_it_misses():
+    p, clock = _pacer()
+    p.observe_work(int(0.2 * PERIOD))
+    assert p.comp_time_ns == pytest.approx(0.2 * PERIOD * 1.2, abs=2)
+    p.observe_work(int(0.9 * PERIOD))           # more than the bound: clamped to 30 %
+    assert p.comp_time_ns == round(0.30 * PERIOD)
+
+
+def test_relaxes_back_when_early():
+    p, clock = _pacer()
+    for _ in range(5):
+        pred = p.predict(0, clock)
+        p.info(pred.frame_id, pred.desired_present_ns, pred.desired_present_ns + 1, 1)
+    high = p.comp_time_ns
+    now = 0
+    for _ in range(500):
+        pred = p.predict(now, clock)
+        p.info(pred.frame_id, pred.desired_present_ns, pred.wake_up_ns + 10_000, 10_000)  # done at once
+        now = pred.desired_present_ns
+    assert p.comp_time_ns < high and p.comp_time_ns == round(0.10 * PERIOD)
+
+
+def test_info_reports_margin():
+    p, clock = _pacer()
+    pred = p.predict(0, clock)
+    info = p.info(pred.frame_id, pred.desired_present_ns, pred.desired_present_ns - 250_000, 1_000)
+    assert info.present_margin_ns == 250_000 and not info.missed
+
+
+@pytest.mark.parametrize("kw", [dict(comp_fraction=0.0), dict(comp_fraction=0.5, max_fraction=0.3), dict(margin_ns=-1)])
+def test_bad_settings(kw):
+    with pytest.raises(ValueError):
+        CompositorPacer(PERIOD, **kw)
