@@ -19,8 +19,9 @@ bench: setup
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml scripts/ensure-egl
+$(STAMP): pyproject.toml scripts/ensure-egl scripts/ensure-chromium
 	scripts/ensure-egl
+	scripts/ensure-chromium
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	touch $(STAMP)
