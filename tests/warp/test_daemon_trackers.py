@@ -1,0 +1,58 @@
+"""The daemon with a Rift DK2 on a fake USB bus (the driver's real code path): unplugged and
+re-plugged while the display runs. The daemon runs in a thread of this process so the fake bus
+can be handed to it; the display keeps its refreshes and the stats count the events."""
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+from devices.rift import open_tracker
+from devices.tracker import Tracker
+from warp.context import create_context
+from warp.daemon import Daemon, ServeOptions, load_display
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "devices"))
+from hid_fake import FakeRiftBus, RawSample, encode_dk2  # noqa: E402
+
+FAST = dict(keepalive_period_s=0.05, read_timeout_s=0.01, reopen_interval_s=0.01, anchor_reports=4)
+
+
+def _reports(n: int, start: int = 0) -> list[bytes]:
+    return [encode_dk2([RawSample((k, -2 * k, 98_100 - k), (-k, 3 * k, 1_048_575 - k))], timestamp=k * 1000,
+                       running=k % 65536, temperature=2500, mag=(100, 200, 300)) for k in range(start, start + n)]
+
+
+def test_unplug_and_replug_while_displaying(tmp_path):
+    bus = FakeRiftBus("dk2")
+    bus.push(*_reports(300), period_s=0.001)
+    source = open_tracker("dk2", device_factory=bus.device, **FAST)
+    tracker = Tracker(source, stale_after_ns=50_000_000).start()
+    display = load_display("dk2", ["display.width_px=48", "display.height_px=54"])
+    result = {}
+
+    def serve():
+        ctx = create_context()
+        try:
+            d = Daemon(ctx, display, tracker, ServeOptions(tmp_path / "run" / "warpd.sock", frames=300))
+            result["stats"] = d.run()
+        except BaseException as err:  # noqa: BLE001
+            result["error"] = err
+        finally:
+            ctx.release()
+
+    t = threading.Thread(target=serve)
+    t.start()
+    time.sleep(1.2)
+    bus.unplug()
+    time.sleep(0.5)
+    bus.replug()
+    bus.push(*_reports(300, start=5000), period_s=0.001)
+    t.join(60)
+    tracker.stop()
+    assert "error" not in result, result.get("error")
+    s = result["stats"]
+    assert s["refreshes"] == 300
+    assert s["tracker_events"].get("unplugged") == 1 and s["tracker_events"].get("reconnected") == 1
+    assert s["tracker_stale_refreshes"] > 0      # while it was away the pose was held, flagged stale
+    assert s["tracker_error"] is None and s["tracker_samples"] > 300
