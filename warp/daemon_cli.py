@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 import tomllib
@@ -85,6 +86,10 @@ def serve(a: argparse.Namespace) -> int:
     if stats_out is not None and not stats_out.resolve().parent.is_dir():
         raise WarpError("--stats-out", f"the folder of {o['stats_out']!r} does not exist")
     socket_path = Path(o["socket"]) if o["socket"] else default_socket_path()
+    # llvmpipe (no GPU): rasterise on the refresh loop's own thread. Its worker threads would run at
+    # ordinary priority and wake late under load; at the sizes a CPU renderer keeps up with they buy
+    # nothing (bench/warpd_daemon.py). Set LP_NUM_THREADS yourself to override.
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     ctx = create_context()
     source = tracker = sink = metrics = daemon = None
     try:

@@ -17,12 +17,14 @@ scanline from warp.pacing.DisplayTiming, exactly as the model computes them.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import selectors
 import signal
 import socket
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +59,35 @@ SPIN_NS = 500_000
 SWITCH_INTERVAL_S = 0.0005
 """Python's thread switch interval while serving (default 5 ms): how long the tracker's thread may
 keep the interpreter lock when the refresh loop wants it back."""
+
+
+GC_SLACK_NS = 3_000_000
+"""Collect garbage only when the next wake-up is at least this far away (ns)."""
+GC_FULL_EVERY = 600
+"""A full collection every this many refreshes (in slack time)."""
+
+REALTIME_PRIORITY = 10
+"""SCHED_FIFO priority the refresh loop asks for (like Monado's compositor thread): a wake-up then
+preempts ordinary work instead of queueing behind it. Without the permission it runs as is."""
+
+
+def _realtime() -> str:
+    """Put the calling thread under SCHED_FIFO when allowed, and the process's other threads (the
+    tracker's, the metrics server's) one step below it: they share the interpreter lock with the
+    loop, and one of them preempted by an ordinary process while it holds the lock would hold
+    the loop up (priority inversion). Returns what the loop runs under."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+    except (OSError, AttributeError) as err:
+        return f"SCHED_OTHER ({getattr(err, 'strerror', None) or 'no real-time scheduling'})"
+    me = threading.get_native_id()
+    for t in threading.enumerate():
+        if t.native_id is not None and t.native_id != me:
+            try:
+                os.sched_setscheduler(t.native_id, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY - 1))
+            except OSError:
+                pass
+    return f"SCHED_FIFO {REALTIME_PRIORITY}"
 
 
 def eye_pose(head: Pose, eye: int) -> Pose:
@@ -457,13 +488,19 @@ class Daemon:
 
     # -- the refresh ---------------------------------------------------------------------------------
     def _wait_until(self, t_ns: int) -> None:
-        """Serve clients until ``spin_ns`` before ``t_ns``, then spin to it."""
+        """Serve clients until ``spin_ns`` before ``t_ns`` (select in whole milliseconds, then a
+        short sleep), then spin to it."""
         spin = self.opt.spin_ns
         while self._stop is None:
             left = t_ns - self.now()
             if left <= spin:
                 break
-            for key, _ in self._sel.select(timeout=(left - spin) * 1e-9):
+            if left < spin + 1_000_000:
+                # epoll's timeout is whole milliseconds, rounded up by Python: the last stretch is
+                # a nanosleep (microsecond resolution; no timer slack under SCHED_FIFO)
+                time.sleep((left - spin) * 1e-9)
+                continue
+            for key, _ in self._sel.select(timeout=((left - spin) // 1_000_000) * 1e-3):
                 if key.data is None:
                     self._accept()
                 else:
@@ -594,6 +631,16 @@ class Daemon:
             self.sink.write(row["refresh"], v, np.concatenate([t.read() for t in self.targets], axis=1))
         self._poll_tracker_events()
 
+    def _collect_in_slack(self) -> None:
+        """Collect garbage now if the next wake-up is far enough away (see :meth:`run`)."""
+        c = self.clock
+        lead = self.pacer.lead_ns
+        next_wake = c.next(self.now() + lead) - lead
+        if next_wake - self.now() < GC_SLACK_NS:
+            return
+        full = self.ring.count % GC_FULL_EVERY == 0
+        gc.collect(2 if full else 0)
+
     def _poll_tracker_events(self) -> None:
         src = getattr(self.tracker, "source", None)
         events = getattr(src, "events", None)
@@ -615,6 +662,7 @@ class Daemon:
                 old[sig] = signal.signal(sig, lambda num, _f: self.request_stop(signal.Signals(num).name))
             except ValueError:  # not the main thread (tests run the daemon in a thread)
                 pass
+        self.counters["scheduling"] = _realtime()
         switch = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL_S)  # the tracker thread hands the GIL back sooner
         try:
@@ -625,16 +673,26 @@ class Daemon:
             self._calibrate()
             self.clock = self.display.clock().locked_to(self.now() + int(self.display.period_ns))
             self._log(f"warpd: serving {self.opt.socket_path} ({self.display.name}, {self.spec.width_px}x{self.spec.height_px} per eye, {float(self.display.refresh_hz):g} Hz, {self.opt.mode}{f', {self.opt.bands} bands' if self.opt.bands else ''})")
+            # Python's cyclic garbage collector would pause the loop for milliseconds at moments of
+            # its own choosing: the objects of the set-up are frozen out of it, and the young
+            # generation is collected in each refresh's slack instead (a full collection every
+            # GC_FULL_EVERY refreshes, also in the slack).
+            gc.collect()
+            gc.freeze()
+            gc.disable()
             while self._stop is None:
                 if self.opt.frames is not None and self.ring.count >= self.opt.frames:
                     self._stop = "frames"
                     break
                 self._refresh()
+                self._collect_in_slack()
             self.counters["stopped_by"] = self._stop
             stats = self.stats()
             self.write_stats()
             return stats
         finally:
+            gc.enable()
+            gc.unfreeze()
             sys.setswitchinterval(switch)
             for sig, h in old.items():
                 signal.signal(sig, h)

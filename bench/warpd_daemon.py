@@ -1,0 +1,162 @@
+"""Benchmark of the warpd daemon against the Goals of issue 8, counts and ratios from one run each:
+
+1. a client rendering at full rate (the demo client): missed refreshes in N;
+2. a client that stalls 50 ms every 100 frames: missed refreshes in N (re-warps instead);
+3. wake-up jitter p99 (goal <= 0.5 ms);
+4. pose sample -> first-scanline photon against warp time + margin + 1 ms (per refresh), reported
+   with and without the panel's own fixed delay (vertical blank + photon delay), which no
+   compositor can shorten;
+5. the simulator's ``warpd`` model (configs/pipelines/warpd.toml, run through latency's public
+   API) against the daemon's measured pose-to-photon mean (goal: within 1 ms);
+6. the size: the daemon's calibrated warp time as a fraction of the period (goal: under 30 %).
+
+    .venv/bin/python bench/warpd_daemon.py                 # 10,000 refreshes per run
+    .venv/bin/python bench/warpd_daemon.py --refreshes 600 # a quick look
+    .venv/bin/python bench/warpd_daemon.py --json
+
+The daemon and the client are separate processes on this machine's CPU renderer, so the figures
+include whatever else the machine runs; the record of every refresh is in the CSV beside each
+run's stats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _records(stats_path: Path) -> dict[str, np.ndarray]:
+    import csv
+
+    with open(stats_path.with_suffix(".csv")) as f:
+        rows = list(csv.reader(f))
+    body = np.array(rows[1:], dtype=np.int64).reshape(-1, len(rows[0]))
+    return {k: body[:, i] for i, k in enumerate(rows[0])}
+
+
+def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, client_args: list[str]) -> dict:
+    sock = tmp / name / "warpd.sock"
+    stats = tmp / f"{name}.json"
+    serve = [sys.executable, "-m", "warp", "serve", "--socket", str(sock), "--stats-out", str(stats),
+             "--set", f"display.width_px={size[0]}", "--set", f"display.height_px={size[1]}", "--frames", str(refreshes)]
+    d = subprocess.Popen(serve, stderr=subprocess.PIPE, text=True)
+    calib = ""
+    while True:
+        line = d.stderr.readline()
+        if not line:
+            raise RuntimeError(f"warpd serve ended early: {d.stderr.read()}")
+        if "calibrated" in line:
+            calib = line
+        if "serving" in line:
+            break
+    client = subprocess.Popen([sys.executable, "-m", "warp", "demo-client", "--socket", str(sock), *client_args],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    d.wait()
+    err = d.stderr.read()
+    try:
+        client.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        client.kill()
+    s = json.loads(stats.read_text())
+    r = _records(stats)
+    m = re.search(r"takes ([\d.]+) ms \((\d+)% of the period\)", calib)
+    s["calibrated_warp_ms"] = float(m.group(1)) if m else None
+    s["records"] = r
+    s["stderr"] = err.strip().splitlines()[-1:] if err.strip() else []
+    return s
+
+
+def first_photon_check(s: dict, margin_ms: float, fixed_ms: float) -> dict:
+    r = s["records"]
+    shown = r["frame"] >= 0
+    p2f = (r["photon_first"] - r["pose_sample"])[shown] / 1e6
+    warp = (r["warp_end"] - r["warp_start"])[shown] / 1e6
+    bound = warp + margin_ms + 1.0
+    return {
+        "pose_to_first_photon_ms_mean": round(float(p2f.mean()), 4),
+        "pose_to_first_scanout_ms_mean": round(float((p2f - fixed_ms).mean()), 4),
+        "bound_ms_mean (warp + margin + 1 ms)": round(float(bound.mean()), 4),
+        "fraction_within_bound_photon": round(float((p2f <= bound).mean()), 4),
+        "fraction_within_bound_without_panel_delay": round(float((p2f - fixed_ms <= bound).mean()), 4),
+        "lead_ms_mean (vsync - wake target)": round(float(((r["vsync"] - r["wake_target"])[shown]).mean() / 1e6), 4),
+    }
+
+
+def model_view_mean(lead_ms: float | None, refreshes: int) -> float:
+    from latency.config import load_pipeline
+    from latency.metrics import measure
+    from latency.pipeline import simulate
+
+    sets = [f"warp.lead_ms={lead_ms:.4f}"] if lead_ms is not None else []
+    cfg = load_pipeline("warpd", sets=sets, frames=min(refreshes, 20_000))
+    b = measure(cfg, simulate(cfg))
+    return float(b.view.mean() / 1e6)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--refreshes", type=int, default=10_000, help="refreshes per run (default 10,000)")
+    ap.add_argument("--size", default="240x270", help="per-eye size WxH (default 240x270: a DK2 eye at 1/4 scale)")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    w, h = (int(v) for v in a.size.lower().split("x"))
+    from warp.daemon.headset import load_display
+
+    display = load_display("dk2", [f"display.width_px={w}", f"display.height_px={h}"])
+    period_ms = display.period_ns / 1e6
+    fixed_ms = (display.timing.vblank_ns + display.timing.delay_ns) / 1e6
+    out: dict = {"size": [w, h], "refreshes": a.refreshes, "period_ms": round(period_ms, 4), "panel_fixed_delay_ms": fixed_ms}
+    with tempfile.TemporaryDirectory(prefix="m2p-bench-warpd-") as tmp:
+        tmp = Path(tmp)
+        runs = {
+            "full_rate": run_daemon(tmp, "full", (w, h), a.refreshes, []),
+            "stalling": run_daemon(tmp, "stall", (w, h), a.refreshes, ["--stall-every", "100", "--stall-ms", "50"]),
+        }
+    for name, s in runs.items():
+        calibrated = s["calibrated_warp_ms"]
+        out[name] = {
+            "missed": s["missed"], "refreshes": s["refreshes"], "new_frames": s["new_frames"], "rewarped": s["rewarped"],
+            "faded": s["faded"], "no_frame": s["no_frame"], "clients_dropped": s["clients_dropped"],
+            "warp_fraction_of_period (calibrated)": None if calibrated is None else round(calibrated / period_ms, 4),
+            "warp_fraction_of_period (p99)": round(s["warp_ms"]["p99"] / period_ms, 4),
+            "wake_jitter_ms": s["wake_jitter_ms"], "warp_ms": s["warp_ms"], "pose_to_photon_ms": s["pose_to_photon_ms"],
+            "comp_time_ms_final": s["comp_time_ms"],
+            **first_photon_check(s, 1.0, fixed_ms),
+        }
+    full = out["full_rate"]
+    measured = full["pose_to_photon_ms"]["mean"]
+    shipped = model_view_mean(None, a.refreshes)
+    lead = full["lead_ms_mean (vsync - wake target)"]
+    fitted = model_view_mean(lead, a.refreshes)
+    out["model"] = {"shipped_warpd_toml_view_mean_ms": round(shipped, 4), "daemon_pose_to_photon_mean_ms": measured,
+                    "difference_ms": round(measured - shipped, 4),
+                    "with_the_daemons_mean_lead_ms": lead, "model_at_that_lead_view_mean_ms": round(fitted, 4),
+                    "difference_at_that_lead_ms": round(measured - fitted, 4)}
+    goals = {
+        "0 missed, full-rate client": full["missed"] == 0,
+        "0 missed, stalling client": out["stalling"]["missed"] == 0,
+        "wake jitter p99 <= 0.5 ms": full["wake_jitter_ms"]["p99"] <= 0.5,
+        "model within 1 ms of the daemon (shipped warpd.toml)": abs(out["model"]["difference_ms"]) <= 1.0,
+        "warp under 30 % of the period (p99)": full["warp_fraction_of_period (p99)"] < 0.30,
+    }
+    out["goals"] = {k: ("met" if v else "MISSED") for k, v in goals.items()}
+    if a.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, v in out.items():
+            print(f"{k}: {json.dumps(v, indent=2) if isinstance(v, dict) else v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
