@@ -93,8 +93,11 @@ def _realtime() -> str:
 def eye_pose(head: Pose, eye: int) -> Pose:
     """World-from-eye pose of eye ``eye`` (0 left, 1 right) for a world-from-head pose."""
     dx = (-0.5 if eye == 0 else 0.5) * IPD_M
-    offset = head.rotation.apply((dx, 0.0, 0.0))
-    return Pose(head.orientation, tuple(np.asarray(head.position) + offset))
+    x, y, z, w = head.orientation
+    # R(q) (dx, 0, 0): the first column of the rotation matrix, times dx
+    ox, oy, oz = dx * (1 - 2 * (y * y + z * z)), dx * 2 * (x * y + z * w), dx * 2 * (x * z - y * w)
+    px, py, pz = head.position
+    return Pose(head.orientation, (px + ox, py + oy, pz + oz))
 
 
 @dataclass
@@ -181,7 +184,7 @@ class Daemon:
         times = []
         for _ in range(8):
             t0 = self.now()
-            self._warp_all(frame, lambda pos: (IDENTITY, 0), 0, self.clock.time(1), self.clock.time(2), measure_only=True)
+            self._warp_all(frame, lambda times: ([IDENTITY] * len(times), 0), 0, self.clock.time(1), self.clock.time(2), measure_only=True)
             self.ctx.finish()
             times.append(self.now() - t0)
         self._spare.append(frame)
@@ -399,12 +402,24 @@ class Daemon:
             self._log(f"warpd: tracker failed, holding the last pose: {err.line()}")
 
     def _predicted(self, sample: tuple[int, Pose], t_ns: int) -> Pose:
+        return self._predicted_many(sample, [t_ns])[0]
+
+    def _predicted_many(self, sample: tuple[int, Pose], times: list[int]) -> list[Pose]:
+        """The head poses at ``times`` (photon times): the pose history's prediction (bounded
+        extrapolation by angular velocity) from one snapshot, or the sample held (--predict none,
+        or a failed tracker)."""
         if self.opt.predict == "none" or self.counters["tracker_error"] is not None:
-            return sample[1]
+            return [sample[1]] * len(times)
         try:
-            return self.tracker.pose_at(int(t_ns)).pose
+            q, p, _ = self.tracker.history.get_many(np.asarray(times, dtype=np.int64))
         except M2PError:
-            return sample[1]
+            return [sample[1]] * len(times)
+        return [Pose(tuple(q[i].tolist()), tuple(p[i].tolist())) for i in range(len(times))]
+
+    def _poses_for(self, times: list[int]) -> tuple[list[Pose], int]:
+        """(head poses at ``times``, the time of the pose sample they come from)."""
+        sample = self._pose_sample()
+        return self._predicted_many(sample, times), sample[0]
 
     def _locate(self, t_ns: int) -> P.Location:
         sample = self._pose_sample()
@@ -523,22 +538,20 @@ class Daemon:
     def _layers_for(self, frame: _Frame, eye: int) -> list:
         return [q for vis, q in frame.quads if vis in (0, eye + 1)]
 
-    def _warp_all(self, frame: _Frame, pose_for, n: int, v: int, v_next: int, measure_only: bool = False) -> dict:
-        """Warp both eyes of ``frame`` for the refresh at ``v``; ``pose_for(t)`` gives (pose,
-        sample time) for a photon time. Returns what was used per sampled line."""
+    def _warp_all(self, frame: _Frame, poses_for, n: int, v: int, v_next: int, measure_only: bool = False) -> dict:
+        """Warp both eyes of ``frame`` for the refresh at ``v``; ``poses_for(times)`` gives (head
+        poses, pose sample time) for photon times. Returns what was used per sampled line."""
         limits = self.comps[0].limits
         faded = False
         sample_of_line = np.zeros(SAMPLED_LINES, np.int64)
         for e in range(2):
             self.comps[e].layers = self._layers_for(frame, e)
         if not self.opt.bands:
-            first_sample = None
+            photons = [int(self._photon(v, v_next, pos)) for e in range(2) for pos in self._eye_positions(e)]
+            heads, first_sample = poses_for(photons)   # one pose sample for the whole refresh
             for e in range(2):
-                a, b = self._eye_positions(e)
-                pa, pb = int(self._photon(v, v_next, a)), int(self._photon(v, v_next, b))
-                head_a, ts = pose_for(pa)
-                head_b, _ = pose_for(pb)
-                first_sample = ts if first_sample is None else first_sample
+                pa, pb = photons[2 * e], photons[2 * e + 1]
+                head_a, head_b = heads[2 * e], heads[2 * e + 1]
                 age_a, age_b = self._age(frame, pa), self._age(frame, pb)
                 faded |= max(age_a, age_b) > limits.max_age_ns
                 self.comps[e].composite(frame.textures[e], eye_pose(head_a, e), eye_pose(head_b, e), self.targets[e],
@@ -561,8 +574,7 @@ class Daemon:
                 t0 = self.now()
                 pa = int(self._photon(v, v_next, off + band.first_line))
                 pb = int(self._photon(v, v_next, off + band.last_line))
-                head_a, ts = pose_for(pa)
-                head_b, _ = pose_for(pb)
+                (head_a, head_b), ts = poses_for([pa, pb])
                 first_sample = ts if first_sample is None else first_sample
                 age_a, age_b = self._age(frame, pa), self._age(frame, pb)
                 faded |= max(age_a, age_b) > limits.max_age_ns
@@ -595,10 +607,6 @@ class Daemon:
             new = True
         frame = self.current
 
-        def pose_for(t_ns: int) -> tuple[Pose, int]:
-            sample = self._pose_sample()
-            return self._predicted(sample, t_ns), sample[0]
-
         warp_start = self.now()
         if frame is None:
             for t in self.targets:
@@ -606,7 +614,7 @@ class Daemon:
             sample = self._pose_sample()
             used = {"faded": False, "samples": np.full(SAMPLED_LINES, sample[0], np.int64), "first_sample": sample[0], "missed_bands": 0}
         else:
-            used = self._warp_all(frame, pose_for, n, v, v_next)
+            used = self._warp_all(frame, self._poses_for, n, v, v_next)
         self.ctx.finish()
         warp_end = self.now()
         info = self.pacer.info(pred.frame_id, v, warp_end, warp_end - warp_start)
