@@ -312,3 +312,21 @@ def test_stats_command(tmp_path):
     assert "re-warped" in table.stdout and "pose-to-photon" in table.stdout
     missing = subprocess.run([sys.executable, "-m", "warp", "stats", "--socket", str(tmp_path / "none.sock")], capture_output=True, text=True, timeout=30)
     assert missing.returncode == 2 and missing.stderr.startswith("error: ") and "Traceback" not in missing.stderr
+
+
+def test_continuous_bands_sample_the_pose_as_the_beam_goes(tmp_path):
+    d = ServeProcess(tmp_path, "--continuous", "4", frames=200).wait_ready()
+    with WarpClient.connect(d.sock) as c:
+        try:
+            submit_frames(c, 60)
+        except ClientError:
+            pass
+    assert d.wait() == 0, d.stderr
+    s, r = d.stats(), d.records()
+    assert s["bands"] == 4 and s["refreshes"] == 200 and s["new_frames"] > 0
+    shown = r["frame"] >= 0
+    # one pose sample for the whole refresh would give the panel's mean photon time minus the
+    # first band's sample; sampling band by band must come out far (a quarter refresh) below it
+    one_sample = ((r["photon_first"] + r["photon_last"]) // 2 - r["pose_sample"])[shown]
+    assert r["p2p_mean"][shown].mean() < one_sample.mean() - 0.25 * 1e9 / 75
+    assert (r["warp_work"][shown] < r["warp_end"][shown] - r["warp_start"][shown]).all()  # waits are not work

@@ -9,7 +9,8 @@ band's in continuous mode), ``warp_start``, ``warp_end`` (GPU done), ``photon_fi
 when the shown frame's client started it), ``frame`` (client frame id, -1 none), ``new`` (1 a new
 client frame, 0 re-warped), ``missed`` (the warp ended after its deadline), ``faded`` (a fade
 was applied), ``comp_time`` (the pacer's budget), ``p2p_mean`` (mean pose-to-photon over the
-sampled lines). The ring also keeps pose-to-photon of :data:`SAMPLED_LINES` evenly spaced scan
+sampled lines), ``warp_work`` (time spent warping: warp_end - warp_start, or in continuous mode
+the sum of the bands' own times, without the waits between them). The ring also keeps pose-to-photon of :data:`SAMPLED_LINES` evenly spaced scan
 positions per refresh, over which the summary's ``pose_to_photon_ms`` is computed.
 """
 
@@ -28,7 +29,7 @@ RECORD_DTYPE = np.dtype([
     ("refresh", "<i8"), ("vsync", "<i8"), ("wake_target", "<i8"), ("wake", "<i8"), ("pose_sample", "<i8"),
     ("warp_start", "<i8"), ("warp_end", "<i8"), ("photon_first", "<i8"), ("photon_last", "<i8"),
     ("content_age", "<i8"), ("frame", "<i8"), ("new", "<i1"), ("missed", "<i1"), ("faded", "<i1"),
-    ("comp_time", "<i8"), ("p2p_mean", "<i8"),
+    ("comp_time", "<i8"), ("p2p_mean", "<i8"), ("warp_work", "<i8"),
 ])
 CSV_FIELDS = RECORD_DTYPE.names
 
@@ -92,6 +93,7 @@ def summary(rows: np.ndarray, lines: np.ndarray, counters: dict) -> dict:
     Keys: refreshes, missed, new_frames, rewarped, faded, clients_dropped (from counters),
     wake_jitter_ms (wake - wake_target), warp_ms (warp_end - warp_start) and pose_to_photon_ms
     (photon time of every sampled line - the pose sample that drew it), each with p50, p99, max,
+    mean (warp_ms is the warp_work column: in continuous mode the bands' own times, summed),
     mean; and the counters given (tracker events, clients, ...)."""
     shown = rows[rows["frame"] >= 0]
     out = {
@@ -102,7 +104,7 @@ def summary(rows: np.ndarray, lines: np.ndarray, counters: dict) -> dict:
         "faded": int(rows["faded"].sum()),
         "clients_dropped": int(counters.get("clients_dropped", 0)),
         "wake_jitter_ms": percentiles_ms(rows["wake"] - rows["wake_target"]),
-        "warp_ms": percentiles_ms(rows["warp_end"] - rows["warp_start"]),
+        "warp_ms": percentiles_ms(rows["warp_work"]),
         "pose_to_photon_ms": percentiles_ms(lines.ravel()),
         "pose_to_first_photon_ms": percentiles_ms(rows["photon_first"] - rows["pose_sample"]),
         "content_age_ms": percentiles_ms(shown["content_age"]),

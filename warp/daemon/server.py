@@ -140,8 +140,12 @@ class Daemon:
         self.pacer = CompositorPacer(d.period_ns, present_to_display_ns=d.timing.delay_ns, margin_ns=options.margin_ns)
         if options.bands:
             band_period = d.period_ns / (options.bands * (2 if d.eyes == "sequential" else 1))
+            # a band's warp costs a larger share of its (short) slot than a frame's warp of its
+            # period: fixed per-draw costs do not shrink with the band, so its budget may grow to
+            # 75 % of the slot (10 % steps after a miss), the margin to a quarter of it
             self.band_pacer = CompositorPacer(band_period, present_to_display_ns=d.timing.delay_ns,
-                                              margin_ns=min(options.margin_ns, int(band_period // 4)))
+                                              margin_ns=min(options.margin_ns, int(band_period // 4)),
+                                              max_fraction=0.75, miss_fraction=0.10)
         self.ring = RecordRing(options.ring)
         self.counters = {"connections": 0, "clients_connected": 0, "clients_dropped": 0, "clients_left": 0, "tracker_errors": 0,
                          "tracker_error": None, "tracker_ended": False, "tracker_stale_refreshes": 0,
@@ -563,8 +567,8 @@ class Daemon:
             t.clear()
         eyes_in_band = [(0, 1)] if self.display.eyes != "sequential" else [((0,) if self.display.eye_offset(0) == 0 else (1,)), ((1,) if self.display.eye_offset(0) == 0 else (0,))]
         bands = scan_bands(self.spec.width_px, self.spec.height_px, self.spec.scan_direction, self.opt.bands)
-        missed_bands = 0
-        first_sample = None
+        missed_bands = work = 0
+        first_sample = first_end = None
         for group in eyes_in_band:
             off = self.display.eye_offset(group[0])
             for band in bands:
@@ -588,7 +592,10 @@ class Daemon:
                     end = self.now()
                     info = self.band_pacer.info(0, deadline, end, end - t0)
                     missed_bands += int(info.missed)
-        return {"faded": faded, "samples": sample_of_line, "first_sample": first_sample, "missed_bands": missed_bands}
+                    work += end - t0
+                    if first_end is None:
+                        first_end = (deadline, end, end - t0)
+        return {"faded": faded, "samples": sample_of_line, "first_sample": first_sample, "missed_bands": missed_bands, "work": work, "first_band": first_end}
 
     def _refresh(self) -> None:
         c = self.clock
@@ -617,8 +624,12 @@ class Daemon:
             used = self._warp_all(frame, self._poses_for, n, v, v_next)
         self.ctx.finish()
         warp_end = self.now()
-        info = self.pacer.info(pred.frame_id, v, warp_end, warp_end - warp_start)
-        missed = info.missed or used["missed_bands"] > 0
+        if used.get("first_band") is not None:   # continuous: the frame's deadline is its first band's
+            info = self.pacer.info(pred.frame_id, *used["first_band"])
+            missed = used["missed_bands"] > 0
+        else:
+            info = self.pacer.info(pred.frame_id, v, warp_end, warp_end - warp_start)
+            missed = info.missed
         photon_lines = self._photon(v, v_next, self._positions)
         p2p = photon_lines - used["samples"]
         pf = int(self._photon(v, v_next, 0))
@@ -631,6 +642,7 @@ class Daemon:
             "frame": frame.grant.frame_id if frame is not None and frame.grant else -1,
             "new": int(new), "missed": int(missed), "faded": int(used["faded"]),
             "comp_time": self.pacer.comp_time_ns, "p2p_mean": int(p2p.mean()),
+            "warp_work": used.get("work") or warp_end - warp_start,
         }
         self.ring.add(row, p2p)
         if self.metrics is not None:
