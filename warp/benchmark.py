@@ -25,7 +25,7 @@ from warp.gpu import DisplayTarget, EyeTextures, fullscreen_vao, load_program
 from warp.reference import display_rays
 from warp.rotation import RotationWarp
 
-__all__ = ["run_benchmark", "format_results", "cpu_remap_maps", "TARGETS"]
+__all__ = ["run_benchmark", "format_results", "verdict", "cpu_remap_maps", "TARGETS"]
 
 TARGETS = {"rotation_per_scanline": 1.15, "forward_depth": 2.0, "continuous_16_vs_single": 1.5}
 """The issue's ceilings: ratio to the blit (continuous: to the single-pass warp)."""
@@ -224,8 +224,17 @@ def _wall(fn: Callable[[], object], repeats: int) -> list[float]:
     return out
 
 
-def format_results(r: dict) -> str:
-    """A plain-text table of the benchmark results."""
+def verdict(target: dict, judged: bool = True) -> str:
+    """'met', 'MISSED', or, for a run whose ratios say nothing about the targets (a smoke test on
+    a small frame, where fixed per-draw costs dominate), 'not judged'."""
+    if not judged or target["ratio"] is None:
+        return "not judged"
+    return "met" if target["ratio"] <= target["max"] else "MISSED"
+
+
+def format_results(r: dict, judged: bool = True) -> str:
+    """A plain-text table of the benchmark results; ``judged=False`` (``warpd bench --quick``)
+    prints the targets without met/MISSED verdicts."""
     lines = [f"renderer: {r['renderer']}", f"frame: {r['size']} (stereo), median of {r['repeats']}", "", f"{'case':32} {'ms/frame':>10} {'x blit':>8}"]
     for name, c in r["cases"].items():
         ms = c.get("ms")
@@ -233,7 +242,8 @@ def format_results(r: dict) -> str:
         lines.append(f"{name:32} {ms:10.2f} {ratio:8.2f}" if ms else f"{name:32} {'n/a':>10}   {c.get('error', '')}")
     lines.append("")
     for name, t in r["targets"].items():
-        ok = t["ratio"] is not None and t["ratio"] <= t["max"]
         got = "n/a" if t["ratio"] is None else f"{t['ratio']:.2f}"
-        lines.append(f"target {name}: {got} (<= {t['max']}) {'met' if ok else 'MISSED'}")
+        lines.append(f"target {name}: {got} (<= {t['max']}) {verdict(t, judged)}")
+    if not judged:
+        lines.append("(a quick run on a small frame: fixed costs dominate, so the targets are not judged; run without --quick)")
     return "\n".join(lines)

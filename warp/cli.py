@@ -336,7 +336,7 @@ def _scene(a: argparse.Namespace) -> int:
 
 
 def _bench(a: argparse.Namespace) -> int:
-    from warp.benchmark import format_results, run_benchmark
+    from warp.benchmark import format_results, run_benchmark, verdict
 
     size = parse_size(a.size, "--size") if a.size else ((270, 300) if a.quick else (1080, 1200))
     repeats = a.repeats if a.repeats is not None else (3 if a.quick else 9)
@@ -355,7 +355,10 @@ def _bench(a: argparse.Namespace) -> int:
         raise WarpError("--size", f"{size[0]}x{size[1]}: {err}") from None
     finally:
         ctx.release()
-    print(json.dumps(results, indent=2) if a.json else format_results(results))
+    judged = not a.quick
+    for t in results["targets"].values():
+        t["verdict"] = verdict(t, judged)
+    print(json.dumps(results, indent=2) if a.json else format_results(results, judged))
     return 0
 
 

@@ -41,3 +41,19 @@ def test_cpu_maps_are_the_same_warp_as_the_reference(euler_pose, pattern):
     ref, has = reference_rotation_warp(eye, display, start, end, interp="slerp")
     inner = has & np.roll(has, 1, 0) & np.roll(has, -1, 0) & np.roll(has, 1, 1) & np.roll(has, -1, 1)
     assert np.abs(out[..., :3].astype(float) - ref[..., :3])[inner].mean() < 2.0
+
+
+def test_quick_runs_print_no_verdicts(ctx):
+    r = run_benchmark((48, 40), repeats=1, ctx=ctx, bands=4)
+    judged, quick = format_results(r), format_results(r, judged=False)
+    assert ("met" in judged or "MISSED" in judged) and "not judged" not in judged
+    assert "MISSED" not in quick and " met" not in quick
+    assert sum(line.startswith("target ") and line.endswith("not judged") for line in quick.splitlines()) == len(r["targets"])
+
+
+def test_warpd_bench_quick_says_not_judged(capsys):
+    from warp.cli import main
+
+    assert main(["bench", "--quick", "--size", "48x40", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "MISSED" not in out and "not judged" in out

@@ -116,3 +116,27 @@ def test_sizes_table_covers_every_type():
     assert set(P.PAYLOAD_SIZES) == set(P.MessageType)
     for t, (lo, hi) in P.PAYLOAD_SIZES.items():
         assert 0 <= lo <= hi <= max(P.MAX_STATS_BYTES, 24 + P.MAX_LAYERS * P.LAYER_SIZE)
+
+
+def test_the_documented_sizes_are_the_implemented_ones():
+    """docs/warpd-protocol.md is what another language's client is written from: its tables of
+    types and payload sizes must be this module's."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "warpd-protocol.md").read_text()
+    rows = re.findall(r"^\| (0x[0-9a-f]+|\d+) \| `([A-Z_]+)` \| ([^|]+) \|", doc, re.M)
+    seen = {}
+    for code, name, size in rows:
+        t = P.MessageType[name]
+        assert int(code, 0) == int(t), name
+        nums = [int(n) for n in re.findall(r"\d+", size)]
+        lo, hi = P.PAYLOAD_SIZES[t]
+        if name == "END_FRAME":   # "24 + 128 × n, 1 ≤ n ≤ 4"
+            assert (24 + 128 * nums[2], 24 + 128 * nums[3]) == (lo, hi) and nums[:2] == [24, 128]
+        elif len(nums) == 1:
+            assert (nums[0], nums[0]) == (lo, hi), name
+        else:
+            assert (nums[0], nums[1]) == (lo, hi), name
+        seen[name] = True
+    assert set(seen) == {t.name for t in P.MessageType}
