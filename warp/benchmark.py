@@ -145,6 +145,10 @@ def run_benchmark(size: tuple[int, int] = (1080, 1200), repeats: int = 9, ctx: m
         except Exception as err:  # the depth warps are another module; report, do not abort
             cases[mode.replace("-", "_")] = {"ms": None, "error": str(err)}
 
+    from warp.depth_forward import ForwardDepthWarp
+
+    # the forward warp's uniform 8 px grid, the design before the adaptive one (the default now)
+    cases["forward_depth_uniform_8px"] = _time(warp_all(ForwardDepthWarp(ctx, cell_px=8, coarse_px=8)), ctx, repeats, copy)
     if forward_cells:
         from warp.depth_forward import ForwardDepthWarp
 

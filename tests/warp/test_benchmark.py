@@ -10,7 +10,7 @@ from warp.reference import reference_rotation_warp
 
 def test_benchmark_reports_every_case_and_target(ctx):
     r = run_benchmark((48, 40), repeats=1, ctx=ctx, bands=4)
-    expected = {"blit", "rotation_per_scanline", "rotation_per_scanline_slerp", "rotation_blur_4", "forward_depth", "reverse_depth", "continuous_4", "readback", "cpu_maps_numpy", "cpu_remap_cv2"}
+    expected = {"blit", "rotation_per_scanline", "rotation_per_scanline_slerp", "rotation_blur_4", "forward_depth", "forward_depth_uniform_8px", "reverse_depth", "continuous_4", "readback", "cpu_maps_numpy", "cpu_remap_cv2"}
     assert set(r["cases"]) == expected
     assert all(r["cases"][c]["ms"] > 0 for c in expected), r["cases"]
     assert set(r["targets"]) == {"rotation_per_scanline", "forward_depth", "continuous_4_vs_single"}

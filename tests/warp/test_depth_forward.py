@@ -234,3 +234,44 @@ def test_bad_options_are_warp_errors(ctx, cls, options, where):
     with pytest.raises(WarpError) as err:
         cls(ctx, **options)
     assert err.value.line().startswith(f"{where}:")
+
+
+# -- the adaptive grid: coarse cells where the parallax is affine, fine cells elsewhere ----------
+
+def _moved_error(ctx, warp, size=(256, 224)):
+    fov = Fov.from_degrees(-45, 45, 40, -40)
+    display = DisplaySpec(*size, fov)
+    eye = render_scene(ctx, pose(), fov, *size)
+    moved = pose(2.0, 0.5, 0.0, (0.08, 0.0, 0.02))
+    truth = render_scene(ctx, moved, fov, *size).color
+    out = run(ctx, warp, eye, moved, None, display)
+    has = ~black(out)
+    return mae(out, truth, has), black(out).mean()
+
+
+def test_adaptive_grid_keeps_the_fine_grids_accuracy(ctx):
+    adaptive = ForwardDepthWarp(ctx, cell_px=4, coarse_px=16)
+    err, holes = _moved_error(ctx, adaptive)
+    refined = adaptive.last_refined
+    uniform_err, uniform_holes = _moved_error(ctx, ForwardDepthWarp(ctx, cell_px=4, coarse_px=4))
+    coarse_err, _ = _moved_error(ctx, ForwardDepthWarp(ctx, cell_px=16, coarse_px=16))
+    assert 0.02 < refined < 0.9                       # it is adaptive: some cells, not all
+    assert err <= uniform_err * 1.03 + 0.02           # against the ground truth, as good as the fine grid
+    assert holes <= uniform_holes + 0.001             # the crack filler leaves no gaps at refined edges
+    assert coarse_err > uniform_err * 1.1             # negative control: the coarse grid alone is worse
+
+
+def test_adaptive_grid_without_refinement_is_the_coarse_grid(ctx):
+    lax = ForwardDepthWarp(ctx, cell_px=4, coarse_px=16)
+    lax.refine_error_px = 1e9                         # nothing is ever refined
+    coarse = ForwardDepthWarp(ctx, cell_px=16, coarse_px=16)
+    a, _ = _moved_error(ctx, lax)
+    b, _ = _moved_error(ctx, coarse)
+    assert lax.last_refined == 0.0 and a == pytest.approx(b, abs=0.05)
+
+
+@pytest.mark.parametrize("options", [{"coarse_px": 6}, {"coarse_px": 2}, {"coarse_px": 2048}, {"cell_px": 8, "coarse_px": 12}])
+def test_coarse_cell_must_be_a_multiple_of_the_cell(ctx, options):
+    with pytest.raises(WarpError) as err:
+        ForwardDepthWarp(ctx, **{"cell_px": 4, **options})
+    assert err.value.where == "coarse_px"
