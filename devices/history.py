@@ -17,9 +17,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from devices.errors import DeviceError
-from devices.pose import Pose, slerp
+from devices.pose import Pose
 from devices.samples import Quat, Vec3
 
 __all__ = ["PoseHistory", "HistoryError", "HistoryResult", "LookupKind"]
@@ -115,73 +116,70 @@ class PoseHistory:
         return self._t[idx], idx
 
     def get(self, t_ns: int) -> HistoryResult:
-        """The pose at t_ns: exact, interpolated, extrapolated (bounded) or the oldest."""
-        t = int(t_ns)
-        with self._lock:
-            if not self._count:
-                raise HistoryError(None, "pose history is empty")
-            times, idx = self._ordered()
-            k = int(np.searchsorted(times, t, side="left"))
-            n = len(times)
-            if k < n and times[k] == t:
-                return_row, case = self._buf[idx[k]].copy(), "exact"
-            elif k == 0:
-                return_row, case = self._buf[idx[0]].copy(), "oldest"
-            else:
-                return_row = self._buf[idx[k - 1]].copy()
-                case = "between" if k < n else "future"
-            other = None
-            if case == "between":
-                other = self._buf[idx[k]].copy()
-            elif case == "future" and n >= 2:
-                other = self._buf[idx[n - 2]].copy()
-            t_a = int(times[k - 1]) if case in ("between", "future") else int(times[min(k, n - 1)])
-            t_b = int(times[k]) if case == "between" else int(times[n - 2]) if case == "future" and n >= 2 else t_a
-        a = return_row
-        if case == "exact":
-            return HistoryResult(_pose(a), "exact", t)
-        if case == "oldest":
-            return HistoryResult(_pose(a), "oldest", t_a)
-        if case == "between":
-            assert other is not None
-            return HistoryResult(slerp(_pose(a), _pose(other), (t - t_a) / (t_b - t_a)), "interpolated", t)
-        dt = t - t_a
-        kind: LookupKind = "extrapolated"
-        if dt > self.max_extrapolation_ns:
-            dt, kind = self.max_extrapolation_ns, "clamped"
-        span_ns = t_a - t_b if other is not None else 0
-        return HistoryResult(_extrapolate(a, other, span_ns, dt), kind, t_a + dt)
+        """The pose at t_ns: exact, interpolated, extrapolated (bounded) or the oldest; the
+        answer :meth:`lookup` gives for that one instant."""
+        q, p, kinds, sample_t = self.lookup(np.array([int(t_ns)], dtype=np.int64))
+        return HistoryResult(Pose(tuple(q[0]), tuple(p[0])), kinds[0], int(sample_t[0]))
 
+    def _snapshot(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Under the lock: the rows a lookup at each of ``t`` needs, copied.
 
-    def get_many(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Vectorised :meth:`get` for many instants (e.g. one per scanline).
-
-        Returns (orientations (N, 4) x,y,z,w, positions (N, 3) m, kinds (N,) of str) with the
-        same answers as get() for each instant, from one consistent snapshot of the history.
+        Returns (times (n,) oldest first, k (N,) = searchsorted(times, t, "left"), before
+        (N, _ROW) = row k-1 (row 0 when k = 0), after (N, _ROW) = row k (the newest when
+        k = n), last (_ROW,) newest row, prev (_ROW,) the one before it (the newest when n = 1)).
         """
-        from scipy.spatial.transform import Rotation
-
-        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
         with self._lock:
             if not self._count:
                 raise HistoryError(None, "pose history is empty")
             times, idx = self._ordered()
-            rows = self._buf[idx].copy()
+            n = len(times)
+            k = np.searchsorted(times, t, side="left")
+            before = self._buf[idx[np.maximum(k - 1, 0)]]          # fancy indexing copies
+            after = self._buf[idx[np.minimum(k, n - 1)]]
+            last = self._buf[idx[n - 1]].copy()
+            prev = self._buf[idx[max(n - 2, 0)]].copy()
+        return times, k, before, after, last, prev
+
+    def get_many(self, t_ns: np.ndarray | list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The poses at many instants (e.g. one per scanline), from one consistent snapshot.
+
+        Returns (orientations (N, 4) x,y,z,w, positions (N, 3) m, kinds (N,) of str); see
+        :meth:`lookup` for the sample times too.
+        """
+        q, p, kinds, _ = self.lookup(t_ns)
+        return q, p, kinds
+
+    def lookup(self, t_ns: np.ndarray | list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The one lookup: (orientations (N, 4), positions (N, 3) m, kinds (N,) of str,
+        sample times (N,) int64 ns) for the instants ``t_ns`` (int ns).
+
+        - exact: a stored sample's time; that sample.
+        - interpolated: between two samples; slerp of orientation, lerp of position.
+        - oldest: before the oldest sample; that sample (its time is the sample time).
+        - extrapolated: past the newest, at most ``max_extrapolation_ns``: orientation turned on
+          by the stored world angular velocity (or, where none is stored, the one the last two
+          samples imply), position moved on by the velocity the last two samples imply (zero
+          with one sample).
+        - clamped: past the horizon; extrapolated to the horizon only (sample time = newest +
+          horizon).
+        """
+        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        times, k, before, after, last, prev = self._snapshot(t)
         n = len(times)
-        k = np.searchsorted(times, t, side="left")
-        q_out = np.empty((len(t), 4))
-        p_out = np.empty((len(t), 3))
-        kinds = np.empty(len(t), dtype=object)
+        m = len(t)
+        q_out = np.empty((m, 4))
+        p_out = np.empty((m, 3))
+        kinds = np.empty(m, dtype=object)
+        sample_t = t.copy()
         exact = (k < n) & (times[np.minimum(k, n - 1)] == t)
         oldest = (k == 0) & ~exact
         future = k == n
         between = ~exact & ~oldest & ~future
-        ke = np.minimum(k, n - 1)
-        q_out[exact], p_out[exact], kinds[exact] = rows[ke[exact], 1:5], rows[ke[exact], 5:8], "exact"
-        q_out[oldest], p_out[oldest], kinds[oldest] = rows[0, 1:5], rows[0, 5:8], "oldest"
+        q_out[exact], p_out[exact], kinds[exact] = after[exact, 1:5], after[exact, 5:8], "exact"
+        q_out[oldest], p_out[oldest], kinds[oldest] = after[oldest, 1:5], after[oldest, 5:8], "oldest"
+        sample_t[oldest] = times[0]
         if between.any():
-            kb = k[between]
-            a, b = rows[kb - 1], rows[kb]
+            a, b, kb = before[between], after[between], k[between]
             f = (t[between] - times[kb - 1]) / (times[kb] - times[kb - 1])
             ra = Rotation.from_quat(a[:, 1:5])
             rel = (ra.inv() * Rotation.from_quat(b[:, 1:5])).as_rotvec()
@@ -189,44 +187,33 @@ class PoseHistory:
             p_out[between] = (1 - f)[:, None] * a[:, 5:8] + f[:, None] * b[:, 5:8]
             kinds[between] = "interpolated"
         if future.any():
-            dt = t[future] - times[n - 1]
-            clamp = dt > self.max_extrapolation_ns
-            dt = np.minimum(dt, self.max_extrapolation_ns)
-            last = rows[n - 1]
-            w = last[8:11]
-            vel = np.zeros(3)
-            if not np.isfinite(w).all():
-                if n >= 2 and times[n - 1] > times[n - 2]:
-                    span = (times[n - 1] - times[n - 2]) * 1e-9
-                    prev = rows[n - 2]
-                    w = (Rotation.from_quat(last[1:5]) * Rotation.from_quat(prev[1:5]).inv()).as_rotvec() / span
-                    vel = (last[5:8] - prev[5:8]) / span
-                else:
-                    w = np.zeros(3)
-            r = Rotation.from_rotvec(np.outer(dt * 1e-9, w)) * Rotation.from_quat(last[1:5])
+            dt_ns = t[future] - times[n - 1]
+            clamp = dt_ns > self.max_extrapolation_ns
+            dt_ns = np.minimum(dt_ns, self.max_extrapolation_ns)
+            omega, velocity = _rates(last, prev, int(times[n - 1] - times[max(n - 2, 0)]))
+            dt = dt_ns * 1e-9
+            r = Rotation.from_rotvec(np.outer(dt, omega)) * Rotation.from_quat(last[1:5])
             q_out[future] = r.as_quat()
-            p_out[future] = last[5:8] + np.outer(dt * 1e-9, vel)
+            p_out[future] = last[5:8] + np.outer(dt, velocity)
             kinds[future] = np.where(clamp, "clamped", "extrapolated")
-        return q_out, p_out, kinds
+            sample_t[future] = times[n - 1] + dt_ns
+        return q_out, p_out, kinds, sample_t
 
 
 def _pose(row: np.ndarray) -> Pose:
     return Pose(tuple(row[1:5]), tuple(row[5:8]))
 
 
-def _extrapolate(last: np.ndarray, prev: np.ndarray | None, span_ns: int, dt_ns: int) -> Pose:
-    """Rotate the newest pose on by its world angular velocity (or the last two samples') for dt."""
-    from scipy.spatial.transform import Rotation
-
-    q = Rotation.from_quat(last[1:5])
+def _rates(last: np.ndarray, prev: np.ndarray, span_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """(world angular velocity rad/s, velocity m/s) to extrapolate the newest row by: its
+    stored angular velocity, else the one from prev to last; the velocity from prev to last.
+    Both zero when there is no earlier sample (span_ns 0)."""
+    if span_ns <= 0:
+        w = last[8:11]
+        return (w if np.isfinite(w).all() else np.zeros(3)), np.zeros(3)
+    span = span_ns * 1e-9
+    velocity = (last[5:8] - prev[5:8]) / span
     w = last[8:11]
-    pos = last[5:8]
     if not np.isfinite(w).all():
-        if prev is None or span_ns <= 0:
-            return _pose(last)
-        span = span_ns * 1e-9
-        w = (q * Rotation.from_quat(prev[1:5]).inv()).as_rotvec() / span
-        vel = (last[5:8] - prev[5:8]) / span
-        pos = last[5:8] + vel * dt_ns * 1e-9
-    r = Rotation.from_rotvec(w * dt_ns * 1e-9) * q
-    return Pose(tuple(r.as_quat()), tuple(pos))
+        w = (Rotation.from_quat(last[1:5]) * Rotation.from_quat(prev[1:5]).inv()).as_rotvec() / span
+    return w, velocity

@@ -38,9 +38,9 @@ def test_lookup_kinds(omega: bool, t_ms: int, kind: str, sample_ms: int, yaw: fl
     assert r.kind == kind
     assert r.sample_t_ns == sample_ms * MS
     np.testing.assert_allclose(Rotation.from_quat(r.pose.orientation).as_rotvec(), [0.0, yaw, 0.0], atol=1e-12)
-    if not omega or kind not in ("extrapolated", "clamped"):
-        # position is interpolated, and extrapolated from the last two samples' velocity
-        np.testing.assert_allclose(r.pose.position[0], yaw, atol=1e-12)
+    # position is interpolated, and extrapolated from the last two samples' velocity, whether or
+    # not an angular velocity is stored (1 m/s along x: x = 0.06 m at +10 ms, not 0.05)
+    np.testing.assert_allclose(r.pose.position, (yaw, 0.0, 0.0), atol=1e-12)
 
 
 @pytest.mark.parametrize("t", [50 * MS, 10 * MS])
@@ -113,13 +113,63 @@ def test_one_writer_many_readers_no_torn_reads() -> None:
     assert h.newest()[0] == n * MS
 
 
-@pytest.mark.parametrize("omega", [False, True])
-def test_get_many_agrees_with_get(omega: bool) -> None:
-    h = _filled(omega=omega)
-    times = np.array([-5, 0, 3, 10, 17, 25, 50, 55, 64, 70, 71, 200]) * MS
-    q, p, kinds = h.get_many(times)
-    for i, t in enumerate(times):
-        r = h.get(int(t))
-        assert kinds[i] == r.kind
-        assert abs(float(np.dot(q[i], r.pose.orientation))) == pytest.approx(1.0, abs=1e-12)
-        np.testing.assert_allclose(p[i], r.pose.position, atol=1e-12)
+# Closed-form motion: a constant world angular velocity about a tilted axis and a constant
+# linear velocity. Slerp between two samples of it and extrapolation by that angular velocity
+# (stored, or implied by the last two samples) are both exact, so every lookup must match the
+# formula to rounding, at irregular sample spacing.
+OMEGA = np.array([0.3, -1.1, 0.6])      # rad/s, world frame
+VEL = np.array([0.4, -0.2, 1.5])        # m/s
+Q0 = Rotation.from_euler("YXZ", [20, -10, 5], degrees=True)
+P0 = np.array([0.1, 1.6, -0.3])
+SAMPLE_MS = np.array([0.0, 4.0, 11.0, 13.5, 21.0, 30.0])
+HORIZON_MS = 15.0
+
+
+def _truth(t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    q = (Rotation.from_rotvec(np.outer(t_s, OMEGA)) * Q0).as_quat()
+    return q, P0 + np.outer(t_s, VEL)
+
+
+def _moving(omega: bool) -> PoseHistory:
+    h = PoseHistory(16, max_extrapolation_ns=int(HORIZON_MS * MS))
+    q, p = _truth(SAMPLE_MS / 1e3)
+    for t, qi, pi in zip(SAMPLE_MS, q, p):
+        h.push(int(t * MS), tuple(qi), tuple(pi), tuple(OMEGA) if omega else None)
+    return h
+
+
+QUERY_MS = np.array([-3.0, 0.0, 2.0, 4.0, 7.7, 12.0, 13.5, 17.25, 29.9, 30.0, 31.0, 38.0, 45.0, 60.0])
+EXPECTED_KIND = ["oldest", "exact", "interpolated", "exact", "interpolated", "interpolated", "exact",
+                 "interpolated", "interpolated", "exact", "extrapolated", "extrapolated", "extrapolated",
+                 "clamped"]
+# what each lookup describes: before the oldest sample, the oldest; past the horizon, the horizon
+DESCRIBED_MS = np.clip(QUERY_MS, 0.0, SAMPLE_MS[-1] + HORIZON_MS)
+
+
+@pytest.mark.parametrize("omega", [False, True], ids=["omega-from-samples", "omega-stored"])
+@pytest.mark.parametrize("how", ["get", "get_many"])
+def test_lookups_follow_closed_form_motion(omega: bool, how: str) -> None:
+    h = _moving(omega)
+    times = (QUERY_MS * MS).astype(np.int64)
+    if how == "get":
+        results = [h.get(int(t)) for t in times]
+        q = np.array([r.pose.orientation for r in results])
+        p = np.array([r.pose.position for r in results])
+        kinds = [r.kind for r in results]
+        np.testing.assert_array_equal([r.sample_t_ns for r in results], (DESCRIBED_MS * MS).astype(np.int64))
+    else:
+        q, p, kinds = h.get_many(times)
+    assert list(kinds) == EXPECTED_KIND
+    q_true, p_true = _truth(DESCRIBED_MS / 1e3)
+    angle = (Rotation.from_quat(q).inv() * Rotation.from_quat(q_true)).magnitude()
+    np.testing.assert_allclose(angle, 0.0, atol=1e-9)
+    np.testing.assert_allclose(p, p_true, atol=1e-12)
+
+
+def test_closed_form_check_can_fail() -> None:
+    """Negative control: holding the newest pose (no extrapolation) misses the closed form by
+    far more than the tolerance above, so a lookup that forgot to extrapolate would fail."""
+    q_last, p_last = _truth(SAMPLE_MS[-1:] / 1e3)
+    q_true, p_true = _truth(np.array([SAMPLE_MS[-1] + 8.0]) / 1e3)
+    assert (Rotation.from_quat(q_last).inv() * Rotation.from_quat(q_true)).magnitude()[0] > 1e-3
+    assert np.abs(p_last - p_true).max() > 1e-3
