@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from devices.errors import DeviceError
 from devices.fusion import FusionSettings, fuse_arrays
+from devices.pose import angles_between_deg
 from devices.readers import hemisphere_align
 from devices.samples import Quat, Vec3
 from devices.trace_format import Trace
@@ -86,11 +87,6 @@ def predict_orientations(q: np.ndarray, omega: np.ndarray, horizon_s: float,
     if alpha is not None:
         step = step + 0.5 * alpha * horizon_s * horizon_s
     return (Rotation.from_rotvec(step) * Rotation.from_quat(q)).as_quat()
-
-
-def angles_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise rotation angle between two (N, 4) orientation arrays, degrees."""
-    return np.degrees((Rotation.from_quat(a).inv() * Rotation.from_quat(b)).magnitude())
 
 
 def trace_motion(trace: Trace, time_constant_s: float = 0.02,

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from devices.files import file_problem
+from devices.pose import angles_between_deg
 from devices.trace_format import (
     Trace, TraceError, check_time_order, empty_rows, parse_float_rows, read_m2p_csv, read_npz,
     unit_quaternions,
@@ -143,11 +144,6 @@ def hemisphere_align(q: np.ndarray) -> np.ndarray:
     return q * sign[:, None]
 
 
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    d = np.clip(np.abs(np.einsum("ij,ij->i", a, b)), 0.0, 1.0)
-    return np.degrees(2.0 * np.arccos(d))
-
-
 def _non_glitches(q: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
     """Mask of samples to keep: drops interior samples that jump away from both neighbours
     faster than GLITCH_RATE_DEG_S while the neighbours are close to each other."""
@@ -157,9 +153,9 @@ def _non_glitches(q: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
     dt_prev = np.maximum((t_ns[1:-1] - t_ns[:-2]) / 1e9, 1e-3)
     dt_next = np.maximum((t_ns[2:] - t_ns[1:-1]) / 1e9, 1e-3)
     dt_span = np.maximum((t_ns[2:] - t_ns[:-2]) / 1e9, 1e-3)
-    away_prev = _angle_deg(q[1:-1], q[:-2]) / dt_prev
-    away_next = _angle_deg(q[1:-1], q[2:]) / dt_next
-    across = _angle_deg(q[:-2], q[2:]) / dt_span
+    away_prev = angles_between_deg(q[1:-1], q[:-2]) / dt_prev
+    away_next = angles_between_deg(q[1:-1], q[2:]) / dt_next
+    across = angles_between_deg(q[:-2], q[2:]) / dt_span
     glitch = (away_prev > GLITCH_RATE_DEG_S) & (away_next > GLITCH_RATE_DEG_S) & (across < GLITCH_RATE_DEG_S / 4)
     keep[1:-1] = ~glitch
     return keep

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from devices.errors import DeviceError
 from devices.fusion import Fusion, FusionSettings
 from devices.history import HistoryError, HistoryResult, PoseHistory
-from devices.pose import IDENTITY, Pose
+from devices.pose import IDENTITY, Pose, rotate_vector
 from devices.replay import Clock
 from devices.samples import IMUSample
 from devices.source import SampleSource
@@ -41,17 +41,6 @@ class TrackerState:
     age_ns: int
     samples: int
     rejected: int
-
-
-def _rotate(q: tuple[float, float, float, float], v: tuple[float, float, float]) -> tuple[float, float, float]:
-    """R(q) v for a unit quaternion (x, y, z, w)."""
-    x, y, z, w = q
-    vx, vy, vz = v
-    # t = 2 q_vec × v ; v' = v + w t + q_vec × t
-    tx = 2 * (y * vz - z * vy)
-    ty = 2 * (z * vx - x * vz)
-    tz = 2 * (x * vy - y * vx)
-    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
 
 
 class Tracker:
@@ -84,7 +73,7 @@ class Tracker:
             for s in self.source:
                 if isinstance(s, IMUSample):
                     q = self.fusion.update(s)
-                    w = _rotate(q, self.fusion.angular_velocity)
+                    w = rotate_vector(q, self.fusion.angular_velocity)  # body → world
                     pos = None
                 else:
                     q, pos, w = s.orientation, s.position, s.angular_velocity

@@ -1,0 +1,44 @@
+"""The one angle-between-orientations function and the one single-vector rotation, against
+scipy's Rotation (an independent implementation) and closed forms."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from devices.pose import angle_between_deg, angles_between_deg, rotate_vector
+
+RNG = np.random.default_rng(7)
+A = Rotation.random(200, random_state=1)
+B = Rotation.random(200, random_state=2)
+
+
+def test_angles_match_scipy_magnitude() -> None:
+    got = angles_between_deg(A.as_quat(), B.as_quat())
+    np.testing.assert_allclose(got, np.degrees((A.inv() * B).magnitude()), atol=1e-10)
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 1e-6, 1e-3, 0.5, 90.0, 179.999, 180.0])
+def test_angles_closed_form_about_an_axis(angle_deg: float) -> None:
+    """A rotation of exactly angle_deg about a random axis, from random starting orientations
+    and with either sign of the second quaternion (same rotation, other hemisphere)."""
+    axis = RNG.normal(size=3)
+    step = Rotation.from_rotvec(np.radians(angle_deg) * axis / np.linalg.norm(axis))
+    b = (step * A).as_quat()
+    for sign in (1.0, -1.0):
+        np.testing.assert_allclose(angles_between_deg(A.as_quat(), sign * b), angle_deg, atol=1e-9)
+
+
+def test_scalar_form_and_unnormalised_inputs() -> None:
+    q = (0.0, np.sin(0.25), 0.0, np.cos(0.25))  # 0.5 rad about +Y
+    assert angle_between_deg((0, 0, 0, 1), q) == pytest.approx(np.degrees(0.5), abs=1e-12)
+    assert angle_between_deg((0, 0, 0, 3.0), tuple(1e-5 * np.array(q))) == pytest.approx(np.degrees(0.5), abs=1e-12)
+    with pytest.raises(ValueError):
+        angle_between_deg((0, 0, 0, 0), q)
+
+
+def test_rotate_vector_matches_scipy() -> None:
+    v = RNG.normal(size=(200, 3))
+    got = np.array([rotate_vector(tuple(q), tuple(x)) for q, x in zip(A.as_quat(), v)])
+    np.testing.assert_allclose(got, A.apply(v), atol=1e-12)
+    # negative control: the conjugate rotation gives a different answer
+    assert np.abs(got - A.inv().apply(v)).max() > 0.1
