@@ -21,15 +21,11 @@ from typing import Any
 import numpy as np
 
 from devices.errors import DeviceError
-from devices.source import Sample, SourceBase
+from devices.source import Clock, Sample, SourceBase
 from devices.trace_format import Trace
 
 __all__ = ["ReplaySchedule", "ReplaySource", "ReplayError", "Clock", "precise_sleep_until", "check_speed",
            "MIN_SPEED", "MAX_SPEED"]
-
-Clock = Callable[[], int]
-"""A clock: returns now, integer ns."""
-
 
 class ReplayError(DeviceError):
     """A replay that cannot run as asked (bad speed, empty trace, simpy misuse)."""

@@ -11,7 +11,8 @@ Framings (docs/drivers.md has the byte tables, the axis mappings and their sourc
 
 The parsers are incremental: :meth:`FrameParser.feed` takes any bytes, returns the complete
 frames, and resynchronises on the next header after garbage, also garbage inside a frame.
-Serial frames carry no device timestamp, so ``t_ns`` is the host arrival time of the bytes.
+Serial frames carry no device timestamp, so ``t_ns`` is the host arrival time of the bytes,
+read from the source's injected ``clock`` (``time.monotonic_ns`` unless a test passes a fake one).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from devices.errors import DeviceError
 from devices.samples import PoseSample, Quat, Vec3
-from devices.source import DeviceEvent, EventCallback, SourceBase
+from devices.source import Clock, DeviceEvent, EventCallback, SourceBase
 
 __all__ = [
     "Framing", "FRAMINGS", "SerialError", "SerialTimeout", "FrameError",
@@ -236,13 +237,15 @@ class SerialPoseSource(SourceBase):
     "dropped" events with the number of frames lost; iteration raises :class:`SerialTimeout`
     when no complete frame arrived for ``timeout_s`` and :class:`SerialError` when the port
     fails, and ends after :meth:`close` (from any thread) within ``read_timeout_s``.
+    ``clock``: the host clock (int ns) for arrival times and the timeout.
     """
 
     def __init__(self, url: str, framing: Framing, *, timeout_s: float = 2.0,
                  baudrate: int = 115_200, read_timeout_s: float = 0.05,
                  translation_scale: float = 0.01, on_event: EventCallback | None = None,
-                 port: Any = None) -> None:
+                 port: Any = None, clock: Clock = time.monotonic_ns) -> None:
         super().__init__(on_event)
+        self._clock = clock
         self.url = url
         self.framing = framing
         self._parser = make_parser(framing)
@@ -314,7 +317,7 @@ class SerialPoseSource(SourceBase):
     def __iter__(self) -> Iterator[PoseSample]:
         import serial
 
-        last_frame_ns = time.monotonic_ns()
+        last_frame_ns = self._clock()
         while not self.closed:
             try:
                 waiting = getattr(self._port, "in_waiting", 0) or 0
@@ -323,7 +326,7 @@ class SerialPoseSource(SourceBase):
                 if self.closed:
                     return
                 raise SerialError(self.where, f"read failed: {exc}") from exc
-            now = time.monotonic_ns()
+            now = self._clock()
             frames = self._parser.feed(chunk) if chunk else []
             if frames:
                 last_frame_ns = now
@@ -343,7 +346,7 @@ def open_serial_source(url: str, framing: Framing, *, timeout_s: float = 2.0,
                        **options: Any) -> SerialPoseSource:
     """Open a serial tracker at a pyserial URL (``/dev/ttyUSB0``, ``loop://``,
     ``socket://host:port``) with ``framing`` "teapot" or "hatire". ``options``: baudrate,
-    read_timeout_s, translation_scale, on_event. Raises :class:`SerialError`."""
+    read_timeout_s, translation_scale, on_event, port, clock. Raises :class:`SerialError`."""
     if framing not in FRAMINGS:
         raise SerialError(f"serial {url}", f"unknown framing {framing!r}, expected one of "
                           f"{', '.join(FRAMINGS)}")

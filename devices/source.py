@@ -26,7 +26,11 @@ from typing import Literal, Protocol, runtime_checkable
 
 from devices.samples import IMUSample, PoseSample
 
-__all__ = ["Sample", "SampleSource", "DeviceEvent", "EventKind", "SourceBase", "EventCallback"]
+__all__ = ["Sample", "SampleSource", "DeviceEvent", "EventKind", "SourceBase", "EventCallback", "Clock"]
+
+Clock = Callable[[], int]
+"""A host clock: returns now, integer ns (``time.monotonic_ns`` live, a fake one in tests).
+Drivers, the tracker and replay take one as an argument instead of reading the time themselves."""
 
 Sample = IMUSample | PoseSample
 """What a source yields."""

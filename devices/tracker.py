@@ -17,9 +17,8 @@ from devices.errors import DeviceError
 from devices.fusion import Fusion, FusionSettings
 from devices.history import HistoryError, HistoryResult, PoseHistory
 from devices.pose import IDENTITY, Pose, rotate_vector
-from devices.replay import Clock
 from devices.samples import IMUSample
-from devices.source import SampleSource
+from devices.source import Clock, SampleSource
 
 __all__ = ["Tracker", "TrackerState", "TrackerError"]
 

@@ -9,6 +9,11 @@ the driver writes (keep-alives included); ``bus.device`` is a device factory wit
 device methods (``open``, ``open_path``, ``read``, ``send_feature_report``,
 ``get_feature_report``, ``close``). ``bus.unplug()`` makes every open handle fail the way
 hidapi does (OSError) and refuses opens until ``bus.replug()``.
+
+With a :class:`FakeClock` (``FakeRiftBus(model, clock=...)``, the same clock passed to the
+driver) time is the fake device's to move: a read that returns a report sets the clock to that
+report's arrival time, a read that times out moves it on by the timeout, and feature reports
+are stamped with it; so host arrival times and the keep-alive schedule are exact numbers.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-__all__ = ["pack21", "RawSample", "encode_dk1", "encode_dk2", "FakeRiftBus", "FakeHidDevice"]
+__all__ = ["pack21", "RawSample", "encode_dk1", "encode_dk2", "FakeRiftBus", "FakeHidDevice", "FakeClock"]
 
 VENDOR = 0x2833
 PRODUCTS = {"dk1": 0x0001, "dk2": 0x0021}
@@ -89,12 +94,23 @@ def encode_dk2(samples: Sequence[RawSample], *, timestamp: int, count: int | Non
     return bytes(out)
 
 
+class FakeClock:
+    """A host clock (int ns) that only the fake device moves (see the module docstring)."""
+
+    def __init__(self, start_ns: int = 0) -> None:
+        self.now = start_ns
+
+    def __call__(self) -> int:
+        return self.now
+
+
 class FakeRiftBus:
     """One fake Rift that can be unplugged and plugged back; the driver's device factory."""
 
     def __init__(self, model: str, *, config_flags: int = 0x40, packet_interval: int = 0,
-                 sticky_sensor_coordinates: bool = False) -> None:
+                 sticky_sensor_coordinates: bool = False, clock: FakeClock | None = None) -> None:
         self.model = model
+        self.clock = clock
         self.connected = True
         self.generation = 0
         self._cond = threading.Condition()
@@ -110,13 +126,18 @@ class FakeRiftBus:
 
     # -- what tests do
 
-    def push(self, *reports: bytes, period_s: float = 0.0) -> None:
-        """Queue reports; with ``period_s`` they become readable that far apart, from now."""
-        start = time.monotonic_ns()
+    def push(self, *reports: bytes, period_s: float = 0.0, at_ns: Sequence[int] | None = None) -> None:
+        """Queue reports; with ``period_s`` they become readable that far apart, from now;
+        ``at_ns``: their arrival times on the bus's clock (fake or monotonic), one each."""
+        start = self._now()
+        times = list(at_ns) if at_ns is not None else [start + int(i * period_s * 1e9) for i in range(len(reports))]
         with self._cond:
-            for i, r in enumerate(reports):
-                self._reports.append((start + int(i * period_s * 1e9), r))
+            for t, r in zip(times, reports, strict=True):
+                self._reports.append((t, r))
             self._cond.notify_all()
+
+    def _now(self) -> int:
+        return self.clock() if self.clock is not None else time.monotonic_ns()
 
     def unplug(self) -> None:
         with self._cond:
@@ -145,7 +166,7 @@ class FakeRiftBus:
     # -- what the fake device does
 
     def _record_feature(self, data: bytes) -> None:
-        self.feature_writes.append((time.monotonic_ns(), data))
+        self.feature_writes.append((self._now(), data))
         self.feature_threads.append(threading.current_thread().name)
         if data[0] == 2 and len(data) >= 5:
             flags = data[3] | (0x40 if self.sticky else 0)
@@ -180,6 +201,8 @@ class FakeHidDevice:
 
     def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
         bus = self._bus
+        if bus.clock is not None:
+            return self._read_fake_time(max_length, timeout_ms)
         deadline = time.monotonic_ns() + timeout_ms * 1_000_000
         with bus._cond:
             while True:
@@ -191,6 +214,19 @@ class FakeHidDevice:
                     return []
                 wake = deadline if not bus._reports else min(deadline, bus._reports[0][0])
                 bus._cond.wait(max(0.0, (wake - now) / 1e9))
+
+    def _read_fake_time(self, max_length: int, timeout_ms: int) -> list[int]:
+        bus, clock = self._bus, self._bus.clock
+        with bus._cond:
+            self._check()
+            deadline = clock.now + timeout_ms * 1_000_000
+            if bus._reports and bus._reports[0][0] <= deadline:
+                arrival, report = bus._reports.popleft()
+                clock.now = max(clock.now, arrival)
+                return list(report[:max_length])
+            clock.now = deadline
+            bus._cond.wait(0.001)  # let real time pass too, so an idle driver does not spin
+            return []
 
     def send_feature_report(self, data: Iterable[int]) -> int:
         raw = bytes(data)

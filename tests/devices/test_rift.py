@@ -172,17 +172,57 @@ def test_assembler_raises_only_report_error(reports, model):
         assert all(isinstance(s.t_ns, int) for s in samples)
 
 
-@settings(max_examples=200, deadline=None)
+def _reencode(report, data: bytes) -> bytes:
+    """The decoded report written back by the independent encoder in hid_fake."""
+    raw = [RawSample(tuple(round(v / 1e-4) for v in s.accel), tuple(round(v / 1e-4) for v in s.gyro))
+           for s in report.samples]
+    mag = tuple(round(v / 1e-4) for v in report.mag)
+    temperature = round(report.temperature_c / 0.01)
+    if report.model == "dk1":
+        return encode_dk1(raw, timestamp=report.timestamp, count=report.sample_count,
+                          command_id=report.last_command_id, temperature=temperature, mag=mag,
+                          length=len(data))
+    return encode_dk2(raw, timestamp=report.timestamp, count=report.sample_count,
+                      running=report.running_sample_count, command_id=report.last_command_id,
+                      temperature=temperature, mag=mag)
+
+
+def _meaningful(model: str, data: bytes, filled: int) -> bytes:
+    """The bytes a decode must account for: header, the filled slots (each 8-byte triple's last
+    bit is unused and cleared) and the magnetometer; empty slots and padding are ignored."""
+    head, first, mag_at = (8, 8, 56) if model == "dk1" else (12, 12, 44)
+    out = bytearray(data[:head])
+    for i in range(2 * filled):
+        triple = bytearray(data[first + 8 * i: first + 8 * i + 8])
+        triple[7] &= 0xFE
+        out += triple
+    return bytes(out + data[mag_at: mag_at + 6])
+
+
+@settings(max_examples=300, deadline=None)
 @given(st.binary(min_size=61, max_size=63), st.sampled_from([1, 11]))
-def test_well_formed_headers_with_any_payload_decode(payload, report_id):
+def test_any_payload_decodes_to_what_the_independent_encoder_writes_back(payload, report_id):
+    """Nothing but ReportError escapes, and whatever decodes re-encodes (hid_fake's encoder,
+    which shares no code with the decoder) to the same header, sample and magnetometer bytes:
+    a wrong offset, bit order, sign extension or scale would break it."""
     data = bytes([report_id]) + payload
-    for parse in (parse_dk1_report, parse_dk2_report):
+    for model, parse in (("dk1", parse_dk1_report), ("dk2", parse_dk2_report)):
         try:
             report = parse(data)
         except ReportError:
             continue
-        assert len(report.samples) <= 3
-        assert all(np.isfinite(report.samples[i].accel).all() for i in range(len(report.samples)))
+        filled = len(report.samples)
+        assert filled == min(report.sample_count, 3 if model == "dk1" else 2)
+        assert _meaningful(model, _reencode(report, data), filled) == _meaningful(model, data, filled)
+
+
+def test_reencoding_check_can_fail():
+    """Negative control: a decode that read one slot byte off would not re-encode to the payload."""
+    data = encode_dk1([POSITIVE, NEGATIVE, EXTREME], timestamp=1234, temperature=-150, mag=(1, -2, 3))
+    report = parse_dk1_report(data)
+    assert _meaningful("dk1", _reencode(report, data), 3) == _meaningful("dk1", data, 3)
+    shifted = parse_dk1_report(data[:8] + data[9:] + b"\0")
+    assert _meaningful("dk1", _reencode(shifted, data), 3) != _meaningful("dk1", data, 3)
 
 
 # ------------------------------------------------------------------------------- feature reports

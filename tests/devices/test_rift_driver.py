@@ -16,7 +16,7 @@ from devices.rift import TrackerNotFound, open_tracker
 from devices.source import SampleSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from hid_fake import FakeRiftBus, RawSample, encode_dk1, encode_dk2  # noqa: E402
+from hid_fake import FakeClock, FakeRiftBus, RawSample, encode_dk1, encode_dk2  # noqa: E402
 
 MS = 1_000_000
 FAST = dict(keepalive_period_s=0.05, read_timeout_s=0.01, reopen_interval_s=0.01, anchor_reports=4)
@@ -74,6 +74,63 @@ def test_samples_end_to_end(model, per_report, take):
     assert all(s.host_ns is not None and s.host_ns >= s.t_ns - 50 * MS for s in samples)
     assert stats["reports"] == n_reports and stats["lost_samples"] == 0
     assert latency is not None and latency.count == n_reports
+
+
+# Host arrival of report r, on a fake clock: 7 ms of transport plus a jitter pattern (µs).
+START_NS = 5_000_000_000
+JITTER_US = [900, 0, 800, 300, 1200, 400, 1300, 350, 700, 0, 900, 100]  # arrivals stay in order
+
+
+@pytest.mark.parametrize("model, per_report", [("dk1", 1), ("dk1", 3), ("dk2", 2)])
+def test_sample_times_on_a_fake_clock(model, per_report, take):
+    """Every host time the driver uses comes from its clock: with a fake one, arrival times,
+    the anchor (host minus device time, least over the first anchor_reports) and so every
+    sample time and the transport-latency statistics are exact numbers."""
+    clock = FakeClock(START_NS)
+    bus = FakeRiftBus(model, clock=clock)
+    n = len(JITTER_US)
+    arrival = [START_NS + 7 * MS + (r + 1) * per_report * MS + JITTER_US[r] * 1000 for r in range(n)]
+    bus.push(*_reports(model, n, per_report=per_report), at_ns=arrival)
+    anchor_reports = 4
+    with open_tracker(model, device_factory=bus.device, clock=clock,
+                      **{**FAST, "anchor_reports": anchor_reports}) as src:
+        samples = take(src, n * per_report)
+        latency = src.transport_latency()
+    # report r's newest sample is sample (r + 1) * per_report - 1, device time relative to report 0's
+    newest_device = [r * per_report * MS for r in range(n)]
+    anchor = min(a - d for a, d in zip(arrival[:anchor_reports], newest_device[:anchor_reports]))
+    expected_t = [anchor + newest_device[r] - (per_report - 1 - i) * MS for r in range(n) for i in range(per_report)]
+    assert [s.t_ns for s in samples] == expected_t
+    assert [s.host_ns for s in samples] == [a for a in arrival for _ in range(per_report)]
+    offsets = [a - anchor - d for a, d in zip(arrival, newest_device)]   # beyond the fastest report
+    assert (latency.count, latency.min_ns, latency.max_ns) == (n, min(offsets), max(offsets))
+    assert latency.mean_ns == pytest.approx(np.mean(offsets))
+    assert min(offsets) == 0 and max(offsets) == 1300 * 1000  # the jitter, beyond report 1's
+
+
+def test_keepalive_schedule_on_a_fake_clock():
+    """Idle reads move the fake clock by their timeout; keep-alives fall exactly one period
+    apart on it, the first one while opening."""
+    clock = FakeClock(START_NS)
+    bus = FakeRiftBus("dk2", clock=clock)
+    with open_tracker("dk2", device_factory=bus.device, clock=clock,
+                      **{**FAST, "keepalive_period_s": 0.05, "read_timeout_s": 0.01}):
+        assert _wait_for(lambda: len(bus.keepalives) >= 6)
+    sent = [t for t, _ in bus.keepalives][:6]
+    assert sent == [START_NS + k * 50 * MS for k in range(6)]
+
+
+def test_unplug_event_is_stamped_by_the_clock():
+    clock = FakeClock(START_NS)
+    bus = FakeRiftBus("dk1", clock=clock)
+    seen = []
+    with open_tracker("dk1", device_factory=bus.device, clock=clock, on_event=seen.append, **FAST):
+        assert _wait_for(lambda: clock.now >= START_NS + 30 * MS)
+        bus.unplug()
+        gone_at = clock.now
+        assert _wait_for(lambda: any(e.kind == "unplugged" for e in seen))
+    event = next(e for e in seen if e.kind == "unplugged")
+    assert event.host_ns == gone_at  # nothing moves a fake clock but the device's reads
 
 
 @pytest.mark.parametrize("model, expected", [

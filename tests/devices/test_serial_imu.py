@@ -21,6 +21,7 @@ from devices.serial_imu import (
     FrameError,
     HatireParser,
     SerialError,
+    SerialPoseSource,
     SerialTimeout,
     TeapotParser,
     decode_hatire,
@@ -30,6 +31,8 @@ from devices.serial_imu import (
     teapot_to_openxr,
 )
 from devices.source import SampleSource
+
+MS = 1_000_000
 
 
 def teapot(w: int, x: int, y: int, z: int, counter: int) -> bytes:
@@ -328,3 +331,52 @@ def test_vr_trace_records_a_serial_tracker(pty_pair, tmp_path):
     rows = [ln for ln in out.read_text().splitlines() if ln and not ln.startswith("#")]
     assert rows[0].startswith("t_ns,qx,qy,qz,qw")
     assert len(rows) == 1 + 20
+
+
+class _ScriptedPort:
+    """A serial port whose bytes arrive at scripted times on a fake clock: read() hands over the
+    next chunk and sets the clock to its arrival; with nothing left it times out, moving the
+    clock on by the read timeout. Real time barely passes."""
+
+    def __init__(self, clock, chunks: list[tuple[int, bytes]], read_timeout_ns: int = 50 * MS) -> None:
+        self.clock, self.chunks, self.read_timeout_ns = clock, list(chunks), read_timeout_ns
+        self.in_waiting = 0
+
+    def read(self, n: int) -> bytes:
+        if self.chunks:
+            t, data = self.chunks.pop(0)
+            self.clock.now = max(self.clock.now, t)
+            return data
+        self.clock.now += self.read_timeout_ns
+        return b""
+
+    def close(self) -> None:
+        pass
+
+
+class _Clock:
+    def __init__(self, now: int) -> None:
+        self.now = now
+
+    def __call__(self) -> int:
+        return self.now
+
+
+def test_sample_times_and_timeout_on_a_fake_clock():
+    """t_ns is the clock's time when the bytes arrived (one more ns for each further frame in the
+    same read, so times still increase), and the timeout is judged on that clock too."""
+    clock = _Clock(1_000 * MS)
+    f = [teapot(16384, 0, 0, 0, k) for k in range(4)]
+    arrivals = [1_003 * MS, 1_010 * MS, 1_010 * MS + 7]
+    port = _ScriptedPort(clock, [(arrivals[0], f[0]), (arrivals[1], f[1] + f[2][:5]),
+                                 (arrivals[2], f[2][5:] + f[3])])
+    src = SerialPoseSource("fake://", "teapot", timeout_s=0.3, port=port, clock=clock)
+    got = []
+    t0 = time.monotonic()
+    with pytest.raises(SerialTimeout):
+        for s in src:
+            got.append(s)
+    assert time.monotonic() - t0 < 1.0   # 300 ms of fake silence, no real waiting
+    assert [s.t_ns for s in got] == [arrivals[0], arrivals[1], arrivals[2], arrivals[2] + 1]
+    # the last frame came at arrivals[2]; the first read past 300 ms of silence raises
+    assert clock.now == arrivals[2] + 7 * 50 * MS
