@@ -186,6 +186,28 @@ def _angular_speed_deg_s(trace: Trace) -> np.ndarray:
     return np.degrees(np.linalg.norm(angular_velocity_from_poses(trace.t_ns, hemisphere_align(trace.quaternions())), axis=1))
 
 
+GAP_FACTOR = 3.0
+GAP_RULE = f"a gap is a spacing longer than {GAP_FACTOR:g} x the median spacing"
+
+
+def distinct_ms(a_s: float, b_s: float, least: int = 1, most: int = 6) -> tuple[str, str]:
+    """a_s and b_s (seconds) as milliseconds with the fewest decimals (``least``..``most``) that
+    tell them apart, so "longest 30.239 ms" never reads like "threshold 30.2 ms"."""
+    for d in range(least, most + 1):
+        a, b = f"{a_s * 1e3:.{d}f}", f"{b_s * 1e3:.{d}f}"
+        if a != b:
+            return a, b
+    return a, b
+
+
+def gaps_line(gaps: dict) -> str:
+    """The text `vr-trace info` prints for its ``gaps`` figures."""
+    if not gaps["count"]:
+        return f"no gaps (none longer than {gaps['threshold_s'] * 1e3:.1f} ms = {GAP_FACTOR:g} x the median spacing)"
+    longest, thr = distinct_ms(gaps["longest_s"], gaps["threshold_s"])
+    return f"{gaps['count']} longer than {thr} ms ({GAP_FACTOR:g} x the median spacing), longest {longest} ms"
+
+
 def trace_info(trace: Trace) -> dict:
     """The figures `vr-trace info` shows (see docs/traces.md for each key)."""
     t = trace.t_ns
@@ -196,15 +218,16 @@ def trace_info(trace: Trace) -> dict:
         rate = 1.0 / dt
         med = float(np.median(dt))
         p5, p95 = np.percentile(rate, [5, 95])
-        thr = 3.0 * med
+        thr = GAP_FACTOR * med
         gaps = dt[dt > thr]
         info["rate_hz"] = {"median": round(1.0 / med, 3), "spread": round(float(p95 - p5), 3),
                            "p5": round(float(p5), 3), "p95": round(float(p95), 3)}
-        info["gaps"] = {"count": int(len(gaps)), "longest_s": round(float(gaps.max()) if len(gaps) else 0.0, 6),
-                        "threshold_s": round(thr, 6)}
+        # to the ns, so that a gap just over the threshold never prints equal to it
+        info["gaps"] = {"count": int(len(gaps)), "longest_s": round(float(gaps.max()) if len(gaps) else 0.0, 9),
+                        "threshold_s": round(thr, 9), "rule": GAP_RULE}
     else:
         info["rate_hz"] = {"median": 0.0, "spread": 0.0, "p5": 0.0, "p95": 0.0}
-        info["gaps"] = {"count": 0, "longest_s": 0.0, "threshold_s": 0.0}
+        info["gaps"] = {"count": 0, "longest_s": 0.0, "threshold_s": 0.0, "rule": GAP_RULE}
     w = _angular_speed_deg_s(trace)
     info["angular_velocity_deg_s"] = {"peak": round(float(w.max()), 3), "p99": round(float(np.percentile(w, 99)), 3)}
     info["meta"] = trace.meta
@@ -221,7 +244,7 @@ def _info(ns: argparse.Namespace) -> int:
     print(f"  samples      {info['samples']}")
     print(f"  duration     {info['duration_s']:.3f} s")
     print(f"  rate         {r['median']:.2f} Hz median, {r['p5']:.2f}..{r['p95']:.2f} Hz (p5..p95)")
-    print(f"  gaps         {g['count']} longer than {g['threshold_s'] * 1e3:.1f} ms, longest {g['longest_s'] * 1e3:.1f} ms")
+    print(f"  gaps         {gaps_line(g)}")
     print(f"  angular vel. {w['peak']:.1f} deg/s peak, {w['p99']:.1f} deg/s p99")
     for k, v in info["meta"].items():
         print(f"  {k}: {v}")
@@ -248,6 +271,28 @@ def _convert(ns: argparse.Namespace) -> int:
     return 0
 
 
+AXES_NOTE = "axes: m2p's (OpenXR head frame: +X right, +Y up, +Z back), converted at load, not the file's own"
+
+
+def plot_panels(trace: Trace) -> tuple[list[tuple[str, np.ndarray, tuple[str, ...] | str]], str]:
+    """What `vr-trace plot` draws: (panels of (y label, values (N, k), curve names), a note on
+    the axes). Pose traces: yaw/pitch/roll in degrees (intrinsic Y-X-Z), yaw and roll unwrapped
+    so a turn past ±180° is a continuous curve, not a vertical jump; angular speed deg/s."""
+    if trace.kind == "imu":
+        panels = [("gyro (deg/s)", np.degrees(trace.gyro()), "xyz"), ("accel (m/s²)", trace.accel(), "xyz")]
+        if trace.has_mag:
+            panels.append(("mag (µT)", trace.mag(), "xyz"))
+        return panels, AXES_NOTE
+    from scipy.spatial.transform import Rotation
+
+    eul = Rotation.from_quat(trace.quaternions()).as_euler("YXZ")
+    eul[:, 0] = np.unwrap(eul[:, 0])
+    eul[:, 2] = np.unwrap(eul[:, 2])
+    return ([("orientation (deg)", np.degrees(eul), ("yaw (unwrapped)", "pitch", "roll (unwrapped)")),
+             ("angular speed (deg/s)", _angular_speed_deg_s(trace)[:, None], ("|ω|",))],
+            "yaw: about +Y (up), pitch: about +X (right), roll: about +Z (back); " + AXES_NOTE)
+
+
 def _plot(ns: argparse.Namespace) -> int:
     import matplotlib
 
@@ -257,16 +302,7 @@ def _plot(ns: argparse.Namespace) -> int:
     _refuse_overwriting_input(ns.trace, ns.out)
     trace = _load(ns)
     t = (trace.t_ns - trace.t_ns[0]) * 1e-9
-    if trace.kind == "imu":
-        panels = [("gyro (deg/s)", np.degrees(trace.gyro()), "xyz"), ("accel (m/s²)", trace.accel(), "xyz")]
-        if trace.has_mag:
-            panels.append(("mag (µT)", trace.mag(), "xyz"))
-    else:
-        from scipy.spatial.transform import Rotation
-
-        eul = np.degrees(Rotation.from_quat(trace.quaternions()).as_euler("YXZ"))
-        panels = [("orientation (deg)", eul, ("yaw", "pitch", "roll")),
-                  ("angular speed (deg/s)", _angular_speed_deg_s(trace)[:, None], ("|ω|",))]
+    panels, note = plot_panels(trace)
     fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(10, 2.6 * len(panels)), squeeze=False)
     for ax, (label, vals, names) in zip(axes[:, 0], panels):
         for j, name in enumerate(names):
@@ -275,7 +311,7 @@ def _plot(ns: argparse.Namespace) -> int:
         ax.legend(loc="upper right", fontsize="small")
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
-    fig.suptitle(trace.path, fontsize="small")
+    fig.suptitle(f"{trace.path}\n{note}", fontsize="small")
     fig.tight_layout()
     try:
         atomic_write(ns.out, lambda f: fig.savefig(f, format="png", dpi=100), binary=True)

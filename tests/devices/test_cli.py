@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import devices
-from devices.cli import main
+from devices.cli import main, plot_panels, trace_info
 from devices.readers import load_trace
 from devices.sources import SourceSpecError, open_source, parse_serial_spec
-from devices.trace_format import empty_rows
+from devices.trace_format import Trace, empty_rows, write_trace
 
 SUBCOMMANDS = ["info", "fuse", "convert", "plot", "predict-error", "record", "replay", "devices"]
 
@@ -48,6 +48,49 @@ def test_info_text(data_dir: Path, capsys) -> None:
     assert main(["info", str(data_dir / "xio-excerpt.csv")]) == 0
     out = capsys.readouterr().out
     assert "samples      300" in out and "imu trace (xio)" in out
+
+
+def _pose_trace(t_ns, yaw_rad) -> Trace:
+    rows = empty_rows("pose", len(t_ns))
+    rows["t_ns"] = t_ns
+    rows["qy"], rows["qw"] = np.sin(np.asarray(yaw_rad) / 2), np.cos(np.asarray(yaw_rad) / 2)
+    return Trace("pose", rows, {}, "mem")
+
+
+# median spacing 10.079333 ms, so the threshold (3 x median) is 30.237999 ms
+SPACING_NS = 10_079_333
+
+
+@pytest.mark.parametrize("gap_ns, line", [
+    (30_239_000, "gaps         1 longer than 30.238 ms (3 x the median spacing), longest 30.239 ms"),
+    (30_238_100, "gaps         1 longer than 30.2380 ms (3 x the median spacing), longest 30.2381 ms"),
+    (90_000_000, "gaps         1 longer than 30.2 ms (3 x the median spacing), longest 90.0 ms"),
+    (SPACING_NS, "gaps         no gaps (none longer than 30.2 ms = 3 x the median spacing)"),
+])
+def test_info_gaps_say_the_rule_with_enough_digits(tmp_path: Path, capsys, gap_ns: int, line: str) -> None:
+    steps = [SPACING_NS] * 20
+    steps[10] = gap_ns
+    t = np.concatenate([[0], np.cumsum(steps)])
+    path = tmp_path / "t.csv"
+    write_trace(_pose_trace(t, np.zeros(len(t))), path)
+    assert main(["info", str(path)]) == 0
+    assert "  " + line in capsys.readouterr().out.splitlines()
+    gaps = trace_info(load_trace(path))["gaps"]
+    assert gaps["threshold_s"] == pytest.approx(3 * SPACING_NS * 1e-9, abs=1e-9)
+    assert gaps["count"] == (gap_ns > 3 * SPACING_NS)
+    assert "3 x the median spacing" in gaps["rule"]
+
+
+def test_plot_unwraps_yaw_and_names_its_axes(data_dir: Path) -> None:
+    """A steady turn through 400 degrees plots as one straight yaw line, no ±180 jump."""
+    t = np.arange(401) * 10_000_000
+    panels, note = plot_panels(_pose_trace(t, np.radians(np.arange(401.0))))
+    label, values, names = panels[0]
+    assert names[0].startswith("yaw")
+    np.testing.assert_allclose(values[:, 0] - values[0, 0], np.arange(401.0), atol=1e-9)
+    assert "OpenXR" in note
+    _, imu_note = plot_panels(load_trace(data_dir / "xio-excerpt.csv"))
+    assert "OpenXR" in imu_note and "not the file's" in imu_note
 
 
 def test_predict_error_json_shape(data_dir: Path, capsys) -> None:
