@@ -9,7 +9,6 @@ and converted once to integer nanoseconds; a bad value raises :class:`LatencyCon
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -17,9 +16,12 @@ from pathlib import Path
 from typing import Any
 
 import configs
-from latency.distributions import LIMIT_WHY, MAX_DURATION_MS, NS_PER_MS, DistSpec, parse_dist
+from configs.headsets import Headset, load_headset
+from configs.schema import MAX_RATE_HZ, MIN_RATE_HZ, Key, check_value, flatten
+from latency.distributions import NS_PER_MS, DistSpec, parse_dist
 from latency.errors import LatencyConfigError
-from latency.schema import HEADSET_SECTIONS, SCHEMA, Key, sections
+from latency.schema import HEADSET_SECTIONS, SCHEMA, sections
+from warp.scan import scanline_count
 from warp.pacing import DisplayTiming, photon_delay_ns
 
 __all__ = [
@@ -33,12 +35,7 @@ __all__ = [
 MAX_FRAMES = 1_000_000
 #: The most memory (bytes, estimated up front) one run may ask for.
 MAX_MEMORY_BYTES = 16 * 2**30
-#: Rates (display refresh, sensor, HID polling) in Hz: at most 10 kHz, faster than any display,
-#: IMU or USB poll (8 kHz), so an hour of samples fits in memory; at least one per
-#: :data:`MAX_DURATION_MS`, so a period is a legal duration.
-MAX_RATE_HZ = 10_000.0
-MIN_RATE_HZ = 1000.0 / MAX_DURATION_MS
-_RATE_WHY = "faster than any display, IMU or 8 kHz USB poll; an hour of samples must fit in memory"
+# MAX_RATE_HZ and MIN_RATE_HZ (rates in Hz) are every config's limits: see configs.schema.
 
 # measured with /usr/bin/time on carmack/timewarp at 9 and 129 lines, 20,000 refreshes: peak memory
 # grows by ~1.3 kB per refresh (event records) plus ~160 B per refresh and measured line (metrics)
@@ -171,9 +168,7 @@ class PipelineConfig:
     def scan_lines(self) -> int:
         """Lines along the scan axis across the panel: rows for vertical scans, columns for
         horizontal ones; both eyes' lines when the eyes are scanned one after the other."""
-        vertical = self.scanout.direction in ("top-to-bottom", "bottom-to-top")
-        n = self.display.height_px if vertical else self.display.width_px
-        return 2 * n if self.scanout.eyes == "sequential" else n
+        return scan_lines(self.display.width_px, self.display.height_px, self.scanout.direction, self.scanout.eyes)
 
     @property
     def timing(self) -> DisplayTiming:
@@ -184,23 +179,24 @@ class PipelineConfig:
         return DisplayTiming(self.scan_lines, self.scanout.vblank_ns, delay)
 
 
+def scan_lines(width_px: int, height_px: int, direction: str, eyes: str) -> int:
+    """Lines along the scan axis across the panel (:func:`warp.scan.scanline_count` of one eye,
+    twice that when the eyes are scanned one after the other): the one place it is computed."""
+    n = scanline_count(width_px, height_px, direction)
+    return 2 * n if eyes == "sequential" else n
+
+
+def _as_latency_error(err: configs.ConfigError) -> LatencyConfigError:
+    """configs' error about a pipeline or headset value, as latency's own type (same where, what)."""
+    return LatencyConfigError(err.where, err.what)
+
+
 def _flatten(table: dict[str, Any], where: str, allowed_sections: tuple[str, ...], allowed_top: tuple[str, ...]) -> dict[str, Any]:
     """``{"cpu": {"render_ms": 4}}`` -> ``{"cpu.render_ms": 4}``, rejecting unknown keys."""
-    flat: dict[str, Any] = {}
-    for key, value in table.items():
-        if key in allowed_sections:
-            if not isinstance(value, dict):
-                raise LatencyConfigError(f"{where}: {key}", f"must be a table, got {value!r}")
-            for sub, v in value.items():
-                full = f"{key}.{sub}"
-                if full not in SCHEMA:
-                    raise LatencyConfigError(f"{where}: {full}", "unknown key")
-                flat[full] = v
-        elif key in allowed_top:
-            flat[key] = value
-        else:
-            raise LatencyConfigError(f"{where}: {key}", "unknown key")
-    return flat
+    try:
+        return flatten(table, where, allowed_sections, allowed_top, SCHEMA)
+    except configs.ConfigError as err:
+        raise _as_latency_error(err) from None
 
 
 def parse_set(item: str) -> tuple[str, Any]:
@@ -218,85 +214,21 @@ def parse_set(item: str) -> tuple[str, Any]:
     return key, value
 
 
-def _is_num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _unit(key: Key) -> str:
-    """`` ms`` for a key in ms; nothing for a unitless key (written ``-`` in the schema)."""
-    return "" if key.unit in ("-", "") else f" {key.unit}"
-
-
-def _check_rate(at: str, value: float) -> float:
-    if not MIN_RATE_HZ <= value <= MAX_RATE_HZ:
-        raise LatencyConfigError(at, f"must be between {MIN_RATE_HZ:.3g} Hz (a period of {MAX_DURATION_MS} ms) "
-                                 f"and {MAX_RATE_HZ:g} Hz ({_RATE_WHY}), got {value!r}")
-    return value
-
-
 def _check(path: str, key: Key, value: Any, where: str, base: Path | None) -> Any:
-    """Validate one value against its schema key; return it typed (dists parsed)."""
-    at = f"{where}: {path}"
-    k = key.kind
-    if k == "dist":
-        return parse_dist(value, at, key.positive, base)
-    if k == "fov":
-        if not isinstance(value, dict) or set(value) != {"left", "right", "up", "down"} or not all(_is_num(v) for v in value.values()):
-            raise LatencyConfigError(at, "must be a table {left, right, up, down} of degrees")
-        if not (-90 < value["left"] < value["right"] < 90 and -90 < value["down"] < value["up"] < 90):
-            raise LatencyConfigError(at, "need -90 < left < right < 90 and -90 < down < up < 90 degrees")
-        return {n: float(v) for n, v in value.items()}
-    if k in ("rate", "lead"):
-        words = key.choices if k == "rate" else ("off",)
-        if isinstance(value, str):
-            if value not in words:
-                raise LatencyConfigError(at, f"must be a number of {key.unit} or {' or '.join(repr(w) for w in words)}, got {value!r}")
-            return value
-        if not _is_num(value) or value <= 0:
-            raise LatencyConfigError(at, f"must be > 0 {key.unit} (or {' or '.join(repr(w) for w in words)}), got {value!r}")
-        if k == "rate":
-            return _check_rate(at, float(value))
-        if value > MAX_DURATION_MS:
-            raise LatencyConfigError(at, f"must be <= {MAX_DURATION_MS} ms ({LIMIT_WHY}), got {value!r}")
-        return float(value)
-    if k == "lines":
-        if value == "all":
-            return value
-        if not isinstance(value, int) or isinstance(value, bool) or value < 3 or value % 2 == 0:
-            raise LatencyConfigError(at, f"must be an odd number of lines >= 3 (so there is a middle one) or \"all\", got {value!r}")
-        if key.maximum is not None and value > key.maximum:
-            raise LatencyConfigError(at, f"must be <= {key.maximum:g} lines ({key.why}), got {value!r}")
-        return value
-    if k == "bool":
-        if not isinstance(value, bool):
-            raise LatencyConfigError(at, f"must be true or false, got {value!r}")
-        return value
-    if k == "str":
-        if not isinstance(value, str):
-            raise LatencyConfigError(at, f"must be a string, got {value!r}")
-        if key.choices and value not in key.choices:
-            raise LatencyConfigError(at, f"must be one of {', '.join(key.choices)}, got {value!r}")
-        return value
-    if k == "int":
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise LatencyConfigError(at, f"must be an integer, got {value!r}")
-        if key.choices and str(value) not in key.choices:
-            raise LatencyConfigError(at, f"must be one of {', '.join(key.choices)}, got {value!r}")
-    elif k == "float":
-        if not _is_num(value):
-            raise LatencyConfigError(at, f"must be a number ({key.unit}), got {value!r}")
-        value = float(value)
-    if key.positive and value <= 0:
-        raise LatencyConfigError(at, f"must be > 0{_unit(key)}, got {value!r}")
-    if key.minimum is not None and value < key.minimum:
-        raise LatencyConfigError(at, f"must be >= {key.minimum:g}{_unit(key)}, got {value!r}")
-    if key.maximum is not None and value > key.maximum:
-        raise LatencyConfigError(at, f"must be <= {key.maximum:g}{_unit(key)} ({key.why}), got {value!r}")
-    if k == "float" and key.unit == "ms" and value > MAX_DURATION_MS:
-        raise LatencyConfigError(at, f"must be <= {MAX_DURATION_MS} ms ({LIMIT_WHY}), got {value!r}")
-    if k == "float" and key.unit == "Hz":
-        return _check_rate(at, value)
-    return value
+    """Validate one value against its schema key (:func:`configs.schema.check_value`, with
+    latency's distribution parser); return it typed."""
+    try:
+        return check_value(path, key, value, where, base, parse_dist)
+    except configs.ConfigError as err:
+        raise _as_latency_error(err) from None
+
+
+def _load_headset(name: str) -> Headset:
+    """:func:`configs.headsets.load_headset` (the loader warp/ uses too), latency's error type."""
+    try:
+        return load_headset(name, parse_dist)
+    except configs.ConfigError as err:
+        raise _as_latency_error(err) from None
 
 
 def _load(kind: str, name: str) -> tuple[Path, dict[str, Any]]:
@@ -315,97 +247,108 @@ def _ns(ms: float) -> int:
     return int(round(ms * NS_PER_MS))
 
 
-def load_pipeline(
-    name: str,
-    headset: str | None = None,
-    sets: list[str] | tuple[str, ...] = (),
-    frames: int | None = None,
-    seed: int | None = None,
-) -> PipelineConfig:
-    """Load pipeline ``name`` (a shipped name or a file), combined with ``headset`` and overrides."""
+@dataclass
+class _Sources:
+    """Where each merged value came from: the pipeline file, the headset, ``--set``, the command line."""
+
+    path: Path                          # the pipeline file
+    flat: dict[str, Any]                # key.path -> value as written
+    origin: dict[str, str]              # key.path -> file name, "--set", "--frames" or "--seed"
+    bases: dict[str, Path]              # key.path -> folder relative file names are read from
+    checked: dict[str, Any]             # key.path -> value the headset loader already checked
+    headset_label: str = ""
+
+    @property
+    def where(self) -> str:
+        return str(self.path)
+
+    def at(self, k: str) -> str:
+        """``FILE: key`` (or ``--set: key``) for an error about ``k``."""
+        return f"{self.origin.get(k, self.where)}: {k}"
+
+    def rank(self, k: str) -> int:
+        """How late ``k``'s source comes (0: a default); an error about two keys blames the later."""
+        o = self.origin.get(k)
+        return 0 if o is None else _RANK.get(o, 2 if o != self.where else 1)
+
+
+def _merge_sources(name: str, headset: str | None, sets: list[str] | tuple[str, ...],
+                   frames: int | None, seed: int | None) -> _Sources:
+    """Step 1: the pipeline file, then the headset's sections (replacing the pipeline's whole),
+    then ``--set``, ``--frames`` and ``--seed``; the later source wins."""
     path, table = _load("pipelines", name)
     where = str(path)
     flat = _flatten(table, where, tuple(sections()), ("name", "headset"))
-    origin = {k: where for k in flat}
-    bases = {k: path.parent for k in flat}
-
+    src = _Sources(path, flat, {k: where for k in flat}, {k: path.parent for k in flat}, {})
     headset_name = headset or flat.get("headset") or ""
     if not isinstance(headset_name, str):
         raise LatencyConfigError(f"{where}: headset", f"must be a string, got {headset_name!r}")
-    headset_label = ""
     if headset_name:
-        hpath, htable = _load("headsets", headset_name)
-        hflat = _flatten(htable, str(hpath), HEADSET_SECTIONS, ("name",))
-        label = hflat.pop("name", hpath.stem)
-        headset_label = label if isinstance(label, str) else hpath.stem
+        hs = _load_headset(headset_name)
+        src.headset_label = hs.label
         for k in [k for k in flat if k.split(".", 1)[0] in HEADSET_SECTIONS]:
             del flat[k]
-        for k, v in hflat.items():
-            flat[k] = v
-            origin[k] = str(hpath)
-            bases[k] = hpath.parent
-
+        for k, v in hs.values.items():
+            flat[k], src.origin[k], src.bases[k] = v, str(hs.path), hs.path.parent
+        src.checked = dict(hs.values)
     for item in sets:
         k, v = parse_set(item)
-        flat[k] = v
-        origin[k] = "--set"
-        bases[k] = Path.cwd()
+        flat[k], src.origin[k], src.bases[k] = v, "--set", Path.cwd()
+        src.checked.pop(k, None)
     if frames is not None:
-        flat["run.frames"], origin["run.frames"] = frames, "--frames"
+        flat["run.frames"], src.origin["run.frames"] = frames, "--frames"
     if seed is not None:
-        flat["run.seed"], origin["run.seed"] = seed, "--seed"
+        flat["run.seed"], src.origin["run.seed"] = seed, "--seed"
+    return src
 
+
+def _check_values(src: _Sources) -> dict[str, Any]:
+    """Step 2: every schema key's value, checked and typed (a default where no source gives it)."""
     values: dict[str, Any] = {}
     for key_path, key in SCHEMA.items():
-        if key_path in flat:
-            values[key_path] = _check(key_path, key, flat[key_path], origin[key_path], bases.get(key_path))
+        if key_path in src.checked:
+            values[key_path] = src.checked[key_path]
+        elif key_path in src.flat:
+            values[key_path] = _check(key_path, key, src.flat[key_path], src.origin[key_path], src.bases.get(key_path))
         elif key.kind == "dist":
             values[key_path] = parse_dist(key.default, key_path, key.positive)
         else:
             values[key_path] = key.default
+    return values
 
-    def at(k: str) -> str:
-        return f"{origin.get(k, where)}: {k}"
 
-    def rank(k: str) -> int:
-        o = origin.get(k)
-        return 0 if o is None else _RANK.get(o, 2 if o != where else 1)
-
-    v = values
-    refresh = Fraction(v["display.refresh_hz"]).limit_denominator(1_000_000)
-    period_ns = 1e9 / float(refresh)
+def _check_pairs(v: dict[str, Any], src: _Sources, period_ns: float) -> None:
+    """Step 3: values that must agree with each other (durations shorter than the frame period,
+    options that need another), blaming whichever of the pair came from the later source."""
 
     def shorter_than_period(k: str, ns: int) -> None:
         if ns < period_ns:
             return
-        if rank("display.refresh_hz") > rank(k):     # the refresh rate came later: it broke the pair
-            raise LatencyConfigError(at("display.refresh_hz"), f"a frame period of {period_ns / 1e6:.3f} ms is not longer "
-                                     f"than {k} = {ns / 1e6:g} ms (from {origin.get(k, 'the defaults')})")
-        raise LatencyConfigError(at(k), f"must be shorter than the frame period ({period_ns / 1e6:.3f} ms)")
+        if src.rank("display.refresh_hz") > src.rank(k):     # the refresh rate came later: it broke the pair
+            raise LatencyConfigError(src.at("display.refresh_hz"), f"a frame period of {period_ns / 1e6:.3f} ms is not longer "
+                                     f"than {k} = {ns / 1e6:g} ms (from {src.origin.get(k, 'the defaults')})")
+        raise LatencyConfigError(src.at(k), f"must be shorter than the frame period ({period_ns / 1e6:.3f} ms)")
 
-    vblank_ns = _ns(v["scanout.vblank_ms"])
-    shorter_than_period("scanout.vblank_ms", vblank_ns)
-    lead = v["input.late_lead_ms"]
-    late_lead_ns = None if lead == "off" else _ns(lead)
-    if late_lead_ns is not None:
-        shorter_than_period("input.late_lead_ms", late_lead_ns)
-    warp_lead_ns = _ns(v["warp.lead_ms"])
+    shorter_than_period("scanout.vblank_ms", _ns(v["scanout.vblank_ms"]))
+    if v["input.late_lead_ms"] != "off":
+        shorter_than_period("input.late_lead_ms", _ns(v["input.late_lead_ms"]))
     if v["warp.mode"] != "none":        # without a warp the lead is never used
-        shorter_than_period("warp.lead_ms", warp_lead_ns)
+        shorter_than_period("warp.lead_ms", _ns(v["warp.lead_ms"]))
     if v["cpu.render_offset_ms"] > 0 and v["cpu.threads"] != 2:
-        raise LatencyConfigError(at("cpu.render_offset_ms"), "the render thread's offset needs cpu.threads = 2")
+        raise LatencyConfigError(src.at("cpu.render_offset_ms"), "the render thread's offset needs cpu.threads = 2")
     if v["warp.mode"] == "none" and v["present.mode"] == "immediate" and v["gpu.count"] > 1:
-        raise LatencyConfigError(at("gpu.count"), "alternate frame rendering needs present.mode = \"vsync\"")
+        raise LatencyConfigError(src.at("gpu.count"), "alternate frame rendering needs present.mode = \"vsync\"")
 
-    vertical = v["scanout.direction"] in ("top-to-bottom", "bottom-to-top")
-    scan_lines = (v["display.height_px"] if vertical else v["display.width_px"]) * (2 if v["scanout.eyes"] == "sequential" else 1)
-    lines = scan_lines if v["report.lines"] == "all" else v["report.lines"]
+
+def _check_memory(v: dict[str, Any], src: _Sources, n_scan_lines: int, period_ns: float) -> None:
+    """Step 4: refuse a run whose estimated memory (:func:`memory_estimate`) is over the limits."""
+    lines = n_scan_lines if v["report.lines"] == "all" else v["report.lines"]
     n_frames = v["run.frames"]
     refreshes = n_frames + v["run.warmup_frames"]
     jittered = v["sensor.rate_hz"] != "ideal" and v["sensor.jitter_ms"] > 0
     samples = int((refreshes + 1) * period_ns / 1e9 * v["sensor.rate_hz"]) if jittered else 0
     need = memory_estimate(refreshes, lines, samples)
-    frames_at = "--frames" if origin.get("run.frames") == "--frames" else at("run.frames")
+    frames_at = "--frames" if src.origin.get("run.frames") == "--frames" else src.at("run.frames")
     if n_frames > MAX_FRAMES:
         raise LatencyConfigError(frames_at, f"{n_frames} refreshes would need ~{_gb(need)} of memory at {lines} lines each; "
                                  f"at most {MAX_FRAMES} (an hour at 277 Hz)")
@@ -415,13 +358,16 @@ def load_pipeline(
                                  f"~{_gb(need)} of memory, more than the {_gb(MAX_MEMORY_BYTES)} limit: measure fewer "
                                  "refreshes or fewer lines (report.lines)" + (", or a slower sensor" if samples else ""))
 
+
+def _build(v: dict[str, Any], src: _Sources, refresh: Fraction) -> PipelineConfig:
+    """Step 5: the typed, integer-ns :class:`PipelineConfig` of checked values."""
     rate = v["sensor.rate_hz"]
     poll = v["sensor.transport_poll_hz"]
-    name_value = v["name"] or path.stem
+    lead = v["input.late_lead_ms"]
     return PipelineConfig(
-        name=name_value,
-        path=where,
-        headset=headset_label,
+        name=v["name"] or src.path.stem,
+        path=src.where,
+        headset=src.headset_label,
         article=ArticleRef(v["article.diagram"], v["article.top_ms"], v["article.bottom_ms"], v["article.lowest_ms"], v["article.highest_ms"]),
         frames=v["run.frames"],
         warmup_frames=v["run.warmup_frames"],
@@ -429,12 +375,31 @@ def load_pipeline(
         lines=0 if v["report.lines"] == "all" else v["report.lines"],
         sensor=SensorConfig(None if rate == "ideal" else rate, _ns(v["sensor.jitter_ms"]), _ns(v["sensor.filter_delay_ms"]), None if poll == "none" else poll, v["sensor.os_delay_ms"]),
         cpu=CpuConfig(v["cpu.threads"], v["cpu.pacing"], v["cpu.input_ms"], v["cpu.simulation_ms"], v["cpu.render_ms"], v["cpu.render_start"], _ns(v["cpu.render_offset_ms"])),
-        input=InputConfig(v["input.view"], late_lead_ns),
+        input=InputConfig(v["input.view"], None if lead == "off" else _ns(lead)),
         gpu=GpuConfig(v["gpu.draw_ms"], v["gpu.start"], _ns(v["gpu.stream_lag_ms"]), v["gpu.buffered_frames"], v["gpu.sync_after_swap"], v["gpu.count"]),
         present=PresentConfig(v["present.mode"], v["present.swap_chain"]),
-        warp=WarpConfig(v["warp.mode"], warp_lead_ns, v["warp.duration_ms"], v["warp.interpolate_scanlines"], v["warp.bands"]),
+        warp=WarpConfig(v["warp.mode"], _ns(v["warp.lead_ms"]), v["warp.duration_ms"], v["warp.interpolate_scanlines"], v["warp.bands"]),
         display=DisplayConfig(refresh, v["display.width_px"], v["display.height_px"], v["display.fov_deg"], _ns(v["display.processing_ms"]),
                               v["display.buffered_frames"], _ns(v["display.switching_ms"]), v["display.persistence"], _ns(v["display.illumination_ms"])),
-        scanout=ScanoutConfig(v["scanout.direction"], v["scanout.eyes"], vblank_ns),
-        values={k: (x.kind if isinstance(x, DistSpec) else x) for k, x in values.items()},
+        scanout=ScanoutConfig(v["scanout.direction"], v["scanout.eyes"], _ns(v["scanout.vblank_ms"])),
+        values={k: (x.kind if isinstance(x, DistSpec) else x) for k, x in v.items()},
     )
+
+
+def load_pipeline(
+    name: str,
+    headset: str | None = None,
+    sets: list[str] | tuple[str, ...] = (),
+    frames: int | None = None,
+    seed: int | None = None,
+) -> PipelineConfig:
+    """Load pipeline ``name`` (a shipped name or a file), combined with ``headset`` and overrides:
+    merge the sources, check each value, check the pairs, check the memory, build."""
+    src = _merge_sources(name, headset, sets, frames, seed)
+    values = _check_values(src)
+    refresh = Fraction(values["display.refresh_hz"]).limit_denominator(1_000_000)
+    period_ns = 1e9 / float(refresh)
+    _check_pairs(values, src, period_ns)
+    cfg = _build(values, src, refresh)
+    _check_memory(values, src, cfg.scan_lines, period_ns)
+    return cfg

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from configs.schema import LIMIT_WHY, MAX_DURATION_MS
 from devices.files import file_problem
 from latency.errors import LatencyConfigError, LatencyError
 
@@ -33,12 +34,8 @@ __all__ = ["DistSpec", "Sampler", "parse_dist", "NS_PER_MS", "MAX_DURATION_MS", 
 NS_PER_MS = 1_000_000
 _BLOCK = 512
 
-#: The longest duration (ms) any one config value or draw may take: one minute. A stage or delay
-#: longer than that is no part of a frame pipeline, and the bound keeps every simulated time
-#: (hours of refreshes plus a few such durations) far inside the int64 nanosecond range (292 years).
-MAX_DURATION_MS = 60_000
+# MAX_DURATION_MS (one minute) and LIMIT_WHY are every config's limits (configs.schema).
 MAX_DURATION_NS = MAX_DURATION_MS * NS_PER_MS
-LIMIT_WHY = "one minute: longer is no stage of a frame pipeline, and simulated int64 ns times must not overflow"
 #: The widest lognormal (sigma of the natural log): one draw in 10^4 is already e^(4 * 3.7) ~ 3e6
 #: times the median, so a wider one draws durations beyond :data:`MAX_DURATION_MS`.
 MAX_SIGMA = 4.0

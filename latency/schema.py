@@ -16,33 +16,14 @@ Kinds:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from configs.headsets import HEADSET_SCHEMA, HEADSET_SECTIONS, SCAN_DIRECTIONS
+from configs.schema import Key
 
 __all__ = ["Key", "SCHEMA", "HEADSET_SECTIONS", "SCAN_DIRECTIONS", "sections"]
 
-SCAN_DIRECTIONS = ("top-to-bottom", "bottom-to-top", "left-to-right", "right-to-left")
-HEADSET_SECTIONS = ("sensor", "scanout", "display")
-
-
-@dataclass(frozen=True)
-class Key:
-    """One config key: its kind, default, unit (as written in docs), and what it means."""
-
-    kind: str
-    default: Any
-    unit: str
-    doc: str
-    choices: tuple[str, ...] = ()
-    minimum: float | None = None      # inclusive lower bound
-    positive: bool = False            # strictly greater than zero
-    optional: bool = False            # may be absent (default None)
-    maximum: float | None = None      # inclusive upper bound (ints); ms and Hz keys share MAX_* below
-    why: str = ""                     # why the upper bound is there, said in the error
-
 
 _K = Key
-SCHEMA: dict[str, Key] = {
+_PIPELINE: dict[str, Key] = {
     "name": _K("str", "", "-", "Shown in reports; defaults to the file name."),
     "headset": _K("str", "", "-", "A headset (name or file) whose sensor, scanout and display sections replace this file's; `--headset` overrides it."),
     "article.diagram": _K("str", "", "-", "The article diagram this config reproduces."),
@@ -54,12 +35,6 @@ SCHEMA: dict[str, Key] = {
     "run.warmup_frames": _K("int", 12, "refreshes", "Refreshes simulated and discarded before measuring, so the pipeline is full.", minimum=0, maximum=100_000, why="more is no warm-up; the records of every refresh stay in memory"),
     "run.seed": _K("int", 1, "-", "Seed of the run's one random generator; `--seed` overrides it.", minimum=0),
     "report.lines": _K("lines", 129, "scanlines", "Scanlines measured per refresh, evenly spaced from the first to the last (odd, so there is a middle one), or `\"all\"`: every line of the panel.", minimum=3, maximum=32_769, why="both eyes of a 16384-line panel, plus one"),
-    # sensor
-    "sensor.rate_hz": _K("rate", "ideal", "Hz", "Sensor sample rate, or `\"ideal\"`: sampled exactly when read (the article's diagrams).", choices=("ideal",)),
-    "sensor.jitter_ms": _K("float", 0.0, "ms", "Standard deviation of each sample interval: the sensor's clock is not locked to the display's, so the sample phase wanders.", minimum=0),
-    "sensor.filter_delay_ms": _K("float", 0.0, "ms", "Internal filter delay: a sample describes the motion this long before it is ready.", minimum=0),
-    "sensor.transport_poll_hz": _K("rate", "none", "Hz", "USB HID polling rate (125 Hz: up to 8 ms of sample age; 1000 Hz: up to 1 ms), or `\"none\"` (delivered at once).", choices=("none",)),
-    "sensor.os_delay_ms": _K("dist", 0.0, "ms", "Delay from a report's arrival to the application seeing it, drawn per read (for example uniform 0 to 2 ms)."),
     # cpu
     "cpu.threads": _K("int", 1, "threads", "1: simulation and render on one thread; 2: render on its own thread, one frame behind.", choices=("1", "2")),
     "cpu.pacing": _K("str", "vsync", "-", "`vsync`: the main thread starts each frame at a vsync; `free`: as soon as the previous frame allows.", choices=("vsync", "free")),
@@ -87,21 +62,17 @@ SCHEMA: dict[str, Key] = {
     "warp.duration_ms": _K("dist", 1.0, "ms", "W: time one warp (or one band) takes; a warp that ends after its deadline is not shown (the previous image repeats).", positive=True),
     "warp.interpolate_scanlines": _K("bool", False, "-", "Per-scanline interpolation between a top and a bottom warp matrix predicted from the same sample; it corrects the shear, not the sample age, so view latency is unchanged.", ),
     "warp.bands": _K("int", 16, "bands", "Continuous warp: bands per refresh, each warped with the newest sensor sample.", minimum=1, maximum=1024, why="one simulated warp per band per refresh"),
-    # display (contract keys with warp/: refresh_hz, width_px, height_px, fov_deg)
-    "display.refresh_hz": _K("float", 60.0, "Hz", "Refresh rate; sets the frame period.", positive=True),
-    "display.width_px": _K("int", 1920, "px", "Width of one eye's image.", minimum=1, maximum=16_384, why="the largest GL framebuffer warp/ allows"),
-    "display.height_px": _K("int", 1080, "px", "Height of one eye's image.", minimum=1, maximum=16_384, why="the largest GL framebuffer warp/ allows"),
-    "display.fov_deg": _K("fov", None, "degrees", "Per-eye field of view `{left, right, up, down}` (left and down negative); used by warp/, checked here.", optional=True),
-    "display.processing_ms": _K("float", 0.0, "ms", "Display processing delay before pixels change.", minimum=0),
-    "display.buffered_frames": _K("int", 0, "frames", "Whole frames the display buffers internally (each adds one frame period).", minimum=0, maximum=16, why="no driver or display queues more"),
-    "display.switching_ms": _K("float", 0.0, "ms", "Pixel switching time; the photon time is when the transition is half done.", minimum=0),
-    "display.persistence": _K("str", "full", "-", "`full`, or `low`: pixels lit for an illumination window, latency measured to its middle.", choices=("full", "low")),
-    "display.illumination_ms": _K("float", 2.0, "ms", "Low persistence: how long each line is lit.", positive=True),
-    # scanout (contract keys with warp/: direction, eyes)
-    "scanout.direction": _K("str", "top-to-bottom", "-", "Scan direction of the panel.", choices=SCAN_DIRECTIONS),
-    "scanout.eyes": _K("str", "simultaneous", "-", "`simultaneous`: both eyes' lines go out together; `sequential`: one eye's lines after the other's.", choices=("simultaneous", "sequential")),
-    "scanout.vblank_ms": _K("float", 0.0, "ms", "Vertical blank after each vsync, before active scanout; active scanout lasts the rest of the period.", minimum=0),
 }
+
+# The headset sections' keys (configs.headsets, shared with warp/) in their documented places:
+# sensor after the run keys, display and scanout last.
+_AFTER_SENSOR = "cpu.threads"
+SCHEMA: dict[str, Key] = {}
+for _k, _v in _PIPELINE.items():
+    if _k == _AFTER_SENSOR:
+        SCHEMA.update((k, v) for k, v in HEADSET_SCHEMA.items() if k.startswith("sensor."))
+    SCHEMA[_k] = _v
+SCHEMA.update((k, v) for k, v in HEADSET_SCHEMA.items() if not k.startswith("sensor."))
 
 
 def sections() -> list[str]:

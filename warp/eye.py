@@ -8,16 +8,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
-import configs
+from configs.headsets import SCAN_DIRECTIONS, load_headset
 from devices.pose import Pose
 from warp.errors import WarpError
+from warp.pacing import VsyncClock
 
 __all__ = ["Fov", "EyeBuffer", "DisplaySpec", "SCAN_DIRECTIONS", "linear_depth_from_window", "check_depth_range"]
-
-SCAN_DIRECTIONS = ("top-to-bottom", "bottom-to-top", "left-to-right", "right-to-left")
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,8 +101,9 @@ class EyeBuffer:
 
 @dataclass(frozen=True)
 class DisplaySpec:
-    """The panel one eye is shown on: resolution (px), field of view, scan direction,
-    and the refresh rate (Hz) that sets its frame period."""
+    """The panel one eye is shown on: resolution (px), field of view, scan direction, and the
+    refresh rate (Hz) that sets its frame period: :meth:`vsync_clock` gives its vsync times
+    (:class:`warp.pacing.VsyncClock`, the rate held as the same fraction latency/ uses)."""
 
     width_px: int
     height_px: int
@@ -116,21 +117,37 @@ class DisplaySpec:
             raise WarpError("display", f"size must be positive, got {self.width_px}x{self.height_px}")
         if self.scan_direction not in SCAN_DIRECTIONS:
             raise WarpError("display", f"scan direction must be one of {', '.join(SCAN_DIRECTIONS)}, got {self.scan_direction!r}")
+        if not (math.isfinite(self.refresh_hz) and self.refresh_hz > 0):
+            raise WarpError("display", f"refresh rate must be a positive number of Hz, got {self.refresh_hz!r}")
+
+    @property
+    def refresh(self) -> Fraction:
+        """The refresh rate as a fraction (Hz), as the latency model holds it."""
+        return Fraction(self.refresh_hz).limit_denominator(1_000_000)
+
+    @property
+    def period_ns(self) -> float:
+        """One frame period, ns."""
+        return 1e9 / float(self.refresh)
+
+    def vsync_clock(self, phase_ns: int = 0) -> VsyncClock:
+        """This panel's vsync times, with a vsync at ``phase_ns``."""
+        return VsyncClock(self.refresh, phase_ns)
 
     @classmethod
     def from_headset(cls, name: str) -> "DisplaySpec":
-        """The display of a shipped headset config (``dk2``) or a headset TOML file."""
-        path, table = configs.load("headsets", name)
-        try:
-            d, s = table["display"], table["scanout"]
-            fov = d["fov_deg"]
-            return cls(
-                width_px=int(d["width_px"]),
-                height_px=int(d["height_px"]),
-                fov=Fov.from_degrees(fov["left"], fov["right"], fov["up"], fov["down"]),
-                scan_direction=str(s.get("direction", "top-to-bottom")),
-                refresh_hz=float(d["refresh_hz"]),
-                name=str(table.get("name", path.stem)),
-            )
-        except KeyError as err:
-            raise configs.ConfigError(str(path), f"missing key {err.args[0]!r} (display.width_px, display.height_px, display.fov_deg, display.refresh_hz)") from None
+        """The display of a shipped headset config (``dk2``) or a headset TOML file, read with the
+        one validated headset loader (:func:`configs.headsets.load_headset`): a bad value is a
+        one-line :class:`configs.ConfigError` naming the file and key."""
+        h = load_headset(name)
+        h.require("display.width_px", "display.height_px", "display.fov_deg", "display.refresh_hz",
+                  why="the compositor's display")
+        fov = h.get("display.fov_deg")
+        return cls(
+            width_px=h.get("display.width_px"),
+            height_px=h.get("display.height_px"),
+            fov=Fov.from_degrees(fov["left"], fov["right"], fov["up"], fov["down"]),
+            scan_direction=h.get("scanout.direction"),
+            refresh_hz=h.get("display.refresh_hz"),
+            name=h.label,
+        )
