@@ -97,10 +97,21 @@ def parse_fov(text: str, name: str = "--fov") -> Fov:
         raise WarpError(name, err.what) from None
 
 
+QUATERNION_NORM_TOLERANCE = 0.01
+"""A pose option's quaternion must have unit length within 1 % (``| |q| - 1 | <= 0.01``), the
+rule OpenXR gives for ``XrPosef`` (a runtime returns XR_ERROR_POSE_INVALID beyond it); within
+it, the quaternion is normalised."""
+
+
 def parse_pose(text: str, name: str) -> Pose:
-    """'QX,QY,QZ,QW[,PX,PY,PZ]' → Pose (the quaternion is normalised; zero is an error;
-    position components in metres, at most :data:`MAX_POSITION_M` in magnitude)."""
+    """'QX,QY,QZ,QW[,PX,PY,PZ]' → Pose: a unit quaternion within
+    :data:`QUATERNION_NORM_TOLERANCE` (then normalised), position components in metres, at most
+    :data:`MAX_POSITION_M` in magnitude. WarpError naming the option otherwise."""
     v = _floats(text, name, (4, 7))
+    norm = math.hypot(*v[:4])   # scaled internally: no overflow short of a norm above 1.8e308
+    if not abs(norm - 1.0) <= QUATERNION_NORM_TOLERANCE:
+        raise WarpError(name, f"the quaternion must have unit length within {QUATERNION_NORM_TOLERANCE:.0%} "
+                        f"(as OpenXR requires of a pose: XR_ERROR_POSE_INVALID), got norm {norm:.6g} in {text!r}")
     if any(abs(p) > MAX_POSITION_M for p in v[4:]):
         raise WarpError(name, f"position components must be within +-{MAX_POSITION_M:g} m, got {text!r}")
     try:

@@ -43,7 +43,7 @@ from collections.abc import Sequence
 import moderngl
 
 from devices.pose import Pose
-from warp.continuous import BandPoses, BandView, band_views, frame_poses_for_band
+from warp.continuous import BandPoses, BandView, warp_bands
 from warp.errors import WarpError
 from warp.eye import DisplaySpec
 from warp.gpu import DisplayTarget, EyeTextures, Rect, fullscreen_vao, load_program
@@ -141,19 +141,19 @@ class Compositor:
         each is warped (see warp.continuous); limits and layers applied per band."""
         target = target or self.target()
         target.clear()
-        used = []
-        for band, due in band_views(target.width, target.height, self.display.scan_direction, bands, band_poses):
-            view = due()
-            first = self._limited(source, view.pose_first, view.age_first_ns)
-            last = self._limited(source, view.pose_last, view.age_last_ns)
-            limited = BandView(band, first, last, view.age_first_ns, view.age_last_ns)
-            start, end = frame_poses_for_band(limited)
-            self.warp.render(source, self.display, start, end, target, scissor=band.rect)
+
+        def limit(view: BandView) -> BandView:
+            return BandView(view.band, self._limited(source, view.pose_first, view.age_first_ns),
+                            self._limited(source, view.pose_last, view.age_last_ns), view.age_first_ns, view.age_last_ns)
+
+        def fade_and_layers(view: BandView, _warped: BandView, start: Pose, end: Pose) -> None:
+            band = view.band
             if view.age_first_ns is not None:
                 gains = (fade_gain(view.age_first_ns, self.limits), fade_gain(view.age_last_ns, self.limits))
                 self._apply_fade(target, gains, (band.t_first, band.t_last), band.rect)
             self._layers(start, end, target, band.rect)
-            used.append(view)
+
+        used = warp_bands(self.warp, source, self.display, target, band_poses, bands, limit=limit, after=fade_and_layers)
         return target, used
 
     def release(self) -> None:

@@ -22,7 +22,7 @@ from devices.pose import Pose, slerp
 from warp.errors import WarpError
 from warp.scan import Band, bands
 
-__all__ = ["BandPoses", "BandView", "band_views", "frame_poses_for_band", "ContinuousWarp"]
+__all__ = ["BandPoses", "BandView", "band_views", "frame_poses_for_band", "warp_bands", "ContinuousWarp"]
 
 BandPoses = Callable[[Band], tuple]
 """Band → (pose_first, pose_last | None[, age_first_ns, age_last_ns])."""
@@ -66,6 +66,26 @@ def band_views(width: int, height: int, direction: str, count: int, band_poses: 
     return [(b, (lambda b=b: _view(b, band_poses(b)))) for b in bands(width, height, direction, count)]
 
 
+def warp_bands(warp: object, source, display, target, band_poses: BandPoses, count: int, *,
+               limit: Callable[[BandView], BandView] | None = None,
+               after: Callable[[BandView, BandView, Pose, Pose], None] | None = None) -> list[BandView]:
+    """The one band loop: for each band in scan order, call ``band_poses`` just before it is
+    due, optionally ``limit`` the poses (warp-age limits), warp the band into its scissor of
+    ``target`` with the whole-display poses that pass through the band's own, then ``after``
+    (view as given, view as warped, start pose, end pose) for fades and layers. Returns the
+    views as the callback gave them."""
+    used = []
+    for band, due in band_views(target.width, target.height, display.scan_direction, count, band_poses):
+        view = due()
+        warped = limit(view) if limit is not None else view
+        start, end = frame_poses_for_band(warped)
+        warp.render(source, display, start, end, target, scissor=band.rect)
+        if after is not None:
+            after(view, warped, start, end)
+        used.append(view)
+    return used
+
+
 class ContinuousWarp:
     """Drives ``warp`` (any warp of the common interface) band by band.
 
@@ -79,10 +99,4 @@ class ContinuousWarp:
 
     def render(self, source, display, band_poses: BandPoses, target) -> list[BandView]:
         """Warp every band in scan order, calling ``band_poses`` just before each; returns what was used."""
-        used = []
-        for band, due in band_views(target.width, target.height, display.scan_direction, self.bands, band_poses):
-            view = due()
-            start, end = frame_poses_for_band(view)
-            self.warp.render(source, display, start, end, target, scissor=band.rect)
-            used.append(view)
-        return used
+        return warp_bands(self.warp, source, display, target, band_poses, self.bands)

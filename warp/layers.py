@@ -34,15 +34,12 @@ from warp.errors import WarpError
 from warp.eye import DisplaySpec, EyeBuffer, Fov
 from warp.gpu import DisplayTarget, EyeTextures, Rect, fullscreen_vao, load_program
 from warp.scan import gl_scan_coefficients
-from warp.scene import projection_matrix, srgb_to_linear
+from warp.color import linear_to_srgb, srgb_to_linear
+from warp.scene import projection_matrix
 
 __all__ = ["HeadLockedQuad", "NearFieldLayer", "premultiply", "clamp_rotation"]
 
 _ANY_FOV = Fov.from_degrees(-45, 45, 45, -45)  # EyeTextures wants one; quads do not use it
-
-
-def _linear_to_srgb(c: np.ndarray) -> np.ndarray:
-    return np.where(c <= 0.0031308, c * 12.92, 1.055 * np.power(np.maximum(c, 0.0), 1.0 / 2.4) - 0.055)
 
 
 def premultiply(rgba: np.ndarray) -> np.ndarray:
@@ -52,7 +49,7 @@ def premultiply(rgba: np.ndarray) -> np.ndarray:
     a = rgba[..., 3:4] / 255.0
     lin = srgb_to_linear(rgba[..., :3] / 255.0) * a
     out = np.empty_like(rgba)
-    out[..., :3] = np.round(_linear_to_srgb(lin) * 255.0).astype(np.uint8)
+    out[..., :3] = np.round(linear_to_srgb(lin) * 255.0).astype(np.uint8)
     out[..., 3] = rgba[..., 3]
     return out
 

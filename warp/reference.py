@@ -12,23 +12,12 @@ from __future__ import annotations
 import numpy as np
 
 from devices.pose import Pose, slerp
+from warp.color import linear_to_srgb, srgb_to_linear
 from warp.eye import DisplaySpec, EyeBuffer
 from warp.errors import WarpError
 from warp.scan import scanline_count, scanline_of
 
-__all__ = ["srgb_to_linear", "linear_to_srgb", "reference_rotation_warp", "display_rays"]
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """sRGB-encoded values in 0..1 → linear light (IEC 61966-2-1)."""
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def linear_to_srgb(c: np.ndarray) -> np.ndarray:
-    """Linear light in 0..1 → sRGB-encoded values in 0..1."""
-    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
+__all__ = ["srgb_to_linear", "linear_to_srgb", "reference_rotation_warp", "display_rays"]  # the first two from warp.color
 
 
 def display_rays(display: DisplaySpec) -> np.ndarray:

@@ -23,6 +23,7 @@ import moderngl
 import numpy as np
 
 from devices.pose import Pose
+from warp.color import srgb_to_linear
 from warp.errors import WarpError
 from warp.eye import EyeBuffer, Fov
 from warp.gpu import GL_FRAMEBUFFER_SRGB, GL_SRGB8_ALPHA8, DisplayTarget, load_program, read_float, release_framebuffer
@@ -36,19 +37,13 @@ __all__ = [
     "Scene",
     "render_scene",
     "projection_matrix",
-    "srgb_to_linear",
+    "srgb_to_linear",  # re-exported from warp.color
 ]
 
 NEAR_M = 0.05
 """Near clip plane of the scene's projection, metres."""
 FAR_M = 100.0
 """Far clip plane, metres (beyond the room's far wall)."""
-
-
-def srgb_to_linear(c: np.ndarray | tuple[float, ...]) -> np.ndarray:
-    """sRGB-encoded values (0..1) to linear light (IEC 61966-2-1 transfer function)."""
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
 def _rgb(hex_code: str) -> tuple[float, float, float]:

@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from devices.pose import Pose, angle_between_deg
 from warp.cli import main, parse_pose
+from warp.errors import WarpError
 from warp.eye import DisplaySpec, EyeBuffer, Fov
 from warp.image_io import read_png, write_depth, write_png
 from warp.reference import reference_rotation_warp
@@ -71,6 +72,10 @@ BAD = [
     ({"--fov": "-50,50,40"}, "--fov: expected 4"),
     ({"--fov": "50,-50,40,-40"}, "--fov: need -90 < left < right"),
     ({"--render-pose": "0,0,0,0"}, "--render-pose"),
+    # a quaternion more than 1 % from unit length is refused, as OpenXR does (XR_ERROR_POSE_INVALID)
+    ({"--render-pose": "0,0,0,2"}, "--render-pose: the quaternion must have unit length within 1% (as OpenXR requires of a pose: XR_ERROR_POSE_INVALID), got norm 2"),
+    ({"--display-pose": "0,0,0,0.98"}, "--display-pose: the quaternion must have unit length within 1%"),
+    ({"--display-pose-end": "0,0,1e300,1e300"}, "--display-pose-end: the quaternion must have unit length within 1%"),
     ({"--display-pose": "1,2,x,4"}, "--display-pose: expected 4 or 7"),
     ({"--display-size": "12by4"}, "--display-size: expected WIDTHxHEIGHT"),
     ({"--color": "MISSING.png"}, "MISSING.png: no such file"),
@@ -162,13 +167,25 @@ def test_no_command_is_a_usage_error(capsys):
 
 
 @pytest.mark.parametrize("text,orientation", [
-    ("0,0,0,1e300", (0.0, 0.0, 0.0, 1.0)),  # the norm would overflow to inf without scaling first
-    ("0,0,1e300,1e300", (0.0, 0.0, 0.5 ** 0.5, 0.5 ** 0.5)),
-    ("1.7e308,1.7e308,-1.7e308,1.7e308", (0.5, 0.5, -0.5, 0.5)),
-    ("0,2e-5,0,1e-5", (0.0, 2 / 5 ** 0.5, 0.0, 1 / 5 ** 0.5)),
+    ("0,0,0,1.0099", (0.0, 0.0, 0.0, 1.0)),          # within 1 % of unit length: normalised
+    ("0,0.705,0,0.705", (0.0, 0.5 ** 0.5, 0.0, 0.5 ** 0.5)),   # norm 0.99702
+    ("0,0.0871557,0,0.9961947", (0.0, 0.0871557, 0.0, 0.9961947)),
 ])
-def test_huge_quaternion_components_normalise_without_overflow(text, orientation):
-    np.testing.assert_allclose(parse_pose(text, "--pose").orientation, orientation, rtol=1e-12)
+def test_nearly_unit_quaternions_are_normalised(text, orientation):
+    np.testing.assert_allclose(parse_pose(text, "--pose").orientation, orientation, rtol=1e-6)
+
+
+@pytest.mark.parametrize("text, norm", [
+    ("0,0,0,1.0101", "1.0101"), ("0,0,0,0.9899", "0.9899"), ("0,0,0,2", "2"),
+    ("0,0,0,1e300", "1e+300"),                        # no overflow on the way to the message
+    ("1.7e308,1.7e308,-1.7e308,1.7e308", "inf"),
+    ("0,2e-5,0,1e-5", "2.23607e-05"),
+])
+def test_non_unit_quaternions_are_refused_naming_the_option(text, norm):
+    with pytest.raises(WarpError) as err:
+        parse_pose(text, "--render-pose")
+    assert err.value.where == "--render-pose"
+    assert f"got norm {norm} in" in err.value.what and "XR_ERROR_POSE_INVALID" in err.value.what
 
 
 @pytest.mark.parametrize("orientation", [(0, 0, 0, 0), (0, 1e-12, 0, 0), (float("inf"), 0, 0, 1), (0, float("nan"), 0, 1), (0, 0, 1)])
