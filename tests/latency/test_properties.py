@@ -146,3 +146,63 @@ def test_sampled_lines_agree_with_every_line(run_budget, name):
         assert s[pos] == e[pos]                                 # the same lines, the same figures
     assert s["all"]["mean"] == pytest.approx(e["all"]["mean"], abs=0.05)      # 129 evenly spaced lines: little bias
     assert s["all"]["min"] >= e["all"]["min"] and s["all"]["max"] <= e["all"]["max"]
+
+
+# --- stage durations against the configured distributions (not guaranteed by construction) ---
+# The stages adding up to the view latency holds by construction (the parts telescope). What the
+# construction does not guarantee is that each stage lasts what its configured distribution
+# draws: a unit slip (ms vs ns), a wrong draw or a stage timed from the wrong event would pass
+# the sum and fail this. In "Ample performance, vsync" nothing waits (one thread, every stage
+# well inside the 16 ms frame), so each stage's mean over the measured frames must be its
+# distribution's mean, within 5 standard errors.
+_STAGE_KEYS = {"input": "cpu.input_ms", "simulation": "cpu.simulation_ms", "render": "cpu.render_ms", "gpu": "gpu.draw_ms"}
+_FRAMES = 300
+
+
+def _uniform_ms(low: float, width: float) -> str:
+    return f'{{dist="uniform", low_ms={low}, high_ms={low + width}}}'
+
+
+@settings(max_examples=int(os.environ.get("M2P_EXAMPLES", "12")), deadline=None)
+@given(lows=st.lists(st.floats(0.2, 2.0), min_size=4, max_size=4),
+       widths=st.lists(st.floats(0.05, 1.5), min_size=4, max_size=4),
+       seed=st.integers(0, 10_000))
+def test_each_stage_lasts_its_configured_mean_when_nothing_waits(run_budget, lows, widths, seed):
+    sets = [f"{key}={_uniform_ms(lo, w)}" for key, lo, w in zip(_STAGE_KEYS.values(), lows, widths)]
+    b = run_budget("vsync", sets=sets, frames=_FRAMES, seed=seed)
+    frames, first = np.unique(b.frame[:, 0], return_index=True)
+    assert len(frames) == _FRAMES and b.frames_dropped == 0     # one new frame per refresh
+    # (the only wait is the finished frame's, for its vsync: no stage is held up by another)
+    for (stage, key), lo, w in zip(_STAGE_KEYS.items(), lows, widths):
+        per_frame = b.stages[stage][first, 0] / 1e6             # ms, one value per frame
+        mean, sd = lo + w / 2, w / np.sqrt(12)
+        tolerance = 5 * sd / np.sqrt(len(per_frame)) + 1e-6     # + the ns rounding of each draw
+        assert abs(per_frame.mean() - mean) <= tolerance, (stage, per_frame.mean(), mean)
+        assert per_frame.min() >= lo - 1e-6 and per_frame.max() <= lo + w + 1e-6, stage
+
+
+def test_stage_mean_check_can_fail(run_budget):
+    """Negative control: the same check against a distribution shifted by 0.25 ms fails, so the
+    tolerance above is far tighter than a wrong draw or a wrongly timed stage."""
+    b = run_budget("vsync", sets=[f"cpu.render_ms={_uniform_ms(1.0, 1.0)}"], frames=_FRAMES, seed=3)
+    _, first = np.unique(b.frame[:, 0], return_index=True)
+    per_frame = b.stages["render"][first, 0] / 1e6
+    tolerance = 5 * (1.0 / np.sqrt(12)) / np.sqrt(len(per_frame))
+    assert abs(per_frame.mean() - 1.5) <= tolerance
+    assert abs(per_frame.mean() - 1.75) > tolerance
+
+
+@pytest.mark.parametrize("sets, delay_ms", [
+    # delay = processing + buffered frames x period + switching / 2 (+ illumination / 2 when low);
+    # the vsync config runs at 62.5 Hz: a 16 ms period
+    ([], 0.0),
+    (["display.processing_ms=1.5", "display.switching_ms=0.4"], 1.5 + 0.2),
+    (["display.buffered_frames=1", "display.switching_ms=2.0"], 16.0 + 1.0),
+    (['display.persistence="low"', "display.illumination_ms=3.0", "display.processing_ms=0.5"], 0.5 + 1.5),
+])
+def test_display_stage_is_the_panels_photon_delay(run_budget, sets, delay_ms):
+    """The display stage of every line is the panel's delay from scanout to photons, computed
+    here from the config's own numbers, not from warp.pacing."""
+    b = run_budget("vsync", sets=sets, frames=20)
+    display = b.stages.get("display", np.zeros_like(b.view))
+    np.testing.assert_array_equal(display, round(delay_ms * 1e6))
