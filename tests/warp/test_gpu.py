@@ -1,6 +1,9 @@
 """warp.gpu: the one origin flip (upload and read-back), scissor in displayed pixels, sRGB
 filtering in linear light, and the shader loader."""
 
+import re
+from pathlib import Path
+
 import moderngl
 import numpy as np
 import pytest
@@ -120,10 +123,29 @@ def test_compile_error_names_the_file(ctx):
         load_program(ctx, "rotation_warp", INTERP=0, SLERP_TERMS=1, BLUR_SAMPLES="(", EDGE_CLAMP=0)
 
 
-def test_every_shader_file_has_stage_guards():
-    for name in ("blit", "rotation_warp", "fade"):
-        src = shader_source(name)
-        assert "defined VERTEX_SHADER" in src and "defined FRAGMENT_SHADER" in src
+SHADERS = Path(__file__).resolve().parents[2] / "warp" / "shaders"
+# what load_program can load: warp/shaders/<letters, digits, _>.glsl (included *.inc.glsl are not programs)
+PROGRAMS = sorted(p.stem for p in SHADERS.glob("*.glsl") if re.fullmatch(r"[A-Za-z0-9_]+\.glsl", p.name))
+
+
+def test_program_listing_is_the_loaders():
+    """The listing below covers every program: 8 today, each readable by the loader, and the
+    included files are not loadable as programs."""
+    assert len(PROGRAMS) == 8, PROGRAMS
+    for name in PROGRAMS:
+        assert shader_source(name)
+    for inc in SHADERS.glob("*.inc.glsl"):
+        with pytest.raises(WarpError):
+            shader_source(inc.name[: -len(".glsl")])
+
+
+@pytest.mark.parametrize("name", PROGRAMS)
+def test_every_shader_file_has_stage_guards(name):
+    """Every program file the loader can load has both stage guards, in its own text or in a
+    file it includes (the loader compiles exactly the stages whose guard it finds)."""
+    text, _ = expand_includes(shader_source(name), f"warp/shaders/{name}.glsl")
+    for stage in ("VERTEX_SHADER", "FRAGMENT_SHADER"):
+        assert re.search(rf"#\s*(?:el)?if\s+defined\s*\(?\s*{stage}\b", text), f"{name}.glsl has no {stage} guard"
 
 
 def test_include_expands_shared_files_once_and_keeps_line_origins():
