@@ -1,11 +1,17 @@
-"""Shared helpers of the compositor tests (the GL fixtures ``ctx`` and ``gl_session`` are in
-tests/conftest.py)."""
+"""Shared helpers of the compositor tests, and the GL fixtures ``ctx`` and ``gl_session``
+(tests/gl_context.py: only the tests that render load GL)."""
+
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from devices.pose import Pose
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from gl_context import ctx, gl_session  # noqa: E402,F401 - fixtures
 
 
 @pytest.fixture(scope="session")
