@@ -175,15 +175,15 @@ class PoseHistory:
         oldest = (k == 0) & ~exact
         future = k == n
         between = ~exact & ~oldest & ~future
-        q_out[exact], p_out[exact], kinds[exact] = after[exact, 1:5], after[exact, 5:8], "exact"
-        q_out[oldest], p_out[oldest], kinds[oldest] = after[oldest, 1:5], after[oldest, 5:8], "oldest"
-        sample_t[oldest] = times[0]
+        stored = exact | oldest                     # answered by a stored row as it is
+        if stored.any():
+            q_out[stored], p_out[stored] = after[stored, 1:5], after[stored, 5:8]
+            kinds[exact], kinds[oldest] = "exact", "oldest"
+            sample_t[oldest] = times[0]
         if between.any():
             a, b, kb = before[between], after[between], k[between]
             f = (t[between] - times[kb - 1]) / (times[kb] - times[kb - 1])
-            ra = Rotation.from_quat(a[:, 1:5])
-            rel = (ra.inv() * Rotation.from_quat(b[:, 1:5])).as_rotvec()
-            q_out[between] = (ra * Rotation.from_rotvec(rel * f[:, None])).as_quat()
+            q_out[between] = _slerp_rows(a[:, 1:5], b[:, 1:5], f)
             p_out[between] = (1 - f)[:, None] * a[:, 5:8] + f[:, None] * b[:, 5:8]
             kinds[between] = "interpolated"
         if future.any():
@@ -202,6 +202,22 @@ class PoseHistory:
 
 def _pose(row: np.ndarray) -> Pose:
     return Pose(tuple(row[1:5]), tuple(row[5:8]))
+
+
+def _slerp_rows(qa: np.ndarray, qb: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Row-wise slerp of unit quaternions qa → qb at fractions f (the short arc: qb is taken on
+    qa's hemisphere); plain numpy, so that one lookup costs no more than a few array operations."""
+    d = np.einsum("ij,ij->i", qa, qb)
+    qb = np.where(d[:, None] < 0.0, -qb, qb)
+    d = np.minimum(np.abs(d), 1.0)
+    theta = np.arccos(d)
+    small = theta < 1e-9
+    s = np.sin(theta)
+    safe = np.where(small, 1.0, s)
+    wa = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / safe)
+    wb = np.where(small, f, np.sin(f * theta) / safe)
+    q = wa[:, None] * qa + wb[:, None] * qb
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def _rates(last: np.ndarray, prev: np.ndarray, span_ns: int) -> tuple[np.ndarray, np.ndarray]:
