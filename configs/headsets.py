@@ -15,12 +15,13 @@ to be a duration in ms or a table.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from configs import ConfigError, load
-from configs.schema import DistParser, Key, check_value, flatten
+from configs.schema import DistParser, Key, check_value, flatten, parse_override
 
 __all__ = ["HEADSET_SECTIONS", "HEADSET_SCHEMA", "SCAN_DIRECTIONS", "Headset", "load_headset"]
 
@@ -74,8 +75,10 @@ class Headset:
             raise ConfigError(f"{self.path}: {missing[0]}", f"missing; {why} needs {', '.join(keys)}")
 
 
-def load_headset(name: str, parse_dist: DistParser | None = None) -> Headset:
-    """Find, parse and check the headset ``name`` (a shipped name like ``"dk2"`` or a file)."""
+def load_headset(name: str, parse_dist: DistParser | None = None, sets: Sequence[str] = ()) -> Headset:
+    """Find, parse and check the headset ``name`` (a shipped name like ``"dk2"`` or a file), then
+    apply ``sets``: ``--set key.path=value`` overrides of headset keys (``warpd serve``'s), each
+    checked like a file value (errors at ``--set: key``). The later source wins."""
     path, table = load("headsets", name)
     where = str(path)
     flat = flatten(table, where, HEADSET_SECTIONS, ("name",), HEADSET_SCHEMA)
@@ -83,4 +86,7 @@ def load_headset(name: str, parse_dist: DistParser | None = None) -> Headset:
     if not isinstance(label, str):
         raise ConfigError(f"{where}: name", f"must be a string, got {label!r}")
     values = {k: check_value(k, HEADSET_SCHEMA[k], v, where, path.parent, parse_dist) for k, v in flat.items()}
+    for item in sets:
+        key, value = parse_override(item, HEADSET_SCHEMA)
+        values[key] = check_value(key, HEADSET_SCHEMA[key], value, "--set", Path.cwd(), parse_dist)
     return Headset(path, label or path.stem, values)

@@ -8,6 +8,7 @@ are validated with :func:`check_value`, so a headset file means the same to ever
 from __future__ import annotations
 
 import math
+import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,7 +16,7 @@ from typing import Any
 
 from configs import ConfigError
 
-__all__ = ["Key", "check_value", "check_rate", "flatten", "DistParser", "MAX_DURATION_MS", "LIMIT_WHY",
+__all__ = ["Key", "check_value", "check_rate", "flatten", "parse_override", "DistParser", "MAX_DURATION_MS", "LIMIT_WHY",
            "MAX_RATE_HZ", "MIN_RATE_HZ", "RATE_WHY"]
 
 #: The longest duration (ms) any one config value or draw may take: one minute. A stage or delay
@@ -169,3 +170,19 @@ def flatten(table: dict[str, Any], where: str, allowed_sections: tuple[str, ...]
         else:
             raise ConfigError(f"{where}: {key}", "unknown key")
     return flat
+
+
+def parse_override(item: str, schema: dict[str, Key]) -> tuple[str, Any]:
+    """One ``--set key.path=value`` for a key of ``schema``: the value is read as TOML, or else
+    taken as a bare string (checked later, with the key's own rule). ConfigError at ``--set``."""
+    key, sep, raw = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError(f"--set: {item}", "expected key.path=value")
+    if key not in schema:
+        raise ConfigError(f"--set: {key}", "unknown key")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value

@@ -9,7 +9,6 @@ and converted once to integer nanoseconds; a bad value raises :class:`LatencyCon
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Any
 
 import configs
 from configs.headsets import Headset, load_headset
-from configs.schema import MAX_RATE_HZ, MIN_RATE_HZ, Key, check_value, flatten
+from configs.schema import MAX_RATE_HZ, MIN_RATE_HZ, Key, check_value, flatten, parse_override
 from latency.distributions import NS_PER_MS, DistSpec, parse_dist
 from latency.errors import LatencyConfigError
 from latency.schema import HEADSET_SECTIONS, SCHEMA, sections
@@ -200,18 +199,12 @@ def _flatten(table: dict[str, Any], where: str, allowed_sections: tuple[str, ...
 
 
 def parse_set(item: str) -> tuple[str, Any]:
-    """Parse one ``--set key.path=value``: the value is read as TOML, or else taken as a bare string."""
-    key, sep, raw = item.partition("=")
-    key = key.strip()
-    if not sep or not key:
-        raise LatencyConfigError(f"--set: {item}", "expected key.path=value")
-    if key not in SCHEMA:
-        raise LatencyConfigError(f"--set: {key}", "unknown key")
+    """Parse one ``--set key.path=value``: the value is read as TOML, or else taken as a bare string
+    (:func:`configs.schema.parse_override` against the pipeline schema)."""
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw.strip()
-    return key, value
+        return parse_override(item, SCHEMA)
+    except configs.ConfigError as err:
+        raise _as_latency_error(err) from None
 
 
 def _check(path: str, key: Key, value: Any, where: str, base: Path | None) -> Any:

@@ -66,3 +66,21 @@ def test_good_headset_loads_and_warp_needs_its_display_keys(tmp_path):
     with pytest.raises(configs.ConfigError) as err:
         DisplaySpec.from_headset(str(path))
     assert err.value.where == f"{path}: display.height_px" and "missing" in err.value.what
+
+
+@pytest.mark.parametrize("item, where, what", [
+    ("display.width_px=1.5", "--set: display.width_px", "must be an integer"),
+    ("display.bogus=1", "--set: display.bogus", "unknown key"),
+    ("cpu.render_ms=3", "--set: cpu.render_ms", "unknown key"),     # a pipeline key, not a headset's
+    ("display.width_px", "--set: display.width_px", "expected key.path=value"),
+])
+def test_overrides_are_checked_like_file_values(item, where, what):
+    with pytest.raises(configs.ConfigError) as err:
+        load_headset("cv1", sets=[item])
+    assert err.value.where == where and what in err.value.what
+
+
+def test_overrides_win_over_the_file():
+    h = load_headset("cv1", sets=["display.width_px=540", 'scanout.direction="left-to-right"'])
+    assert h.values["display.width_px"] == 540 and h.get("scanout.direction") == "left-to-right"
+    assert h.values["display.height_px"] == 1200          # the file's, untouched

@@ -43,7 +43,7 @@ from collections.abc import Sequence
 import moderngl
 
 from devices.pose import Pose
-from warp.continuous import BandPoses, BandView, warp_bands
+from warp.continuous import BandPoses, BandView, frame_poses_for_band, render_band, warp_bands
 from warp.errors import WarpError
 from warp.eye import DisplaySpec
 from warp.gpu import DisplayTarget, EyeTextures, Rect, fullscreen_vao, load_program
@@ -141,20 +141,22 @@ class Compositor:
         each is warped (see warp.continuous); limits and layers applied per band."""
         target = target or self.target()
         target.clear()
-
-        def limit(view: BandView) -> BandView:
-            return BandView(view.band, self._limited(source, view.pose_first, view.age_first_ns),
-                            self._limited(source, view.pose_last, view.age_last_ns), view.age_first_ns, view.age_last_ns)
-
-        def fade_and_layers(view: BandView, _warped: BandView, start: Pose, end: Pose) -> None:
-            band = view.band
-            if view.age_first_ns is not None:
-                gains = (fade_gain(view.age_first_ns, self.limits), fade_gain(view.age_last_ns, self.limits))
-                self._apply_fade(target, gains, (band.t_first, band.t_last), band.rect)
-            self._layers(start, end, target, band.rect)
-
-        used = warp_bands(self.warp, source, self.display, target, band_poses, bands, limit=limit, after=fade_and_layers)
+        used = warp_bands(target.width, target.height, self.display.scan_direction, bands, band_poses,
+                          lambda view: self.composite_band(source, view, target))
         return target, used
+
+    def composite_band(self, source: EyeTextures, view: BandView, target: DisplayTarget) -> None:
+        """Warp one band (``view.band``, with its poses and ages) into ``target`` without clearing
+        anything else: limits, fade and layers applied to the band only."""
+        band = view.band
+        limited = BandView(band, self._limited(source, view.pose_first, view.age_first_ns),
+                           self._limited(source, view.pose_last, view.age_last_ns), view.age_first_ns, view.age_last_ns)
+        render_band(self.warp, source, self.display, limited, target)
+        if view.age_first_ns is not None:
+            gains = (fade_gain(view.age_first_ns, self.limits), fade_gain(view.age_last_ns, self.limits))
+            self._apply_fade(target, gains, (band.t_first, band.t_last), band.rect)
+        start, end = frame_poses_for_band(limited)
+        self._layers(start, end, target, band.rect)
 
     def release(self) -> None:
         for obj in (self.warp, self._fade_vao, self._fade, self._target):

@@ -22,7 +22,7 @@ from devices.pose import Pose, slerp
 from warp.errors import WarpError
 from warp.scan import Band, bands
 
-__all__ = ["BandPoses", "BandView", "band_views", "frame_poses_for_band", "warp_bands", "ContinuousWarp"]
+__all__ = ["BandPoses", "BandView", "band_views", "frame_poses_for_band", "warp_bands", "render_band", "ContinuousWarp"]
 
 BandPoses = Callable[[Band], tuple]
 """Band → (pose_first, pose_last | None[, age_first_ns, age_last_ns])."""
@@ -66,24 +66,24 @@ def band_views(width: int, height: int, direction: str, count: int, band_poses: 
     return [(b, (lambda b=b: _view(b, band_poses(b)))) for b in bands(width, height, direction, count)]
 
 
-def warp_bands(warp: object, source, display, target, band_poses: BandPoses, count: int, *,
-               limit: Callable[[BandView], BandView] | None = None,
-               after: Callable[[BandView, BandView, Pose, Pose], None] | None = None) -> list[BandView]:
-    """The one band loop: for each band in scan order, call ``band_poses`` just before it is
-    due, optionally ``limit`` the poses (warp-age limits), warp the band into its scissor of
-    ``target`` with the whole-display poses that pass through the band's own, then ``after``
-    (view as given, view as warped, start pose, end pose) for fades and layers. Returns the
-    views as the callback gave them."""
+def warp_bands(width: int, height: int, direction: str, count: int, band_poses: BandPoses,
+               render_band: Callable[[BandView], None]) -> list[BandView]:
+    """The one band loop: the ``count`` bands of a ``width`` x ``height`` display in scan order,
+    each one's poses asked of ``band_poses`` just before it is due and handed to ``render_band``
+    (which warps that band into its scissor: :meth:`ContinuousWarp.render` plainly, the
+    compositor with limits, fade and layers). Returns the views as the callback gave them."""
     used = []
-    for band, due in band_views(target.width, target.height, display.scan_direction, count, band_poses):
+    for _band, due in band_views(width, height, direction, count, band_poses):
         view = due()
-        warped = limit(view) if limit is not None else view
-        start, end = frame_poses_for_band(warped)
-        warp.render(source, display, start, end, target, scissor=band.rect)
-        if after is not None:
-            after(view, warped, start, end)
+        render_band(view)
         used.append(view)
     return used
+
+
+def render_band(warp: object, source, display, view: BandView, target) -> None:
+    """Warp one band: the whole-display poses that pass through the band's own, scissored to it."""
+    start, end = frame_poses_for_band(view)
+    warp.render(source, display, start, end, target, scissor=view.band.rect)
 
 
 class ContinuousWarp:
@@ -99,4 +99,5 @@ class ContinuousWarp:
 
     def render(self, source, display, band_poses: BandPoses, target) -> list[BandView]:
         """Warp every band in scan order, calling ``band_poses`` just before each; returns what was used."""
-        return warp_bands(self.warp, source, display, target, band_poses, self.bands)
+        return warp_bands(target.width, target.height, display.scan_direction, self.bands, band_poses,
+                          lambda view: render_band(self.warp, source, display, view, target))
