@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from devices.errors import DeviceError
-from devices.pose import Pose
+from devices.pose import Pose, slerp_quaternions
 from devices.samples import Quat, Vec3
 
 __all__ = ["PoseHistory", "HistoryError", "HistoryResult", "LookupKind"]
@@ -183,7 +183,7 @@ class PoseHistory:
         if between.any():
             a, b, kb = before[between], after[between], k[between]
             f = (t[between] - times[kb - 1]) / (times[kb] - times[kb - 1])
-            q_out[between] = _slerp_rows(a[:, 1:5], b[:, 1:5], f)
+            q_out[between] = slerp_quaternions(a[:, 1:5], b[:, 1:5], f)
             p_out[between] = (1 - f)[:, None] * a[:, 5:8] + f[:, None] * b[:, 5:8]
             kinds[between] = "interpolated"
         if future.any():
@@ -202,22 +202,6 @@ class PoseHistory:
 
 def _pose(row: np.ndarray) -> Pose:
     return Pose(tuple(row[1:5]), tuple(row[5:8]))
-
-
-def _slerp_rows(qa: np.ndarray, qb: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Row-wise slerp of unit quaternions qa → qb at fractions f (the short arc: qb is taken on
-    qa's hemisphere); plain numpy, so that one lookup costs no more than a few array operations."""
-    d = np.einsum("ij,ij->i", qa, qb)
-    qb = np.where(d[:, None] < 0.0, -qb, qb)
-    d = np.minimum(np.abs(d), 1.0)
-    theta = np.arccos(d)
-    small = theta < 1e-9
-    s = np.sin(theta)
-    safe = np.where(small, 1.0, s)
-    wa = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / safe)
-    wb = np.where(small, f, np.sin(f * theta) / safe)
-    q = wa[:, None] * qa + wb[:, None] * qb
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def _rates(last: np.ndarray, prev: np.ndarray, span_ns: int) -> tuple[np.ndarray, np.ndarray]:

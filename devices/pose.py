@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from devices.samples import Quat, Vec3
 
-__all__ = ["Pose", "IDENTITY", "slerp", "angle_between_deg", "angles_between_deg", "rotate_vector",
+__all__ = ["Pose", "IDENTITY", "slerp", "slerp_quaternions", "angle_between_deg", "angles_between_deg", "rotate_vector",
            "unit_quaternion"]
 
 
@@ -78,18 +78,30 @@ class Pose:
 IDENTITY = Pose()
 
 
+def slerp_quaternions(qa: np.ndarray, qb: np.ndarray, t: np.ndarray | float) -> np.ndarray:
+    """Row-wise slerp of unit quaternions (N, 4) x,y,z,w from qa to qb at fractions t (N,) or one
+    fraction: the one slerp (:func:`slerp` of two poses, the pose history's interpolation).
+
+    The short arc: qb is taken on qa's hemisphere. Below 1e-9 rad apart it is a normalised lerp.
+    Plain numpy, so that one row costs a few array operations.
+    """
+    qa = np.atleast_2d(np.asarray(qa, dtype=float))
+    qb = np.atleast_2d(np.asarray(qb, dtype=float))
+    f = np.broadcast_to(np.asarray(t, dtype=float), (max(len(qa), len(qb)),))
+    d = np.einsum("ij,ij->i", qa, qb)
+    qb = np.where(d[:, None] < 0.0, -qb, qb)
+    theta = np.arccos(np.minimum(np.abs(d), 1.0))
+    small = theta < 1e-9
+    s = np.where(small, 1.0, np.sin(theta))
+    wa = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / s)
+    wb = np.where(small, f, np.sin(f * theta) / s)
+    q = wa[:, None] * qa + wb[:, None] * qb
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
 def slerp(a: Pose, b: Pose, t: float) -> Pose:
     """Interpolate a → b at fraction t (0 gives a): slerp of orientation on the short arc, lerp of position."""
-    qa = np.asarray(a.orientation)
-    qb = np.asarray(b.orientation)
-    if float(qa @ qb) < 0.0:  # hemisphere-align so the short way round is taken
-        qb = -qb
-    dot = min(1.0, abs(float(qa @ qb)))
-    theta = np.arccos(dot)
-    if theta < 1e-9:
-        q = qa + t * (qb - qa)
-    else:
-        q = (np.sin((1 - t) * theta) * qa + np.sin(t * theta) * qb) / np.sin(theta)
+    q = slerp_quaternions(np.asarray(a.orientation), np.asarray(b.orientation), t)[0]
     p = (1 - t) * np.asarray(a.position) + t * np.asarray(b.position)
     return Pose(tuple(q), tuple(p))
 

@@ -42,3 +42,16 @@ def test_rotate_vector_matches_scipy() -> None:
     np.testing.assert_allclose(got, A.apply(v), atol=1e-12)
     # negative control: the conjugate rotation gives a different answer
     assert np.abs(got - A.inv().apply(v)).max() > 0.1
+
+
+def test_slerp_matches_scipy_on_the_short_arc() -> None:
+    from scipy.spatial.transform import Slerp
+
+    from devices.pose import slerp_quaternions
+
+    f = RNG.uniform(0.0, 1.0, 200)
+    got = slerp_quaternions(A.as_quat(), -B.as_quat(), f)       # either sign of b: the same rotation
+    want = np.array([Slerp([0.0, 1.0], Rotation.concatenate([a, b]))([t]).as_quat()[0]
+                     for a, b, t in zip(A, B, f)])
+    np.testing.assert_allclose(angles_between_deg(got, want), 0.0, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-12)
