@@ -9,8 +9,9 @@ keys, wrong types (``width_px = 1.9``), out-of-range values and a field of view 
 are one-line :class:`configs.ConfigError` s naming the file and key.
 
 Duration distributions (``sensor.os_delay_ms``) are latency's to parse: :func:`load_headset`
-takes its parser; without one (warp/, which does not use the sensor) a distribution is checked
-to be a duration in ms or a table.
+takes its parser. Without one (warp/, which does not use the sensor) a number is bounded and
+worded exactly as latency's parser does, and a table must name a known ``dist``; only the
+parameters inside a table are left to latency.
 """
 
 from __future__ import annotations

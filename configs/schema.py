@@ -17,7 +17,7 @@ from typing import Any
 from configs import ConfigError
 
 __all__ = ["Key", "check_value", "check_rate", "flatten", "parse_override", "DistParser", "MAX_DURATION_MS", "LIMIT_WHY",
-           "MAX_RATE_HZ", "MIN_RATE_HZ", "RATE_WHY"]
+           "MAX_RATE_HZ", "MIN_RATE_HZ", "RATE_WHY", "DIST_KINDS"]
 
 #: The longest duration (ms) any one config value or draw may take: one minute. A stage or delay
 #: longer than that is no part of a frame pipeline, and the bound keeps every simulated time
@@ -30,6 +30,9 @@ LIMIT_WHY = "one minute: longer is no stage of a frame pipeline, and simulated i
 MAX_RATE_HZ = 10_000.0
 MIN_RATE_HZ = 1000.0 / MAX_DURATION_MS
 RATE_WHY = "faster than any display, IMU or 8 kHz USB poll; an hour of samples must fit in memory"
+
+DIST_KINDS = ("fixed", "uniform", "normal", "lognormal", "empirical")
+"""The kinds of duration distribution a ``dist`` table may name (latency.distributions)."""
 
 DistParser = Callable[[Any, str, bool, "Path | None"], Any]
 """``parse_dist(value, where, positive, base)``: latency's parser of duration distributions."""
@@ -73,26 +76,39 @@ def check_rate(at: str, value: float) -> float:
     return value
 
 
+def _dist_shape(value: Any, at: str, positive: bool) -> Any:
+    """Without latency's parser: a number of ms bounded as latency bounds it (the same messages),
+    or a table naming a known ``dist`` (its parameters are latency's to check)."""
+    if isinstance(value, dict):
+        if value.get("dist") not in DIST_KINDS:
+            raise ConfigError(at, f"dist must be one of {', '.join(DIST_KINDS)}, got {value.get('dist')!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(at, f"duration must be a number of milliseconds, got {value!r}")
+    ms = float(value)
+    if not math.isfinite(ms) or ms < 0 or (positive and ms == 0):
+        raise ConfigError(at, f"duration must be {'> 0' if positive else '>= 0'} ms, got {ms:g}")
+    if ms > MAX_DURATION_MS:
+        raise ConfigError(at, f"duration must be <= {MAX_DURATION_MS} ms ({LIMIT_WHY}), got {ms:g}")
+    return ms
+
+
 def check_value(path: str, key: Key, value: Any, where: str, base: Path | None = None,
                 parse_dist: DistParser | None = None) -> Any:
     """Validate one value against its schema key; return it typed. ``where`` names the file the
     value came from (errors say ``where: path``). Raises :class:`configs.ConfigError`.
 
     ``dist`` keys (duration distributions) are parsed by ``parse_dist(value, "where: path",
-    positive, base)`` (latency passes its parser); without one, a dist must be a number of ms
-    (0 .. MAX_DURATION_MS, > 0 when positive) or a table, and is returned as given.
+    positive, base)`` (latency passes its parser); without one, a dist must be a number of ms,
+    bounded and worded as latency's parser does, or a table naming one of :data:`DIST_KINDS`,
+    and is returned as given.
     """
     at = f"{where}: {path}"
     k = key.kind
     if k == "dist":
         if parse_dist is not None:
             return parse_dist(value, at, key.positive, base)
-        if isinstance(value, dict):
-            return value
-        if not _is_num(value) or value < 0 or (key.positive and value == 0) or value > MAX_DURATION_MS:
-            raise ConfigError(at, f"must be a duration in ms ({'> 0' if key.positive else '>= 0'}, at most "
-                              f"{MAX_DURATION_MS}) or a distribution table, got {value!r}")
-        return float(value)
+        return _dist_shape(value, at, key.positive)
     if k == "fov":
         if not isinstance(value, dict) or set(value) != {"left", "right", "up", "down"} or not all(_is_num(v) for v in value.values()):
             raise ConfigError(at, "must be a table {left, right, up, down} of degrees")

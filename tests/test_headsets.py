@@ -42,6 +42,10 @@ def test_every_shipped_headset_means_the_same_display_to_latency_and_warp(name):
     (("height_px = 480", "height_px = 480\nbogus_ms = 3"), "display.bogus_ms", "unknown key"),
     (("[scanout]", "[render]\nx = 1\n[scanout]"), "render", "unknown key"),
     (('name = "test set"', "name = 3"), "name", "must be a string"),
+    (("[scanout]", "[sensor]\nos_delay_ms = -0.5\n[scanout]"), "sensor.os_delay_ms", "duration must be >= 0 ms, got -0.5"),
+    (("[scanout]", '[sensor]\nos_delay_ms = "x"\n[scanout]'), "sensor.os_delay_ms", "must be a number of milliseconds"),
+    (("[scanout]", '[sensor]\nos_delay_ms = { dist = "bogus" }\n[scanout]'), "sensor.os_delay_ms", "dist must be one of"),
+    (("[scanout]", "[sensor]\nrate_hz = 0\n[scanout]"), "sensor.rate_hz", "must be > 0 Hz"),
 ])
 def test_bad_headset_is_the_same_error_for_latency_and_warp(tmp_path, edit, key, what):
     path = tmp_path / "h.toml"
@@ -84,3 +88,11 @@ def test_overrides_win_over_the_file():
     h = load_headset("cv1", sets=["display.width_px=540", 'scanout.direction="left-to-right"'])
     assert h.values["display.width_px"] == 540 and h.get("scanout.direction") == "left-to-right"
     assert h.values["display.height_px"] == 1200          # the file's, untouched
+
+
+def test_distribution_kinds_are_latencys():
+    from configs.schema import DIST_KINDS
+    from latency.distributions import _PARAMS
+
+    assert DIST_KINDS == tuple(_PARAMS)
+
