@@ -4,6 +4,9 @@ A config is named either by a path to a file, or by its name inside ``configs/<k
 (``find("headsets", "dk2")``, ``find("pipelines", "carmack/vsync")``, or just ``"vsync"``:
 names are searched recursively). The files are installed with the package, so names work
 from any folder.
+
+:mod:`configs.headsets` is the one validated loader of headset files (latency/ and warp/ use
+it); :mod:`configs.schema` holds what a config key is and the one check of a value against it.
 """
 
 from __future__ import annotations

@@ -70,9 +70,10 @@ def _unit(key: Key) -> str:
 
 
 def check_rate(at: str, value: float) -> float:
+    """``value`` (Hz) if it is within MIN_RATE_HZ .. MAX_RATE_HZ, else ConfigError at ``at``."""
     if not MIN_RATE_HZ <= value <= MAX_RATE_HZ:
         raise ConfigError(at, f"must be between {MIN_RATE_HZ:.3g} Hz (a period of {MAX_DURATION_MS} ms) "
-                                 f"and {MAX_RATE_HZ:g} Hz ({RATE_WHY}), got {value!r}")
+                          f"and {MAX_RATE_HZ:g} Hz ({RATE_WHY}), got {value!r}")
     return value
 
 
