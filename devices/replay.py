@@ -26,6 +26,8 @@ from devices.trace_format import Trace
 
 __all__ = ["ReplaySchedule", "ReplaySource", "ReplayError", "Clock", "precise_sleep_until", "check_speed",
            "MIN_SPEED", "MAX_SPEED"]
+# Clock (a callable returning now, int ns) is devices.source's, re-exported here.
+
 
 class ReplayError(DeviceError):
     """A replay that cannot run as asked (bad speed, empty trace, simpy misuse)."""
