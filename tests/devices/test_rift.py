@@ -158,10 +158,17 @@ def test_no_byte_string_raises_anything_but_report_error(data):
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.binary(max_size=70), max_size=10), st.sampled_from(["dk1", "dk2"]))
+@given(st.lists(st.one_of(st.binary(max_size=70),                                      # anything
+                          st.binary(min_size=61, max_size=63).map(lambda p: b"\x01" + p),  # DK1-shaped
+                          st.binary(min_size=63, max_size=63).map(lambda p: b"\x0b" + p)),  # DK2-shaped
+                max_size=10),
+       st.sampled_from(["dk1", "dk2"]))
 def test_assembler_raises_only_report_error(reports, model):
+    """Whatever arrives, only ReportError escapes, and the samples that come out have integer
+    times that increase strictly across all reports (what the assembler promises)."""
     asm = ReportAssembler(model, anchor_reports=2)
     host = 0
+    times: list[int] = []
     for r in reports:
         host += MS
         try:
@@ -169,7 +176,9 @@ def test_assembler_raises_only_report_error(reports, model):
         except ReportError:
             continue
         assert lost >= 0
-        assert all(isinstance(s.t_ns, int) for s in samples)
+        times += [s.t_ns for s in samples]
+    assert all(isinstance(t, int) for t in times)
+    assert all(b > a for a, b in zip(times, times[1:])), times
 
 
 def _reencode(report, data: bytes) -> bytes:
