@@ -28,8 +28,8 @@ MAX_SIZE_PX = 65536
 CONVENTIONS = """\
 Conventions: angles in degrees, field of view as L,R,U,D tangent angles (left and down negative,
 write --fov=-50,50,40,-40); poses are world-from-eye in OpenXR axes (+X right, +Y up, -Z forward),
-QX,QY,QZ,QW[,PX,PY,PZ] with the quaternion scalar last and positions in metres (within +-1000);
-images have row 0 at the top."""
+QX,QY,QZ,QW[,PX,PY,PZ] with the quaternion scalar last and of unit length within 1% (OpenXR's rule),
+positions in metres (within +-1000); images have row 0 at the top."""
 
 DESCRIPTION = """\
 warpd: the m2p late-warp compositor, headless (OpenGL 3.3 through EGL; Mesa llvmpipe without a GPU).
