@@ -311,7 +311,9 @@ def _plot(ns: argparse.Namespace) -> int:
         ax.legend(loc="upper right", fontsize="small")
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
-    fig.suptitle(f"{trace.path}\n{note}", fontsize="small")
+    import textwrap
+
+    fig.suptitle("\n".join([str(trace.path), *textwrap.wrap(note, 120)]), fontsize="small")
     fig.tight_layout()
     try:
         atomic_write(ns.out, lambda f: fig.savefig(f, format="png", dpi=100), binary=True)
