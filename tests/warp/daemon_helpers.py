@@ -24,6 +24,7 @@ class ServeProcess:
 
     def __init__(self, tmp: Path, *args: str, frames: int | None = None, sock: Path | None = None) -> None:
         self.tmp = Path(tmp)
+        self.tmp.mkdir(parents=True, exist_ok=True)
         self.sock = Path(sock) if sock is not None else self.tmp / "run" / "warpd.sock"
         self.stats_path = self.tmp / "stats.json"
         cmd = [sys.executable, "-m", "warp", "serve", "--socket", str(self.sock), "--stats-out", str(self.stats_path), *SMALL, *args]

@@ -34,7 +34,7 @@ def test_unplug_and_replug_while_displaying(tmp_path):
     def serve():
         ctx = create_context()
         try:
-            d = Daemon(ctx, display, tracker, ServeOptions(tmp_path / "run" / "warpd.sock", frames=300))
+            d = result["daemon"] = Daemon(ctx, display, tracker, ServeOptions(tmp_path / "run" / "warpd.sock", frames=300))
             result["stats"] = d.run()
         except BaseException as err:  # noqa: BLE001
             result["error"] = err
@@ -43,7 +43,9 @@ def test_unplug_and_replug_while_displaying(tmp_path):
 
     t = threading.Thread(target=serve)
     t.start()
-    time.sleep(1.2)
+    end = time.monotonic() + 60
+    while time.monotonic() < end and not ("daemon" in result and result["daemon"].ring.count >= 30) and t.is_alive():
+        time.sleep(0.01)      # until the display runs
     bus.unplug()
     time.sleep(0.5)
     bus.replug()

@@ -1,0 +1,90 @@
+"""The daemon's command lines: bad options are one line and exit 2 before anything is created;
+the sinks write what the display showed (PNG files, an MP4 read back with PyAV); the demo client
+with stalls is carried through by re-warps."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from warp.cli import main
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from daemon_helpers import SMALL, ServeProcess  # noqa: E402
+
+
+@pytest.mark.parametrize("args, where", [
+    (["--frames", "0"], "--frames"),
+    (["--continuous", "-2"], "--continuous"),
+    (["--stats-out", "/no/such/folder/s.json"], "--stats-out"),
+    (["--stats-out", "s.txt"], "--stats-out"),
+    (["--sink", "jpeg:x"], "--sink jpeg:x"),
+    (["--sink", "video:x.avi"], "--sink video:x.avi"),
+    (["--tracker", "bogus"], "--tracker bogus"),
+    (["--tracker", "synthetic:yaw_deg=500"], "--tracker synthetic:yaw_deg=500"),
+    (["--tracker", "replay:"], "--tracker replay:"),
+    (["--metrics", "localhost"], "--metrics"),
+    (["--set", "display.width_px=0"], "--set: display.width_px"),
+    (["--set", "display.colour=1"], "--set: display.colour"),
+    (["--headset", "no-such-headset"], "no-such-headset"),
+])
+def test_bad_serve_options_are_one_line(tmp_path, capsys, args, where):
+    sock = tmp_path / "run" / "warpd.sock"
+    assert main(["serve", "--socket", str(sock), *SMALL, *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {where}") and err.count("\n") == 1 and "Traceback" not in err, err
+    assert not sock.exists()
+
+
+def test_config_file_options_and_its_errors(tmp_path, capsys):
+    good = tmp_path / "serve.toml"
+    good.write_text('[serve]\nframes = 20\nset = ["display.width_px=48", "display.height_px=54"]\n'
+                    f'stats-out = "{tmp_path / "s.json"}"\n')
+    assert main(["serve", "--socket", str(tmp_path / "run" / "a.sock"), "--config", str(good)]) == 0
+    import json
+
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["refreshes"] == 20 and s["size"] == [48, 54]
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[serve]\nspeed = 3\n")
+    assert main(["serve", "--config", str(bad)]) == 2
+    assert "serve.speed: unknown option" in capsys.readouterr().err
+
+
+def test_png_and_video_sinks_show_what_was_displayed(tmp_path):
+    import av
+
+    d = ServeProcess(tmp_path, "--sink", f"png:{tmp_path / 'png'}", frames=12).wait_ready()
+    assert d.wait() == 0, d.stderr
+    pngs = sorted((tmp_path / "png").glob("refresh-*.png"))
+    assert len(pngs) == 12
+    from PIL import Image
+
+    assert Image.open(pngs[0]).size == (2 * 64, 72)
+    video = tmp_path / "seen.mp4"
+    d = ServeProcess(tmp_path / "v", "--sink", f"video:{video}", frames=30).wait_ready()
+    assert d.wait() == 0, d.stderr
+    assert video.exists() and not video.with_name("seen.mp4.partial").exists()
+    with av.open(str(video)) as f:
+        stream = f.streams.video[0]
+        frames = [fr.to_ndarray(format="rgb24") for fr in f.decode(stream)]
+        assert float(stream.average_rate) == pytest.approx(75.0, rel=1e-3)
+    assert len(frames) == 30 and frames[0].shape == (72, 128, 3)
+
+
+def test_demo_client_stalls_are_rewarped(tmp_path):
+    d = ServeProcess(tmp_path, frames=240).wait_ready()
+    client = subprocess.run([sys.executable, "-m", "warp", "demo-client", "--socket", str(d.sock), "--stall-every", "10",
+                             "--stall-ms", "60", "--frames", "60"], capture_output=True, text=True, timeout=120)
+    assert client.returncode in (0, 2), client.stderr     # 2: the daemon stopped first
+    assert d.wait() == 0, d.stderr
+    s = d.stats()
+    r = d.records()
+    assert s["new_frames"] > 10 and s["rewarped"] > 10 and s["clients_dropped"] == 0
+    # during a 60 ms stall the display kept going: runs of re-warped refreshes of one frame
+    shown = r["frame"] >= 0
+    rewarped = shown & (r["new"] == 0)
+    longest = max((len(run) for run in np.split(rewarped, np.where(~rewarped)[0]) if len(run)), default=0)
+    assert longest >= 4
