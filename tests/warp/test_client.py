@@ -3,10 +3,7 @@ forms (identity warp = the client's own image; a known render-pose yaw = a known
 frames reach the compositor without their pixels crossing the socket, depth and quads work."""
 
 import math
-import os
 import secrets
-import socket
-import struct
 import sys
 import time
 from pathlib import Path

@@ -191,7 +191,7 @@ def test_sigterm_during_a_frame(tmp_path):
     d = ServeProcess(tmp_path).wait_ready()
     c = WarpClient.connect(d.sock)
     submit_frames(c, 3)
-    state = c.wait_frame()
+    c.wait_frame()
     i = c.acquire()                  # mid-frame: an image acquired, not ended
     assert d.stop(signal.SIGTERM) == 0, d.stderr
     with pytest.raises(ClientError):
