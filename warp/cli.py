@@ -35,7 +35,8 @@ DESCRIPTION = """\
 warpd: the m2p late-warp compositor, headless (OpenGL 3.3 through EGL; Mesa llvmpipe without a GPU).
 
 It re-projects a rendered frame to newer head poses: rotation-only reverse time warp interpolated
-per scanline, or a depth-aware positional warp (forward grid or reverse search).
+per scanline, or a depth-aware positional warp (forward grid or reverse search); as a daemon
+(serve) it keeps a virtual display's vsync and warps its clients' newest frames before each scanout.
 
 """ + CONVENTIONS
 
@@ -56,6 +57,10 @@ examples:
   warpd warp --color frame.png --depth zbuffer.npy --depth-range 0.05,100 --fov=-45,45,45,-45 \\
              --render-pose 0,0,0,1 --display-pose 0,0,0,1,0.05,0,0 --mode reverse-depth --out w.png
   warpd bench --quick
+  # the daemon, a client that stalls now and then, and its live statistics (docs/warpd.md):
+  warpd serve --set display.width_px=120 --set display.height_px=135 --stats-out run.json &
+  warpd demo-client --stall-every 100 --stall-ms 50 --frames 600
+  warpd stats
 
 errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows the traceback)."""
 
