@@ -17,7 +17,7 @@ from fractions import Fraction
 import numpy as np
 
 __all__ = ["VsyncClock", "band_edges", "band_of", "photon_delay_ns", "DisplayTiming", "late_warp_start_ns",
-           "CompositorPacer", "PacerPrediction", "PacerInfo"]
+           "CompositorPacer", "PacerPrediction", "PacerInfo", "client_frame"]
 
 
 class VsyncClock:
@@ -242,3 +242,15 @@ class CompositorPacer:
         comp = max(comp, need, self.min_comp_ns)
         self._comp_ns = min(comp, self.max_comp_ns)
         return PacerInfo(frame_id, int(desired_present_ns), int(actual_present_ns), margin, int(work_ns), missed, self._comp_ns)
+
+
+def client_frame(now_ns: int, clock: VsyncClock, compositor_lead_ns: int, app_time_ns: int, margin_ns: int,
+                 last_index: int = -1) -> tuple[int, int]:
+    """Which refresh a client asking now should render for, and when it should start (the answer
+    to xrWaitFrame): the first vsync n after ``last_index`` with ``time(n) - compositor_lead -
+    app_time - margin >= now``; returns ``(n, wake_ns)`` with ``wake_ns`` = that start time
+    (``now`` if it has already come). ``app_time_ns``: the client's own frame time (the daemon
+    measures it: FRAME_TIMING answer to END_FRAME, smoothed)."""
+    before = compositor_lead_ns + app_time_ns + margin_ns
+    n = max(clock.index_at_or_after(now_ns + before), last_index + 1)
+    return n, max(now_ns, clock.time(n) - before)

@@ -5,7 +5,7 @@ from fractions import Fraction
 
 import pytest
 
-from warp.pacing import CompositorPacer, VsyncClock
+from warp.pacing import CompositorPacer, VsyncClock, client_frame
 
 HZ = Fraction(75)
 PERIOD = 1e9 / 75
@@ -82,3 +82,22 @@ def test_info_reports_margin():
 def test_bad_settings(kw):
     with pytest.raises(ValueError):
         CompositorPacer(PERIOD, **kw)
+
+
+@pytest.mark.parametrize("now, app_ms, last, expect_n", [
+    (0, 0.0, -1, 1),        # vsync 1 (1 + 13.33 ms) minus 2.33 + 1 ms lead is still ahead
+    (0, 12.0, -1, 2),       # a 12 ms client cannot make vsync 1 any more
+    (0, 0.0, 4, 5),         # never a refresh it was already given
+    (10_500_000, 0.0, -1, 1),  # 14.33 - 3.33 = 11.0 ms: still in time
+    (11_500_000, 0.0, -1, 2),  # too late for vsync 1
+])
+def test_client_frame_targets_the_first_refresh_it_can_make(now, app_ms, last, expect_n):
+    clock = VsyncClock(HZ, phase_ns=1_000_000)
+    lead = round(0.10 * PERIOD) + 1_000_000
+    n, wake = client_frame(now, clock, lead, int(app_ms * 1e6), 1_000_000, last)
+    assert n == expect_n
+    assert wake == max(now, clock.time(n) - lead - int(app_ms * 1e6) - 1_000_000)
+    assert wake >= now
+    # one vsync earlier would not leave the client its time (unless it was given already)
+    if n - 1 > last:
+        assert clock.time(n - 1) - lead - int(app_ms * 1e6) - 1_000_000 < now

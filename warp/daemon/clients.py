@@ -23,6 +23,7 @@ from warp.daemon.session import IMAGE_COUNT, FrameGrant, Session
 from warp.daemon.wire import Connection, peer_credentials
 from warp.eye import EyeBuffer, Fov, linear_depth_from_window
 from warp.gpu import EyeTextures
+from warp.pacing import client_frame
 
 __all__ = ["ClientService", "ClientFrame"]
 
@@ -164,9 +165,7 @@ class ClientService:
     def _wait_frame(self, s: Session) -> P.FrameTiming:
         now = self.now()
         c = self.clock
-        lead = self.pacer.lead_ns
-        app = int(s.app_time_ns) + self.opt.margin_ns
-        n = max(c.index_at_or_after(now + lead + app), s.last_vsync_index + 1)
+        n, wake = client_frame(now, c, self.pacer.lead_ns, int(s.app_time_ns), self.opt.margin_ns, s.last_vsync_index)
         s.last_vsync_index = n
         fid = s.next_frame_id
         s.next_frame_id += 1
@@ -175,7 +174,7 @@ class ClientService:
         if len(s.grants) > 8:  # a client that never ends its frames keeps only the newest grants
             for k in sorted(s.grants)[:-8]:
                 del s.grants[k]
-        return P.FrameTiming(fid, grant.display_ns, int(round(c.period_ns)), max(now, c.time(n) - lead - app), 1)
+        return P.FrameTiming(fid, grant.display_ns, int(round(c.period_ns)), wake, 1)
 
     def _locate(self, t_ns: int) -> P.Location:
         sample = self._pose_sample()
