@@ -129,9 +129,9 @@ PROGRAMS = sorted(p.stem for p in SHADERS.glob("*.glsl") if re.fullmatch(r"[A-Za
 
 
 def test_program_listing_is_the_loaders():
-    """The listing below covers every program: 8 today, each readable by the loader, and the
+    """The listing below covers every program: 9 today (depth_forward_mask added by issue 8), each readable by the loader, and the
     included files are not loadable as programs."""
-    assert len(PROGRAMS) == 8, PROGRAMS
+    assert len(PROGRAMS) == 9, PROGRAMS
     for name in PROGRAMS:
         assert shader_source(name)
     for inc in SHADERS.glob("*.inc.glsl"):
