@@ -21,7 +21,7 @@ from devices.fusion import GRAVITY, Fusion, FusionSettings  # noqa: E402
 from devices.history import PoseHistory  # noqa: E402
 from devices.readers import load_trace  # noqa: E402
 
-XIO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "imu" / "xio-fusion-sensor_data.csv"
+XIO = Path(__file__).resolve().parents[1] / "data" / "imu" / "xio-fusion-sensor_data.csv"
 
 
 def inputs(n: int) -> tuple[list[int], list[tuple], list[tuple], list[tuple], str]:

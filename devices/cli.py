@@ -21,7 +21,7 @@ from devices.trace_format import Trace, write_trace
 __all__ = ["main", "trace_info"]
 
 EPILOG = """examples:
-  vr-trace info ../shared/data/imu/xio-fusion-sensor_data.csv --json
+  vr-trace info data/imu/xio-fusion-sensor_data.csv --json
   vr-trace fuse imu.csv --out poses.csv
   vr-trace predict-error poses.csv --horizon-ms 20 --json
   vr-trace record 'serial:/dev/ttyUSB0?framing=teapot' --out head.csv --duration 10
@@ -54,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
     p = sub.add_parser("info", help="samples, duration, rate, gaps, angular velocity of a trace",
-                       **_examples("vr-trace info ../shared/data/imu/xio-fusion-sensor_data.csv",
+                       **_examples("vr-trace info data/imu/xio-fusion-sensor_data.csv",
                                    "vr-trace info head.npz --json      # duration in s, rates in Hz, deg/s"))
     _add_input(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -67,7 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--mag", action="store_true", help="use the magnetometer for yaw when the trace has one")
 
     p = sub.add_parser("convert", help="convert any readable trace to m2p CSV or .npz (by OUT's extension)",
-                       **_examples("vr-trace convert ../shared/data/imu/xio-fusion-sensor_data.csv xio.csv",
+                       **_examples("vr-trace convert data/imu/xio-fusion-sensor_data.csv xio.csv",
                                    "vr-trace convert head.txt head.npz --format corbillon"))
     _add_input(p, "input", "trace to read")
     p.add_argument("output", help="file to write: .npz, else m2p CSV")

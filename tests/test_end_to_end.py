@@ -23,7 +23,7 @@ from warp.eye import DisplaySpec, Fov
 from warp.gpu import EyeTextures
 from warp.scene import render_scene
 
-XIO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "imu" / "xio-fusion-sensor_data.csv"
+XIO = Path(__file__).resolve().parents[1] / "data" / "imu" / "xio-fusion-sensor_data.csv"
 DISPLAY = DisplaySpec(96, 80, Fov.from_degrees(-40, 40, 34, -34))
 # The eye buffer is rendered wider than the display (overscan) and at 1.5x its pixel density, so
 # that every displayed pixel has a source and resampling adds little error of its own.
@@ -41,7 +41,7 @@ def _source_size() -> tuple[int, int]:
 def head():
     """Pose history of the fused recording, and the trace time of its fastest head turn (ns)."""
     if not XIO.is_file():
-        pytest.fail(f"the x-io recording is missing: expected {XIO} (m2p's shared data folder beside the repository)")
+        pytest.fail(f"the x-io recording is missing: expected {XIO} (shipped in the repository's data/ folder)")
     imu = load_trace(XIO)
     poses = fuse_trace(imu)
     history = PoseHistory(capacity=len(poses))

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-SHARED_XIO = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "imu" / "xio-fusion-sensor_data.csv"
+XIO_FULL = Path(__file__).resolve().parents[2] / "data" / "imu" / "xio-fusion-sensor_data.csv"
 
 
 @pytest.fixture(scope="session")
@@ -16,11 +16,11 @@ def data_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def xio_full() -> Path:
-    """The full 135 s x-io recording from ../shared; fails (never skips) when it is absent."""
-    p = SHARED_XIO.resolve()
+    """The full 135 s x-io recording shipped in data/imu/; fails (never skips) when it is absent."""
+    p = XIO_FULL.resolve()
     if not p.is_file():
-        pytest.fail(f"the x-io recording is missing at {p}; copy xio-fusion-sensor_data.csv "
-                    "(MIT, x-io Technologies Fusion repository) to ../shared/data/imu/")
+        pytest.fail(f"the x-io recording is missing at {p}: it ships with m2p in data/imu/ "
+                    "(MIT, x-io Technologies Fusion repository; see data/README.md)")
     return p
 
 
