@@ -8,8 +8,9 @@ Corbillon's, which converts Unity's left-handed frame to OpenXR's right-handed o
   Gyroscope deg/s → rad/s, accelerometer g → m/s² (× 9.80665), magnetometer µT as is.
 - EuRoC MAV IMU: sensor x points up on the hovering MAV → m2p (-y, x, z) (90° about the
   sensor's z). Already rad/s, m/s², ns.
-- Corbillon et al. head movement: Unity (+X right, +Y up, +Z forward, left-handed) → OpenXR
-  by mirroring z; a quaternion (w, x, y, z) becomes (x, y, z, w) = (-x, -y, z, w).
+- Corbillon et al. head movement: the file's quaternion (w, x, y, z) becomes the OpenXR
+  quaternion (x, y, z, w) = (-z, x, -y, w). Fitted to the real MMSys'18 trace's own Euler file
+  (Unity yaw, pitch, roll), which it reproduces at every sample (tests/devices/test_corbillon_axes.py).
   Consecutive samples are hemisphere-aligned, isolated glitch samples are dropped (counted
   in ``meta["glitches_dropped"]``).
 """
@@ -27,7 +28,7 @@ from devices.trace_format import (
     unit_quaternions,
 )
 
-__all__ = ["FORMATS", "detect_format", "load_trace", "read_xio", "read_euroc", "read_corbillon",
+__all__ = ["FORMATS", "detect_format", "load_trace", "read_xio", "read_euroc", "read_corbillon", "corbillon_to_openxr",
            "STANDARD_GRAVITY", "GLITCH_RATE_DEG_S"]
 
 STANDARD_GRAVITY = 9.80665  # m/s² per g
@@ -118,7 +119,7 @@ def read_corbillon(path: str, text: str) -> Trace:
     # time s, then viewpoint (frame index), w, x, y, z
     t, v, ln = parse_float_rows(path, body, 6, None)
     wxyz = unit_quaternions(path, v[:, 1:5], ln)
-    q = np.stack([-wxyz[:, 1], -wxyz[:, 2], wxyz[:, 3], wxyz[:, 0]], axis=1)
+    q = corbillon_to_openxr(wxyz)
     t_ns = np.round(t * 1e9).astype(np.int64)
     keep = _non_glitches(q, t_ns)
     q, t_ns, ln = q[keep], t_ns[keep], ln[keep]
@@ -128,9 +129,21 @@ def read_corbillon(path: str, text: str) -> Trace:
     for j, c in enumerate(("qx", "qy", "qz", "qw")):
         rows[c] = q[:, j]
     meta = {"source": f"Corbillon head movement {os.path.basename(path)}",
-            "axes": "Unity left-handed to OpenXR: (x, y, z, w) = (-x, -y, z, w)",
+            "axes": "file (w, x, y, z) to OpenXR (x, y, z, w) = (-z, x, -y, w)",
             "glitches_dropped": str(int((~keep).sum()))}
     return Trace("pose", rows, meta, path, ln)
+
+
+def corbillon_to_openxr(wxyz: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions of a Corbillon et al. log, (w, x, y, z) as in the file, to OpenXR
+    world-from-head (x, y, z, w) = (-z, x, -y, w).
+
+    Found from the data (docs/traces.md): of the 48 signed axis permutations, with and without
+    inversion, this is the one whose forward direction matches the yaw and pitch of the
+    MMSys'18 Euler file at every sample (largest difference 2e-6 degrees; roll agrees too).
+    In Unity's axes that file quaternion is (w, -y_u, -z_u, x_u) of the Unity rotation."""
+    wxyz = np.asarray(wxyz, dtype=np.float64)
+    return np.stack([-wxyz[:, 3], wxyz[:, 1], -wxyz[:, 2], wxyz[:, 0]], axis=1)
 
 
 def hemisphere_align(q: np.ndarray) -> np.ndarray:

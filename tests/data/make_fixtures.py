@@ -3,7 +3,7 @@
 euroc-imu-synthetic.csv: EuRoC MAV imu0/data.csv layout (header and units as the dataset
 documents them), 200 Hz, 1 s; the sensor's x axis points up (reads +g), and the sensor turns
 about x at 0.5 rad/s. corbillon-synthetic.txt: the Corbillon et al. head-movement log layout
-(space separated, time in s, Unity quaternion w x y z): a head turning right 60 deg/s and
+(space separated, time in s, quaternion w x y z in the dataset's convention): a head turning right 60 deg/s and
 looking down, ~30 Hz with jitter, two 0.25 s gaps, random sign flips, and two glitch samples.
 These are synthetic data written in the public formats, not excerpts of the datasets.
 """
@@ -34,8 +34,11 @@ def corbillon(rng: np.random.Generator) -> str:
         yaw = np.radians(60.0) * t          # Unity: +yaw about +Y turns right
         pitch = np.radians(10.0)            # Unity: +pitch about +X looks down
         cy, sy, cp, sp = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(pitch / 2), np.sin(pitch / 2)
-        # q = yaw(Y) * pitch(X), (w, x, y, z)
-        q = np.array([cy * cp, cy * sp, sy * cp, -sy * sp])
+        # Unity rotation yaw(Y) * pitch(X), (w, x, y, z) in Unity's axes ...
+        uw, ux, uy, uz = cy * cp, cy * sp, sy * cp, -sy * sp
+        # ... written in the dataset's own quaternion convention, (w, -y, -z, x) of Unity's
+        # (fitted to the real MMSys'18 Euler file; see docs/traces.md)
+        q = np.array([uw, -uy, -uz, ux])
         if k in glitches:
             q = rng.normal(size=4)
             q /= np.linalg.norm(q)

@@ -77,7 +77,8 @@ def test_corbillon_huge_quaternion_components_are_normalised(tmp_path: Path) -> 
     p.write_text("timestamp viewpoint w x y z\n0.0 0 1 0 0 0\n0.1 1 1e300 0 0 1e300\n0.2 2 1 0 0 1\n")
     q = load_trace(p).quaternions()
     s = np.sqrt(0.5)
-    np.testing.assert_allclose(q, [[0, 0, 0, 1], [0, 0, s, s], [0, 0, s, s]], atol=1e-12)
+    # the file's (w, x, y, z) = (1, 0, 0, 1) is OpenXR (x, y, z, w) = (-1, 0, 0, 1), normalised
+    np.testing.assert_allclose(q, [[0, 0, 0, 1], [-s, 0, 0, s], [-s, 0, 0, s]], atol=1e-12)
 
 
 @pytest.mark.parametrize("make, what", [
