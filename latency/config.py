@@ -167,6 +167,15 @@ class PipelineConfig:
     values: dict[str, Any] = field(repr=False, default_factory=dict)
 
     @property
+    def timing(self):
+        """TEMPORARY stand-in (main's pacing: commits define it): the display's DisplayTiming."""
+        from warp.pacing import DisplayTiming, photon_delay_ns
+        d = self.display
+        return DisplayTiming(self.scan_lines, self.scanout.vblank_ns, photon_delay_ns(
+            d.processing_ns, d.buffered_frames, d.period_ns, d.switching_ns,
+            d.illumination_ns if d.persistence == "low" else None))
+
+    @property
     def scan_lines(self) -> int:
         """Lines along the scan axis across the panel: rows for vertical scans, columns for
         horizontal ones; both eyes' lines when the eyes are scanned one after the other."""

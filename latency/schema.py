@@ -60,6 +60,7 @@ SCHEMA: dict[str, Key] = {
     "sensor.filter_delay_ms": _K("float", 0.0, "ms", "Internal filter delay: a sample describes the motion this long before it is ready.", minimum=0),
     "sensor.transport_poll_hz": _K("rate", "none", "Hz", "USB HID polling rate (125 Hz: up to 8 ms of sample age; 1000 Hz: up to 1 ms), or `\"none\"` (delivered at once).", choices=("none",)),
     "sensor.os_delay_ms": _K("dist", 0.0, "ms", "Delay from a report's arrival to the application seeing it, drawn per read (for example uniform 0 to 2 ms)."),
+    "sensor.noise_deg": _K("float", 0.0, "degrees", "Closed loop (`vr-latency registration`): orientation noise of each sensor sample, standard deviation per axis; a value not from a datasheet should say \"assumed\" in a comment.", minimum=0, maximum=90, why="noise beyond a quarter turn is no head tracker"),
     # cpu
     "cpu.threads": _K("int", 1, "threads", "1: simulation and render on one thread; 2: render on its own thread, one frame behind.", choices=("1", "2")),
     "cpu.pacing": _K("str", "vsync", "-", "`vsync`: the main thread starts each frame at a vsync; `free`: as soon as the previous frame allows.", choices=("vsync", "free")),

@@ -1,0 +1,390 @@
+"""The closed loop: a head trace drives the pipeline model, and out comes the registration error
+of every sampled scanline of every refresh, in degrees and in pixels.
+
+Registration error (../DESIGN: what the user sees wrong) of a scanline in one displayed refresh =
+the angle between the head orientation its pixels were drawn or warped for and the true head
+orientation at that scanline's photon time. Ground truth is the trace (slerp between samples).
+
+What each line shows comes from :func:`latency.shown.shown` (the frame, the warp record, when
+the sample that set its view was read and measured, its photon time); what that sample held
+comes from :class:`latency.trace_input.TraceInput`. The pose a read yields is the sample,
+optionally predicted (``predict``: ``none``, ``constant-velocity``, ``constant-acceleration``)
+to the photon time the strategy aims at:
+
+* a plain render (no warp; the frame's view sample, whether taken with the simulation's input,
+  by view bypass or by late input): the middle of its display interval, the mean photon time of
+  the lines that show it in the first refresh that does (OpenXR's predicted display time, as a
+  runtime would tell the application);
+* a late warp with ``warp.interpolate_scanlines = true``: the first and the last scanline's
+  photon times of its refresh, each line slerped between the two at ``t = i / (N - 1)`` (the
+  compositor's per-scanline interpolation); with ``false``: one pose for the whole refresh,
+  aimed at the first scanline (the compositor's ``pose_start``, used for every line);
+* continuous warp: the same, per band (its first and last scanline).
+
+A warp's poses go through the compositor's own warp-age limits (:func:`warp.limits.limit_pose`,
+with age = photon time − the instant the frame's render pose describes), exactly as
+:meth:`warp.compositor.Compositor.composite` applies them. The rotation warp is taken as exact:
+what a warped line shows is the scene seen from its display pose.
+
+Pixels: the angle times the panel's centre pixel density along its width,
+``width_px / (tan right − tan left)`` per radian (a config without ``display.fov_deg`` is
+assumed to span 90°, and the result says so).
+
+The run is analysed in chunks of refreshes, so memory is bounded by the chunk (refreshes ×
+sampled lines × a few quaternions) and by the summary histograms, not by the run's length.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from devices.pose import Pose
+from devices.trace_format import Trace
+from latency import quaternions as Q
+from latency.config import PipelineConfig, load_pipeline
+from latency.errors import LatencyError
+from latency.pipeline import Model
+from latency.quantiles import Quantiles
+from latency.records import EventLog
+from latency.shown import Shown, scan_positions, shown
+from latency.trace_input import PREDICTORS, TraceInput, load_input, predict
+from warp.limits import DEFAULT_LIMITS, WarpLimits, limit_pose
+from warp.pacing import VsyncClock, band_edges
+
+__all__ = ["registration", "Result", "Loop", "Chunk", "POSITIONS", "PREDICTORS", "px_per_degree", "run_span"]
+
+POSITIONS = ("top", "middle", "bottom", "all")
+CHUNK_CELLS = 1 << 17
+"""Scanline cells (refreshes × sampled lines) analysed at once: bounds the loop's memory."""
+KEEP_CELLS = 4_000_000
+"""Runs up to this many cells keep the per-line error array (Result.error_deg_lines)."""
+HEAT_COLUMNS = 1200
+"""Time columns of the error heat map (refreshes are averaged into them)."""
+ASSUMED_FOV_DEG = 90.0
+
+
+def px_per_degree(cfg: PipelineConfig) -> tuple[float, bool]:
+    """(pixels per degree at the panel's centre along its width, whether the fov was assumed)."""
+    fov = cfg.display.fov_deg
+    if fov is None:
+        span = 2 * math.tan(math.radians(ASSUMED_FOV_DEG / 2))
+        assumed = True
+    else:
+        span = math.tan(math.radians(fov["right"])) - math.tan(math.radians(fov["left"]))
+        assumed = False
+    return cfg.display.width_px / span * math.pi / 180.0, assumed
+
+
+def run_span(ti: TraceInput, start_s: float, seconds: float | None) -> tuple[int, int]:
+    """(start, length) ns of the stretch of the trace to replay, from its first sample, checked."""
+    dur = ti.duration_s
+    if not (math.isfinite(start_s) and start_s >= 0):
+        raise LatencyError("--start", f"must be >= 0 s (from the trace's first sample), got {start_s!r}")
+    if start_s >= dur:
+        raise LatencyError("--start", f"{start_s:g} s is past the end of {ti.path} ({dur:.3f} s long)")
+    if seconds is None:
+        seconds = dur - start_s
+    elif not (math.isfinite(seconds) and seconds > 0):
+        raise LatencyError("--seconds", f"must be > 0 s, got {seconds!r}")
+    elif start_s + seconds > dur + 1e-9:
+        raise LatencyError(ti.path, f"the trace is {dur:.3f} s long, shorter than the run: --start {start_s:g} s + "
+                                    f"--seconds {seconds:g} s goes past its end")
+    return int(round(start_s * 1e9)), int(round(seconds * 1e9))
+
+
+def _refreshes(cfg: PipelineConfig, span_ns: int, where: str) -> int:
+    """Measured refreshes whose every photon falls inside a stretch of ``span_ns``."""
+    clock = VsyncClock(cfg.display.refresh_hz)
+    w0, delay = cfg.warmup_frames, cfg.timing.delay_ns
+    n = max(0, int((span_ns - delay) / clock.period_ns))
+    while n > 0 and clock.time(w0 + n) - clock.time(w0) + delay > span_ns:
+        n -= 1
+    if n < 1:
+        raise LatencyError(where, f"the stretch replayed ({span_ns / 1e9:.4f} s) is shorter than the run: one refresh "
+                                  f"({clock.period_ns / 1e6:.3f} ms) plus the display delay ({delay / 1e6:g} ms)")
+    return n
+
+
+@dataclass
+class Chunk:
+    """Poses of one chunk of refreshes (times on the trace's clock, ns; orientations x,y,z,w).
+
+    ``shown``: what each line shows (model clock). ``frames`` (U,): the frames shown, their
+    render ``frame_pose`` (U, 4) and the instant it describes, ``frame_target`` (U,). Warped
+    pipelines also have ``warps`` (W,) indices into log.warps, their limited display poses
+    ``pose_first``/``pose_last`` (W, 4) at ``photon_first``/``photon_last`` (W,), ages (W,)
+    ns and the scan positions ``line_first``/``line_last`` (W,) of the span they cover.
+    ``display`` (N, K, 4): the orientation each line shows; ``truth`` (N, K, 4); ``error`` (N, K)
+    radians.
+    """
+
+    shown: Shown
+    frames: np.ndarray
+    frame_pose: np.ndarray
+    frame_target: np.ndarray
+    display: np.ndarray
+    truth: np.ndarray
+    error: np.ndarray
+    warps: np.ndarray | None = None
+    pose_first: np.ndarray | None = None
+    pose_last: np.ndarray | None = None
+    photon_first: np.ndarray | None = None
+    photon_last: np.ndarray | None = None
+    age_first: np.ndarray | None = None
+    age_last: np.ndarray | None = None
+    line_first: np.ndarray | None = None
+    line_last: np.ndarray | None = None
+
+
+def _limited(render: np.ndarray, display: np.ndarray, age: np.ndarray, limits: WarpLimits) -> np.ndarray:
+    """The compositor's warp-age limit (warp.limits.limit_pose) on the rows older than its maximum."""
+    over = np.flatnonzero(age > limits.max_age_ns)
+    if over.size == 0:
+        return display
+    out = display.copy()
+    for i in over.tolist():
+        out[i] = limit_pose(Pose(tuple(render[i])), Pose(tuple(display[i])), int(age[i]), limits).orientation
+    return out
+
+
+class Loop:
+    """One pipeline run on one trace: the model's log, and the poses of each chunk of refreshes.
+
+    ``origin_ns``: trace time of model time 0. ``method``: a :data:`PREDICTORS` value.
+    """
+
+    def __init__(self, cfg: PipelineConfig, log: EventLog, ti: TraceInput, origin_ns: int, method: str | None,
+                 positions: np.ndarray | None = None, limits: WarpLimits = DEFAULT_LIMITS) -> None:
+        self.cfg, self.log, self.ti, self.origin, self.method, self.limits = cfg, log, ti, int(origin_ns), method, limits
+        self.positions = scan_positions(cfg) if positions is None else np.asarray(positions, dtype=np.int64)
+        self.clock = VsyncClock(cfg.display.refresh_hz)
+        self.timing = cfg.timing
+        rate = cfg.sensor.rate_hz
+        self.period_ns = None if rate is None else max(1, int(round(1e9 / rate)))   # as latency.sensor does
+        mode = cfg.warp.mode
+        self.bands = cfg.warp.bands if mode == "continuous" else 1
+        self.edges = band_edges(cfg.scan_lines, self.bands)
+        self._carry: dict[int, int] = {}
+
+    def _vsyncs(self, refresh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u, inv = np.unique(refresh, return_inverse=True)
+        t = np.array([self.clock.time(int(n)) for n in u.tolist()] + [0], dtype=np.int64)[:-1]
+        t1 = np.array([self.clock.time(int(n) + 1) for n in u.tolist()] + [0], dtype=np.int64)[:-1]
+        return t[inv], t1[inv]
+
+    def _frame_targets(self, s: Shown) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(frames shown (U,), index of each line's frame into them (N, K), each frame's target ns)."""
+        k = s.frame.shape[1]
+        uf, first, inv = np.unique(s.frame.ravel(), return_index=True, return_inverse=True)
+        row = first // k
+        sel = s.frame[row] == uf[:, None]
+        target = (np.where(sel, s.photon[row], 0).sum(axis=1) // sel.sum(axis=1)).astype(np.int64)
+        for i, f in enumerate(uf.tolist()):
+            if f in self._carry:
+                target[i] = self._carry[f]
+        last = set(s.frame[-1].tolist())
+        self._carry = {f: int(t) for f, t in zip(uf.tolist(), target.tolist()) if f in last}
+        return uf, inv.reshape(s.frame.shape), target
+
+    def chunk(self, first: int, count: int) -> Chunk:
+        """The poses of refreshes ``first .. first + count - 1`` (call in order: a frame's target
+        carries over from the chunk before)."""
+        cfg, ti, o, log = self.cfg, self.ti, self.origin, self.log
+        s = shown(cfg, log, first, count, self.positions)
+        uf, inv_f, target = self._frame_targets(s)
+        view_measured = log.frame_array("view_measured")[uf]
+        frame_pose = predict(ti.sensed(o + view_measured, self.period_ns), o + target, self.method)
+        truth = ti.truth(o + s.photon)
+        if cfg.warp.mode == "none":
+            display = frame_pose[inv_f]
+            err = Q.angle_between(display, truth)
+            return Chunk(s, uf, frame_pose, o + target, display, truth, err)
+        uw, inv_w = np.unique(s.warp, return_inverse=True)
+        inv_w = inv_w.reshape(s.warp.shape)
+        band = log.warp_array("band")[uw]
+        v0, v1 = self._vsyncs(log.warp_array("refresh")[uw])
+        p0, p1 = self.edges[band], self.edges[band + 1] - 1
+        ph0 = self.timing.photon_ns(v0, v1, p0)
+        ph1 = self.timing.photon_ns(v0, v1, p1)
+        sw = ti.sensed(o + log.warp_array("measured")[uw], self.period_ns)
+        interp = cfg.warp.interpolate_scanlines
+        first_pose = predict(sw, o + ph0, self.method)
+        last_pose = predict(sw, o + ph1, self.method) if interp else first_pose
+        k = np.searchsorted(uf, log.warp_array("frame")[uw])
+        render, t_render = frame_pose[k], target[k]
+        a0, a1 = ph0 - t_render, ph1 - t_render
+        first_pose = _limited(render, first_pose, a0, self.limits)
+        last_pose = _limited(render, last_pose, a1, self.limits) if interp else first_pose
+        if interp:
+            span = np.maximum(p1 - p0, 1)[inv_w]
+            frac = (self.positions[None, :] - p0[inv_w]) / span
+            display = Q.slerp(first_pose[inv_w], last_pose[inv_w], frac)
+        else:
+            display = first_pose[inv_w]
+        err = Q.angle_between(display, truth)
+        return Chunk(s, uf, frame_pose, o + target, display, truth, err, uw, first_pose, last_pose,
+                     o + ph0, o + ph1, a0, a1, p0, p1)
+
+    def chunks(self, chunk_refreshes: int | None = None) -> Iterator[Chunk]:
+        """Every measured refresh, chunk by chunk, in order."""
+        k = len(self.positions)
+        step = chunk_refreshes or max(1, CHUNK_CELLS // k)
+        w0, n = self.cfg.warmup_frames, self.cfg.frames
+        self._carry = {}
+        for first in range(w0, w0 + n, step):
+            yield self.chunk(first, min(step, w0 + n - first))
+
+
+@dataclass
+class Result:
+    """Registration error of one pipeline on one trace.
+
+    ``error_deg``/``error_px``/``view_latency_ms``: per position (top, middle, bottom, all; first,
+    middle, last along the scan) the p50, p95, p99, max and mean. ``error_deg_lines``: (N, K)
+    degrees per measured refresh and sampled line (image order) when the run is small enough
+    (see KEEP_CELLS), else None; ``positions``: scan position of each line. ``heat``: (T, K) mean
+    error (deg) in T time columns starting at ``heat_t_s`` (trace seconds), with the head's
+    mean angular speed ``speed_deg_s`` (T,). ``distribution``: the 'all' histogram.
+    """
+
+    pipeline: str
+    cfg: PipelineConfig
+    trace: str
+    predictor: str
+    start_s: float
+    end_s: float
+    refreshes: int
+    frames: int
+    px_per_deg: float
+    px_assumed: bool
+    error_deg: dict[str, dict[str, float]]
+    error_px: dict[str, dict[str, float]]
+    view_latency_ms: dict[str, dict[str, float]]
+    warps_limited: int
+    positions: np.ndarray
+    heat: np.ndarray
+    heat_t_s: np.ndarray
+    speed_deg_s: np.ndarray
+    distribution: Quantiles
+    error_deg_lines: np.ndarray | None = None
+    refresh_t_s: np.ndarray | None = None
+    image_error: dict | None = None
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        """The JSON object of ``vr-latency registration --json`` for this pipeline."""
+        out = {
+            "pipeline": self.pipeline,
+            "headset": self.cfg.headset,
+            "registration_error_deg": self.error_deg,
+            "registration_error_px": self.error_px,
+            "view_latency_ms": self.view_latency_ms,
+            "px_per_deg": round(self.px_per_deg, 4),
+            "px_per_deg_assumed": self.px_assumed,
+            "interpolate_scanlines": self.cfg.warp.interpolate_scanlines,
+            "refreshes": self.refreshes,
+            "frames": self.frames,
+            "warps_age_limited": self.warps_limited,
+        }
+        if self.image_error is not None:
+            out["image_error"] = self.image_error
+        return out
+
+
+def _columns(positions: np.ndarray) -> dict[str, int]:
+    """Column of the first, middle and last line along the scan."""
+    order = np.argsort(positions, kind="stable")
+    return {"top": int(order[0]), "middle": int(order[len(order) // 2]), "bottom": int(order[-1])}
+
+
+def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | TraceInput, *, headset: str | None = None,
+                 predict: str = "none", start_s: float = 0.0, seconds: float | None = None, sets: Sequence[str] = (),
+                 seed: int | None = None, keep_lines: bool | None = None,
+                 progress: Callable[[float], None] | None = None,
+                 on_chunk: Callable[[Loop, Chunk], None] | None = None) -> Result:
+    """Replay ``trace`` through ``pipeline`` and measure the registration error of every
+    sampled scanline of every refresh.
+
+    ``pipeline``: a shipped name (``timewarp``, ``carmack/vsync``), a TOML file, or a loaded
+    config (then ``headset``, ``sets`` and ``seed`` must be left out; its run.frames is replaced).
+    ``trace``: any trace ``vr-trace`` reads, a Trace, or a TraceInput. ``predict``: ``none``,
+    ``constant-velocity`` or ``constant-acceleration``. ``start_s``/``seconds``: the stretch of
+    the trace (seconds from its first sample; default the whole trace). ``on_chunk``: called
+    with every analysed chunk (the renderer uses it). Raises LatencyError (one line) on bad input.
+    """
+    if predict not in PREDICTORS:
+        raise LatencyError("--predict", f"unknown predictor {predict!r}; choose one of {', '.join(PREDICTORS)}")
+    if isinstance(pipeline, PipelineConfig):
+        base = pipeline
+    else:
+        base = load_pipeline(pipeline, headset=headset, sets=list(sets), seed=seed)
+    noise = float(base.values.get("sensor.noise_deg", 0.0) or 0.0)
+    ti = trace if isinstance(trace, TraceInput) else load_input(trace, noise_deg=noise, seed=base.seed)
+    start_ns, span_ns = run_span(ti, start_s, seconds)
+    frames = _refreshes(base, span_ns, ti.path)
+    if isinstance(pipeline, PipelineConfig):
+        from dataclasses import replace
+        cfg = replace(base, frames=frames)
+    else:
+        cfg = load_pipeline(pipeline, headset=headset, sets=list(sets), seed=seed, frames=frames)
+    log = Model(cfg).run(progress=progress)
+    clock = VsyncClock(cfg.display.refresh_hz)
+    origin = ti.first_ns + start_ns - clock.time(cfg.warmup_frames)
+    loop = Loop(cfg, log, ti, origin, PREDICTORS[predict])
+    k = len(loop.positions)
+    cols = _columns(loop.positions)
+    keep = (frames * k <= KEEP_CELLS) if keep_lines is None else keep_lines
+    err_q = {p: Quantiles() for p in POSITIONS}
+    view_q = {p: Quantiles(lo=1e-6, hi=1e7) for p in POSITIONS}
+    per = max(1, math.ceil(frames / HEAT_COLUMNS))
+    cols_t = math.ceil(frames / per)
+    heat_sum = np.zeros((cols_t, k))
+    heat_n = np.zeros(cols_t)
+    speed_sum = np.zeros(cols_t)
+    kept: list[np.ndarray] = []
+    shown_frames: set[int] = set()
+    limited = 0
+    max_age = DEFAULT_LIMITS.max_age_ns
+    for c in loop.chunks():
+        if on_chunk is not None:
+            on_chunk(loop, c)
+        deg = np.degrees(c.error)
+        view_ms = (c.shown.photon - c.shown.measured) / 1e6
+        for p, j in cols.items():
+            err_q[p].add(deg[:, j])
+            view_q[p].add(view_ms[:, j])
+        err_q["all"].add(deg)
+        view_q["all"].add(view_ms)
+        b = (c.shown.refresh - cfg.warmup_frames) // per
+        np.add.at(heat_sum, b, deg)
+        np.add.at(heat_n, b, 1)
+        np.add.at(speed_sum, b, ti.angular_speed_deg_s(origin + c.shown.vsync))
+        shown_frames.update(c.frames.tolist())
+        if c.age_first is not None:
+            limited += int(((c.age_first > max_age) | (c.age_last > max_age)).sum())
+        if keep:
+            kept.append(deg.astype(np.float32))
+    ppd, assumed = px_per_degree(cfg)
+    w0 = cfg.warmup_frames
+    t0 = (origin - ti.first_ns) / 1e9
+    heat_t = np.array([clock.time(w0 + i * per) for i in range(cols_t)], dtype=np.float64) / 1e9 + t0
+    refresh_t = None
+    if keep:
+        refresh_t = np.array([clock.time(w0 + i) for i in range(frames)], dtype=np.float64) / 1e9 + t0
+    return Result(
+        pipeline=cfg.name, cfg=cfg, trace=ti.path, predictor=predict,
+        start_s=start_ns / 1e9, end_s=(start_ns + span_ns) / 1e9, refreshes=frames, frames=len(shown_frames),
+        px_per_deg=ppd, px_assumed=assumed,
+        error_deg={p: q.summary() for p, q in err_q.items()},
+        error_px={p: q.summary(scale=ppd, digits=3) for p, q in err_q.items()},
+        view_latency_ms={p: q.summary() for p, q in view_q.items()},
+        warps_limited=limited, positions=loop.positions,
+        heat=heat_sum / np.maximum(heat_n, 1)[:, None], heat_t_s=heat_t, speed_deg_s=speed_sum / np.maximum(heat_n, 1),
+        distribution=err_q["all"],
+        error_deg_lines=np.concatenate(kept) if keep and kept else None, refresh_t_s=refresh_t,
+    )
