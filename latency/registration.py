@@ -52,7 +52,7 @@ from latency.pipeline import Model
 from latency.quantiles import Quantiles
 from latency.records import EventLog
 from latency.shown import Shown, scan_positions, shown
-from latency.trace_input import PREDICTORS, TraceInput, load_input, predict
+from latency.trace_input import IDEAL_DIFF_NS, PREDICTORS, TraceInput, load_input, predict
 from warp.limits import DEFAULT_LIMITS, WarpLimits, limit_pose
 from warp.pacing import VsyncClock, band_edges
 
@@ -97,12 +97,14 @@ def run_span(ti: TraceInput, start_s: float, seconds: float | None) -> tuple[int
     return int(round(start_s * 1e9)), int(round(seconds * 1e9))
 
 
-def _refreshes(cfg: PipelineConfig, span_ns: int, where: str) -> int:
-    """Measured refreshes whose every photon falls inside a stretch of ``span_ns``."""
+def _refreshes(cfg: PipelineConfig, span_ns: int, where: str, earliest_ns: int | None = None) -> int:
+    """Measured refreshes whose every photon falls inside a stretch of ``span_ns`` that starts
+    at model time ``earliest_ns`` (default: the first measured vsync)."""
     clock = VsyncClock(cfg.display.refresh_hz)
     w0, delay = cfg.warmup_frames, cfg.timing.delay_ns
-    n = max(0, int((span_ns - delay) / clock.period_ns))
-    while n > 0 and clock.time(w0 + n) - clock.time(w0) + delay > span_ns:
+    start = clock.time(w0) if earliest_ns is None else earliest_ns
+    n = max(0, int((span_ns - delay - (clock.time(w0) - start)) / clock.period_ns) + 1)
+    while n > 0 and clock.time(w0 + n) - start + delay > span_ns:
         n -= 1
     if n < 1:
         raise LatencyError(where, f"the stretch replayed ({span_ns / 1e9:.4f} s) is shorter than the run: one refresh "
@@ -159,8 +161,9 @@ class Loop:
     """
 
     def __init__(self, cfg: PipelineConfig, log: EventLog, ti: TraceInput, origin_ns: int, method: str | None,
-                 positions: np.ndarray | None = None, limits: WarpLimits = DEFAULT_LIMITS) -> None:
+                 positions: np.ndarray | None = None, limits: WarpLimits = DEFAULT_LIMITS, refreshes: int | None = None) -> None:
         self.cfg, self.log, self.ti, self.origin, self.method, self.limits = cfg, log, ti, int(origin_ns), method, limits
+        self.refreshes = cfg.frames if refreshes is None else int(refreshes)
         self.positions = scan_positions(cfg) if positions is None else np.asarray(positions, dtype=np.int64)
         self.clock = VsyncClock(cfg.display.refresh_hz)
         self.timing = cfg.timing
@@ -234,7 +237,7 @@ class Loop:
         """Every measured refresh, chunk by chunk, in order."""
         k = len(self.positions)
         step = chunk_refreshes or max(1, CHUNK_CELLS // k)
-        w0, n = self.cfg.warmup_frames, self.cfg.frames
+        w0, n = self.cfg.warmup_frames, self.refreshes
         self._carry = {}
         for first in range(w0, w0 + n, step):
             yield self.chunk(first, min(step, w0 + n - first))
@@ -247,7 +250,8 @@ class Result:
     ``error_deg``/``error_px``/``view_latency_ms``: per position (top, middle, bottom, all; first,
     middle, last along the scan) the p50, p95, p99, max and mean. ``error_deg_lines``: (N, K)
     degrees per measured refresh and sampled line (image order) when the run is small enough
-    (see KEEP_CELLS), else None; ``positions``: scan position of each line. ``heat``: (T, K) mean
+    (see KEEP_CELLS), else None; ``positions``: scan position of each line;
+    ``view_line_mean_ms`` (K,): each line's mean view latency. ``heat``: (T, K) mean
     error (deg) in T time columns starting at ``heat_t_s`` (trace seconds), with the head's
     mean angular speed ``speed_deg_s`` (T,). ``distribution``: the 'all' histogram.
     """
@@ -271,6 +275,7 @@ class Result:
     heat_t_s: np.ndarray
     speed_deg_s: np.ndarray
     distribution: Quantiles
+    view_line_mean_ms: np.ndarray
     error_deg_lines: np.ndarray | None = None
     refresh_t_s: np.ndarray | None = None
     image_error: dict | None = None
@@ -334,8 +339,15 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
         cfg = load_pipeline(pipeline, headset=headset, sets=list(sets), seed=seed, frames=frames)
     log = Model(cfg).run(progress=progress)
     clock = VsyncClock(cfg.display.refresh_hz)
-    origin = ti.first_ns + start_ns - clock.time(cfg.warmup_frames)
-    loop = Loop(cfg, log, ti, origin, PREDICTORS[predict])
+    # the stretch starts with the oldest sample the first measured refresh needs (its frame's
+    # view sample, less the samples a velocity estimate differences): nothing before it is read
+    positions = scan_positions(cfg)
+    s0 = shown(cfg, log, cfg.warmup_frames, 1, positions)
+    diff_ns = 2 * (IDEAL_DIFF_NS if cfg.sensor.rate_hz is None else int(round(1e9 / cfg.sensor.rate_hz)))
+    earliest = int(min(s0.measured.min(), log.frame_array("view_measured")[s0.frame].min())) - diff_ns
+    frames = min(frames, _refreshes(cfg, span_ns, ti.path, earliest))
+    origin = ti.first_ns + start_ns - earliest
+    loop = Loop(cfg, log, ti, origin, PREDICTORS[predict], positions, refreshes=frames)
     k = len(loop.positions)
     cols = _columns(loop.positions)
     keep = (frames * k <= KEEP_CELLS) if keep_lines is None else keep_lines
@@ -347,6 +359,7 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     heat_n = np.zeros(cols_t)
     speed_sum = np.zeros(cols_t)
     kept: list[np.ndarray] = []
+    view_line_sum = np.zeros(k)
     shown_frames: set[int] = set()
     limited = 0
     max_age = DEFAULT_LIMITS.max_age_ns
@@ -360,6 +373,7 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
             view_q[p].add(view_ms[:, j])
         err_q["all"].add(deg)
         view_q["all"].add(view_ms)
+        view_line_sum += view_ms.sum(axis=0)
         b = (c.shown.refresh - cfg.warmup_frames) // per
         np.add.at(heat_sum, b, deg)
         np.add.at(heat_n, b, 1)
@@ -385,6 +399,6 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
         view_latency_ms={p: q.summary() for p, q in view_q.items()},
         warps_limited=limited, positions=loop.positions,
         heat=heat_sum / np.maximum(heat_n, 1)[:, None], heat_t_s=heat_t, speed_deg_s=speed_sum / np.maximum(heat_n, 1),
-        distribution=err_q["all"],
+        distribution=err_q["all"], view_line_mean_ms=view_line_sum / frames,
         error_deg_lines=np.concatenate(kept) if keep and kept else None, refresh_t_s=refresh_t,
     )

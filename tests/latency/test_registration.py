@@ -1,0 +1,103 @@
+"""The closed loop against closed forms: synthetic head turns whose true orientation at any
+instant is known, through the article's strategies (latency.registration)."""
+
+import numpy as np
+import pytest
+
+from latency.registration import registration
+from tests.latency.synthetic import angle_deg, turn
+
+PIPELINES = [
+    ("carmack/vsync", None),
+    ("carmack/unsynchronized", None),
+    ("carmack/late-input-view-bypass", None),
+    ("carmack/timewarp", None),
+    ("carmack/continuous-warp", None),
+    ("carmack/timewarp", "cv1"),          # 1 kHz jittered sensor, HID polling, OS delay, vblank, low persistence
+    ("carmack/vsync", "dk2"),
+]
+IDS = [f"{p.split('/')[-1]}{'@' + h if h else ''}" for p, h in PIPELINES]
+
+
+def _run(pipeline, trace, headset=None, **kw):
+    """The result, and per line: error (deg), view latency (ns), photon time, sample time, target."""
+    got = {k: [] for k in ("error", "view", "photon", "measured", "target", "aim")}
+
+    def keep(loop, c):
+        got["error"].append(np.degrees(c.error))
+        got["view"].append(c.shown.photon - c.shown.measured)
+        got["photon"].append(loop.origin + c.shown.photon)
+        got["measured"].append(loop.origin + c.shown.measured)
+        target = c.frame_target[np.searchsorted(c.frames, c.shown.frame)]
+        got["target"].append(target)
+        if c.warps is None:
+            aim = target
+        else:
+            w = np.searchsorted(c.warps, c.shown.warp)
+            aim = c.photon_first[w] if not loop.cfg.warp.interpolate_scanlines else loop.origin + c.shown.photon
+        got["aim"].append(aim)
+
+    r = registration(pipeline, trace, headset=headset, on_chunk=keep, **kw)
+    return r, {k: np.concatenate(v) for k, v in got.items()}
+
+
+@pytest.mark.parametrize("pipeline, headset", PIPELINES, ids=IDS)
+def test_without_prediction_error_is_rate_times_view_latency(pipeline, headset) -> None:
+    r, got = _run(pipeline, turn(100.0), headset)
+    want = 100.0 * got["view"] * 1e-9
+    assert want.min() > 0.05
+    np.testing.assert_allclose(got["error"], want, rtol=0.01)
+    # the summary reports the same figures (histogram percentiles within 0.25 %)
+    assert r.error_deg["all"]["max"] == pytest.approx(want.max(), rel=1e-3)
+    assert r.error_deg["all"]["p95"] == pytest.approx(np.percentile(want, 95), rel=3e-3)
+    assert r.error_px["all"]["max"] == pytest.approx(want.max() * r.px_per_deg, rel=1e-3)
+
+
+@pytest.mark.parametrize("pipeline, headset", PIPELINES, ids=IDS)
+def test_constant_velocity_prediction_leaves_only_the_aim(pipeline, headset) -> None:
+    """Predicted exactly, a line is off by the turn between its photon time and the instant its
+    pose was aimed at: the middle of the display interval (plain render), its own photon time
+    (per-scanline warp), the first line of the refresh or band (one pose per warp)."""
+    r, got = _run(pipeline, turn(100.0), headset, predict="constant-velocity")
+    want = 100.0 * np.abs(got["photon"] - got["aim"]) * 1e-9
+    np.testing.assert_allclose(got["error"], want, atol=1e-4)
+
+
+@pytest.mark.parametrize("pipeline, headset, sets", [
+    ("carmack/timewarp", None, []),
+    ("carmack/timewarp", "cv1", []),
+    ("carmack/continuous-warp", None, ["warp.interpolate_scanlines=true"]),
+    ("carmack/continuous-warp", "dk2", ["warp.interpolate_scanlines=true"]),
+])
+def test_constant_velocity_prediction_cancels_a_constant_turn(pipeline, headset, sets) -> None:
+    _, got = _run(pipeline, turn(100.0), headset, predict="constant-velocity", sets=sets)
+    assert got["error"].max() < 0.05, got["error"].max()
+    # negative control: the same run without prediction is far off
+    assert _run(pipeline, turn(100.0), headset, sets=sets)[1]["error"].min() > 0.1
+
+
+@pytest.mark.parametrize("pipeline, headset", [("carmack/vsync", None), ("carmack/view-bypass", None), ("carmack/vsync", "dk2")])
+def test_constant_velocity_error_on_constant_acceleration_matches_closed_form(pipeline, headset) -> None:
+    rate, acc = 20.0, 60.0
+    r, got = _run(pipeline, turn(rate, acc), headset, predict="constant-velocity")
+    m, target, photon = got["measured"], got["target"], got["photon"]
+    p = r.cfg.sensor.rate_hz and 1e9 / r.cfg.sensor.rate_hz or 1e6   # differencing interval (ns)
+    # the predictor's velocity is the backward difference over p: the true rate half a period back
+    w_est = rate + acc * (m - p / 2) * 1e-9
+    predicted = angle_deg(rate, acc, m) + w_est * (target - m) * 1e-9
+    want = np.abs(angle_deg(rate, acc, photon) - predicted)
+    assert want.max() > 0.05
+    np.testing.assert_allclose(got["error"], want, rtol=1e-3, atol=1e-5)
+
+
+def test_per_scanline_interpolation_removes_the_shear() -> None:
+    on, got_on = _run("carmack/timewarp", turn(100.0), predict="constant-velocity", sets=["warp.interpolate_scanlines=true"])
+    off, got_off = _run("carmack/timewarp", turn(100.0), predict="constant-velocity", sets=["warp.interpolate_scanlines=false"])
+    top, bottom = on.error_deg["top"]["mean"], on.error_deg["bottom"]["mean"]
+    assert abs(bottom - top) < 0.05 and max(top, bottom) < 0.05
+    # one pose for the whole refresh, aimed at the first scanline: the bottom lags by the scanout
+    photon = got_off["photon"]
+    scanout_s = float(np.mean(photon[:, -1] - photon[:, 0])) * 1e-9
+    shear = off.error_deg["bottom"]["mean"] - off.error_deg["top"]["mean"]
+    assert shear == pytest.approx(100.0 * scanout_s, rel=0.02)
+    assert off.error_deg["top"]["mean"] < 0.05
