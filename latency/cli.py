@@ -165,6 +165,8 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("b", metavar="B", help="the pipeline compared with A (name or TOML file)")
     _common(c)
     c.add_argument("--json", action="store_true", help="print JSON; figures in ms")
+    from latency import registration_cli   # the closed loop's subcommand lives in its own module
+    registration_cli.add_parser(sub, raw, _common, _epilog)
     return p
 
 
@@ -246,6 +248,9 @@ def _compare(args: argparse.Namespace) -> int:
 
 def _main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "registration":
+        from latency import registration_cli
+        return registration_cli.run(args, list(args.pipelines) or list(ARTICLE_ORDER), _Progress)
     return {"budget": _budget, "timeline": _timeline, "compare": _compare}[args.command](args)
 
 

@@ -107,8 +107,10 @@ def _refreshes(cfg: PipelineConfig, span_ns: int, where: str, earliest_ns: int |
     while n > 0 and clock.time(w0 + n) - start + delay > span_ns:
         n -= 1
     if n < 1:
+        back = clock.time(w0) - start
         raise LatencyError(where, f"the stretch replayed ({span_ns / 1e9:.4f} s) is shorter than the run: one refresh "
-                                  f"({clock.period_ns / 1e6:.3f} ms) plus the display delay ({delay / 1e6:g} ms)")
+                                  f"({clock.period_ns / 1e6:.3f} ms) plus the display delay ({delay / 1e6:g} ms)"
+                                  + (f" plus the {back / 1e6:.3f} ms before it that its first reads reach back" if back > 0 else ""))
     return n
 
 

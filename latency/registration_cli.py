@@ -1,0 +1,155 @@
+"""``vr-latency registration``: replay a head trace through pipelines and report the registration
+error per scanline (what the user sees wrong), next to the view latency.
+
+``vr-latency registration [PIPELINE ...] --trace FILE [--headset NAME|FILE] [--predict MODE]
+[--start S] [--seconds S] [--set key=value ...] [--seed N] [--json | --markdown]
+[--plot FILE.png] [--render --out DIR]``
+
+With no pipeline: the article's twelve strategies side by side. Hooked into
+:mod:`latency.cli` by :func:`add_parser` and :func:`run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import textwrap
+from collections.abc import Callable
+
+from rich.console import Console
+from rich.table import Table
+
+from latency.errors import LatencyError
+from latency.registration import POSITIONS, Result, registration
+from latency.report import markdown
+from latency.trace_input import PREDICTORS, load_input
+
+__all__ = ["add_parser", "run", "report_json", "summary_rows"]
+
+EXAMPLE_TRACE = "data/head/mmsys18-user1-quaternion.txt"
+
+
+def add_parser(sub, formatter: type, common: Callable[..., None], epilog: Callable[[str], str]) -> argparse.ArgumentParser:
+    """Add the ``registration`` subcommand to ``sub`` (the ``vr-latency`` subparsers)."""
+    r = sub.add_parser(
+        "registration", help="registration error (degrees, pixels) per scanline on a real head trace",
+        formatter_class=formatter,
+        description=textwrap.fill(
+            "Closed loop: the head trace drives the pipeline model; every sampled scanline of every refresh "
+            "shows the pose its frame was rendered or warped for, and its registration error is the angle "
+            "to the true head orientation at its photon time (degrees, and pixels at the panel's centre). "
+            "With no pipeline: the article's twelve strategies side by side.", width=78),
+        epilog=epilog(f"""
+            vr-latency registration --trace {EXAMPLE_TRACE}
+            vr-latency registration vsync timewarp --trace {EXAMPLE_TRACE} --predict constant-velocity --json
+            vr-latency registration timewarp --trace data/imu/xio-fusion-sensor_data.csv --headset cv1 --seconds 20
+            vr-latency registration --trace {EXAMPLE_TRACE} --start 60 --seconds 30 --plot registration.png
+            vr-latency registration timewarp --trace {EXAMPLE_TRACE} --seconds 5 --render --out shown/
+        """))
+    r.add_argument("pipelines", nargs="*", metavar="PIPELINE", help="pipeline name or TOML file (default: the article's twelve)")
+    r.add_argument("--trace", required=True, metavar="FILE",
+                   help="head trace: any format vr-trace reads (pose traces as they are, IMU traces through m2p's fusion)")
+    r.add_argument("--predict", default="none", choices=tuple(PREDICTORS), metavar="MODE",
+                   help=f"predict each sensor read to the photon time it aims at: {', '.join(PREDICTORS)} (default none)")
+    r.add_argument("--start", type=float, default=0.0, metavar="S", help="start of the stretch replayed, seconds from the trace's first sample (default 0)")
+    r.add_argument("--seconds", type=float, metavar="S", help="length of the stretch replayed, seconds (default: to the trace's end)")
+    common(r, frames=False)
+    out = r.add_mutually_exclusive_group()
+    out.add_argument("--json", action="store_true", help="print JSON: per pipeline registration_error_deg, registration_error_px, view_latency_ms")
+    out.add_argument("--markdown", action="store_true", help="print a markdown table")
+    r.add_argument("--plot", metavar="FILE.png", help="write heat maps of error by scanline and time, distributions, and head speed to a PNG")
+    r.add_argument("--render", action="store_true", help="put the real compositor in the loop: render, warp and compare images (needs --out)")
+    r.add_argument("--out", metavar="DIR", help="with --render: folder for the per-refresh image error JSON, a PNG strip and an MP4")
+    return r
+
+
+def _cell(s: dict[str, float]) -> str:
+    return f"{s['p50']:.3f} / {s['p95']:.3f} / {s['p99']:.3f} / {s['max']:.2f}"
+
+
+def summary_rows(results: list[Result]) -> tuple[list[str], list[list[str]]]:
+    """Header and rows: view latency (mean ms, first – last line) and registration error (deg,
+    p50 / p95 / p99 / max) of the top, middle and bottom line, and p99 in pixels over all lines."""
+    header = ["pipeline", "view ms top – bottom", "error ° top p50/p95/p99/max", "middle", "bottom", "p99 px (all)"]
+    rows = []
+    for r in results:
+        v = r.view_latency_ms
+        rows.append([r.pipeline, f"{v['top']['mean']:.1f} – {v['bottom']['mean']:.1f}", _cell(r.error_deg["top"]),
+                     _cell(r.error_deg["middle"]), _cell(r.error_deg["bottom"]), f"{r.error_px['all']['p99']:.1f}"])
+    return header, rows
+
+
+def _title(results: list[Result], sets: list[str]) -> str:
+    r = results[0]
+    over = f", {' '.join(sets)}" if sets else ""
+    head = r.cfg.headset or "the pipelines' own displays"
+    return (f"Registration error on {r.trace} ({r.start_s:.1f}–{r.end_s:.1f} s), {head}, predictor {r.predictor}{over}; "
+            f"{r.px_per_deg:.1f} px/° at the centre{' (assumed 90° fov)' if r.px_assumed else ''}")
+
+
+def report_json(results: list[Result], sets: list[str]) -> dict:
+    """The ``--json`` object."""
+    r = results[0]
+    return {"trace": r.trace, "span_s": [round(r.start_s, 6), round(r.end_s, 6)], "predictor": r.predictor,
+            "headset": r.cfg.headset, "overrides": list(sets), "positions": list(POSITIONS),
+            "pipelines": [x.to_json() for x in results]}
+
+
+def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
+    """Run ``vr-latency registration`` (``names``: the pipelines, defaulted by latency.cli)."""
+    if args.render and not args.out:
+        raise LatencyError("--render", "needs --out DIR (where the image error JSON, PNG strip and MP4 go)")
+    if args.out and not args.render:
+        raise LatencyError("--out", "is for --render's files; add --render")
+    if args.seed is not None and args.seed < 0:
+        raise LatencyError("--seed", f"must be >= 0, got {args.seed}")
+    if args.render:
+        from latency.registration_render import check_out_dir
+        check_out_dir(args.out)
+    # configs first: a bad pipeline or --set is reported before the trace is read
+    from latency.config import load_pipeline
+    cfgs = [load_pipeline(n, headset=args.headset, sets=args.sets, seed=args.seed) for n in names]
+    noise = float(cfgs[0].values.get("sensor.noise_deg", 0.0) or 0.0)
+    ti = load_input(args.trace, noise_deg=noise, seed=cfgs[0].seed)
+    bar = progress_factory(len(names))
+    renderer = None
+    results = []
+    try:
+        if args.render:
+            from latency.registration_render import Renderer
+            renderer = Renderer(args.out)
+        for name, cfg in zip(names, cfgs):
+            trace_in = ti
+            if float(cfg.values.get("sensor.noise_deg", 0.0) or 0.0) != noise or cfg.seed != cfgs[0].seed:
+                trace_in = load_input(args.trace, noise_deg=float(cfg.values.get("sensor.noise_deg", 0.0)), seed=cfg.seed)
+            hook = renderer.begin(cfg) if renderer is not None else None
+            res = registration(name, trace_in, headset=args.headset, predict=args.predict, start_s=args.start,
+                               seconds=args.seconds, sets=args.sets, seed=args.seed, progress=bar.update, on_chunk=hook)
+            if renderer is not None:
+                res.image_error = renderer.end(res)
+            results.append(res)
+            bar.next()
+    finally:
+        bar.close()
+        if renderer is not None:
+            renderer.close()
+    if renderer is not None:
+        renderer.write(results)
+    if args.plot:
+        from latency.registration_plot import write_plot
+        write_plot(results, args.plot, sets=list(args.sets))
+    if args.json:
+        sys.stdout.write(json.dumps(report_json(results, list(args.sets)), indent=2) + "\n")
+        return 0
+    header, rows = summary_rows(results)
+    if args.markdown:
+        sys.stdout.write(markdown(header, rows, title=_title(results, list(args.sets))))
+        return 0
+    t = Table(title=_title(results, list(args.sets)), title_justify="left")
+    for i, h in enumerate(header):
+        t.add_column(h, justify="left" if i == 0 else "right")
+    for row in rows:
+        t.add_row(*row)
+    Console(width=max(Console().width, 170)).print(t)
+    return 0
