@@ -1,4 +1,5 @@
-# make run:  set up .venv (when missing or stale) and run the main job, the twelve-strategy latency budget.
+# make run:  set up .venv (when missing or stale) and run the main job: the twelve strategies' view latency and
+#            registration error on the real head trace shipped in data/head/ (under a minute).
 # make test: the same set-up, then the whole test suite.
 # make bench: every benchmark in bench/ (figures are recorded in bench/RESULTS.md).
 PYTHON ?= python3
@@ -9,7 +10,7 @@ STAMP  := $(VENV)/.m2p-installed
 .PHONY: run test setup bench clean
 
 run: setup
-	$(BIN)/vr-latency budget
+	$(BIN)/vr-latency registration --trace data/head/mmsys18-user1-quaternion.txt
 
 test: setup
 	$(BIN)/python -m pytest

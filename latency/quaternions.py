@@ -14,6 +14,11 @@ import numpy as np
 __all__ = ["multiply", "conjugate", "from_rotvec", "to_rotvec", "angle_between", "slerp", "align"]
 
 
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean norm along the last axis (einsum: faster than numpy.linalg.norm on many rows)."""
+    return np.sqrt(np.einsum("...i,...i->...", v, v))
+
+
 def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a ⊗ b (the rotation b, then a), rows broadcast."""
     ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
@@ -34,7 +39,7 @@ def conjugate(q: np.ndarray) -> np.ndarray:
 def from_rotvec(v: np.ndarray) -> np.ndarray:
     """Unit quaternions of rotation vectors (axis × angle, rad)."""
     v = np.asarray(v, dtype=np.float64)
-    angle = np.linalg.norm(v, axis=-1)
+    angle = _norm(v)
     half = 0.5 * angle
     # sin(half) / angle, with its series near 0 (exact to double precision below 1e-4 rad)
     k = np.where(angle > 1e-4, np.sin(half) / np.where(angle > 1e-4, angle, 1.0), 0.5 - angle * angle / 48.0)
@@ -45,7 +50,7 @@ def to_rotvec(q: np.ndarray) -> np.ndarray:
     """Rotation vectors (rad) of unit quaternions, the short way round (angle in [0, π])."""
     q = np.asarray(q, dtype=np.float64)
     q = np.where(q[..., 3:4] < 0, -q, q)
-    s = np.linalg.norm(q[..., :3], axis=-1)
+    s = _norm(q[..., :3])
     angle = 2.0 * np.arctan2(s, q[..., 3])
     k = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
     return q[..., :3] * k[..., None]
@@ -60,7 +65,7 @@ def align(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation angle (rad, in [0, π]) from each a to each b; stable for tiny angles."""
     b = align(np.asarray(b, dtype=np.float64), a)
-    return 4.0 * np.arctan2(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))
+    return 4.0 * np.arctan2(_norm(a - b), _norm(a + b))
 
 
 def slerp(a: np.ndarray, b: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -69,10 +74,10 @@ def slerp(a: np.ndarray, b: np.ndarray, f: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
     b = align(np.asarray(b, dtype=np.float64), a)
     f = np.asarray(f, dtype=np.float64)[..., None]
-    half = 2.0 * np.arctan2(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))[..., None]
+    half = 2.0 * np.arctan2(_norm(a - b), _norm(a + b))[..., None]
     small = half < 1e-6
     s = np.sin(np.where(small, 1.0, half))
     ka = np.where(small, 1.0 - f, np.sin((1.0 - f) * half) / s)
     kb = np.where(small, f, np.sin(f * half) / s)
     q = ka * a + kb * b
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return q / _norm(q)[..., None]
