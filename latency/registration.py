@@ -51,7 +51,7 @@ from latency.errors import LatencyError
 from latency.pipeline import Model
 from latency.quantiles import Quantiles
 from latency.records import EventLog
-from latency.shown import Shown, scan_positions, shown
+from latency.shown import Showing, Shown, scan_positions
 from latency.trace_input import IDEAL_DIFF_NS, PREDICTORS, TraceInput, load_input, predict
 from warp.limits import DEFAULT_LIMITS, WarpLimits, limit_pose
 from warp.pacing import VsyncClock, band_edges
@@ -175,6 +175,7 @@ class Loop:
         self.bands = cfg.warp.bands if mode == "continuous" else 1
         self.edges = band_edges(cfg.scan_lines, self.bands)
         self._carry: dict[int, int] = {}
+        self.showing = Showing(cfg, log)
 
     def _vsyncs(self, refresh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         u, inv = np.unique(refresh, return_inverse=True)
@@ -200,7 +201,7 @@ class Loop:
         """The poses of refreshes ``first .. first + count - 1`` (call in order: a frame's target
         carries over from the chunk before)."""
         cfg, ti, o, log = self.cfg, self.ti, self.origin, self.log
-        s = shown(cfg, log, first, count, self.positions)
+        s = self.showing.refreshes(first, count, self.positions)
         uf, inv_f, target = self._frame_targets(s)
         view_measured = log.frame_array("view_measured")[uf]
         frame_pose = predict(ti.sensed(o + view_measured, self.period_ns), o + target, self.method)
@@ -344,7 +345,8 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     # the stretch starts with the oldest sample the first measured refresh needs (its frame's
     # view sample, less the samples a velocity estimate differences): nothing before it is read
     positions = scan_positions(cfg)
-    s0 = shown(cfg, log, cfg.warmup_frames, 1, positions)
+    showing = Showing(cfg, log)
+    s0 = showing.refreshes(cfg.warmup_frames, 1, positions)
     diff_ns = 2 * (IDEAL_DIFF_NS if cfg.sensor.rate_hz is None else int(round(1e9 / cfg.sensor.rate_hz)))
     earliest = int(min(s0.measured.min(), log.frame_array("view_measured")[s0.frame].min())) - diff_ns
     frames = min(frames, _refreshes(cfg, span_ns, ti.path, earliest))
