@@ -145,6 +145,17 @@ class Chunk:
     line_last: np.ndarray | None = None
 
 
+def _unique(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """np.unique(x.ravel(), return_index, return_inverse), without the sort when x is already in
+    order (frames and warps shown only move forwards, refresh by refresh and band by band)."""
+    flat = x.ravel()
+    if flat.size and np.all(flat[1:] >= flat[:-1]):
+        new = np.concatenate([[True], flat[1:] != flat[:-1]])
+        first = np.flatnonzero(new)
+        return flat[first], first, np.cumsum(new) - 1
+    return np.unique(flat, return_index=True, return_inverse=True)
+
+
 def _limited(render: np.ndarray, display: np.ndarray, age: np.ndarray, limits: WarpLimits) -> np.ndarray:
     """The compositor's warp-age limit (warp.limits.limit_pose) on the rows older than its maximum."""
     over = np.flatnonzero(age > limits.max_age_ns)
@@ -163,7 +174,8 @@ class Loop:
     """
 
     def __init__(self, cfg: PipelineConfig, log: EventLog, ti: TraceInput, origin_ns: int, method: str | None,
-                 positions: np.ndarray | None = None, limits: WarpLimits = DEFAULT_LIMITS, refreshes: int | None = None) -> None:
+                 positions: np.ndarray | None = None, limits: WarpLimits = DEFAULT_LIMITS, refreshes: int | None = None,
+                 showing: Showing | None = None) -> None:
         self.cfg, self.log, self.ti, self.origin, self.method, self.limits = cfg, log, ti, int(origin_ns), method, limits
         self.refreshes = cfg.frames if refreshes is None else int(refreshes)
         self.positions = scan_positions(cfg) if positions is None else np.asarray(positions, dtype=np.int64)
@@ -175,7 +187,7 @@ class Loop:
         self.bands = cfg.warp.bands if mode == "continuous" else 1
         self.edges = band_edges(cfg.scan_lines, self.bands)
         self._carry: dict[int, int] = {}
-        self.showing = Showing(cfg, log)
+        self.showing = Showing(cfg, log) if showing is None else showing
 
     def _vsyncs(self, refresh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         u, inv = np.unique(refresh, return_inverse=True)
@@ -186,7 +198,7 @@ class Loop:
     def _frame_targets(self, s: Shown) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(frames shown (U,), index of each line's frame into them (N, K), each frame's target ns)."""
         k = s.frame.shape[1]
-        uf, first, inv = np.unique(s.frame.ravel(), return_index=True, return_inverse=True)
+        uf, first, inv = _unique(s.frame)
         row = first // k
         sel = s.frame[row] == uf[:, None]
         target = (np.where(sel, s.photon[row], 0).sum(axis=1) // sel.sum(axis=1)).astype(np.int64)
@@ -210,7 +222,7 @@ class Loop:
             display = frame_pose[inv_f]
             err = Q.angle_between(display, truth)
             return Chunk(s, uf, frame_pose, o + target, display, truth, err)
-        uw, inv_w = np.unique(s.warp, return_inverse=True)
+        uw, _, inv_w = _unique(s.warp)
         inv_w = inv_w.reshape(s.warp.shape)
         band = log.warp_array("band")[uw]
         v0, v1 = self._vsyncs(log.warp_array("refresh")[uw])
@@ -351,7 +363,7 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     earliest = int(min(s0.measured.min(), log.frame_array("view_measured")[s0.frame].min())) - diff_ns
     frames = min(frames, _refreshes(cfg, span_ns, ti.path, earliest))
     origin = ti.first_ns + start_ns - earliest
-    loop = Loop(cfg, log, ti, origin, PREDICTORS[predict], positions, refreshes=frames)
+    loop = Loop(cfg, log, ti, origin, PREDICTORS[predict], positions, refreshes=frames, showing=showing)
     k = len(loop.positions)
     cols = _columns(loop.positions)
     keep = (frames * k <= KEEP_CELLS) if keep_lines is None else keep_lines
@@ -364,7 +376,7 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     speed_sum = np.zeros(cols_t)
     kept: list[np.ndarray] = []
     view_line_sum = np.zeros(k)
-    shown_frames: set[int] = set()
+    frames_shown, newest = 0, -1             # shown frame ids never decrease: count the new ones
     limited = 0
     max_age = DEFAULT_LIMITS.max_age_ns
     for c in loop.chunks():
@@ -382,7 +394,8 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
         np.add.at(heat_sum, b, deg)
         np.add.at(heat_n, b, 1)
         np.add.at(speed_sum, b, ti.angular_speed_deg_s(origin + c.shown.vsync))
-        shown_frames.update(c.frames.tolist())
+        frames_shown += int((c.frames > newest).sum())
+        newest = max(newest, int(c.frames[-1]))
         if c.age_first is not None:
             limited += int(((c.age_first > max_age) | (c.age_last > max_age)).sum())
         if keep:
@@ -396,7 +409,7 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
         refresh_t = np.array([clock.time(w0 + i) for i in range(frames)], dtype=np.float64) / 1e9 + t0
     return Result(
         pipeline=cfg.name, cfg=cfg, trace=ti.path, predictor=predict,
-        start_s=start_ns / 1e9, end_s=(start_ns + span_ns) / 1e9, refreshes=frames, frames=len(shown_frames),
+        start_s=start_ns / 1e9, end_s=(start_ns + span_ns) / 1e9, refreshes=frames, frames=frames_shown,
         px_per_deg=ppd, px_assumed=assumed,
         error_deg={p: q.summary() for p, q in err_q.items()},
         error_px={p: q.summary(scale=ppd, digits=3) for p, q in err_q.items()},

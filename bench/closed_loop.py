@@ -1,0 +1,118 @@
+"""Benchmark of the closed loop (vr-latency registration) without rendering: one simulated hour.
+
+The article's continuous warp on the CV1 headset (90 Hz, 1 kHz IMU, 16 scanline bands, 129
+sampled lines) replays an hour of real head motion: the shipped MMSys'18 trace (272 s), played
+forwards and backwards in turn (so the joins are continuous) until it lasts an hour. Reports,
+measured in the same run:
+
+* refreshes per wall second of the bare model (``Model.run``: the event log only);
+* refreshes per wall second of the whole closed loop (``latency.registration``: the same model
+  run, then the registration error of every sampled line of every refresh), and the ratio of
+  their costs (the issue's target: at most 3x the bare model);
+* the peak memory the analysis allocates (tracemalloc, started once the model has run; in a
+  second, untimed run of up to ten minutes) over its first tenth and over the rest: the loop
+  streams refresh chunks, so the two are the same size, set by the chunk (refreshes x lines x
+  bands), not by the run's length.
+
+Usage: ``.venv/bin/python bench/closed_loop.py [--seconds S]`` (default 3600).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from devices.readers import load_trace  # noqa: E402
+from devices.trace_format import Trace, empty_rows  # noqa: E402
+from latency import registration  # noqa: E402
+from latency.config import load_pipeline  # noqa: E402
+from latency.pipeline import Model  # noqa: E402
+from latency.trace_input import TraceInput  # noqa: E402
+
+TRACE = ROOT / "data" / "head" / "mmsys18-user1-quaternion.txt"
+PIPELINE, HEADSET, SETS = "carmack/continuous-warp", "cv1", ["warp.bands=16"]
+
+
+def hour_trace(seconds: float) -> Trace:
+    """The real trace played forwards, backwards, forwards... until it covers ``seconds`` (+ 2 s)."""
+    src = load_trace(TRACE)
+    t = src.t_ns - src.t_ns[0]
+    q = src.quaternions()
+    span = int(t[-1])
+    ts, qs, k = [], [], 0
+    while k * span < (seconds + 2) * 1e9:
+        if k % 2 == 0:
+            ts.append(k * span + t[:-1])
+            qs.append(q[:-1])
+        else:
+            ts.append(k * span + (span - t[::-1][:-1]))
+            qs.append(q[::-1][:-1])
+        k += 1
+    rows = empty_rows("pose", sum(len(x) for x in ts))
+    rows["t_ns"] = np.concatenate(ts)
+    qq = np.concatenate(qs)
+    rows["qx"], rows["qy"], rows["qz"], rows["qw"] = qq.T
+    return Trace("pose", rows, {"source": f"{TRACE.name}, forwards and backwards"}, f"{TRACE.name} x{k}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=3600.0, help="simulated seconds (default one hour)")
+    args = ap.parse_args()
+    ti = TraceInput(hour_trace(args.seconds))
+    # the bare model: the same config and refresh count the closed loop runs
+    probe = registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=1.0)
+    frames = int(args.seconds * float(probe.cfg.display.refresh_hz))
+    cfg = load_pipeline(PIPELINE, headset=HEADSET, sets=SETS, frames=frames)
+    t0 = time.perf_counter()
+    Model(cfg).run()
+    bare_s = time.perf_counter() - t0
+    del cfg
+
+    t0 = time.perf_counter()
+    r = registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=args.seconds)
+    loop_s = time.perf_counter() - t0
+
+    # memory, in a second run (tracemalloc slows numpy down, so it is not on during the timing)
+    marks: dict[str, int] = {}
+    count = [0]
+    tenth = [1]
+
+    def watch(loop, chunk):
+        if count[0] == 0:
+            tracemalloc.start()
+            tenth[0] = max(1, -(-loop.refreshes // len(chunk.shown.refresh)) // 10)
+        count[0] += 1
+        if count[0] == tenth[0]:
+            marks["first tenth"] = tracemalloc.get_traced_memory()[1]
+            tracemalloc.reset_peak()
+
+    mem_s = min(args.seconds, 600.0)
+    registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=mem_s, on_chunk=watch)
+    marks["rest"] = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    n = r.refreshes
+    print(f"closed loop: {r.pipeline} on {HEADSET}, {r.cfg.warp.bands} bands, {len(r.positions)} sampled lines, "
+          f"{args.seconds:g} s of {ti.path} ({os.cpu_count()} CPUs, shared)")
+    print(f"  bare model      {frames:>9,} refreshes in {bare_s:7.2f} s: {frames / bare_s:9,.0f} refreshes/s")
+    print(f"  closed loop     {n:>9,} refreshes in {loop_s:7.2f} s: {n / loop_s:9,.0f} refreshes/s "
+          f"(model + registration of {n * len(r.positions):,} line-refreshes)")
+    ratio = (loop_s / n) / (bare_s / frames)
+    print(f"  cost ratio      {ratio:.2f}x the bare model per refresh (target <= 3x)")
+    print(f"  analysis memory peak ({mem_s:g} s run, tracemalloc): first tenth {marks.get('first tenth', 0) / 2**20:.1f} MiB, "
+          f"the other nine tenths {marks['rest'] / 2**20:.1f} MiB (bounded by the chunk, not the run)")
+    print(f"  registration error, all lines: p50 {r.error_deg['all']['p50']:.4f} deg, p99 {r.error_deg['all']['p99']:.4f} deg")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
