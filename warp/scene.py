@@ -95,9 +95,17 @@ OBJECTS: tuple[Box, ...] = (
 _BACK_WALL = ("#6080c0", "#203060", 1.0)
 
 
-def projection_matrix(fov: Fov, near: float = NEAR_M, far: float = FAR_M) -> np.ndarray:
-    """Clip-from-eye for an asymmetric tangent-angle frustum (OpenGL clip space, -Z forward)."""
+def projection_matrix(fov: Fov, near: float = NEAR_M, far: float = FAR_M, window: tuple[float, float, float, float] | None = None) -> np.ndarray:
+    """Clip-from-eye for an asymmetric tangent-angle frustum (OpenGL clip space, -Z forward).
+
+    ``window`` (x0, y0, x1, y1), fractions of the image (x from the left, y from the top row):
+    the frustum of only that part of the image, so that a ``w x h`` render of it equals those
+    pixels of the whole image rendered at ``w / (x1 - x0)`` by ``h / (y1 - y0)``."""
     tl, tr, tu, td = fov.tangents()
+    if window is not None:
+        x0, y0, x1, y1 = window
+        tl, tr = tl + x0 * (tr - tl), tl + x1 * (tr - tl)
+        tu, td = tu - y0 * (tu - td), tu - y1 * (tu - td)
     return np.array(
         [
             [2.0 / (tr - tl), 0.0, (tr + tl) / (tr - tl), 0.0],
@@ -172,15 +180,26 @@ class Scene:
             self._targets[key] = (msaa, resolved, depth_fbo)
         return self._targets[key]
 
-    def render(self, pose: Pose, fov: Fov, width: int, height: int) -> EyeBuffer:
-        """The scene seen from ``pose`` (world from eye) through ``fov``, ``width`` x ``height`` px."""
+    def render(self, pose: Pose, fov: Fov, width: int, height: int, *, window: tuple[int, int, int, int] | None = None) -> EyeBuffer:
+        """The scene seen from ``pose`` (world from eye) through ``fov``, ``width`` x ``height`` px.
+
+        ``window`` (x, y, w, h), displayed pixels of that image (row 0 top): render only that
+        rectangle, as a ``w x h`` image equal to those pixels of the whole render (the closed
+        loop renders the ground truth band by band, each band at its own true pose)."""
         width, height = int(width), int(height)
         if width <= 0 or height <= 0:
             raise WarpError("scene", f"image size must be positive, got {width}x{height}")
+        frac = None
+        if window is not None:
+            x, y, w, h = (int(v) for v in window)
+            if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > width or y + h > height:
+                raise WarpError("scene", f"window {window} is not inside the {width}x{height} image")
+            frac = (x / width, y / height, (x + w) / width, (y + h) / height)
+            width, height = w, h
         ctx = self.ctx
         msaa, resolved, depth_fbo = self._targets_for(width, height)
         view = pose.inverse_matrix().astype("f4")
-        proj = projection_matrix(fov).astype("f4")
+        proj = projection_matrix(fov, window=frac).astype("f4")
         for prog in (self._color_prog, self._depth_prog):
             # moderngl takes matrices column-major: pass the transpose of the row-major array.
             prog["u_view"].write(view.T.tobytes())
