@@ -122,7 +122,9 @@ class Chunk:
     render ``frame_pose`` (U, 4) and the instant it describes, ``frame_target`` (U,). Warped
     pipelines also have ``warps`` (W,) indices into log.warps, their limited display poses
     ``pose_first``/``pose_last`` (W, 4) at ``photon_first``/``photon_last`` (W,), ages (W,)
-    ns and the scan positions ``line_first``/``line_last`` (W,) of the span they cover.
+    ns and the scan positions ``line_first``/``line_last`` (W,) of the span they cover;
+    ``pose_first_unlimited``/``pose_last_unlimited``: the same poses before the warp-age limits
+    (what a compositor is given, with the ages, to limit itself).
     ``display`` (N, K, 4): the orientation each line shows; ``truth`` (N, K, 4); ``error`` (N, K)
     radians.
     """
@@ -143,6 +145,8 @@ class Chunk:
     age_last: np.ndarray | None = None
     line_first: np.ndarray | None = None
     line_last: np.ndarray | None = None
+    pose_first_unlimited: np.ndarray | None = None
+    pose_last_unlimited: np.ndarray | None = None
 
 
 def _unique(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -236,6 +240,7 @@ class Loop:
         k = np.searchsorted(uf, log.warp_array("frame")[uw])
         render, t_render = frame_pose[k], target[k]
         a0, a1 = ph0 - t_render, ph1 - t_render
+        raw_first, raw_last = first_pose, last_pose
         first_pose = _limited(render, first_pose, a0, self.limits)
         last_pose = _limited(render, last_pose, a1, self.limits) if interp else first_pose
         if interp:
@@ -246,7 +251,7 @@ class Loop:
             display = first_pose[inv_w]
         err = Q.angle_between(display, truth)
         return Chunk(s, uf, frame_pose, o + target, display, truth, err, uw, first_pose, last_pose,
-                     o + ph0, o + ph1, a0, a1, p0, p1)
+                     o + ph0, o + ph1, a0, a1, p0, p1, raw_first, raw_last)
 
     def chunks(self, chunk_refreshes: int | None = None) -> Iterator[Chunk]:
         """Every measured refresh, chunk by chunk, in order."""

@@ -130,12 +130,12 @@ def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
                 res.image_error = renderer.end(res)
             results.append(res)
             bar.next()
+        if renderer is not None:
+            renderer.write(results)
     finally:
         bar.close()
         if renderer is not None:
             renderer.close()
-    if renderer is not None:
-        renderer.write(results)
     if args.plot:
         from latency.registration_plot import write_plot
         write_plot(results, args.plot, sets=list(args.sets))

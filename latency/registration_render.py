@@ -1,0 +1,420 @@
+"""``vr-latency registration --render --out DIR``: the real compositor in the closed loop.
+
+For every measured refresh of every pipeline, per eye:
+
+* the app stand-in (:class:`warp.scene.Scene`) renders the eye buffer of each frame shown at
+  that frame's render pose (the pose the closed loop says the frame was drawn for), wider than the
+  display (``OVERSCAN_DEG`` more on every side) so that warps have pixels to show;
+* the compositor (:class:`warp.compositor.Compositor`) warps it as ``warpd`` would: a late warp
+  with the warp's first- and last-scanline poses (one pose when ``warp.interpolate_scanlines`` is
+  false) and their ages, so the compositor applies its own warp-age limits and fade; continuous
+  warp band by band (``composite_continuous``) with each band's poses; no warp: the frame as
+  rendered, each scanline from the frame it shows (torn frames included);
+* the ground truth is the scene rendered band by band (``TRUTH_BANDS`` bands along the scan) at
+  the true head orientation at each band's middle photon time (``Scene.render(window=...)``);
+* image error per refresh: mean absolute difference of RGB (0–255, ``mae_255``) and PSNR (dB)
+  over both eyes.
+
+The display is the pipeline's panel scaled to fit ``MAX_SIZE`` per eye (even sizes; a panel
+without ``display.fov_deg`` is assumed to span 90° across). Each eye turns about its own centre,
+32 mm left and right of the head's (no neck model), so a rotation warp can be exact and what is
+left is registration error plus resampling.
+
+Files written to DIR when the run ends (nothing before; a failed run leaves none of them):
+``image-error.json`` (per pipeline, per refresh: refresh, time in the trace, mae_255, psnr_db,
+the mean analytic registration error), ``strip-<pipeline>.png`` (``STRIP_REFRESHES`` refreshes
+of the left eye: shown | truth | difference × 4), ``video-<pipeline>.mp4`` (PyAV, H.264: the first
+``VIDEO_SECONDS`` s at the display's rate, shown beside truth, both eyes).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from devices.atomic import atomic_write_many
+from devices.pose import Pose
+from latency.config import PipelineConfig
+from latency.errors import LatencyError
+from latency.registration import ASSUMED_FOV_DEG, Chunk, Loop, Result
+from latency.trace_input import predict
+from warp.compositor import Compositor
+from warp.context import create_context
+from warp.eye import DisplaySpec, EyeBuffer, Fov
+from warp.gpu import EyeTextures
+from warp.scan import bands as scan_bands, scanline_count
+from warp.scene import Scene
+
+__all__ = ["Renderer", "check_out_dir", "render_display", "MAX_SIZE", "TRUTH_BANDS", "image_error"]
+
+MAX_SIZE = (540, 600)
+"""Largest rendered image per eye (width, height), px."""
+TRUTH_BANDS = 16
+OVERSCAN_DEG = 20.0
+EYE_OFFSET_M = 0.032
+STRIP_REFRESHES = 4
+VIDEO_SECONDS = 5.0
+
+
+def check_out_dir(out: str) -> Path:
+    """``out`` as a folder that exists or can be made (its parent exists), checked before running."""
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise LatencyError(out, "--out must be a folder, this is a file")
+    if not p.exists() and not p.resolve().parent.is_dir():
+        raise LatencyError(out, f"--out: its parent folder {p.resolve().parent} does not exist")
+    return p
+
+
+def _even(x: float) -> int:
+    return max(2, int(round(x / 2)) * 2)
+
+
+def render_display(cfg: PipelineConfig, max_size: tuple[int, int] = MAX_SIZE) -> DisplaySpec:
+    """The pipeline's panel (one eye), scaled to fit ``max_size``, with its fov and scan direction."""
+    d = cfg.display
+    scale = min(1.0, max_size[0] / d.width_px, max_size[1] / d.height_px)
+    w, h = _even(d.width_px * scale), _even(d.height_px * scale)
+    if d.fov_deg is not None:
+        f = d.fov_deg
+        fov = Fov.from_degrees(f["left"], f["right"], f["up"], f["down"])
+    else:
+        t = math.tan(math.radians(ASSUMED_FOV_DEG / 2))
+        v = math.degrees(math.atan(t * d.height_px / d.width_px))
+        fov = Fov.from_degrees(-ASSUMED_FOV_DEG / 2, ASSUMED_FOV_DEG / 2, v, -v)
+    return DisplaySpec(w, h, fov, cfg.scanout.direction, float(d.refresh_hz), name=cfg.name)
+
+
+def _source(display: DisplaySpec) -> tuple[Fov, int, int]:
+    """Eye-buffer fov (the display's plus OVERSCAN_DEG on every side) and size (the display's
+    pixel density at the centre)."""
+    lo, hi = -80.0, 80.0
+    l, r, u, d = display.fov.degrees()
+    fov = Fov.from_degrees(max(lo, l - OVERSCAN_DEG), min(hi, r + OVERSCAN_DEG), min(hi, u + OVERSCAN_DEG), max(lo, d - OVERSCAN_DEG))
+    dt, st = display.fov.tangents(), fov.tangents()
+    w = round(display.width_px * (st[1] - st[0]) / (dt[1] - dt[0]))
+    h = round(display.height_px * (st[2] - st[3]) / (dt[2] - dt[3]))
+    return fov, w, h
+
+
+def image_error(shown: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """(mean absolute error of RGB in 0..255, PSNR in dB) between two uint8 images."""
+    d = shown[..., :3].astype(np.float64) - truth[..., :3].astype(np.float64)
+    mse = float(np.mean(d * d))
+    return float(np.mean(np.abs(d))), 10.0 * math.log10(255.0 ** 2 / max(mse, 1e-10))
+
+
+def _yaw(q: np.ndarray, deg: float) -> np.ndarray:
+    """``q`` turned by ``deg`` about the world's +Y (the negative control's wrong warp pose)."""
+    from latency import quaternions as Q
+    return Q.multiply(Q.from_rotvec(np.array([0.0, math.radians(deg), 0.0])), q)
+
+
+class _Run:
+    """One pipeline's rendering state."""
+
+    def __init__(self, r: "Renderer", cfg: PipelineConfig) -> None:
+        self.r, self.cfg = r, cfg
+        self.display = render_display(cfg, r.max_size)
+        self.comp = Compositor(r.ctx, self.display)
+        self.src_fov, self.src_w, self.src_h = _source(self.display)
+        d = self.display
+        n = scanline_count(d.width_px, d.height_px, d.scan_direction)
+        self.n_lines = n
+        lines = cfg.scan_lines
+        # model scan position of each rendered scanline (scan order)
+        self.positions = np.rint(np.arange(n) * (lines - 1) / max(n - 1, 1)).astype(np.int64)
+        self.truth_bands = scan_bands(d.width_px, d.height_px, d.scan_direction, min(TRUTH_BANDS, n))
+        self.warp_bands = scan_bands(d.width_px, d.height_px, d.scan_direction, cfg.warp.bands) if cfg.warp.mode == "continuous" else None
+        self.eyes = [np.array([-EYE_OFFSET_M, 0.0, 0.0]), np.array([EYE_OFFSET_M, 0.0, 0.0])][: r.eyes]
+        self.frames: dict[int, list] = {}      # frame id -> per eye: EyeTextures (warped) or colour array (no warp)
+        self.records: list[dict] = []
+        self.strip: list[tuple[np.ndarray, np.ndarray]] = []
+        self.strip_at: set[int] = set()
+        self.video = None
+        self.video_left = 0
+        self.video_path: Path | None = None
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def _pose(self, q: np.ndarray, eye: np.ndarray) -> Pose:
+        return Pose(tuple(float(v) for v in q), tuple(float(v) for v in eye))
+
+    def _frame_images(self, f: int, q: np.ndarray) -> list:
+        got = self.frames.get(f)
+        if got is None:
+            scene, ctx = self.r.scene, self.r.ctx
+            if self.cfg.warp.mode == "none":
+                d = self.display
+                got = [scene.render(self._pose(q, e), d.fov, d.width_px, d.height_px).color for e in self.eyes]
+            else:
+                got = [EyeTextures(ctx, scene.render(self._pose(q, e), self.src_fov, self.src_w, self.src_h)) for e in self.eyes]
+            self.frames[f] = got
+        return got
+
+    def _forget_frames_before(self, f: int) -> None:
+        for k in [k for k in self.frames if k < f]:
+            for x in self.frames.pop(k):
+                if isinstance(x, EyeTextures):
+                    x.release()
+
+    def _rows(self, band) -> tuple[slice, slice]:
+        x, y, w, h = band.rect
+        return slice(y, y + h), slice(x, x + w)
+
+    def _line_slices(self, i0: int, i1: int) -> tuple[slice, slice]:
+        """Pixels of scanlines i0..i1 (scan order, inclusive)."""
+        d = self.display
+        from warp.scan import Band
+        dummy = Band(0, i0, i1, 0.0, 0.0, (0, 0, 0, 0))
+        if d.scan_direction == "top-to-bottom":
+            return slice(i0, i1 + 1), slice(None)
+        if d.scan_direction == "bottom-to-top":
+            return slice(d.height_px - 1 - i1, d.height_px - i0), slice(None)
+        if d.scan_direction == "left-to-right":
+            return slice(None), slice(i0, i1 + 1)
+        del dummy
+        return slice(None), slice(d.width_px - 1 - i1, d.width_px - i0)
+
+    # -- one chunk ---------------------------------------------------------------------------------
+    def chunk(self, loop: Loop, c: Chunk) -> None:
+        cfg, r = self.cfg, self.r
+        s = loop.showing.refreshes(int(c.shown.refresh[0]), len(c.shown.refresh), self.positions)
+        mode = cfg.warp.mode
+        o = loop.origin
+        for i, n in enumerate(s.refresh.tolist()):
+            frames_i = s.frame[i]
+            self._forget_frames_before(int(frames_i.min()))
+            # render pose of each frame shown (the analysis has it for frames on its sampled lines)
+            poses = {}
+            for f in np.unique(frames_i).tolist():
+                k = int(np.searchsorted(c.frames, f))
+                if k < len(c.frames) and c.frames[k] == f:
+                    poses[f] = c.frame_pose[k]
+                else:     # a frame torn in between two sampled lines: aimed at its own lines' mean photon time
+                    target = int(s.photon[i][frames_i == f].mean())
+                    m = loop.log.frame_array("view_measured")[f]
+                    poses[f] = predict(loop.ti.sensed(np.array([o + m]), loop.period_ns), np.array([o + target]), loop.method)[0]
+            truth_q = loop.ti.truth(np.array([o + int(s.photon[i][(b.first_line + b.last_line) // 2]) for b in self.truth_bands]))
+            shown_eyes, truth_eyes = [], []
+            for e_i, eye in enumerate(self.eyes):
+                d = self.display
+                if mode == "none":
+                    img = np.zeros((d.height_px, d.width_px, 4), dtype=np.uint8)
+                    for f in poses:
+                        colour = self._frame_images(f, poses[f])[e_i]
+                        sel = np.flatnonzero(frames_i == f)
+                        for a, b in _runs(sel):
+                            ys, xs = self._line_slices(a, b)
+                            img[ys, xs] = colour[ys, xs]
+                else:
+                    img = self._warped(c, s, i, e_i, eye, poses)
+                truth = np.zeros_like(img)
+                for b, q in zip(self.truth_bands, truth_q):
+                    x, y, w, h = b.rect
+                    truth[y:y + h, x:x + w] = r.scene.render(self._pose(q, eye), d.fov, d.width_px, d.height_px, window=b.rect).color
+                shown_eyes.append(img)
+                truth_eyes.append(truth)
+            shown = np.concatenate(shown_eyes, axis=1)
+            truth = np.concatenate(truth_eyes, axis=1)
+            mae, psnr = image_error(shown, truth)
+            row = n - cfg.warmup_frames
+            rec = {"refresh": int(n), "t_s": round((o + int(s.vsync[i])) / 1e9 - loop.ti.first_ns / 1e9, 6),
+                   "mae_255": round(mae, 4), "psnr_db": round(psnr, 3),
+                   "registration_error_deg_mean": round(float(np.degrees(c.error[i]).mean()), 5)}
+            self.records.append(rec)
+            if row in self.strip_at:
+                self.strip.append((shown_eyes[0][..., :3].copy(), truth_eyes[0][..., :3].copy()))
+            if self.video is not None and self.video_left > 0:
+                self._encode(np.concatenate([shown, truth], axis=1)[..., :3])
+
+    def _warped(self, c: Chunk, s, i: int, e_i: int, eye: np.ndarray, poses: dict) -> np.ndarray:
+        cfg, log = self.cfg, self.r_log
+        k_of = lambda w: int(np.searchsorted(c.warps, w))   # noqa: E731
+        wrong = self.r.wrong_warp_deg
+
+        def band_pose(w: int):
+            k = k_of(w)
+            if k >= len(c.warps) or c.warps[k] != w:
+                raise LatencyError("--render", f"warp {w} is not among the analysed chunk's warps")
+            p0, p1 = c.pose_first_unlimited[k], c.pose_last_unlimited[k]
+            if wrong:
+                p0, p1 = _yaw(p0, wrong), _yaw(p1, wrong)
+            a0, a1 = int(c.age_first[k]), int(c.age_last[k])
+            return self._pose(p0, eye), (self._pose(p1, eye) if cfg.warp.interpolate_scanlines else None), a0, a1
+
+        if cfg.warp.mode == "late":
+            w = int(s.warp[i][0])
+            f = int(log.warp_array("frame")[w])
+            src = self._frame_images(f, poses[f])[e_i]
+            p0, p1, a0, a1 = band_pose(w)
+            return self.comp.composite(src, p0, p1, age_ns=a0, age_end_ns=a1 if p1 is not None else None).read()
+        # continuous: the warp of each band's middle scanline; one pass per frame the bands show
+        mids = [(b.first_line + b.last_line) // 2 for b in self.warp_bands]
+        band_warp = [int(s.warp[i][m]) for m in mids]
+        band_frame = [int(log.warp_array("frame")[w]) for w in band_warp]
+        img = None
+        for f in sorted(set(band_frame)):
+            src = self._frame_images(f, poses[f])[e_i]
+
+            def cb(band, f=f):
+                p0, p1, a0, a1 = band_pose(band_warp[band.index])
+                return (p0, p1, a0, a1 if p1 is not None else a0)
+
+            target, _used = self.comp.composite_continuous(src, cb, bands=cfg.warp.bands)
+            out = target.read()
+            if img is None:
+                img = out.copy()
+            for b, bf in zip(self.warp_bands, band_frame):
+                if bf == f:
+                    ys, xs = self._rows(b)
+                    img[ys, xs] = out[ys, xs]
+        return img
+
+    # -- video ------------------------------------------------------------------------------------
+    def open_video(self, out: Path, refreshes: int) -> None:
+        import av
+        d = self.display
+        self.video_path = out / f".video-{_safe(self.cfg.name)}.mp4.partial"
+        self._container = av.open(str(self.video_path), mode="w", format="mp4")
+        rate = Fraction(self.cfg.display.refresh_hz).limit_denominator(1000)
+        stream = self._container.add_stream("libx264", rate=rate)
+        stream.width, stream.height = 4 * d.width_px if len(self.eyes) == 2 else 2 * d.width_px, d.height_px
+        stream.pix_fmt = "yuv420p"
+        stream.options = {"crf": "18"}
+        self.video = stream
+        self.video_left = min(refreshes, int(VIDEO_SECONDS * float(self.cfg.display.refresh_hz)))
+
+    def _encode(self, rgb: np.ndarray) -> None:
+        import av
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        for packet in self.video.encode(frame):
+            self._container.mux(packet)
+        self.video_left -= 1
+
+    def close_video(self) -> None:
+        if self.video is not None:
+            for packet in self.video.encode():
+                self._container.mux(packet)
+            self._container.close()
+            self.video = None
+
+    def release(self) -> None:
+        self._forget_frames_before(1 << 62)
+        self.comp.release()
+
+
+def _runs(idx: np.ndarray):
+    """Consecutive runs (first, last) of sorted indices."""
+    if idx.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate([[idx[0]], idx[cut + 1]])
+    ends = np.concatenate([idx[cut], [idx[-1]]])
+    return list(zip(starts.tolist(), ends.tolist()))
+
+
+def _safe(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
+
+
+class Renderer:
+    """Renders every pipeline of a ``vr-latency registration --render`` run (see the module
+    docstring). ``eyes``: 1 or 2; ``wrong_warp_deg``: turn every warp pose by this much about +Y
+    (a deliberately wrong warp, the negative control of the image-error tests); ``video``:
+    write the MP4s."""
+
+    def __init__(self, out: str | os.PathLike, *, eyes: int = 2, max_size: tuple[int, int] = MAX_SIZE,
+                 wrong_warp_deg: float = 0.0, video: bool = True) -> None:
+        self.out = check_out_dir(str(out))
+        self.ctx = create_context()
+        self.scene = Scene(self.ctx)
+        self.eyes, self.max_size, self.wrong_warp_deg, self.want_video = eyes, max_size, wrong_warp_deg, video
+        self.runs: list[_Run] = []
+        self._current: _Run | None = None
+        self._written = False
+
+    def begin(self, cfg: PipelineConfig):
+        """Start a pipeline; returns the ``on_chunk`` hook for :func:`latency.registration`."""
+        run = _Run(self, cfg)
+        self.runs.append(run)
+        self._current = run
+        started = [False]
+
+        def hook(loop: Loop, c: Chunk) -> None:
+            run.r_log = loop.log
+            if not started[0]:
+                started[0] = True
+                n = loop.refreshes
+                run.strip_at = {int(round((j + 1) * (n - 1) / (STRIP_REFRESHES + 1))) for j in range(STRIP_REFRESHES)}
+                if self.want_video:
+                    self.out.mkdir(exist_ok=True)
+                    run.open_video(self.out, n)
+            run.chunk(loop, c)
+        return hook
+
+    def replay(self, pipeline: str, trace, *, headset: str | None = None, sets=(), seed: int | None = None, **kw) -> Result:
+        """:func:`latency.registration` of one pipeline with this renderer in the loop; the result's
+        ``image_error`` is filled in."""
+        from latency.config import load_pipeline
+        from latency.registration import registration
+        cfg = load_pipeline(pipeline, headset=headset, sets=list(sets), seed=seed)
+        res = registration(pipeline, trace, headset=headset, sets=sets, seed=seed, on_chunk=self.begin(cfg), **kw)
+        res.image_error = self.end(res)
+        return res
+
+    def end(self, result: Result) -> dict:
+        """The ``image_error`` summary of the pipeline just run (and its video finished)."""
+        run = self._current
+        assert run is not None
+        run.close_video()
+        mae = np.array([x["mae_255"] for x in run.records])
+        psnr = np.array([x["psnr_db"] for x in run.records])
+
+        def s(x: np.ndarray) -> dict:
+            return {"p50": round(float(np.percentile(x, 50)), 4), "p95": round(float(np.percentile(x, 95)), 4), "mean": round(float(x.mean()), 4)}
+        return {"mae_255": s(mae), "psnr_db": s(psnr), "refreshes": len(run.records),
+                "size_px": [run.display.width_px, run.display.height_px], "eyes": len(run.eyes)}
+
+    def write(self, results: list[Result]) -> None:
+        """Write image-error.json and the PNG strips, and move the finished videos into place."""
+        from io import BytesIO
+        from PIL import Image
+
+        self.out.mkdir(exist_ok=True)
+        files = []
+        doc = {"pipelines": [{"pipeline": res.pipeline, "trace": res.trace, "predictor": res.predictor,
+                              "image_error": res.image_error, "refreshes": run.records}
+                             for res, run in zip(results, self.runs)]}
+        files.append((self.out / "image-error.json", lambda f, doc=doc: f.write(json.dumps(doc, indent=1) + "\n"), False))
+        for run in self.runs:
+            if not run.strip:
+                continue
+            rows = [np.concatenate([a, b, np.clip(4 * np.abs(a.astype(int) - b.astype(int)), 0, 255).astype(np.uint8)], axis=1) for a, b in run.strip]
+            png = BytesIO()
+            Image.fromarray(np.concatenate(rows, axis=0)).save(png, format="PNG")
+            files.append((self.out / f"strip-{_safe(run.cfg.name)}.png", lambda f, data=png.getvalue(): f.write(data), True))
+        atomic_write_many(files, error=LatencyError)
+        for run in self.runs:
+            if run.video_path is not None and run.video_path.exists():
+                os.replace(run.video_path, self.out / f"video-{_safe(run.cfg.name)}.mp4")
+                run.video_path = None
+        self._written = True
+
+    def close(self) -> None:
+        """Release GL resources; remove unfinished videos (nothing is left half-written)."""
+        for run in self.runs:
+            try:
+                if run.video is not None:
+                    run._container.close()
+            except Exception:     # the container may be broken by the very error we are unwinding
+                pass
+            if run.video_path is not None and run.video_path.exists():
+                run.video_path.unlink()
+            run.release()
+        self.runs_closed = True
+        self.scene.release()

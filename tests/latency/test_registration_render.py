@@ -1,0 +1,84 @@
+"""--render: the real compositor in the closed loop (real EGL context, real scene, real warps).
+
+Image error (rendered display against the scene rendered at the true pose of each band's
+photon time) must tell the same story as the analytic registration error."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from latency.registration_render import Renderer
+from tests.latency.synthetic import turn
+
+ROOT = Path(__file__).resolve().parents[2]
+TRACE = ROOT / "data" / "head" / "mmsys18-user1-quaternion.txt"
+SMALL = (160, 120)
+
+
+@pytest.fixture
+def renderer(tmp_path: Path):
+    r = Renderer(tmp_path / "out", eyes=1, max_size=SMALL, video=False)
+    yield r
+    r.close()
+
+
+def _mae(res) -> float:
+    return res.image_error["mae_255"]["mean"]
+
+
+def test_time_warp_with_prediction_has_a_fifth_of_the_image_error_of_vsync(renderer) -> None:
+    trace = turn(100.0, seconds=0.7)
+    vsync = renderer.replay("carmack/vsync", trace)
+    warped = renderer.replay("carmack/timewarp", trace, predict="constant-velocity")
+    assert _mae(warped) * 5 <= _mae(vsync), (_mae(warped), _mae(vsync))
+
+
+def test_the_image_comparison_can_fail(tmp_path: Path) -> None:
+    """Negative control: the same time warp with a deliberately wrong warp pose (2 degrees of
+    yaw) is no longer five times better than vsync."""
+    trace = turn(100.0, seconds=0.7)
+    r = Renderer(tmp_path / "out", eyes=1, max_size=SMALL, video=False, wrong_warp_deg=2.0)
+    try:
+        vsync = r.replay("carmack/vsync", trace)
+        wrong = r.replay("carmack/timewarp", trace, predict="constant-velocity")
+    finally:
+        r.close()
+    assert _mae(wrong) * 5 > _mae(vsync), (_mae(wrong), _mae(vsync))
+
+
+def test_image_error_and_analytic_error_rank_the_strategies_the_same(renderer) -> None:
+    names = ["carmack/two-cpu", "carmack/vsync", "carmack/timewarp", "carmack/continuous-warp"]
+    got = [renderer.replay(n, TRACE, start_s=38.0, seconds=1.5) for n in names]
+    analytic = [r.error_deg["all"]["mean"] for r in got]
+    image = [_mae(r) for r in got]
+    assert np.argsort(analytic).tolist() == np.argsort(image).tolist(), (analytic, image)
+    assert len(set(np.argsort(analytic).tolist())) == 4 and analytic[0] > 3 * analytic[-1]
+
+
+def test_cli_render_writes_json_strip_and_video(cli, tmp_path: Path) -> None:
+    out = tmp_path / "shown"
+    rc, stdout, err = cli("registration", "timewarp", "--trace", str(TRACE), "--start", "38", "--seconds", "0.3",
+                          "--render", "--out", str(out), "--json")
+    assert rc == 0, err
+    o = json.loads(stdout)["pipelines"][0]["image_error"]
+    for k in ("mae_255", "psnr_db"):
+        assert list(o[k]) == ["p50", "p95", "mean"]
+    assert sorted(p.name for p in out.iterdir()) == ["image-error.json", "strip-timewarp.png", "video-timewarp.mp4"]
+    per = json.loads((out / "image-error.json").read_text())["pipelines"][0]["refreshes"]
+    assert len(per) == json.loads(stdout)["pipelines"][0]["refreshes"]
+    import av
+    with av.open(str(out / "video-timewarp.mp4")) as c:
+        frames = sum(1 for _ in c.decode(video=0))
+    assert frames == len(per)
+
+
+def test_render_into_a_file_is_refused_and_writes_nothing(cli, tmp_path: Path) -> None:
+    f = tmp_path / "file"
+    f.write_text("x")
+    rc, out, err = cli("registration", "timewarp", "--trace", str(TRACE), "--seconds", "0.3", "--render", "--out", str(f))
+    assert rc == 2 and err.startswith("error: ") and "--out must be a folder" in err
+    assert f.read_text() == "x" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
