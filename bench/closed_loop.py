@@ -14,7 +14,13 @@ measured in the same run:
   streams refresh chunks, so the two are the same size, set by the chunk (refreshes x lines x
   bands), not by the run's length.
 
-Usage: ``.venv/bin/python bench/closed_loop.py [--seconds S]`` (default 3600).
+With ``--render``: the same loop with the real compositor in it (``vr-latency registration
+--render``) for the late time warp on the CV1 headset at 2 x 540 x 600, displayed refreshes per
+second next to the compositor alone (per eye per refresh: the eye buffer's upload, as warpd
+uploads each frame from shared memory, one warp and the read-back) on the same GL
+context; the issue's target is at most 3x, the scene renders and the comparison included.
+
+Usage: ``.venv/bin/python bench/closed_loop.py [--seconds S] [--render]`` (default 3600 s; 2 s with --render).
 """
 
 from __future__ import annotations
@@ -64,10 +70,58 @@ def hour_trace(seconds: float) -> Trace:
     return Trace("pose", rows, {"source": f"{TRACE.name}, forwards and backwards"}, f"{TRACE.name} x{k}")
 
 
+def render_bench(seconds: float) -> int:
+    """--render: the closed loop with the compositor in it at 2 x 540 x 600, against the compositor alone."""
+    import tempfile
+
+    from devices.pose import Pose
+    from latency.registration_render import Renderer
+    from warp.gpu import EyeTextures
+
+    start = 38.0              # a fast head turn of the real trace
+    with tempfile.TemporaryDirectory() as tmp:
+        r = Renderer(Path(tmp) / "out", eyes=2, video=False)
+        try:
+            t0 = time.perf_counter()
+            res = r.replay("carmack/timewarp", TRACE, headset="cv1", predict="constant-velocity", start_s=start, seconds=seconds)
+            loop_s = time.perf_counter() - t0
+            run = r.runs[-1]
+            n = res.refreshes
+            # the compositor alone, same context, display and eye-buffer size: one warp and read-back per eye per refresh
+            eye = r.scene.render(Pose(), run.src_fov, run.src_w, run.src_h)
+            src = EyeTextures(r.ctx, eye)
+            q = np.array([0.0, 0.0, 0.0, 1.0])
+            t0 = time.perf_counter()
+            for i in range(n):
+                for e in run.eyes:
+                    src.update(eye)        # warpd uploads each new frame from shared memory
+                    a = Pose((0.0, np.sin(0.001 * i), 0.0, np.cos(0.001 * i)), tuple(e))
+                    b = Pose((0.0, np.sin(0.001 * i + 0.002), 0.0, np.cos(0.001 * i + 0.002)), tuple(e))
+                    run.comp.composite(src, a, b, age_ns=5_000_000, age_end_ns=20_000_000).read()
+            comp_s = time.perf_counter() - t0
+            src.release()
+            del q
+        finally:
+            r.close()
+    d = run.display
+    print(f"closed loop --render: timewarp on cv1, constant-velocity prediction, {seconds:g} s of {TRACE.name} from {start:g} s, "
+          f"2 x {d.width_px} x {d.height_px} (eye buffers {run.src_w} x {run.src_h}), {os.cpu_count()} CPUs, Mesa llvmpipe")
+    print(f"  compositor alone   {n:>5} refreshes in {comp_s:7.2f} s: {n / comp_s:7.1f} refreshes/s (eye-buffer upload + warp + read-back, both eyes)")
+    print(f"  closed loop        {n:>5} refreshes in {loop_s:7.2f} s: {n / loop_s:7.1f} refreshes/s "
+          f"(model, eye buffers, warps, truth in {len(run.truth_bands)} bands, comparison)")
+    print(f"  ratio              {loop_s / comp_s:.2f}x the compositor alone (target <= 3x)")
+    print(f"  image error        mae {res.image_error['mae_255']['mean']:.2f}/255, PSNR {res.image_error['psnr_db']['mean']:.1f} dB")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=3600.0, help="simulated seconds (default one hour)")
+    ap.add_argument("--seconds", type=float, default=None, help="simulated seconds (default one hour; --render: 2 s)")
+    ap.add_argument("--render", action="store_true", help="benchmark --render (the compositor in the loop) instead")
     args = ap.parse_args()
+    if args.render:
+        return render_bench(args.seconds or 2.0)
+    args.seconds = args.seconds or 3600.0
     ti = TraceInput(hour_trace(args.seconds))
     # the bare model: the same config and refresh count the closed loop runs
     probe = registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=1.0)

@@ -55,7 +55,7 @@ __all__ = ["Renderer", "check_out_dir", "render_display", "MAX_SIZE", "TRUTH_BAN
 MAX_SIZE = (540, 600)
 """Largest rendered image per eye (width, height), px."""
 TRUTH_BANDS = 16
-OVERSCAN_DEG = 20.0
+OVERSCAN_DEG = 10.0
 EYE_OFFSET_M = 0.032
 STRIP_REFRESHES = 4
 VIDEO_SECONDS = 5.0
@@ -150,9 +150,9 @@ class _Run:
             scene, ctx = self.r.scene, self.r.ctx
             if self.cfg.warp.mode == "none":
                 d = self.display
-                got = [scene.render(self._pose(q, e), d.fov, d.width_px, d.height_px).color for e in self.eyes]
+                got = [scene.render(self._pose(q, e), d.fov, d.width_px, d.height_px, depth=False).color for e in self.eyes]
             else:
-                got = [EyeTextures(ctx, scene.render(self._pose(q, e), self.src_fov, self.src_w, self.src_h)) for e in self.eyes]
+                got = [EyeTextures(ctx, scene.render(self._pose(q, e), self.src_fov, self.src_w, self.src_h, depth=False)) for e in self.eyes]
             self.frames[f] = got
         return got
 
@@ -216,7 +216,7 @@ class _Run:
                 truth = np.zeros_like(img)
                 for b, q in zip(self.truth_bands, truth_q):
                     x, y, w, h = b.rect
-                    truth[y:y + h, x:x + w] = r.scene.render(self._pose(q, eye), d.fov, d.width_px, d.height_px, window=b.rect).color
+                    truth[y:y + h, x:x + w] = r.scene.render(self._pose(q, eye), d.fov, d.width_px, d.height_px, window=b.rect, depth=False).color
                 shown_eyes.append(img)
                 truth_eyes.append(truth)
             shown = np.concatenate(shown_eyes, axis=1)

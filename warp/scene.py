@@ -180,12 +180,14 @@ class Scene:
             self._targets[key] = (msaa, resolved, depth_fbo)
         return self._targets[key]
 
-    def render(self, pose: Pose, fov: Fov, width: int, height: int, *, window: tuple[int, int, int, int] | None = None) -> EyeBuffer:
+    def render(self, pose: Pose, fov: Fov, width: int, height: int, *, window: tuple[int, int, int, int] | None = None,
+               depth: bool = True) -> EyeBuffer:
         """The scene seen from ``pose`` (world from eye) through ``fov``, ``width`` x ``height`` px.
 
         ``window`` (x, y, w, h), displayed pixels of that image (row 0 top): render only that
         rectangle, as a ``w x h`` image equal to those pixels of the whole render (the closed
-        loop renders the ground truth band by band, each band at its own true pose)."""
+        loop renders the ground truth band by band, each band at its own true pose).
+        ``depth=False``: colour only (no depth pass, ``EyeBuffer.depth`` None), for rotation-only uses."""
         width, height = int(width), int(height)
         if width <= 0 or height <= 0:
             raise WarpError("scene", f"image size must be positive, got {width}x{height}")
@@ -214,6 +216,8 @@ class Scene:
             msaa.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
             self._color_vao.render(moderngl.TRIANGLES)
             ctx.copy_framebuffer(resolved.fbo, msaa)  # multisample resolve
+            if not depth:
+                return EyeBuffer(color=resolved.read(), pose=pose, fov=fov)
 
             depth_fbo.use()
             depth_fbo.viewport = (0, 0, width, height)

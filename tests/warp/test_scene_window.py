@@ -34,3 +34,12 @@ def test_window_outside_the_image_is_refused(ctx) -> None:
     with pytest.raises(WarpError):
         scene.render(Pose(), FOV, 120, 90, window=(100, 0, 30, 10))
     scene.release()
+
+
+def test_colour_only_render_has_the_same_colour_and_no_depth(ctx) -> None:
+    scene = Scene(ctx)
+    pose = Pose((0.0, 0.3, 0.0, 0.954), (0.0, 0.0, 0.0))
+    full, colour = scene.render(pose, FOV, 64, 48), scene.render(pose, FOV, 64, 48, depth=False)
+    assert colour.depth is None and full.depth is not None
+    np.testing.assert_array_equal(colour.color, full.color)
+    scene.release()
