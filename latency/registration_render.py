@@ -139,6 +139,7 @@ class _Run:
         self.video = None
         self.video_left = 0
         self.video_path: Path | None = None
+        self.r_log = None                       # the run's event log, set by the hook
 
     # -- helpers ----------------------------------------------------------------------------------
     def _pose(self, q: np.ndarray, eye: np.ndarray) -> Pose:
@@ -169,15 +170,12 @@ class _Run:
     def _line_slices(self, i0: int, i1: int) -> tuple[slice, slice]:
         """Pixels of scanlines i0..i1 (scan order, inclusive)."""
         d = self.display
-        from warp.scan import Band
-        dummy = Band(0, i0, i1, 0.0, 0.0, (0, 0, 0, 0))
         if d.scan_direction == "top-to-bottom":
             return slice(i0, i1 + 1), slice(None)
         if d.scan_direction == "bottom-to-top":
             return slice(d.height_px - 1 - i1, d.height_px - i0), slice(None)
         if d.scan_direction == "left-to-right":
             return slice(None), slice(i0, i1 + 1)
-        del dummy
         return slice(None), slice(d.width_px - 1 - i1, d.width_px - i0)
 
     # -- one chunk ---------------------------------------------------------------------------------
@@ -416,5 +414,4 @@ class Renderer:
             if run.video_path is not None and run.video_path.exists():
                 run.video_path.unlink()
             run.release()
-        self.runs_closed = True
         self.scene.release()

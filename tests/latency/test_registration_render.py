@@ -82,3 +82,14 @@ def test_render_into_a_file_is_refused_and_writes_nothing(cli, tmp_path: Path) -
     rc, out, err = cli("registration", "timewarp", "--trace", str(TRACE), "--seconds", "0.3", "--render", "--out", str(f))
     assert rc == 2 and err.startswith("error: ") and "--out must be a folder" in err
     assert f.read_text() == "x" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_every_kind_of_pipeline_renders_in_the_order_of_its_analytic_error(renderer) -> None:
+    """A constant 100 deg/s turn through a torn (unsynchronized), a plain, a late-warped and a
+    continuously warped pipeline: image error in the order of the analytic error."""
+    names = ["carmack/vsync", "carmack/timewarp", "carmack/unsynchronized", "carmack/continuous-warp"]
+    got = [renderer.replay(n, turn(100.0, seconds=0.6)) for n in names]
+    analytic = [r.error_deg["all"]["mean"] for r in got]
+    image = [_mae(r) for r in got]
+    assert analytic == sorted(analytic, reverse=True), analytic
+    assert np.argsort(analytic).tolist() == np.argsort(image).tolist(), (analytic, image)
