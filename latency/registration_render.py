@@ -415,3 +415,4 @@ class Renderer:
                 run.video_path.unlink()
             run.release()
         self.scene.release()
+        self.ctx.release()

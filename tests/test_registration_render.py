@@ -1,7 +1,8 @@
 """--render: the real compositor in the closed loop (real EGL context, real scene, real warps).
 
 Image error (rendered display against the scene rendered at the true pose of each band's
-photon time) must tell the same story as the analytic registration error."""
+photon time) must tell the same story as the analytic registration error. (Here, not in
+tests/latency/, because it renders: the latency tests collect without GL.)"""
 
 from __future__ import annotations
 
@@ -14,9 +15,21 @@ import pytest
 from latency.registration_render import Renderer
 from tests.latency.synthetic import turn
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 TRACE = ROOT / "data" / "head" / "mmsys18-user1-quaternion.txt"
 SMALL = (160, 120)
+
+
+@pytest.fixture
+def cli(capsys):
+    """Run ``vr-latency`` in process: (exit status, stdout, stderr)."""
+    from latency.cli import main
+
+    def run(*argv: str) -> tuple[int, str, str]:
+        rc = main(list(argv))
+        out = capsys.readouterr()
+        return rc, out.out, out.err
+    return run
 
 
 @pytest.fixture
