@@ -110,6 +110,11 @@ class TraceInput:
                 raise LatencyError(trace.where(int(np.argmax(bad))), "the trace has no orientation there (the closed loop needs one per sample)")
             self.q = hemisphere_align(q / np.linalg.norm(q, axis=1, keepdims=True))
             self.omega = None
+        # each segment's slerp, prepared once: half the rotation angle between its ends, and its sine
+        a, b = self.q[:-1], Q.align(self.q[1:], self.q[:-1])
+        self._next = b
+        self._half = 2.0 * np.arctan2(np.sqrt(np.einsum("ij,ij->i", a - b, a - b)), np.sqrt(np.einsum("ij,ij->i", a + b, a + b)))
+        self._sin = np.sin(self._half)
         self.noise_rad = float(np.radians(noise_deg))
         self.seed = int(seed)
 
@@ -138,7 +143,13 @@ class TraceInput:
         t = np.asarray(t_ns, dtype=np.int64)
         flat = t.reshape(-1)
         i, f = self._segment(flat)
-        return Q.slerp(self.q[i], self.q[i + 1], f).reshape(t.shape + (4,))
+        half, sin = self._half[i], self._sin[i]
+        small = half < 1e-6
+        safe = np.where(small, 1.0, sin)
+        ka = np.where(small, 1.0 - f, np.sin((1.0 - f) * half) / safe)
+        kb = np.where(small, f, np.sin(f * half) / safe)
+        q = ka[:, None] * self.q[i] + kb[:, None] * self._next[i]     # slerp (unit length up to ~1e-13)
+        return q.reshape(t.shape + (4,))
 
     def angular_speed_deg_s(self, t_ns: np.ndarray) -> np.ndarray:
         """The true head's angular speed (deg/s) at instants ns: that of the segment holding each."""

@@ -36,3 +36,20 @@ def test_slerp_matches_scipy() -> None:
     want = Slerp([0.0, 1.0], Rotation.concatenate([a, b]))(f)
     got = Q.slerp(np.repeat(a.as_quat()[None], 11, 0), np.repeat(-b.as_quat()[None], 11, 0), f)  # -b: same rotation
     np.testing.assert_allclose(Q.angle_between(got, want.as_quat()), 0.0, atol=1e-12)
+
+
+def test_trace_truth_is_the_slerp_of_its_samples() -> None:
+    """TraceInput.truth (segment slerps prepared once) against scipy's Slerp of the same samples."""
+    from latency.trace_input import TraceInput
+    from tests.latency.synthetic import turn
+
+    tr = turn(0.0, seconds=0.05, hz=100.0)
+    rots = Rotation.random(len(tr), random_state=7)
+    q = rots.as_quat()
+    for j, c in enumerate(("qx", "qy", "qz", "qw")):
+        tr.data[c] = q[:, j]
+    ti = TraceInput(tr)
+    t = np.linspace(tr.t_ns[0], tr.t_ns[-1], 301).astype(np.int64)
+    want = Slerp(tr.t_ns.astype(float), rots)(t.astype(float))
+    np.testing.assert_allclose(Q.angle_between(ti.truth(t), want.as_quat()), 0.0, atol=1e-7)
+    np.testing.assert_allclose(np.linalg.norm(ti.truth(t), axis=1), 1.0, atol=1e-12)
