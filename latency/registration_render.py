@@ -104,9 +104,11 @@ def _source(display: DisplaySpec) -> tuple[Fov, int, int]:
 
 def image_error(shown: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     """(mean absolute error of RGB in 0..255, PSNR in dB) between two uint8 images."""
-    d = shown[..., :3].astype(np.float64) - truth[..., :3].astype(np.float64)
-    mse = float(np.mean(d * d))
-    return float(np.mean(np.abs(d))), 10.0 * math.log10(255.0 ** 2 / max(mse, 1e-10))
+    d = shown[..., :3].astype(np.int32) - truth[..., :3].astype(np.int32)
+    n = d.size
+    flat = d.reshape(-1).astype(np.float32)
+    mse = float(np.dot(flat, flat)) / n           # BLAS sum of squares
+    return float(np.abs(d).sum(dtype=np.int64)) / n, 10.0 * math.log10(255.0 ** 2 / max(mse, 1e-10))
 
 
 def _yaw(q: np.ndarray, deg: float) -> np.ndarray:
