@@ -101,3 +101,15 @@ def test_per_scanline_interpolation_removes_the_shear() -> None:
     shear = off.error_deg["bottom"]["mean"] - off.error_deg["top"]["mean"]
     assert shear == pytest.approx(100.0 * scanout_s, rel=0.02)
     assert off.error_deg["top"]["mean"] < 0.05
+
+
+def test_sensor_noise_is_seeded_per_sample_and_of_its_size() -> None:
+    sigma = 0.2
+    _, clean = _run("carmack/vsync", turn(100.0))
+    _, noisy = _run("carmack/vsync", turn(100.0), sets=[f"sensor.noise_deg={sigma}"])
+    _, again = _run("carmack/vsync", turn(100.0), sets=[f"sensor.noise_deg={sigma}"])
+    _, other = _run("carmack/vsync", turn(100.0), sets=[f"sensor.noise_deg={sigma}"], seed=9)
+    np.testing.assert_array_equal(noisy["error"], again["error"])        # same seed, same run
+    assert np.abs(noisy["error"] - other["error"]).mean() > 0.1 * sigma  # another seed, other noise
+    shift = np.abs(noisy["error"] - clean["error"]).mean()
+    assert 0.2 * sigma < shift < 3 * sigma, shift
