@@ -26,6 +26,7 @@ Usage: ``.venv/bin/python bench/closed_loop.py [--seconds S] [--render]`` (defau
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import sys
 import time
@@ -131,6 +132,7 @@ def main() -> int:
     Model(cfg).run()
     bare_s = time.perf_counter() - t0
     del cfg
+    gc.collect()          # the bare run's model (simpy processes hold cycles) goes before the timed loop starts
 
     t0 = time.perf_counter()
     r = registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=args.seconds)
