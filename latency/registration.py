@@ -50,7 +50,7 @@ from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
 from latency.pipeline import Model
 from latency.quantiles import Quantiles
-from latency.records import EventLog
+from latency.records import EventLog, no_cyclic_gc
 from latency.shown import Showing, Shown, scan_positions
 from latency.trace_input import IDEAL_DIFF_NS, PREDICTORS, TraceInput, load_input, predict
 from warp.limits import DEFAULT_LIMITS, WarpLimits, limit_pose
@@ -384,27 +384,28 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     frames_shown, newest = 0, -1             # shown frame ids never decrease: count the new ones
     limited = 0
     max_age = DEFAULT_LIMITS.max_age_ns
-    for c in loop.chunks():
-        if on_chunk is not None:
-            on_chunk(loop, c)
-        deg = np.degrees(c.error)
-        view_ms = (c.shown.photon - c.shown.measured) / 1e6
-        for p, j in cols.items():
-            err_q[p].add(deg[:, j])
-            view_q[p].add(view_ms[:, j])
-        err_q["all"].add(deg)
-        view_q["all"].add(view_ms)
-        view_line_sum += view_ms.sum(axis=0)
-        b = (c.shown.refresh - cfg.warmup_frames) // per
-        np.add.at(heat_sum, b, deg)
-        np.add.at(heat_n, b, 1)
-        np.add.at(speed_sum, b, ti.angular_speed_deg_s(origin + c.shown.vsync))
-        frames_shown += int((c.frames > newest).sum())
-        newest = max(newest, int(c.frames[-1]))
-        if c.age_first is not None:
-            limited += int(((c.age_first > max_age) | (c.age_last > max_age)).sum())
-        if keep:
-            kept.append(deg.astype(np.float32))
+    with no_cyclic_gc():     # the log's records are many and hold no cycles: see latency.records
+        for c in loop.chunks():
+            if on_chunk is not None:
+                on_chunk(loop, c)
+            deg = np.degrees(c.error)
+            view_ms = (c.shown.photon - c.shown.measured) / 1e6
+            for p, j in cols.items():
+                err_q[p].add(deg[:, j])
+                view_q[p].add(view_ms[:, j])
+            err_q["all"].add(deg)
+            view_q["all"].add(view_ms)
+            view_line_sum += view_ms.sum(axis=0)
+            b = (c.shown.refresh - cfg.warmup_frames) // per
+            np.add.at(heat_sum, b, deg)
+            np.add.at(heat_n, b, 1)
+            np.add.at(speed_sum, b, ti.angular_speed_deg_s(origin + c.shown.vsync))
+            frames_shown += int((c.frames > newest).sum())
+            newest = max(newest, int(c.frames[-1]))
+            if c.age_first is not None:
+                limited += int(((c.age_first > max_age) | (c.age_last > max_age)).sum())
+            if keep:
+                kept.append(deg.astype(np.float32))
     ppd, assumed = px_per_degree(cfg)
     w0 = cfg.warmup_frames
     t0 = (origin - ti.first_ns) / 1e9
