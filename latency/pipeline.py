@@ -158,13 +158,28 @@ class Model:
 
     # -- GPU and presentation ------------------------------------------------------------------
     def _gpu(self, index: int) -> Proc:
+        """GPU ``index``: takes its frames (``index``, ``index + count``, ...) off its driver queue
+        in order and draws them. With vsync presentation and no warp, frame k may not start before
+        frame k - swap_chain + 1 is on screen (its buffer is free); the GPU waits for that buffer
+        *before* taking frame k off the queue, so a frame waiting for a buffer still counts toward
+        ``gpu.buffered_frames`` and the submitting thread stays blocked (docs/latency.md, GPU-bound
+        queueing, gives the closed form this matches)."""
         env, cfg, clock = self.env, self.cfg, self.clock
         q = self._gpu_q[index]
         frames = self.log.frames
         chain = cfg.present.swap_chain - 1
         back_pressure = cfg.warp.mode == "none" and cfg.present.mode == "vsync"
+        k = index                                  # the next frame id this GPU draws
         while True:
+            j = k - chain
+            if back_pressure and j >= 0:
+                if j >= len(frames) or frames[j].present < 0:
+                    ev = self._waiting.setdefault(j, env.event())   # fired when frame j's flip is known
+                    yield ev
+                if frames[j].present > env.now:                     # the flip is at a later vsync
+                    yield env.timeout(frames[j].present - env.now)
             f = yield from q.get()
+            k += cfg.gpu.count
             now = env.now
             if cfg.gpu.start == "streaming":
                 start = max(now, f.render_start + cfg.gpu.stream_lag_ns)
@@ -172,14 +187,6 @@ class Model:
                 start = clock.next(now)
             else:
                 start = now
-            j = f.id - chain
-            if back_pressure and j >= 0:
-                if frames[j].present < 0:      # its buffer is still in use: wait until it is on screen
-                    ev = self._waiting.setdefault(j, env.event())
-                    yield ev
-                    now = env.now
-                    start = max(start, now)
-                start = max(start, frames[j].present)
             f.gpu = index
             t = start
             if cfg.input.view == "gpu-start":
