@@ -9,6 +9,7 @@ and converted once to integer nanoseconds; a bad value raises :class:`LatencyCon
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -175,6 +176,12 @@ class PipelineConfig:
         return 2 * n if self.scanout.eyes == "sequential" else n
 
 
+def _unknown(key: str, known: tuple[str, ...] | None = None) -> str:
+    """``unknown key``, with the nearest known key when one is close (``did you mean gpu.draw_ms?``)."""
+    near = difflib.get_close_matches(key, known if known is not None else tuple(SCHEMA), n=1, cutoff=0.75)
+    return f"unknown key; did you mean {near[0]}?" if near else "unknown key"
+
+
 def _flatten(table: dict[str, Any], where: str, allowed_sections: tuple[str, ...], allowed_top: tuple[str, ...]) -> dict[str, Any]:
     """``{"cpu": {"render_ms": 4}}`` -> ``{"cpu.render_ms": 4}``, rejecting unknown keys."""
     flat: dict[str, Any] = {}
@@ -185,12 +192,12 @@ def _flatten(table: dict[str, Any], where: str, allowed_sections: tuple[str, ...
             for sub, v in value.items():
                 full = f"{key}.{sub}"
                 if full not in SCHEMA:
-                    raise LatencyConfigError(f"{where}: {full}", "unknown key")
+                    raise LatencyConfigError(f"{where}: {full}", _unknown(full))
                 flat[full] = v
         elif key in allowed_top:
             flat[key] = value
         else:
-            raise LatencyConfigError(f"{where}: {key}", "unknown key")
+            raise LatencyConfigError(f"{where}: {key}", _unknown(key, allowed_sections + allowed_top))
     return flat
 
 
@@ -201,7 +208,7 @@ def parse_set(item: str) -> tuple[str, Any]:
     if not sep or not key:
         raise LatencyConfigError(f"--set: {item}", "expected key.path=value")
     if key not in SCHEMA:
-        raise LatencyConfigError(f"--set: {key}", "unknown key")
+        raise LatencyConfigError(f"--set: {key}", _unknown(key))
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:

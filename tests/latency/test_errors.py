@@ -201,3 +201,18 @@ def test_debug_shows_the_traceback(cli):
     rc, _out, err = cli("budget", "vsync", "--set", "display.refresh_hz=0", "--debug")
     assert rc == 2
     assert "Traceback" in err and err.rstrip().splitlines()[-1].startswith("error: --set: display.refresh_hz")
+
+
+@pytest.mark.parametrize("item, line", [
+    ("gpu.draw=5", "error: --set: gpu.draw: unknown key; did you mean gpu.draw_ms?"),
+    ("display.refresh=90", "error: --set: display.refresh: unknown key; did you mean display.refresh_hz?"),
+    ("gpu.buffered_frame=2", "error: --set: gpu.buffered_frame: unknown key; did you mean gpu.buffered_frames?"),
+    ("zzz.qqq=1", "error: --set: zzz.qqq: unknown key"),          # nothing near: no guess
+])
+def test_unknown_key_suggests_the_near_one(cli, item, line):
+    assert _one_error_line(*cli("budget", "vsync", "--set", item)) == line
+
+
+def test_unknown_key_in_a_file_suggests_too(cli, tmp_path):
+    p = _write(tmp_path, "[gpu]\ndraw = 5.0\n", "p.toml")
+    assert _one_error_line(*cli("budget", str(p))) == f"error: {p}: gpu.draw: unknown key; did you mean gpu.draw_ms?"
