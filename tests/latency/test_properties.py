@@ -146,3 +146,41 @@ def test_sampled_lines_agree_with_every_line(run_budget, name):
         assert s[pos] == e[pos]                                 # the same lines, the same figures
     assert s["all"]["mean"] == pytest.approx(e["all"]["mean"], abs=0.05)      # 129 evenly spaced lines: little bias
     assert s["all"]["min"] >= e["all"]["min"] and s["all"]["max"] <= e["all"]["max"]
+
+
+# -- within one refresh, a later scanline never shows an older frame ---------------------------
+
+import configs  # noqa: E402
+from latency.config import load_pipeline  # noqa: E402
+from latency.pipeline import simulate  # noqa: E402
+
+def _older_later(frame_ids: np.ndarray, sim_start: np.ndarray) -> np.ndarray:
+    """(N,) per refresh: True when some line, in scan order, shows an older frame (a lower id, or
+    content simulated earlier) than a line scanned before it. ``frame_ids`` is (N, K) in scan order."""
+    content = sim_start[frame_ids]
+    return (np.diff(frame_ids, axis=1) < 0).any(axis=1) | (np.diff(content, axis=1) < 0).any(axis=1)
+
+
+_EVERY = [(p, h) for p in configs.names("pipelines") for h in [None, *configs.names("headsets")]]
+
+
+@pytest.mark.parametrize("pipeline, headset", _EVERY, ids=[f"{p}@{h or 'own'}" for p, h in _EVERY])
+def test_a_later_scanline_never_shows_an_older_frame(pipeline, headset):
+    """Over every shipped strategy and headset, every line of the panel: along the scan, the frame
+    shown only gets newer (continuous warp's lower bands may show a frame its upper bands do not
+    have yet, never the reverse; a tear brings in a newer frame, never an older one)."""
+    from latency.shown import Showing
+
+    cfg = load_pipeline(pipeline, headset=headset, sets=['report.lines="all"'], frames=40)
+    log = simulate(cfg)
+    pos = np.arange(cfg.scan_lines)                     # scan order, every line
+    sh = Showing(cfg, log).refreshes(cfg.warmup_frames, cfg.frames, pos)
+    bad = _older_later(sh.frame, log.frame_array("sim_start"))
+    assert not bad.any(), f"refresh {int(sh.refresh[np.argmax(bad)])} shows an older frame lower down"
+
+
+def test_older_frame_check_can_fail():
+    """Negative control: one line that goes back to the previous frame is caught."""
+    ids = np.array([[3, 3, 4, 4], [4, 4, 4, 4], [4, 5, 4, 5]])
+    sim_start = np.arange(6) * 10
+    assert _older_later(ids, sim_start).tolist() == [False, False, True]
