@@ -16,6 +16,7 @@ import sys
 import textwrap
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from rich.console import Console
 
@@ -28,7 +29,7 @@ from latency.errors import LatencyError
 from latency.metrics import Budget, measure
 from latency.pipeline import Model
 from latency.report import (budget_json, compare_rows, compare_table, dumps, markdown, stage_rows,
-                            stage_table, summary_rows, summary_table)
+                            stage_table, summary_rows, summary_table, sweep_table)
 from latency.timeline import MAX_TIMELINE_FRAMES, frames_shown, render_timeline
 
 __all__ = ["main", "ARTICLE_ORDER"]
@@ -45,7 +46,8 @@ ARTICLE_ORDER = (
 class _Progress:
     """A progress bar on stderr that appears only once the command has run for a second."""
 
-    def __init__(self, total: int, clock=time.perf_counter, console: Console | None = None) -> None:
+    def __init__(self, total: int, clock=time.perf_counter, console: Console | None = None, label: str = "simulating") -> None:
+        self._label = label
         self._clock = clock
         self._t0 = clock()
         self._total = total
@@ -60,7 +62,7 @@ class _Progress:
 
     def update(self, fraction: float) -> None:
         if self._bar is None and self._clock() - self._t0 > 1.0:
-            self._bar = Progress(TextColumn("simulating"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+            self._bar = Progress(TextColumn(self._label), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                                  TimeRemainingColumn(), console=self._console or Console(stderr=True), transient=True)
             self._bar.start()
             self._task = self._bar.add_task("sim", total=self._total)
@@ -69,6 +71,11 @@ class _Progress:
 
     def next(self) -> None:
         self._done += 1
+
+    def set(self, done: int) -> None:
+        """``done`` of the total are finished (the sweep's points)."""
+        self._done = done
+        self.update(0.0)
 
     def close(self) -> None:
         if self._bar is not None:
@@ -165,6 +172,25 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("b", metavar="B", help="the pipeline compared with A (name or TOML file)")
     _common(c)
     c.add_argument("--json", action="store_true", help="print JSON; figures in ms")
+    w = sub.add_parser("sweep", help="budget runs over a grid of pipelines, headsets and keys, on Dask", formatter_class=raw,
+                       description=_wrap("Runs every point of SPEC.toml (pipelines x headsets x grid keys, or a seeded "
+                                   "sample) as a budget run on Dask distributed (an embedded local cluster, or the "
+                                   "one at --scheduler) and writes one Parquet row per point: the grid keys, "
+                                   "pipeline, headset, seed and every budget --json figure flattened with dots. "
+                                   "Spec format: docs/latency.md#sweeps."),
+                       epilog=_epilog("""
+                           vr-latency sweep configs/sweeps/late-scheduling-vs-bypass.toml --plot sweep.png
+                           vr-latency sweep my.toml --workers 2 --out my.parquet
+                           vr-latency sweep my.toml --scheduler tcp://127.0.0.1:8786 --resume
+                       """))
+    w.add_argument("spec", metavar="SPEC.toml", help="the sweep spec (TOML)")
+    where = w.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on an existing Dask cluster (default: a local one)")
+    where.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster (default: one per core)")
+    w.add_argument("--out", metavar="RESULTS.parquet", help="results file (default: SPEC with .parquet)")
+    w.add_argument("--resume", action="store_true", help="keep the points already in --out, run only the others")
+    w.add_argument("--plot", metavar="FILE.png", help="a figure per swept key: view latency against it, one line per pipeline")
+    w.add_argument("--debug", action="store_true", help="show tracebacks")
     return p
 
 
@@ -244,9 +270,36 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from latency.sweep import load_spec, run_sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise LatencyError("--workers", f"must be >= 1, got {args.workers}")
+    out = args.out or str(Path(args.spec).with_suffix(".parquet"))
+    if not out.endswith(".parquet"):
+        raise LatencyError("--out", f"must end in .parquet, got {out!r}")
+    if args.plot and not args.plot.lower().endswith(".png"):
+        raise LatencyError("--plot", f"must end in .png, got {args.plot!r}")
+    spec = load_spec(args.spec)            # every point checked before anything runs or is written
+    bar = _Progress(len(spec.points), label="sweeping")
+    try:
+        rows = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers, resume=args.resume,
+                         progress=lambda done, total: bar.set(done))
+    finally:
+        bar.close()
+    console = Console(stderr=False)
+    console.print(sweep_table(rows, spec.keys))
+    print(f"wrote {len(rows)} rows to {out}")
+    if args.plot:
+        from latency.plot import write_sweep_plot
+        write_sweep_plot(rows, spec.keys, args.plot)
+        print(f"wrote the plot to {args.plot}")
+    return 0
+
+
 def _main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
-    return {"budget": _budget, "timeline": _timeline, "compare": _compare}[args.command](args)
+    return {"budget": _budget, "timeline": _timeline, "compare": _compare, "sweep": _sweep}[args.command](args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

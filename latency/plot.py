@@ -71,3 +71,34 @@ def _gantt(ax, b: Budget, count: int) -> None:
     ax.set_ylim(4.6, -0.6)
     ax.set_xlabel("ms (dotted: vsync)")
     ax.set_title(f"{b.cfg.name}: frames {first}–{first + count - 1}", fontsize=9)
+
+
+def write_sweep_plot(rows: list[dict], keys, path: str, figure: str = "view_latency_ms.all.mean") -> None:
+    """One panel per swept key: ``figure`` (ms) against the key's value, one line per pipeline (and
+    headset), averaged over the other keys' values; written atomically to ``path``."""
+    keys = list(keys) or ["pipeline"]
+    fig, axes = plt.subplots(1, len(keys), figsize=(5.5 * len(keys), 4), squeeze=False)
+    for ax, key in zip(axes[0], keys):
+        lines: dict[str, dict] = {}
+        for r in rows:
+            label = r["pipeline"] + (f" on {r['headset']}" if r["headset"] else "")
+            lines.setdefault(label, {}).setdefault(r.get(key), []).append(r[figure])
+        xs_all = sorted({r.get(key) for r in rows}, key=lambda v: (isinstance(v, str), v))
+        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs_all)
+        for label, by_x in lines.items():
+            xs = [x for x in xs_all if x in by_x]
+            ys = [float(np.mean(by_x[x])) for x in xs]
+            ax.plot(xs if numeric else [xs_all.index(x) for x in xs], ys, marker="o", label=label)
+        if not numeric:
+            ax.set_xticks(range(len(xs_all)), [str(x) for x in xs_all], rotation=30, ha="right")
+        ax.set_xlabel(key)
+        ax.set_ylabel(f"{figure} (ms)")
+        others = [k for k in keys if k != key]
+        ax.set_title(f"{figure} against {key}" + (f"\n(mean over {', '.join(others)})" if others else ""), fontsize=9)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    try:
+        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True, error=LatencyError)
+    finally:
+        plt.close(fig)

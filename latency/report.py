@@ -173,3 +173,24 @@ def markdown(header: list[str], rows: list[list[str]], title: str = "") -> str:
     lines.append("| " + " | ".join("---" for _ in header) + " |")
     lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def sweep_table(rows: list[dict[str, Any]], keys: tuple[str, ...] | list[str], n: int = 5) -> Table:
+    """The best points of a sweep (lowest mean view latency over every line), with their inputs."""
+    from latency.sweep import best_rows
+
+    best = best_rows(rows, n=n)
+    t = Table(title=f"best {len(best)} of {len(rows)} points (lowest mean view latency, every line; ms)",
+              title_justify="left")
+    for h in ("pipeline", "headset", *keys):
+        t.add_column(h, justify="left", overflow="fold")
+    for h in ("view mean", "view p99", "action mean", "age mean"):
+        t.add_column(h, justify="right")
+    for r in best:
+        def f(k: str) -> str:
+            v = r.get(k)
+            return "" if v is None else f"{v:.2f}"
+        t.add_row(r["pipeline"], r["headset"] or "(own)", *[str(r.get(k)) for k in keys],
+                  f("view_latency_ms.all.mean"), f("view_latency_ms.all.p99"),
+                  f("action_latency_ms.all.mean"), f("content_age_ms.all.mean"))
+    return t

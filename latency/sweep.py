@@ -1,0 +1,389 @@
+"""``vr-latency sweep SPEC.toml``: budget runs over a grid (or a seeded random sample of it) of
+pipelines x headsets x config keys, executed on Dask distributed, results as one Parquet file.
+
+The spec (TOML)::
+
+    pipelines = ["vsync", "timewarp"]        # names or files, as for budget
+    headsets = ["cv1", "dk2"]                # optional (default: each pipeline's own)
+    frames = 600                             # optional (default: each config's run.frames)
+    seed = 1                                 # optional (default 0): the sweep's seed
+    sample = 20                              # optional: a seeded random sample of 20 grid points
+    [grid]
+    "display.refresh_hz" = [60, 72, 90, 120]            # a list of values
+    "gpu.draw_ms" = { from = 2.0, to = 8.0, step = 2.0 }  # or a range, both ends included
+
+A point is one pipeline, one headset and one value of every grid key; it is run exactly as
+``vr-latency budget PIPELINE --headset H --set KEY=VALUE ... --frames F --seed S --json`` and its
+row holds the grid keys (columns named as in the spec), ``pipeline``, ``headset`` (as the spec
+names them; empty: the pipeline's own), ``seed`` (derived from the sweep's seed and the point
+alone, so results depend neither on worker count nor on order) and every figure of that JSON
+object flattened with dots (``view_latency_ms.all.mean``, ``stages.gpu.mean_ms``, ...).
+
+Every point is loaded and checked before anything runs: a bad spec is one line
+``error: SPEC: key: what`` and nothing is written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import random
+import tomllib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from itertools import product
+from pathlib import Path
+from typing import Any
+
+import configs
+from devices.atomic import atomic_write
+from devices.files import file_problem
+from latency.config import load_pipeline
+from latency.errors import LatencyConfigError, LatencyError
+from latency.schema import SCHEMA
+
+__all__ = ["Spec", "Point", "load_spec", "run_point", "point_row", "run_sweep", "read_results",
+           "write_results", "best_rows", "KEY_COLUMNS", "MAX_POINTS"]
+
+#: Columns that name a point, besides its grid keys.
+KEY_COLUMNS = ("pipeline", "headset", "seed")
+#: The most points one sweep may have (a typo in a range must not queue a billion runs).
+MAX_POINTS = 100_000
+_TOP = ("pipelines", "headsets", "frames", "seed", "sample", "grid")
+
+
+@dataclass(frozen=True)
+class Point:
+    """One run of a sweep: its index in the grid, inputs and derived seed."""
+
+    index: int
+    pipeline: str
+    headset: str                      # "" for the pipeline's own
+    values: tuple[tuple[str, Any], ...]   # (grid key, value), in the spec's key order
+    frames: int | None
+    seed: int
+
+    def sets(self) -> list[str]:
+        """The ``--set KEY=VALUE`` items of this point."""
+        return [f"{k}={_toml(v)}" for k, v in self.values]
+
+    def command(self) -> str:
+        """The ``vr-latency budget`` command line whose ``--json`` this point's row holds."""
+        parts = ["vr-latency budget", self.pipeline]
+        if self.headset:
+            parts += ["--headset", self.headset]
+        for s in self.sets():
+            parts += ["--set", f"'{s}'"]
+        if self.frames is not None:
+            parts += ["--frames", str(self.frames)]
+        return " ".join(parts + ["--seed", str(self.seed), "--json"])
+
+
+@dataclass(frozen=True)
+class Spec:
+    path: str
+    keys: tuple[str, ...]             # grid keys, in the spec's order
+    points: tuple[Point, ...]
+
+
+def _toml(v: Any) -> str:
+    """A TOML literal of a grid value (what ``--set KEY=...`` parses back to the same value)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    raise TypeError(v)
+
+
+def _cell(v: Any) -> Any:
+    """A grid value as a Parquet cell: scalars as they are, tables (distributions) as TOML text."""
+    return _toml(v) if isinstance(v, (dict, list)) else v
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _range(where: str, r: dict[str, Any]) -> list[Any]:
+    if set(r) != {"from", "to", "step"}:
+        extra = sorted(set(r) - {"from", "to", "step"})
+        raise LatencyError(where, f"unknown range key {extra[0]!r} (a range is {{from, to, step}})" if extra
+                           else "a range needs from, to and step")
+    lo, hi, step = r["from"], r["to"], r["step"]
+    if not all(_num(x) for x in (lo, hi, step)):
+        raise LatencyError(where, "from, to and step must be numbers")
+    if step <= 0:
+        raise LatencyError(where, f"step must be > 0, got {step!r}")
+    if hi < lo:
+        raise LatencyError(where, f"empty range: to ({hi!r}) is below from ({lo!r})")
+    n = math.floor((hi - lo) / step + 1e-9) + 1
+    if n > MAX_POINTS:
+        raise LatencyError(where, f"{n} values; at most {MAX_POINTS} points in a sweep")
+    ints = all(isinstance(x, int) for x in (lo, hi, step))
+    return [lo + i * step if ints else round(lo + i * step, 12) for i in range(n)]
+
+
+def _point_seed(seed: int, pipeline: str, headset: str, values: Sequence[tuple[str, Any]]) -> int:
+    """A seed in [0, 2**31) from the sweep's seed and the point's inputs only."""
+    text = json.dumps([seed, pipeline, headset, [[k, _cell(v)] for k, v in values]], sort_keys=True)
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "big") >> 1
+
+
+def _names(where: str, value: Any) -> list[str]:
+    if not isinstance(value, list) or not value:
+        raise LatencyError(where, "must be a non-empty list of names or files")
+    if not all(isinstance(x, str) and x for x in value):
+        raise LatencyError(where, f"must be names or files (strings), got {value!r}")
+    return value
+
+
+def load_spec(path: str) -> Spec:
+    """Read and check a sweep spec; every point is loaded once, so a bad value is found now."""
+    if (problem := file_problem(path, "sweep spec")):
+        raise LatencyError(path, problem)
+    try:
+        table = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise LatencyError(path, "not UTF-8 text: a sweep spec must be a TOML text file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise LatencyError(path, f"not valid TOML: {err}") from None
+    except OSError as err:
+        raise LatencyError(path, err.strerror or str(err)) from None
+    for k in table:
+        if k not in _TOP:
+            raise LatencyError(f"{path}: {k}", f"unknown key (a spec has {', '.join(_TOP)})")
+    if "pipelines" not in table:
+        raise LatencyError(f"{path}: pipelines", "missing: name at least one pipeline")
+    pipelines = _names(f"{path}: pipelines", table["pipelines"])
+    headsets = _names(f"{path}: headsets", table["headsets"]) if "headsets" in table else [""]
+    frames = table.get("frames")
+    if frames is not None and (not isinstance(frames, int) or isinstance(frames, bool) or frames < 1):
+        raise LatencyError(f"{path}: frames", f"must be an integer >= 1, got {frames!r}")
+    seed = table.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise LatencyError(f"{path}: seed", f"must be an integer >= 0, got {seed!r}")
+    grid = table.get("grid", {})
+    if not isinstance(grid, dict):
+        raise LatencyError(f"{path}: grid", "must be a table of KEY = [values] or {from, to, step}")
+    axes: list[tuple[str, list[Any]]] = []
+    for key, spec in grid.items():
+        where = f"{path}: grid.{key}"
+        if key not in SCHEMA:
+            from latency.config import _unknown       # the same suggestion as --set gives
+            raise LatencyError(where, _unknown(key))
+        if key in ("run.frames", "run.seed"):
+            raise LatencyError(where, "set by the spec's frames and seed, not swept")
+        # a table with from/to/step is a range; any other table (a distribution) is one value
+        is_range = isinstance(spec, dict) and bool({"from", "to", "step"} & set(spec))
+        values = _range(where, spec) if is_range else spec
+        if not isinstance(values, list):
+            values = [values]
+        if not values:
+            raise LatencyError(where, "empty range: give at least one value")
+        axes.append((key, values))
+    n_points = len(pipelines) * len(headsets) * math.prod(len(v) for _, v in axes)
+    if n_points > MAX_POINTS:
+        raise LatencyError(f"{path}: grid", f"{n_points} points; at most {MAX_POINTS} in one sweep")
+    combos = list(product(pipelines, headsets, *[v for _, v in axes]))
+    sample = table.get("sample")
+    if sample is not None:
+        if not isinstance(sample, int) or isinstance(sample, bool) or sample < 1:
+            raise LatencyError(f"{path}: sample", f"must be an integer >= 1, got {sample!r}")
+        keep = sorted(random.Random(seed).sample(range(len(combos)), min(sample, len(combos))))
+        combos = [combos[i] for i in keep]
+    keys = tuple(k for k, _ in axes)
+    points = []
+    checked: set[tuple[str, str]] = set()
+    for i, (pipeline, headset, *vals) in enumerate(combos):
+        values = tuple(zip(keys, vals))
+        p = Point(i, pipeline, headset, values, frames, _point_seed(seed, pipeline, headset, values))
+        _check_point(path, p, checked)
+        points.append(p)
+    return Spec(path, keys, tuple(points))
+
+
+def _check_point(path: str, p: Point, checked: set[tuple[str, str]]) -> None:
+    """Load the point's config (no run): a bad name or value is an error naming the spec's key
+    (``pipelines``, ``headsets``, ``frames`` or ``grid.KEY``)."""
+    def load(where: str, **kw: Any) -> None:
+        try:
+            load_pipeline(p.pipeline, **kw)
+        except LatencyConfigError as err:
+            at = err.where or ""
+            if at.startswith("--set: "):
+                key = at.removeprefix("--set: ")
+                value = dict(p.values).get(key)
+                shown = f" (value {_toml(value)})" if value is not None else ""
+                raise LatencyError(f"{path}: grid.{key}", err.what + shown) from None
+            if at == "--frames":
+                raise LatencyError(f"{path}: frames", err.what) from None
+            raise LatencyError(f"{path}: {where}", err.line()) from None
+
+    if (p.pipeline, "") not in checked:           # the name alone, once: "pipelines: x: unknown pipeline"
+        load("pipelines")
+        checked.add((p.pipeline, ""))
+    if p.headset and ("", p.headset) not in checked:
+        load("headsets", headset=p.headset)
+        checked.add(("", p.headset))
+    load(f"grid (point {p.index}: {p.pipeline}{' on ' + p.headset if p.headset else ''})",
+         headset=p.headset or None, sets=p.sets(), frames=p.frames, seed=p.seed)
+
+
+def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
+    """A ``budget --json`` object as ``{"view_latency_ms.all.mean": ...}``; the stage list becomes
+    ``stages.NAME.mean_ms`` / ``stages.NAME.p99_ms``."""
+    out: dict[str, Any] = {}
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            out.update(flatten(v, f"{prefix}{k}."))
+    elif isinstance(obj, list) and all(isinstance(x, dict) and "name" in x for x in obj):
+        for x in obj:
+            out.update(flatten({k: v for k, v in x.items() if k != "name"}, f"{prefix}{x['name']}."))
+    else:
+        out[prefix[:-1]] = obj
+    return out
+
+
+def run_point(p: Point) -> dict[str, Any]:
+    """Run one point (on a Dask worker): its row of inputs and figures."""
+    from latency.metrics import measure
+    from latency.pipeline import simulate
+    from latency.report import budget_json
+
+    cfg = load_pipeline(p.pipeline, headset=p.headset or None, sets=p.sets(), frames=p.frames, seed=p.seed)
+    obj = budget_json(measure(cfg, simulate(cfg)))
+    return point_row(p, obj)
+
+
+def point_row(p: Point, obj: dict[str, Any]) -> dict[str, Any]:
+    """A point's row from its ``budget --json`` object (the object's own pipeline, headset and
+    seed are the point's inputs, already columns)."""
+    row: dict[str, Any] = {k: _cell(v) for k, v in p.values}
+    row.update(pipeline=p.pipeline, headset=p.headset, seed=p.seed)
+    figures = flatten({k: v for k, v in obj.items() if k not in KEY_COLUMNS})
+    row.update(figures)
+    return row
+
+
+def _key(row: dict[str, Any], keys: Sequence[str]) -> str:
+    return json.dumps([row.get(k) for k in (*keys, *KEY_COLUMNS)], sort_keys=True)
+
+
+def read_results(path: str) -> list[dict[str, Any]]:
+    """The rows of a results file (for ``--resume``)."""
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(path).to_pylist()
+    except Exception as err:                  # pyarrow raises several types for a bad file
+        raise LatencyError(path, f"cannot read as Parquet results ({type(err).__name__}: {err})") from None
+
+
+def write_results(path: str, rows: list[dict[str, Any]], keys: Sequence[str]) -> None:
+    """Write ``rows`` as one Parquet table, columns: grid keys, pipeline, headset, seed, figures
+    (in order of first appearance); written atomically."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    names: dict[str, None] = {k: None for k in (*keys, *KEY_COLUMNS)}
+    for r in rows:
+        for k in r:
+            names.setdefault(k, None)
+    columns = {}
+    for name in names:
+        values = [r.get(name) for r in rows]
+        try:
+            columns[name] = pa.array(values)
+        except (pa.ArrowInvalid, pa.ArrowTypeError):      # a key swept over numbers and words
+            columns[name] = pa.array([None if v is None else _toml(v) if not isinstance(v, str) else v for v in values])
+    table = pa.table(columns)
+    atomic_write(path, lambda f: pq.write_table(table, f, compression="zstd"), binary=True, error=LatencyError)
+
+
+def run_sweep(spec: Spec, out: str, *, scheduler: str | None = None, workers: int | None = None,
+              resume: bool = False, progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
+    """Run the spec's points not yet in ``out`` (with ``resume``) on Dask and write every row to
+    ``out``; returns the rows in point order. ``progress(done, total)`` after each point."""
+    keys = spec.keys
+    done: dict[str, dict[str, Any]] = {}
+    if resume and os.path.exists(out):
+        for r in read_results(out):
+            done[_key(r, keys)] = r
+    todo = [p for p in spec.points if _key(_inputs(p), keys) not in done]
+    rows: dict[int, dict[str, Any]] = {}
+    for p in spec.points:
+        k = _key(_inputs(p), keys)
+        if k in done:
+            rows[p.index] = done[k]
+    if todo:
+        for p, row in _execute(todo, scheduler, workers, progress, len(spec.points) - len(todo), len(spec.points)):
+            rows[p.index] = row
+    elif progress is not None:
+        progress(len(spec.points), len(spec.points))
+    ordered = [rows[p.index] for p in spec.points]
+    write_results(out, ordered, keys)
+    return ordered
+
+
+def _inputs(p: Point) -> dict[str, Any]:
+    row: dict[str, Any] = {k: _cell(v) for k, v in p.values}
+    row.update(pipeline=p.pipeline, headset=p.headset, seed=p.seed)
+    return row
+
+
+def _execute(points: list[Point], scheduler: str | None, workers: int | None,
+             progress: Callable[[int, int], None] | None, done0: int, total: int) -> Iterable[tuple[Point, dict[str, Any]]]:
+    """Run ``points`` on a Dask cluster: the one at ``scheduler``, or an embedded local cluster of
+    ``workers`` processes (default: one per core), closed afterwards."""
+    import logging
+
+    from distributed import Client, LocalCluster, as_completed
+
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    cluster = None
+    try:
+        if scheduler:
+            try:
+                client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as err:
+                raise LatencyError("--scheduler", f"cannot reach a Dask scheduler at {scheduler} ({err})") from None
+        else:
+            n = workers or os.cpu_count() or 1
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                                   host="127.0.0.1", silence_logs=logging.ERROR)
+            client = Client(cluster)
+        try:
+            futures = client.map(run_point, points, key=[f"sweep-point-{p.index}-{p.seed}" for p in points], pure=False)
+            index = {f.key: p for f, p in zip(futures, points)}
+            done = done0
+            results = []
+            for fut in as_completed(futures):
+                row = fut.result()
+                done += 1
+                results.append((index[fut.key], row))
+                if progress is not None:
+                    progress(done, total)
+            return results
+        finally:
+            client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def best_rows(rows: list[dict[str, Any]], by: str = "view_latency_ms.all.mean", n: int = 5) -> list[dict[str, Any]]:
+    """The ``n`` rows with the lowest ``by`` (ties in point order)."""
+    have = [r for r in rows if isinstance(r.get(by), (int, float))]
+    return sorted(have, key=lambda r: r[by])[:n]
+
+
+def shipped_pipelines() -> list[str]:
+    return configs.names("pipelines")
