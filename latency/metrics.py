@@ -21,31 +21,109 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from latency.config import PipelineConfig
-from latency.records import FRAME_STAGES, EventLog
-from latency.shown import Showing, scan_positions
+from collections.abc import Callable
 
-__all__ = ["Budget", "measure", "STAGES", "POSITIONS", "stats"]
+from latency.config import PipelineConfig
+from latency.pipeline import Model
+from latency.records import FRAME_STAGES, EventLog
+from latency.shown import Showing, Shown, scan_positions
+
+__all__ = ["Budget", "Figures", "Series", "Accumulator", "measure", "run_budget", "STAGES", "POSITIONS", "stats"]
 
 STAGES = ("sensor", "input", "simulation", "render", "gpu", "warp", "wait", "scanout", "display")
 POSITIONS = ("top", "middle", "bottom", "all")
 
 
+#: Bins of a :class:`Series` histogram at most: 2 MB of counts per figure whatever the run's length.
+MAX_BINS = 1 << 18
+
+
+class Series:
+    """Streaming figures of an int64 ns series fed chunk by chunk, in memory bounded by
+    :data:`MAX_BINS`, whatever the number of values: count, exact sum (so an exact mean), exact
+    min and max, and a histogram for the quantiles. The histogram's bins are ``2**shift`` ns wide,
+    ``shift`` the smallest that covers the values seen in at most ``MAX_BINS`` bins (growing as
+    the range grows, the counts merged, never lost): ``shift`` = 0, exact quantiles, while the
+    values span less than 2**18 ns (0.26 ms); otherwise each value counts at its bin's low edge, so
+    a quantile is low by less than one bin (64 ns for a 16 ms span, 256 ns for 64 ms).
+    The same bins come out whether the values arrive at once or in chunks."""
+
+    __slots__ = ("n", "total", "lo", "hi", "shift", "base", "counts")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.total = 0
+        self.lo = 0
+        self.hi = 0
+        self.shift = 0
+        self.base = 0
+        self.counts: np.ndarray | None = None
+
+    def add(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.int64).ravel()
+        if x.size == 0:
+            return
+        xmin, xmax = int(x.min()), int(x.max())
+        lo, hi = (xmin, xmax) if self.counts is None else (min(self.lo, xmin), max(self.hi, xmax))
+        shift = self.shift
+        while (hi >> shift) - (lo >> shift) + 1 > MAX_BINS:
+            shift += 1
+        first, last = lo >> shift, hi >> shift
+        if self.counts is None:
+            counts = np.zeros(last - first + 1, dtype=np.int64)
+        else:
+            old = self.counts
+            counts = np.zeros(last - first + 1, dtype=np.int64)
+            if shift == self.shift:
+                counts[self.base - first:self.base - first + old.size] = old
+            else:                       # merge 2**(shift - old shift) old bins into each new one
+                bins = ((np.arange(old.size, dtype=np.int64) + self.base) >> (shift - self.shift)) - first
+                np.add.at(counts, bins, old)
+        counts += np.bincount((x >> shift) - first, minlength=counts.size)
+        self.counts, self.base, self.shift, self.lo, self.hi = counts, first, shift, lo, hi
+        self.n += x.size
+        self.total += int(x.sum())
+
+    def quantile(self, q: float) -> float:
+        """The ``q``-th percentile (ns), linear between order statistics as numpy's default."""
+        assert self.counts is not None and self.n
+        h = (self.n - 1) * q / 100.0
+        i = int(np.floor(h))
+        cum = np.cumsum(self.counts)
+        a, b = np.searchsorted(cum, [i, min(i + 1, self.n - 1)], side="right")
+        xa, xb = (int(a) + self.base) << self.shift, (int(b) + self.base) << self.shift
+        return float(xa + (h - i) * (xb - xa))
+
+    def mean(self) -> float:
+        return self.total / self.n
+
+    def stats(self) -> dict[str, float]:
+        """min, mean, p50, p99, max in ms rounded to 0.1 us."""
+        return {
+            "min": round(self.lo / 1e6, 4),
+            "mean": round(self.mean() / 1e6, 4),
+            "p50": round(self.quantile(50) / 1e6, 4),
+            "p99": round(self.quantile(99) / 1e6, 4),
+            "max": round(self.hi / 1e6, 4),
+        }
+
+    def box(self) -> dict[str, float]:
+        """Box-plot figures (ms) for matplotlib's ``bxp``: quartiles, median, whiskers at p1/p99."""
+        return {"med": self.quantile(50) / 1e6, "q1": self.quantile(25) / 1e6, "q3": self.quantile(75) / 1e6,
+                "whislo": self.quantile(1) / 1e6, "whishi": self.quantile(99) / 1e6, "fliers": []}
+
+
 def stats(x_ns: np.ndarray) -> dict[str, float]:
-    """min, mean, p50, p99, max of an ns array, in ms rounded to 0.1 us."""
-    x = np.asarray(x_ns, dtype=np.float64) / 1e6
-    return {
-        "min": round(float(x.min()), 4),
-        "mean": round(float(x.mean()), 4),
-        "p50": round(float(np.percentile(x, 50)), 4),
-        "p99": round(float(np.percentile(x, 99)), 4),
-        "max": round(float(x.max()), 4),
-    }
+    """min, mean, p50, p99, max of an ns array, in ms rounded to 0.1 us (see :class:`Series`)."""
+    s = Series()
+    s.add(x_ns)
+    return s.stats()
 
 
 @dataclass
 class Budget:
-    """The measured figures of one run: (refreshes, lines) int64 ns arrays and counters."""
+    """The measured figures of a run (or of a range of its refreshes): (refreshes, lines) int64
+    ns arrays and counters. Frame ids in ``frame`` index ``log``'s frame arrays."""
 
     cfg: PipelineConfig
     log: EventLog
@@ -62,12 +140,126 @@ class Budget:
     busy_wait_ns: float          # mean busy-wait per shown frame (late frame scheduling)
 
     def positions(self, x: np.ndarray) -> dict[str, np.ndarray]:
-        """Top, middle and bottom line (image order), and every sampled line."""
+        """First, middle and last sampled line in image order (top, middle, bottom; left to right
+        for horizontal scans), and every sampled line."""
         k = x.shape[1]
         return {"top": x[:, 0], "middle": x[:, k // 2], "bottom": x[:, k - 1], "all": x.ravel()}
 
     def summary(self, x: np.ndarray) -> dict[str, dict[str, float]]:
         return {p: stats(v) for p, v in self.positions(x).items()}
+
+    def figures(self) -> "Figures":
+        """This budget's :class:`Figures`, computed as a streamed run computes them."""
+        acc = Accumulator(self.cfg, self.view.shape[1])
+        acc.add(self, 0)
+        acc.warps_missed = self.warps_missed
+        return acc.figures(head=self)
+
+
+@dataclass
+class Figures:
+    """What a report needs of a run, however long: summaries (ms) instead of arrays.
+
+    ``view``, ``action``, ``age``: position -> :func:`stats` (``top``/``middle``/``bottom`` are the
+    first, middle and last sampled line in image order, ``all`` every sampled line); ``stages``:
+    name -> {``top``, ``middle``, ``bottom``, ``all``: mean ms, ``p99``: ms over every line};
+    ``bands``: box-plot figures of the view latency per group of sampled lines (image order);
+    ``head``: the full :class:`Budget` of the first refreshes (timeline, Gantt chart)."""
+
+    cfg: PipelineConfig
+    refreshes: int
+    lines: int
+    view: dict[str, dict[str, float]]
+    action: dict[str, dict[str, float]]
+    age: dict[str, dict[str, float]]
+    stages: dict[str, dict[str, float]]
+    bands: list[dict[str, float]]
+    frames_dropped: int
+    frames_repeated: int
+    warps_missed: int
+    busy_wait_ns: float
+    head: Budget | None = None
+
+
+PLOT_BANDS = 8
+
+
+class Accumulator:
+    """Running figures of a run's refreshes, fed a chunk :class:`Budget` at a time; memory bounded
+    by the number of figures (and one bit per frame for the frames shown), not by refreshes."""
+
+    def __init__(self, cfg: PipelineConfig, lines: int) -> None:
+        self.cfg, self.lines = cfg, lines
+        self.series = {m: {p: Series() for p in POSITIONS} for m in ("view", "action", "age")}
+        self.stage_sums: dict[str, dict[str, int]] = {}
+        self.stage_all: dict[str, Series] = {}
+        self.groups = np.array_split(np.arange(lines), min(PLOT_BANDS, lines))
+        self.band_series = [Series() for _ in self.groups]
+        self.refreshes = 0
+        self.shown = np.zeros(1024, dtype=bool)     # frame id -> shown by some measured line
+        self.first_id = -1
+        self.last_id = -1
+        self.busy_total = 0
+        self.repeated = 0
+        self.prev_last = None                       # the previous chunk's last line's frame
+        self.warps_missed = 0
+
+    def add(self, b: Budget, frame_base: int) -> None:
+        """Add chunk ``b`` whose frame ids are ``b.frame + frame_base``."""
+        pick = (0, self.lines // 2, self.lines - 1)
+        for m, x in (("view", b.view), ("action", b.action), ("age", b.age)):
+            ser = self.series[m]
+            for p, k in zip(POSITIONS, pick):
+                ser[p].add(x[:, k])
+            ser["all"].add(x)
+        for name, x in b.stages.items():
+            sums = self.stage_sums.setdefault(name, dict.fromkeys(POSITIONS, 0))
+            for p, k in zip(POSITIONS, pick):
+                sums[p] += int(x[:, k].sum())
+            sums["all"] += int(x.sum())
+            self.stage_all.setdefault(name, Series()).add(x)
+        for g, ser in zip(self.groups, self.band_series):
+            ser.add(b.view[:, g])
+        n = b.view.shape[0]
+        self.refreshes += n
+        f = b.frame
+        ids = np.unique(f) + frame_base
+        if ids[-1] >= self.shown.size:
+            self.shown = np.concatenate([self.shown, np.zeros(max(ids[-1] + 1, 2 * self.shown.size) - self.shown.size, bool)])
+        new = ids[~self.shown[ids]]
+        self.shown[new] = True
+        self.busy_total += int(b.log.frame_array("busy_wait")[new - frame_base].sum())
+        self.first_id = int(ids[0]) if self.first_id < 0 else min(self.first_id, int(ids[0]))
+        self.last_id = max(self.last_id, int(ids[-1]))
+        last = f[:, -1:] + frame_base
+        self.repeated += int(np.all(f[1:] + frame_base == last[:-1], axis=1).sum())
+        if self.prev_last is not None:
+            self.repeated += int(np.all(f[0] + frame_base == self.prev_last))
+        self.prev_last = int(last[-1, 0])
+
+    def figures(self, head: Budget | None = None) -> Figures:
+        shown = int(self.shown.sum())
+        total = self.refreshes * self.lines
+
+        def stage(name: str) -> dict[str, float]:
+            sums = self.stage_sums[name]
+            out = {p: round(sums[p] / (total if p == "all" else self.refreshes) / 1e6, 4) for p in POSITIONS}
+            out["p99"] = self.stage_all[name].stats()["p99"]
+            return out
+
+        return Figures(
+            cfg=self.cfg, refreshes=self.refreshes, lines=self.lines,
+            view={p: s.stats() for p, s in self.series["view"].items()},
+            action={p: s.stats() for p, s in self.series["action"].items()},
+            age={p: s.stats() for p, s in self.series["age"].items()},
+            stages={name: stage(name) for name in STAGES if name in self.stage_sums and self.stage_all[name].hi > 0},
+            bands=[s.box() for s in self.band_series],
+            frames_dropped=self.last_id - self.first_id + 1 - shown,
+            frames_repeated=self.repeated,
+            warps_missed=self.warps_missed,
+            busy_wait_ns=self.busy_total / shown,
+            head=head,
+        )
 
 
 def _frame_stages(log: EventLog) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -83,11 +275,8 @@ def _frame_stages(log: EventLog) -> tuple[dict[str, np.ndarray], np.ndarray]:
     return parts, cursor
 
 
-def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
-    """Compute the :class:`Budget` of a finished run."""
-    showing = Showing(cfg, log)
-    w0 = cfg.warmup_frames
-    sh = showing.refreshes(w0, cfg.frames, scan_positions(cfg))
+def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) -> Budget:
+    """The :class:`Budget` of the refreshes ``sh`` answers for (frame ids: positions in ``log``)."""
     frame_parts, frame_done = _frame_stages(log)
     f, shape = sh.frame, sh.scan.shape
     if cfg.warp.mode == "none":
@@ -114,4 +303,66 @@ def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
     busy = log.frame_array("busy_wait")[ids]
     stages = {name: np.ascontiguousarray(parts[name]) for name in STAGES if np.any(parts[name])}
     return Budget(cfg, log, sh.vsync, photon, view, action, age, f, stages, dropped, repeated,
-                  showing.missed(w0, cfg.frames), float(busy.mean()))
+                  warps_missed, float(busy.mean()))
+
+
+def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
+    """Compute the :class:`Budget` of a finished run (every measured refresh in memory)."""
+    showing = Showing(cfg, log)
+    w0 = cfg.warmup_frames
+    sh = showing.refreshes(w0, cfg.frames, scan_positions(cfg))
+    return _budget(cfg, log, sh, showing.missed(w0, cfg.frames))
+
+
+#: Refreshes measured at a time by :func:`run_budget`.
+CHUNK = 2048
+#: Refreshes kept whole (arrays and records) for the timeline and the Gantt chart.
+HEAD = 2048
+
+
+def _window(log: EventLog) -> EventLog:
+    """The records ``log`` still holds as a log of their own whose frame ids count from
+    ``log.frame_base`` (what :class:`latency.shown.Showing` indexes by): the warps' frame column
+    is rebased to match. Shares the record lists; nothing is copied but the arrays."""
+    win = EventLog(frames=log.frames, warps=log.warps, end_ns=log.end_ns)
+    if log.frame_base and log.warps:
+        wf = win.warp_array("frame")          # the window's own cached column: rebased in place
+        wf[wf >= 0] -= log.frame_base
+    return win
+
+
+def run_budget(cfg: PipelineConfig, progress: Callable[[float], None] | None = None,
+               chunk: int = CHUNK, head: int = HEAD) -> Figures:
+    """Simulate ``cfg`` and measure it as it runs, ``chunk`` refreshes at a time, dropping the
+    records of measured refreshes: memory stays bounded by the chunk and the figures, not by the
+    run's length. The same figures as ``measure(cfg, simulate(cfg)).figures()``."""
+    model = Model(cfg)
+    log, clock = model.log, model.clock
+    pos = scan_positions(cfg)
+    acc = Accumulator(cfg, pos.size)
+    w0, end = cfg.warmup_frames, cfg.warmup_frames + cfg.frames
+    first_budget: Budget | None = None
+    n = w0
+    while n < end:
+        m = min(n + chunk, end)
+        model.run_until(clock.time(m + 1) + 1)
+        win = _window(log)
+        showing = Showing(cfg, win)
+        sh = showing.refreshes(n, m - n, pos)
+        b = _budget(cfg, win, sh, 0)
+        acc.warps_missed += showing.missed(n, m - n)
+        acc.add(b, log.frame_base)
+        if first_budget is None:        # nothing dropped yet: ids are ids, the log is whole so far
+            k = min(head, m - n)
+            first_budget = Budget(cfg, EventLog(list(log.frames), list(log.warps), log.end_ns), b.vsync[:k],
+                                  b.photon[:k], b.view[:k], b.action[:k], b.age[:k], b.frame[:k],
+                                  {name: x[:k] for name, x in b.stages.items()}, 0, 0, 0, 0.0)
+        # keep what later refreshes can still show: frames from the oldest the last refresh shows
+        # (shown frames only get newer, tests/latency/test_properties.py), warps from its oldest
+        keep_frame = log.frame_base + int(sh.frame[-1].min())
+        keep_warp = log.warp_base + int(sh.warp[-1].min()) if cfg.warp.mode != "none" else 0
+        log.drop(keep_frame, keep_warp)
+        if progress is not None:
+            progress((m - w0) / cfg.frames)
+        n = m
+    return acc.figures(head=first_budget)

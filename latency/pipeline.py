@@ -166,18 +166,22 @@ class Model:
         queueing, gives the closed form this matches)."""
         env, cfg, clock = self.env, self.cfg, self.clock
         q = self._gpu_q[index]
-        frames = self.log.frames
+        log = self.log
+        frames = log.frames
         chain = cfg.present.swap_chain - 1
         back_pressure = cfg.warp.mode == "none" and cfg.present.mode == "vsync"
         k = index                                  # the next frame id this GPU draws
         while True:
             j = k - chain
-            if back_pressure and j >= 0:
-                if j >= len(frames) or frames[j].present < 0:
+            base = log.frame_base                  # records before it were measured and dropped: on screen long ago
+            if back_pressure and j >= base:
+                if j - base >= len(frames) or frames[j - base].present < 0:
                     ev = self._waiting.setdefault(j, env.event())   # fired when frame j's flip is known
                     yield ev
-                if frames[j].present > env.now:                     # the flip is at a later vsync
-                    yield env.timeout(frames[j].present - env.now)
+                    base = log.frame_base
+                present = frames[j - base].present
+                if present > env.now:                                # the flip is at a later vsync
+                    yield env.timeout(present - env.now)
             f = yield from q.get()
             k += cfg.gpu.count
             now = env.now
@@ -210,9 +214,9 @@ class Model:
             if cfg.present.mode == "immediate":
                 f.present = f.gpu_end
             else:
-                frames = self.log.frames
-                while self._next_present < len(frames) and frames[self._next_present].gpu_end >= 0:
-                    g = frames[self._next_present]
+                frames, base = self.log.frames, self.log.frame_base
+                while self._next_present - base < len(frames) and frames[self._next_present - base].gpu_end >= 0:
+                    g = frames[self._next_present - base]
                     n = max(self.clock.index_at_or_after(g.gpu_end), self._last_vsync + 1)
                     self._last_vsync = n
                     g.present = self.clock.time(n)
@@ -257,6 +261,15 @@ class Model:
     def end_ns(self) -> int:
         """Simulated time needed to scan out every measured refresh."""
         return self.clock.time(self.cfg.warmup_frames + self.cfg.frames + 1) + 1
+
+    def run_until(self, t_ns: int) -> None:
+        """Advance the simulation to ``t_ns`` (at most :meth:`end_ns`); a run may go in any
+        number of steps and gives the same log (streamed measuring drops measured records between
+        steps, see :meth:`EventLog.drop`)."""
+        end = self.end_ns()
+        with no_cyclic_gc():
+            self.env.run(until=max(self.env.now + 1, min(t_ns, end)))
+        self.log.end_ns = int(self.env.now)
 
     def run(self, progress: Callable[[float], None] | None = None, steps: int = 50) -> EventLog:
         """Run to :meth:`end_ns`; ``progress(fraction)`` is called ``steps`` times on the way."""

@@ -109,6 +109,10 @@ class EventLog:
     frames: list[FrameRecord] = field(default_factory=list)
     warps: list[WarpRecord] = field(default_factory=list)
     end_ns: int = 0
+    #: ids of the records dropped from the front (streamed measuring, :meth:`drop`): frame id i is
+    #: ``frames[i - frame_base]``, warp number j is ``warps[j - warp_base]``
+    frame_base: int = 0
+    warp_base: int = 0
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def _table(self, kind: str, records: list, names: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -117,8 +121,23 @@ class EventLog:
             hit = self._cache[kind] = (len(records), _columns(records, names))
         return hit[1]
 
+    def drop(self, frames_before: int, warps_before: int) -> None:
+        """Forget frames with id < ``frames_before`` and warps numbered < ``warps_before`` (already
+        measured: memory stays bounded over a long run). The arrays then cover the records left,
+        indexed by id - ``frame_base`` (warps: number - ``warp_base``)."""
+        nf = max(0, frames_before - self.frame_base)
+        nw = max(0, warps_before - self.warp_base)
+        if nf:
+            del self.frames[:nf]
+            self.frame_base += nf
+        if nw:
+            del self.warps[:nw]
+            self.warp_base += nw
+        if nf or nw:
+            self._cache.clear()
+
     def frame_array(self, name: str) -> np.ndarray:
-        """One field of every frame as an int64 array indexed by frame id."""
+        """One field of every frame as an int64 array indexed by frame id (less ``frame_base``)."""
         return self._table("frames", self.frames, FRAME_FIELDS)[name]
 
     def warp_array(self, name: str) -> np.ndarray:

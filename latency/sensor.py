@@ -25,7 +25,11 @@ class Sensor:
     """Answers ``measured_at(read_ns)`` for a :class:`SensorConfig`, drawing from ``rng``;
     ``end_ns`` bounds the reads (sample times are drawn up to it when they jitter)."""
 
-    __slots__ = ("_period", "_phase", "_poll", "_poll_phase", "_filter", "_os", "_times")
+    __slots__ = ("_period", "_phase", "_poll", "_poll_phase", "_filter", "_os", "_times", "_starts", "_block", "_block_at", "_prev")
+
+    #: jittered sample times are held as one int64 array (8 B a sample: an hour at 1 kHz is 29 MB)
+    #: and searched as Python lists of this many samples, made when a read first needs them
+    BLOCK = 1 << 14
 
     def __init__(self, cfg: SensorConfig, rng: np.random.Generator, end_ns: int) -> None:
         self._period = None if cfg.rate_hz is None else max(1, int(round(1e9 / cfg.rate_hz)))
@@ -35,12 +39,31 @@ class Sensor:
         self._poll_phase = 0 if self._poll is None else int(rng.integers(0, self._poll))
         self._filter = cfg.filter_delay_ns
         self._os = cfg.os_delay.bind(rng)
-        self._times: list[int] | None = None
+        self._times: np.ndarray | None = None
+        self._starts: list[int] = []
+        self._block: list[int] = []
+        self._block_at = -1
+        self._prev: tuple[int, list[int]] = (-1, [])
         if self._period is not None and cfg.jitter_ns > 0:
             n = int(end_ns // self._period) + 16
             steps = np.maximum(rng.normal(self._period, cfg.jitter_ns, n), 1.0)
+            np.cumsum(steps, out=steps)
             start = self._phase - self._period
-            self._times = (start + np.rint(np.cumsum(steps))).astype(np.int64).tolist()
+            self._times = start + np.rint(steps).astype(np.int64)
+            del steps
+            self._starts = self._times[::self.BLOCK].tolist()      # first sample time of each block
+
+    def _sample_before(self, t: int) -> int | None:
+        """The newest jittered sample time <= t, or None before the first."""
+        b = bisect.bisect_right(self._starts, t) - 1
+        if b < 0:
+            return None
+        if b != self._block_at:         # two blocks kept: reads near a block's edge go back and forth
+            assert self._times is not None
+            prev, self._block_at = (self._block_at, self._block), b
+            self._block = prev[1] if prev[0] == b else self._times[b * self.BLOCK:(b + 1) * self.BLOCK].tolist()
+            self._prev = prev
+        return self._block[bisect.bisect_right(self._block, t) - 1]
 
     def measured_at(self, read_ns: int) -> int:
         """The instant (ns) the newest sample visible to a read at ``read_ns`` was measured."""
@@ -51,7 +74,7 @@ class Sensor:
         if self._period is None:
             return t
         if self._times is not None:
-            i = bisect.bisect_right(self._times, t) - 1
-            if i >= 0:
-                return self._times[i]
+            sample = self._sample_before(t)
+            if sample is not None:
+                return sample
         return self._phase + (t - self._phase) // self._period * self._period
