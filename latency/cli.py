@@ -26,10 +26,12 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from devices.errors import CommandLineParser, run_command
 from latency.config import MAX_FRAMES, PipelineConfig, load_pipeline
 from latency.errors import LatencyError
-from latency.metrics import Budget, measure
-from latency.pipeline import Model
-from latency.report import (budget_json, compare_rows, compare_table, dumps, markdown, stage_rows,
-                            stage_table, summary_rows, summary_table, sweep_table)
+from devices.atomic import atomic_write
+from latency.metrics import Figures, measure, run_budget
+from latency.pipeline import simulate
+from latency.report import (CsvWriter, budget_json, compare_json, compare_rows, compare_table, compare_title, dumps,
+                            legend, markdown, notes, stage_rows, stage_table, summary_rows, summary_table,
+                            sweep_table, title)
 from latency.timeline import MAX_TIMELINE_FRAMES, frames_shown, render_timeline
 
 __all__ = ["main", "ARTICLE_ORDER"]
@@ -147,6 +149,9 @@ def _parser() -> argparse.ArgumentParser:
     out.add_argument("--json", action="store_true", help="print JSON (one object, or a list for several pipelines); figures in ms")
     out.add_argument("--markdown", action="store_true", help="print markdown tables")
     b.add_argument("--plot", metavar="FILE.png", help="write latency distributions and a Gantt chart to a PNG file")
+    b.add_argument("--csv", metavar="FILE", help="write one row per displayed refresh (PresentMon style: frame shown, "
+                                               "stage starts and ends, photon times, latencies; docs/latency.md)")
+    b.add_argument("--explain", action="store_true", help="say what view latency, action latency and content age are, and stop")
     t = sub.add_parser("timeline", help="ASCII diagram of a pipeline in the article's style", formatter_class=raw,
                        description=_wrap("Lanes CPU1, CPU2, GPU, WARP and VID; letters I (input), S (simulation), R (render), "
                                    "G (GPU), W (warp), V (scanout). One character is one millisecond, | is a vsync, "
@@ -171,7 +176,10 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("a", metavar="A", help="the reference pipeline (name or TOML file)")
     c.add_argument("b", metavar="B", help="the pipeline compared with A (name or TOML file)")
     _common(c)
-    c.add_argument("--json", action="store_true", help="print JSON; figures in ms")
+    cout = c.add_mutually_exclusive_group()
+    cout.add_argument("--json", action="store_true", help="print JSON; figures in ms")
+    cout.add_argument("--markdown", action="store_true", help="print a markdown table")
+    c.add_argument("--plot", metavar="FILE.png", help="write both pipelines' distributions and Gantt charts to a PNG file")
     w = sub.add_parser("sweep", help="budget runs over a grid of pipelines, headsets and keys, on Dask", formatter_class=raw,
                        description=_wrap("Runs every point of SPEC.toml (pipelines x headsets x grid keys, or a seeded "
                                    "sample) as a budget run on Dask distributed (an embedded local cluster, or the "
@@ -202,15 +210,26 @@ def _configs(names: Sequence[str], args: argparse.Namespace, frames: int | None 
     return [load_pipeline(n, headset=args.headset, sets=args.sets, frames=frames, seed=args.seed) for n in names]
 
 
-def _run(cfgs: list[PipelineConfig]) -> list[Budget]:
+def _run(cfgs: list[PipelineConfig], csv_file: str | None = None) -> list[Figures]:
+    """Run and measure each config, streamed (bounded memory); with ``csv_file``, its per-refresh
+    rows are written as the run goes, to a temporary file renamed into place at the end."""
     bar = _Progress(len(cfgs))
-    try:
+
+    def runs(writer: CsvWriter | None) -> list[Figures]:
         out = []
         for cfg in cfgs:
-            log = Model(cfg).run(progress=bar.update)
-            out.append(measure(cfg, log))
+            if writer is not None:
+                writer.pipeline_start()
+            out.append(run_budget(cfg, progress=bar.update, on_chunk=writer.chunk if writer else None))
             bar.next()
         return out
+
+    try:
+        if csv_file is None:
+            return runs(None)
+        result: list[list[Figures]] = []
+        atomic_write(csv_file, lambda f: result.append(runs(CsvWriter(f))), error=LatencyError)
+        return result[0]
     finally:
         bar.close()
 
@@ -220,28 +239,44 @@ def _print(text: str) -> None:
     sys.stdout.flush()
 
 
+def _wrote(what: str, path: str) -> None:
+    """Say where a file went (stderr, so JSON and markdown on stdout stay clean)."""
+    print(f"wrote {what} to {path}", file=sys.stderr)
+
+
 def _budget(args: argparse.Namespace) -> int:
+    if args.explain:
+        _print("".join(f"{line}\n" for line in legend()))
+        return 0
     names = list(args.pipelines) or list(ARTICLE_ORDER)
-    budgets = _run(_configs(names, args, args.frames))
+    budgets = _run(_configs(names, args, args.frames), args.csv)
+    if args.csv:
+        _wrote("one row per displayed refresh", args.csv)
     if args.plot:
         from latency.plot import write_plot
         write_plot(budgets, args.plot)
+        _wrote("the plot", args.plot)
     if args.json:
         _print(dumps([budget_json(b) for b in budgets]) + "\n")
         return 0
     side_by_side = len(budgets) > 1
     check = not (args.headset or args.sets)     # the article's figures hold under its assumptions only
-    title = ("The article's strategies, simulated (view latency: mean ms of the top and bottom scanline)"
-             if not args.pipelines else "Pipelines (view latency: mean ms of the top and bottom scanline)")
+    head = f" on {budgets[0].cfg.headset}" if args.headset else ""
+    sets = "".join(f" --set {x}" for x in args.sets)
+    what = "The article's strategies, simulated" if not args.pipelines else "Pipelines"
+    title_ = (f"{what}{head}{sets}: view and action latency, mean ms of the first and last scanline in scan order"
+              + ("" if len({b.cfg.scanout.direction for b in budgets}) > 1 else
+                 f" ({budgets[0].cfg.scanout.direction.replace('-', ' ')})"))
     if args.markdown:
         if side_by_side:
-            _print(markdown(*summary_rows(budgets, check), title=title))
+            header, rows = summary_rows(budgets, check)
+            _print(markdown(header, rows, title=title_, notes_=[f"{b.cfg.name}: {n}" for b in budgets for n in notes(b)] + legend()))
         else:
             header, rows = stage_rows(budgets[0])
-            _print(markdown(header, rows, title=budgets[0].cfg.name))
+            _print(markdown(header, rows, title=title(budgets[0], args.sets), notes_=notes(budgets[0]) + legend()))
         return 0
-    console = Console(width=max(Console().width, 150) if side_by_side else None)
-    console.print(summary_table(budgets, title, check) if side_by_side else stage_table(budgets[0]))
+    console = Console()
+    console.print(summary_table(budgets, title_, check, console.width) if side_by_side else stage_table(budgets[0], args.sets))
     return 0
 
 
@@ -249,7 +284,7 @@ def _timeline(args: argparse.Namespace) -> int:
     if not 1 <= args.frames <= MAX_TIMELINE_FRAMES:
         raise LatencyError("--frames", f"must be between 1 and {MAX_TIMELINE_FRAMES} frames, got {args.frames}")
     (cfg,) = _configs([args.pipeline], args)
-    (b,) = _run([cfg])
+    b = measure(cfg, simulate(cfg))
     shown = frames_shown(b)
     if args.frames > shown:
         raise LatencyError("--frames", f"the run shows only {shown} frames in its {cfg.frames} measured refreshes; "
@@ -260,13 +295,18 @@ def _timeline(args: argparse.Namespace) -> int:
 
 def _compare(args: argparse.Namespace) -> int:
     a, b = _run(_configs([args.a, args.b], args, args.frames))
+    if args.plot:
+        from latency.plot import write_plot
+        write_plot([a, b], args.plot)
+        _wrote("the plot", args.plot)
     if args.json:
-        header, rows = compare_rows(a, b)
-        obj = {"a": budget_json(a), "b": budget_json(b),
-               "saved_ms": {r[0]: float(r[3]) for r in rows}}
-        _print(dumps([obj]) + "\n")
+        _print(dumps([compare_json(a, b)]) + "\n")
         return 0
-    Console().print(compare_table(a, b))
+    if args.markdown:
+        header, rows = compare_rows(a, b)
+        _print(markdown(header, rows, title=compare_title(a, b, args.sets), notes_=legend()))
+        return 0
+    Console().print(compare_table(a, b, args.sets))
     return 0
 
 

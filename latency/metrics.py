@@ -138,6 +138,7 @@ class Budget:
     frames_repeated: int
     warps_missed: int
     busy_wait_ns: float          # mean busy-wait per shown frame (late frame scheduling)
+    warp: np.ndarray | None = None   # (N, K) index into ``log``'s warps of each line's warp (-1: none)
 
     def positions(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """First, middle and last sampled line in image order (top, middle, bottom; left to right
@@ -303,7 +304,7 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
     busy = log.frame_array("busy_wait")[ids]
     stages = {name: np.ascontiguousarray(parts[name]) for name in STAGES if np.any(parts[name])}
     return Budget(cfg, log, sh.vsync, photon, view, action, age, f, stages, dropped, repeated,
-                  warps_missed, float(busy.mean()))
+                  warps_missed, float(busy.mean()), sh.warp)
 
 
 def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
@@ -332,10 +333,12 @@ def _window(log: EventLog) -> EventLog:
 
 
 def run_budget(cfg: PipelineConfig, progress: Callable[[float], None] | None = None,
-               chunk: int = CHUNK, head: int = HEAD) -> Figures:
+               chunk: int = CHUNK, head: int = HEAD,
+               on_chunk: Callable[[Budget, int, int], None] | None = None) -> Figures:
     """Simulate ``cfg`` and measure it as it runs, ``chunk`` refreshes at a time, dropping the
     records of measured refreshes: memory stays bounded by the chunk and the figures, not by the
-    run's length. The same figures as ``measure(cfg, simulate(cfg)).figures()``."""
+    run's length. The same figures as ``measure(cfg, simulate(cfg)).figures()``.
+    ``on_chunk(budget, frame_base, first_refresh)`` sees each chunk's arrays before they go."""
     model = Model(cfg)
     log, clock = model.log, model.clock
     pos = scan_positions(cfg)
@@ -352,11 +355,13 @@ def run_budget(cfg: PipelineConfig, progress: Callable[[float], None] | None = N
         b = _budget(cfg, win, sh, 0)
         acc.warps_missed += showing.missed(n, m - n)
         acc.add(b, log.frame_base)
+        if on_chunk is not None:
+            on_chunk(b, log.frame_base, n)
         if first_budget is None:        # nothing dropped yet: ids are ids, the log is whole so far
             k = min(head, m - n)
             first_budget = Budget(cfg, EventLog(list(log.frames), list(log.warps), log.end_ns), b.vsync[:k],
                                   b.photon[:k], b.view[:k], b.action[:k], b.age[:k], b.frame[:k],
-                                  {name: x[:k] for name, x in b.stages.items()}, 0, 0, 0, 0.0)
+                                  {name: x[:k] for name, x in b.stages.items()}, 0, 0, 0, 0.0, b.warp[:k])
         # keep what later refreshes can still show: frames from the oldest the last refresh shows
         # (shown frames only get newer, tests/latency/test_properties.py), warps from its oldest
         keep_frame = log.frame_base + int(sh.frame[-1].min())

@@ -20,20 +20,27 @@ __all__ = ["write_plot"]
 _COLOURS = {"I": "tab:purple", "S": "tab:blue", "R": "tab:green", "G": "tab:orange", "W": "tab:red", "V": "tab:gray"}
 
 
-def write_plot(budgets: list[Budget], path: str, bands: int = 8, gantt_frames: int = 3) -> None:
-    """Write the figure for each budget (one row of two panels per pipeline) to ``path``."""
-    rows = len(budgets)
-    fig, axes = plt.subplots(rows, 2, figsize=(13, 3.2 * rows), squeeze=False)
-    for (ax_d, ax_g), b in zip(axes, budgets):
-        k = b.view.shape[1]
-        groups = np.array_split(np.arange(k), min(bands, k))
-        data = [b.view[:, g].ravel() / 1e6 for g in groups]
-        ax_d.boxplot(data, whis=(1, 99), showfliers=False)
-        ax_d.set_xticks(range(1, len(groups) + 1), [f"{i + 1}" for i in range(len(groups))])
-        ax_d.set_xlabel("band of scanlines (1 = top / left)")
+_LETTERS = {"I": "input", "S": "simulation", "R": "render", "G": "GPU", "W": "warp", "V": "scanout (first to last line showing it)"}
+
+
+def write_plot(budgets: list, path: str, gantt_frames: int = 3) -> None:
+    """Write the figure for each budget (a :class:`Figures`, or a :class:`Budget`), one row of two
+    panels per pipeline: the view latency per group of sampled lines, and a Gantt chart of the
+    first frames shown, to ``path``."""
+    figs = [b.figures() if isinstance(b, Budget) else b for b in budgets]
+    rows = len(figs)
+    fig, axes = plt.subplots(rows, 2, figsize=(13, 3.4 * rows), squeeze=False)
+    for (ax_d, ax_g), f in zip(axes, figs):
+        ax_d.bxp(f.bands, showfliers=False)
+        first, last = _edges(f.cfg)
+        ax_d.set_xticks(range(1, len(f.bands) + 1), [str(i + 1) for i in range(len(f.bands))])
+        ax_d.set_xlabel(f"group of sampled lines, image order (1 = {first if first in ('top', 'left') else last} edge; "
+                        f"scanned {f.cfg.scanout.direction.replace('-', ' ')})", fontsize=8)
         ax_d.set_ylabel("view latency (ms)")
-        ax_d.set_title(f"{b.cfg.name}: view latency per band (whiskers p1–p99)", fontsize=9)
-        _gantt(ax_g, b, gantt_frames)
+        ax_d.set_title(f"{f.cfg.name}: view latency per group of lines over {f.refreshes} refreshes "
+                       "(box: quartiles, whiskers p1–p99)", fontsize=9)
+        if f.head is not None:
+            _gantt(ax_g, f.head, gantt_frames)
     fig.tight_layout()
     try:
         atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True, error=LatencyError)
@@ -41,7 +48,15 @@ def write_plot(budgets: list[Budget], path: str, bands: int = 8, gantt_frames: i
         plt.close(fig)
 
 
+def _edges(cfg) -> tuple[str, str]:
+    d = cfg.scanout.direction
+    return {"top-to-bottom": ("top", "bottom"), "bottom-to-top": ("bottom", "top"),
+            "left-to-right": ("left", "right"), "right-to-left": ("right", "left")}[d]
+
+
 def _gantt(ax, b: Budget, count: int) -> None:
+    from matplotlib.patches import Patch
+
     log = b.log
     first = int(b.frame[0, 0])
     ids = range(first, min(first + count, len(log.frames)))
@@ -49,17 +64,18 @@ def _gantt(ax, b: Budget, count: int) -> None:
     t0 = min(log.frames[i].cpu_start for i in ids)
     for i in ids:
         f = log.frames[i]
+        shade = 0.5 + 0.5 * ((i - first) % 2)
         for _s, lane, letter, a_name, e_name in FRAME_STAGES:
             a, e = getattr(f, a_name), getattr(f, e_name)
             if a < 0 or e <= a:
                 continue
             row = {"cpu1": 0, "render": 1 if b.cfg.cpu.threads == 2 else 0, "gpu": 2}[lane]
-            ax.broken_barh([((a - t0) / 1e6, (e - a) / 1e6)], (row - 0.4, 0.8), color=_COLOURS[letter], alpha=0.5 + 0.5 * ((i - first) % 2))
+            ax.broken_barh([((a - t0) / 1e6, (e - a) / 1e6)], (row - 0.4, 0.8), color=_COLOURS[letter], alpha=shade)
         hit = np.argwhere(b.frame == i)
         if hit.size:
             n = int(hit[0, 0])
             lo, hi = (b.photon[n][b.frame[n] == i].min() - t0) / 1e6, (b.photon[n][b.frame[n] == i].max() - t0) / 1e6
-            ax.broken_barh([(lo, max(hi - lo, 0.2))], (3.6, 0.8), color=_COLOURS["V"], alpha=0.5 + 0.5 * ((i - first) % 2))
+            ax.broken_barh([(lo, max(hi - lo, 0.2))], (3.6, 0.8), color=_COLOURS["V"], alpha=shade)
     for w in log.warps:
         if w.frame in ids and w.start >= t0:
             ax.broken_barh([((w.start - t0) / 1e6, (w.end - w.start) / 1e6)], (2.6, 0.8), color=_COLOURS["W"])
@@ -69,8 +85,11 @@ def _gantt(ax, b: Budget, count: int) -> None:
         ax.axvline(x, color="k", lw=0.5, ls=":")
     ax.set_yticks(range(5), lanes)
     ax.set_ylim(4.6, -0.6)
-    ax.set_xlabel("ms (dotted: vsync)")
-    ax.set_title(f"{b.cfg.name}: frames {first}–{first + count - 1}", fontsize=9)
+    ax.set_xlabel("ms from the first frame's start (dotted: vsync)")
+    ax.set_title(f"{b.cfg.name}: frames {first}–{first + count - 1} (alternate frames shaded light and dark)", fontsize=9)
+    handles = [Patch(color=c, label=f"{k} {_LETTERS[k]}") for k, c in _COLOURS.items()]
+    handles.append(Patch(color="tab:gray", alpha=0.5, label="light / dark: consecutive frames"))
+    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
 
 
 def write_sweep_plot(rows: list[dict], keys, path: str, figure: str = "view_latency_ms.all.mean") -> None:

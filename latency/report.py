@@ -1,53 +1,99 @@
-"""Reports of measured budgets: JSON objects, rich tables, markdown tables, and comparisons.
+"""Reports of measured budgets: JSON objects, rich tables, markdown tables, comparisons, the
+per-refresh CSV, and the legend saying what each figure is.
 
-All figures are milliseconds, rounded to 0.1 us in JSON; the same run gives the same bytes.
+Reports read :class:`latency.metrics.Figures` (a :class:`~latency.metrics.Budget` is converted),
+so a run of a million refreshes reports like one of sixty. All figures are milliseconds, rounded
+to 0.1 us in JSON; the same run gives the same bytes.
+
+Scanlines are named along the scan: the *first*, *middle* and *last* sampled line in scan order,
+with the panel edge they are at (``top``/``bottom`` for vertical scans, ``left``/``right`` for
+horizontal ones). JSON keeps its keys in image order (``top`` = row 0, or column 0 for horizontal
+scans) and says which of them is scanned first and last in ``scan.first`` / ``scan.last``.
 """
 
 from __future__ import annotations
 
+import csv
 import json
-from typing import Any
+from typing import IO, Any
 
 from rich.table import Table
 
-from latency.metrics import POSITIONS, Budget, stats
+from latency.metrics import POSITIONS, Budget, Figures
 
 __all__ = [
     "budget_json", "dumps", "article_check", "stage_rows", "stage_table", "summary_rows",
-    "summary_table", "compare_rows", "compare_table", "markdown", "TOLERANCE_MS",
+    "summary_table", "compare_rows", "compare_table", "compare_json", "markdown", "TOLERANCE_MS",
+    "LEGEND", "legend", "scan_order", "title", "notes", "CSV_FIELDS", "CsvWriter", "sweep_table",
 ]
 
 TOLERANCE_MS = 0.5
+
+#: What the three figures are, one line each (under every table, and ``--explain``).
+LEGEND = (
+    ("view latency", "from the sensor sample that set a line's view (head pose) to that line's photons: "
+                     "what a head turn feels"),
+    ("action latency", "from the input the shown frame's simulation consumed to the line's photons: "
+                       "what a button press feels"),
+    ("content age", "from the start of the shown frame's simulation step to the line's photons: "
+                    "how old the world on screen is"),
+)
+
+_EDGES = {"top-to-bottom": ("top", "bottom"), "bottom-to-top": ("bottom", "top"),
+          "left-to-right": ("left", "right"), "right-to-left": ("right", "left")}
+
+
+def _fig(b: Budget | Figures) -> Figures:
+    return b.figures() if isinstance(b, Budget) else b
+
+
+def scan_order(cfg) -> tuple[tuple[str, str, str], tuple[str, str, str]]:
+    """The position keys (image order: ``top`` is row or column 0) of the first, middle and last
+    sampled line in scan order, and their labels (``first (top)``, ``middle``, ``last (bottom)``;
+    ``first (right)`` ... for a right-to-left scan)."""
+    d = cfg.scanout.direction
+    first_edge, last_edge = _EDGES[d]
+    reverse = d in ("bottom-to-top", "right-to-left")
+    keys = ("bottom", "middle", "top") if reverse else ("top", "middle", "bottom")
+    return keys, (f"first ({first_edge})", "middle", f"last ({last_edge})")
+
+
+def _direction(cfg) -> str:
+    d = cfg.scanout.direction.replace("-", " ")
+    return d + (", eyes one after the other" if cfg.scanout.eyes == "sequential" else "")
 
 
 def _ms(x: float) -> float:
     return round(x / 1e6, 4)
 
 
-def budget_json(b: Budget) -> dict[str, Any]:
-    """The JSON object of one budget (see the issue's field list)."""
-    cfg = b.cfg
+def budget_json(b: Budget | Figures) -> dict[str, Any]:
+    """The JSON object of one budget (see docs/latency.md, Figures)."""
+    f = _fig(b)
+    cfg = f.cfg
+    keys, _labels = scan_order(cfg)
     out: dict[str, Any] = {
         "pipeline": cfg.name,
         "headset": cfg.headset or None,     # null: no headset given
         "frame_ms": round(cfg.display.period_ns / 1e6, 4),
-        "frames": int(b.view.shape[0]),
-        "lines": int(b.view.shape[1]),
-        "scan": {"direction": cfg.scanout.direction, "eyes": cfg.scanout.eyes, "panel_lines": cfg.scan_lines},
+        "frames": f.refreshes,
+        "lines": f.lines,
+        "scan": {"direction": cfg.scanout.direction, "eyes": cfg.scanout.eyes, "panel_lines": cfg.scan_lines,
+                 "first": keys[0], "last": keys[2]},
         "seed": cfg.seed,
-        "view_latency_ms": b.summary(b.view),
-        "action_latency_ms": b.summary(b.action),
-        "content_age_ms": b.summary(b.age),
-        "frames_dropped": b.frames_dropped,
-        "frames_repeated": b.frames_repeated,
-        "warps_missed": b.warps_missed,
-        "busy_wait_ms": _ms(b.busy_wait_ns),
-        "stages": [{"name": n, "mean_ms": _ms(float(x.mean())), "p99_ms": stats(x)["p99"]} for n, x in b.stages.items()],
+        "view_latency_ms": f.view,
+        "action_latency_ms": f.action,
+        "content_age_ms": f.age,
+        "frames_dropped": f.frames_dropped,
+        "frames_repeated": f.frames_repeated,
+        "warps_missed": f.warps_missed,
+        "busy_wait_ms": _ms(f.busy_wait_ns),
+        "stages": [{"name": n, "mean_ms": s["all"], "p99_ms": s["p99"]} for n, s in f.stages.items()],
     }
     a = cfg.article
     if a.diagram:
         out["article"] = {"diagram": a.diagram, "top_ms": a.top_ms, "bottom_ms": a.bottom_ms,
-                          "lowest_ms": a.lowest_ms, "highest_ms": a.highest_ms, "check": article_check(b)}
+                          "lowest_ms": a.lowest_ms, "highest_ms": a.highest_ms, "check": article_check(f)}
     return out
 
 
@@ -56,15 +102,16 @@ def dumps(objs: list[dict[str, Any]]) -> str:
     return json.dumps(objs[0] if len(objs) == 1 else objs, indent=2)
 
 
-def article_check(b: Budget) -> str:
+def article_check(b: Budget | Figures) -> str:
     """``"ok"`` when the run reproduces the article's range within ±0.5 ms, ``"off"`` when not,
     ``""`` when the config cites no figure. With a lowest/highest figure (tear lines, bands) the
     lowest scanline latency must match and no scanline may exceed the highest, and the top and
     bottom means must lie in the range; otherwise the top and bottom means must match."""
-    a = b.cfg.article
+    f = _fig(b)
+    a = f.cfg.article
     if a.top_ms is None or a.bottom_ms is None:
         return ""
-    s = b.summary(b.view)
+    s = f.view
     top, bottom = s["top"]["mean"], s["bottom"]["mean"]
     tol = TOLERANCE_MS
     if a.lowest_ms is not None and a.highest_ms is not None:
@@ -75,104 +122,230 @@ def article_check(b: Budget) -> str:
     return "ok" if ok else "off"
 
 
-def _r(x: float | None) -> str:
-    return "" if x is None else f"{x:.1f}"
-
-
 def _span(lo: float | None, hi: float | None) -> str:
-    return "" if lo is None or hi is None else f"{lo:g} – {hi:g}"
+    return "" if lo is None or hi is None else f"{lo:g}–{hi:g}"
 
 
-def stage_rows(b: Budget) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of the one-pipeline table: a row per stage, then the total."""
-    header = ["stage", "mean ms", "p99 ms", "top ms", "middle ms", "bottom ms"]
-    rows = []
-    for name, x in b.stages.items():
-        pos = b.positions(x)
-        rows.append([name, f"{x.mean() / 1e6:.3f}", f"{stats(x)['p99']:.3f}"] + [f"{pos[p].mean() / 1e6:.3f}" for p in POSITIONS[:3]])
-    s = b.summary(b.view)
-    rows.append(["view latency", f"{s['all']['mean']:.3f}", f"{s['all']['p99']:.3f}"] + [f"{s[p]['mean']:.3f}" for p in POSITIONS[:3]])
-    for label, arr in (("action latency", b.action), ("content age", b.age)):
-        t = b.summary(arr)
-        rows.append([label, f"{t['all']['mean']:.3f}", f"{t['all']['p99']:.3f}"] + [f"{t[p]['mean']:.3f}" for p in POSITIONS[:3]])
+def stage_rows(b: Budget | Figures) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the one-pipeline table: a row per stage, then the three figures; the
+    line columns in scan order."""
+    f = _fig(b)
+    keys, labels = scan_order(f.cfg)
+    header = ["stage", "mean ms", "p99 ms", *labels]
+    rows = [[name, f"{s['all']:.3f}", f"{s['p99']:.3f}", *[f"{s[k]:.3f}" for k in keys]] for name, s in f.stages.items()]
+    for label, t in (("view latency", f.view), ("action latency", f.action), ("content age", f.age)):
+        rows.append([label, f"{t['all']['mean']:.3f}", f"{t['all']['p99']:.3f}", *[f"{t[k]['mean']:.3f}" for k in keys]])
     return header, rows
 
 
-def _title(b: Budget) -> str:
-    cfg = b.cfg
+def title(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()) -> str:
+    """``NAME on HEADSET [--set ...]: N refreshes of P ms, scanned DIRECTION, D dropped, R repeated``."""
+    f = _fig(b)
+    cfg = f.cfg
     head = f" on {cfg.headset}" if cfg.headset else ""
-    extra = f"; busy-wait {b.busy_wait_ns / 1e6:.2f} ms/frame" if b.busy_wait_ns else ""
-    return (f"{cfg.name}{head}: {b.view.shape[0]} refreshes of {cfg.display.period_ns / 1e6:.2f} ms, "
-            f"{b.frames_dropped} dropped, {b.frames_repeated} repeated{extra}")
+    sets = "".join(f" --set {s}" for s in overrides)
+    extra = f"; busy-wait {f.busy_wait_ns / 1e6:.2f} ms/frame" if f.busy_wait_ns else ""
+    missed = f", {f.warps_missed} warps missed" if f.warps_missed else ""
+    return (f"{cfg.name}{head}{sets}: {f.refreshes} refreshes of {cfg.display.period_ns / 1e6:.2f} ms, scanned "
+            f"{_direction(cfg)}, {f.frames_dropped} dropped, {f.frames_repeated} repeated{missed}{extra}")
 
 
-def _table(title: str, header: list[str], rows: list[list[str]], total_from: int | None = None) -> Table:
-    t = Table(title=title, title_justify="left")
+def legend() -> list[str]:
+    return [f"{name}: {what}" for name, what in LEGEND]
+
+
+def notes(b: Budget | Figures) -> list[str]:
+    """What a reader would otherwise misread in these figures (one line each)."""
+    f = _fig(b)
+    out = []
+    head = f.head
+    if head is not None and head.frame.size:
+        split = (head.frame != head.frame[:, :1]).any(axis=1)
+        if split.any():
+            keys, labels = scan_order(f.cfg)
+            why = ("a frame finishing during scanout is warped into the bands scanned after it, while the "
+                   "bands before still show the previous frame" if f.cfg.warp.mode == "continuous" else
+                   "a frame finishing during scanout tears in below the line being scanned, the lines above "
+                   "still show the previous frame")
+            out.append(f"{100 * split.mean():.0f}% of refreshes show two frames: {why}, one frame older, so "
+                       f"action latency and content age differ along the scan (here {labels[0]} "
+                       f"{f.action[keys[0]]['mean']:.2f}, middle {f.action['middle']['mean']:.2f}, {labels[2]} "
+                       f"{f.action[keys[2]]['mean']:.2f} ms of action latency, means over refreshes)."
+                       + (" View latency does not jump: each band's view is sampled for that band."
+                          if f.cfg.warp.mode == "continuous" else ""))
+    return out
+
+
+def _table(title_: str, header: list[str], rows: list[list[str]], total_from: int | None = None,
+           caption: list[str] | None = None, text_columns: int = 1, compact: bool = False) -> Table:
+    """A rich table: the first ``text_columns`` columns left-aligned and folded when narrow, the
+    figures right-aligned and never broken; ``compact``: no vertical rules (fits 80 columns)."""
+    from rich import box
+
+    t = Table(title=title_, title_justify="left", caption="\n".join(caption or []) or None,
+              caption_justify="left", box=box.SIMPLE_HEAD if compact else box.HEAVY_HEAD,
+              padding=(0, 1))
     for i, h in enumerate(header):
-        t.add_column(h, justify="left" if i == 0 else "right")
+        if i < text_columns:
+            t.add_column(h, justify="left", overflow="fold", min_width=12 if i == 0 else None)
+        else:
+            t.add_column(h, justify="right", no_wrap=True)
     for i, r in enumerate(rows):
         t.add_row(*r, end_section=total_from is not None and i == total_from - 1)
     return t
 
 
-def stage_table(b: Budget) -> Table:
-    header, rows = stage_rows(b)
-    return _table(_title(b), header, rows, total_from=len(b.stages))
+def stage_table(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()) -> Table:
+    f = _fig(b)
+    header, rows = stage_rows(f)
+    return _table(title(f, overrides), header, rows, total_from=len(f.stages), caption=notes(f) + legend())
 
 
-def summary_rows(budgets: list[Budget], check: bool = True) -> tuple[list[str], list[list[str]]]:
+def summary_rows(budgets: list[Budget | Figures], check: bool = True) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the side-by-side table: one row per pipeline, with the article's range.
+    View and action are the means of the first and last sampled line, in scan order.
     ``check=False`` (a headset or overrides changed the article's assumptions) leaves "match" empty."""
-    header = ["pipeline", "article diagram", "article ms", "view top – bottom", "every line", "action top – bottom", "match"]
+    header = ["pipeline", "article diagram", "article\nms", "view\nfirst–last", "every line\nmin–max", "action\nfirst–last", "match"]
     rows = []
     for b in budgets:
-        a = b.cfg.article
-        v, act = b.summary(b.view), b.summary(b.action)
+        f = _fig(b)
+        a = f.cfg.article
+        (first, _m, last), _labels = scan_order(f.cfg)
+        v, act = f.view, f.action
         rows.append([
-            b.cfg.name, a.diagram, _span(a.top_ms, a.bottom_ms),
-            f"{v['top']['mean']:.1f} – {v['bottom']['mean']:.1f}",
-            f"{v['all']['min']:.1f} – {v['all']['max']:.1f}",
-            f"{act['top']['mean']:.1f} – {act['bottom']['mean']:.1f}",
-            {"ok": "yes", "off": "NO", "": ""}[article_check(b)] if check else "-",
+            f.cfg.name, a.diagram, _span(a.top_ms, a.bottom_ms),
+            f"{v[first]['mean']:.1f}–{v[last]['mean']:.1f}",
+            f"{v['all']['min']:.1f}–{v['all']['max']:.1f}",
+            f"{act[first]['mean']:.1f}–{act[last]['mean']:.1f}",
+            {"ok": "yes", "off": "NO", "": ""}[article_check(f)] if check else "-",
         ])
     return header, rows
 
 
-def summary_table(budgets: list[Budget], title: str, check: bool = True) -> Table:
+#: Below this console width the side-by-side table leaves out the article's diagram names.
+WIDE = 110
+
+
+def summary_table(budgets: list[Budget | Figures], title_: str, check: bool = True, width: int = 80) -> Table:
+    """The side-by-side table, fitted to ``width`` columns: from :data:`WIDE` on with the article's
+    diagram names, below without them (the ranges and the match stay)."""
     header, rows = summary_rows(budgets, check)
-    return _table(title, header, rows)
+    if width < WIDE:
+        header, rows = header[:1] + header[2:], [r[:1] + r[2:] for r in rows]
+    figs = [_fig(b) for b in budgets]
+    caption = [n for f in figs for n in [f"{f.cfg.name}: {x}" for x in notes(f)]]
+    return _table(title_, header, rows, caption=caption + legend(), text_columns=1 if width < WIDE else 2,
+                  compact=True)
 
 
-def compare_rows(a: Budget, b: Budget) -> tuple[list[str], list[list[str]]]:
-    """What ``b`` saves over ``a``: mean view latency per scanline and per stage, action latency."""
-    header = ["", a.cfg.name, b.cfg.name, "saved"]
+def compare_rows(a: Budget | Figures, b: Budget | Figures) -> tuple[list[str], list[list[str]]]:
+    """What ``b`` saves over ``a``: mean view latency per scanline and per stage, action latency.
+    Rows name lines in image order (``view top`` ...), as the JSON does."""
+    fa, fb = _fig(a), _fig(b)
+    header = ["", fa.cfg.name, fb.cfg.name, "saved"]
     rows = []
-    sa, sb = a.summary(a.view), b.summary(b.view)
     for p in POSITIONS:
-        rows.append([f"view {p}", f"{sa[p]['mean']:.3f}", f"{sb[p]['mean']:.3f}", f"{sa[p]['mean'] - sb[p]['mean']:+.3f}"])
-    aa, ab = a.summary(a.action), b.summary(b.action)
-    rows.append(["action all", f"{aa['all']['mean']:.3f}", f"{ab['all']['mean']:.3f}", f"{aa['all']['mean'] - ab['all']['mean']:+.3f}"])
-    for name in [n for n in a.stages] + [n for n in b.stages if n not in a.stages]:
-        ma = a.stages[name].mean() / 1e6 if name in a.stages else 0.0
-        mb = b.stages[name].mean() / 1e6 if name in b.stages else 0.0
+        x, y = fa.view[p]["mean"], fb.view[p]["mean"]
+        rows.append([f"view {p}", f"{x:.3f}", f"{y:.3f}", f"{x - y:+.3f}"])
+    x, y = fa.action["all"]["mean"], fb.action["all"]["mean"]
+    rows.append(["action all", f"{x:.3f}", f"{y:.3f}", f"{x - y:+.3f}"])
+    for name in [n for n in fa.stages] + [n for n in fb.stages if n not in fa.stages]:
+        ma = fa.stages[name]["all"] if name in fa.stages else 0.0
+        mb = fb.stages[name]["all"] if name in fb.stages else 0.0
         rows.append([f"stage {name}", f"{ma:.3f}", f"{mb:.3f}", f"{ma - mb:+.3f}"])
     return header, rows
 
 
-def compare_table(a: Budget, b: Budget) -> Table:
+def compare_json(a: Budget | Figures, b: Budget | Figures) -> dict[str, Any]:
+    _header, rows = compare_rows(a, b)
+    return {"a": budget_json(a), "b": budget_json(b), "saved_ms": {r[0]: float(r[3]) for r in rows}}
+
+
+def compare_title(a: Budget | Figures, b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()) -> str:
+    fa, fb = _fig(a), _fig(b)
+    head = f" on {fa.cfg.headset}" if fa.cfg.headset else ""
+    sets = "".join(f" --set {s}" for s in overrides)
+    return f"what {fb.cfg.name} saves over {fa.cfg.name}{head}{sets} (ms, means)"
+
+
+def compare_table(a: Budget | Figures, b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()) -> Table:
     header, rows = compare_rows(a, b)
-    return _table(f"what {b.cfg.name} saves over {a.cfg.name} (ms, means)", header, rows, total_from=5)
+    return _table(compare_title(a, b, overrides), header, rows, total_from=5, caption=legend())
 
 
-def markdown(header: list[str], rows: list[list[str]], title: str = "") -> str:
-    """A GitHub markdown table (``|`` in cells escaped)."""
+def markdown(header: list[str], rows: list[list[str]], title: str = "", notes_: list[str] | tuple[str, ...] = ()) -> str:
+    """A GitHub markdown table (``|`` in cells escaped), then one paragraph per note."""
     def cell(x: str) -> str:
         return x.replace("|", "\\|")
     lines = [f"**{title}**", ""] if title else []
     lines.append("| " + " | ".join(cell(h) for h in header) + " |")
     lines.append("| " + " | ".join("---" for _ in header) + " |")
     lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in rows]
+    if notes_:
+        lines.append("")
+        lines += [f"* {n}" for n in notes_]
     return "\n".join(lines) + "\n"
+
+
+# -- per-refresh CSV (PresentMon style) -------------------------------------------------------
+
+_CSV_STAGES = (("input", "input_start", "input_end"), ("simulation", "sim_start", "sim_end"),
+               ("late_input", "late_start", "late_end"), ("render_input", "rinput_start", "rinput_end"),
+               ("render", "render_start", "render_end"), ("gpu_input", "ginput_start", "ginput_end"),
+               ("gpu", "gpu_start", "gpu_end"))
+#: Columns of ``--csv``: one row per displayed refresh; times in ms of simulated time, empty when
+#: a stage did not run. ``frame`` is the frame the first scanned line shows (``frames``: how many
+#: frames the refresh shows), ``new``: 1 when it was not on the previous refresh's last line.
+CSV_FIELDS = ("pipeline", "refresh", "vsync_ms", "frame", "frames", "new",
+              *[f"{name}_{end}_ms" for name, _a, _b in _CSV_STAGES for end in ("start", "end")],
+              "present_ms", "warp_start_ms", "warp_end_ms",
+              "photon_first_ms", "photon_last_ms", "view_first_ms", "view_last_ms",
+              "action_first_ms", "action_last_ms", "age_first_ms", "age_last_ms")
+
+
+class CsvWriter:
+    """Writes the ``--csv`` rows of each measured chunk (:func:`latency.metrics.run_budget`'s
+    ``on_chunk``) to an open text file."""
+
+    def __init__(self, file: IO[str]) -> None:
+        self._w = csv.writer(file, lineterminator="\n")
+        self._w.writerow(CSV_FIELDS)
+        self._prev_last: int | None = None
+
+    def pipeline_start(self) -> None:
+        self._prev_last = None
+
+    def chunk(self, b: Budget, frame_base: int, first_refresh: int) -> None:
+        import numpy as np
+
+        cfg, log = b.cfg, b.log
+        keys, _labels = scan_order(cfg)
+        k = b.view.shape[1]
+        first_col, last_col = (k - 1, 0) if keys[0] == "bottom" else (0, k - 1)
+        fa = {name: log.frame_array(name) for _s, a_, b_ in _CSV_STAGES for name in (a_, b_)}
+        present = log.frame_array("present")
+        warp_mode = cfg.warp.mode != "none"             # then: the warp of the first scanned line
+
+        def ms(x: int) -> str:
+            return "" if x < 0 else f"{x / 1e6:.6f}"
+
+        for i in range(b.view.shape[0]):
+            row_ids = b.frame[i]
+            f = int(row_ids[first_col])
+            fid = f + frame_base
+            new = int(self._prev_last is None or fid != self._prev_last)
+            self._prev_last = int(row_ids[last_col]) + frame_base
+            stage_cells = [ms(int(fa[n][f])) for _s, a_, b_ in _CSV_STAGES for n in (a_, b_)]
+            wcells = ["", ""]
+            if warp_mode and b.warp is not None:
+                w = int(b.warp[i, first_col])
+                wcells = [ms(int(log.warp_array("start")[w])), ms(int(log.warp_array("end")[w]))]
+            self._w.writerow([cfg.name, first_refresh + i, ms(int(b.vsync[i])), fid, int(np.unique(row_ids).size), new,
+                              *stage_cells, ms(int(present[f])), *wcells,
+                              ms(int(b.photon[i, first_col])), ms(int(b.photon[i, last_col])),
+                              f"{b.view[i, first_col] / 1e6:.6f}", f"{b.view[i, last_col] / 1e6:.6f}",
+                              f"{b.action[i, first_col] / 1e6:.6f}", f"{b.action[i, last_col] / 1e6:.6f}",
+                              f"{b.age[i, first_col] / 1e6:.6f}", f"{b.age[i, last_col] / 1e6:.6f}"])
 
 
 def sweep_table(rows: list[dict[str, Any]], keys: tuple[str, ...] | list[str], n: int = 5) -> Table:
@@ -182,10 +355,12 @@ def sweep_table(rows: list[dict[str, Any]], keys: tuple[str, ...] | list[str], n
     best = best_rows(rows, n=n)
     t = Table(title=f"best {len(best)} of {len(rows)} points (lowest mean view latency, every line; ms)",
               title_justify="left")
-    for h in ("pipeline", "headset", *keys):
-        t.add_column(h, justify="left", overflow="fold")
-    for h in ("view mean", "view p99", "action mean", "age mean"):
-        t.add_column(h, justify="right")
+    t.add_column("pipeline", no_wrap=True)
+    t.add_column("headset", no_wrap=True)
+    for h in keys:
+        t.add_column(h, justify="right", overflow="fold")
+    for h in ("view", "view p99", "action", "age"):
+        t.add_column(h, justify="right", no_wrap=True)
     for r in best:
         def f(k: str) -> str:
             v = r.get(k)

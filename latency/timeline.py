@@ -6,7 +6,7 @@ V (scanout); one character per millisecond, ``|`` at each vsync (each refresh pe
 ``ceil(period_ms)`` characters plus its ``|``), ``-`` where a lane waits inside a period in which
 it works. A character shows a stage when the stage covers its middle, or lies wholly inside it.
 Under the lanes, dots span from the sensor sample that set the top scanline's view to that
-scanline's photon time.
+scanline's photon time; the figure after them is that frame's, not the run's.
 """
 
 from __future__ import annotations
@@ -145,5 +145,7 @@ def render_timeline(b: Budget, frames: int = 1) -> str:
             out.append(f"{lane.name}:{text}".rstrip())
     a, z = grid.col(sample0), grid.col(photon0)
     top, bottom = lat.min() / 1e6, lat.max() / 1e6
-    out.append(" " * (5 + a) + "." * max(1, z - a + 1) + f" view latency {top:.1f} – {bottom:.1f} ms")
+    which = "this frame" if frames == 1 else f"frame {first}, the first drawn"
+    out.append(" " * (5 + a) + "." * max(1, z - a + 1) + f" view latency {top:.1f} – {bottom:.1f} ms ({which}, "
+               f"first to last line showing it; the run's figures: vr-latency budget)")
     return "\n".join(out) + "\n"
