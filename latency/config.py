@@ -26,7 +26,7 @@ from warp.pacing import DisplayTiming, photon_delay_ns
 __all__ = [
     "PipelineConfig", "SensorConfig", "CpuConfig", "InputConfig", "GpuConfig", "PresentConfig",
     "WarpConfig", "DisplayConfig", "ScanoutConfig", "ArticleRef", "load_pipeline", "parse_set",
-    "MAX_FRAMES", "MAX_MEMORY_BYTES", "MAX_RATE_HZ", "MIN_RATE_HZ", "memory_estimate",
+    "MAX_FRAMES", "MAX_MEMORY_BYTES", "MAX_RATE_HZ", "MIN_RATE_HZ", "memory_estimate", "CHUNK_CELLS",
 ]
 
 #: The most measured refreshes of one run: an hour at 277 Hz (the one-hour benchmark is 324,012
@@ -41,17 +41,25 @@ MAX_RATE_HZ = 10_000.0
 MIN_RATE_HZ = 1000.0 / MAX_DURATION_MS
 _RATE_WHY = "faster than any display, IMU or 8 kHz USB poll; an hour of samples must fit in memory"
 
-# measured with /usr/bin/time on carmack/timewarp at 9 and 129 lines, 20,000 refreshes: peak memory
-# grows by ~1.3 kB per refresh (event records) plus ~160 B per refresh and measured line (metrics)
-_BYTES_PER_REFRESH = 1300
+# Budgets are measured as the run goes (latency.metrics.run_budget): CHUNK_CELLS (refresh, line)
+# cells at a time, the records of measured refreshes dropped. Measured with /usr/bin/time on
+# timewarp + cv1 at 90 Hz, 129 lines: ~190 MB at 100,000 refreshes and ~330 MB at 1,000,000, of
+# which 8 B per jittered sensor sample (one int64 array) and ~40 B per refresh (the shown-frame
+# bitmap, allocator slack); a chunk's arrays take ~160 B per cell.
+CHUNK_CELLS = 2048 * 129
+_BASE_BYTES = 120 * 2**20
+_BYTES_PER_REFRESH = 40
 _BYTES_PER_CELL = 160
-_BYTES_PER_SAMPLE = 64      # a jittered sensor's sample times: a list of Python ints, built from numpy
+_BYTES_PER_SAMPLE = 8       # a jittered sensor's sample times: one int64 array
 
 
 def memory_estimate(refreshes: int, lines: int, sensor_samples: int = 0) -> int:
     """Approximate peak memory (bytes) of a run of ``refreshes`` simulated refreshes measuring ``lines``
-    lines each, with ``sensor_samples`` jittered sensor sample times drawn up front."""
-    return refreshes * (_BYTES_PER_REFRESH + _BYTES_PER_CELL * lines) + sensor_samples * _BYTES_PER_SAMPLE
+    lines each (``CHUNK_CELLS // lines`` refreshes at a time), with ``sensor_samples`` jittered
+    sensor sample times drawn up front."""
+    at_once = min(refreshes, max(1, CHUNK_CELLS // max(1, lines)))
+    return (_BASE_BYTES + refreshes * _BYTES_PER_REFRESH + at_once * lines * _BYTES_PER_CELL
+            + sensor_samples * _BYTES_PER_SAMPLE)
 
 
 def _gb(n_bytes: float) -> str:

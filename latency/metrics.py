@@ -23,7 +23,7 @@ import numpy as np
 
 from collections.abc import Callable
 
-from latency.config import PipelineConfig
+from latency.config import CHUNK_CELLS, PipelineConfig
 from latency.pipeline import Model
 from latency.records import FRAME_STAGES, EventLog
 from latency.shown import Showing, Shown, scan_positions
@@ -315,8 +315,6 @@ def measure(cfg: PipelineConfig, log: EventLog) -> Budget:
     return _budget(cfg, log, sh, showing.missed(w0, cfg.frames))
 
 
-#: Refreshes measured at a time by :func:`run_budget`.
-CHUNK = 2048
 #: Refreshes kept whole (arrays and records) for the timeline and the Gantt chart.
 HEAD = 2048
 
@@ -333,16 +331,18 @@ def _window(log: EventLog) -> EventLog:
 
 
 def run_budget(cfg: PipelineConfig, progress: Callable[[float], None] | None = None,
-               chunk: int = CHUNK, head: int = HEAD,
+               chunk: int | None = None, head: int = HEAD,
                on_chunk: Callable[[Budget, int, int], None] | None = None) -> Figures:
     """Simulate ``cfg`` and measure it as it runs, ``chunk`` refreshes at a time, dropping the
     records of measured refreshes: memory stays bounded by the chunk and the figures, not by the
-    run's length. The same figures as ``measure(cfg, simulate(cfg)).figures()``.
+    run's length (``chunk`` default: :data:`latency.config.CHUNK_CELLS` cells at a time). The same
+    figures as ``measure(cfg, simulate(cfg)).figures()``.
     ``on_chunk(budget, frame_base, first_refresh)`` sees each chunk's arrays before they go."""
     model = Model(cfg)
     log, clock = model.log, model.clock
     pos = scan_positions(cfg)
     acc = Accumulator(cfg, pos.size)
+    chunk = chunk or max(1, CHUNK_CELLS // pos.size)
     w0, end = cfg.warmup_frames, cfg.warmup_frames + cfg.frames
     first_budget: Budget | None = None
     n = w0
