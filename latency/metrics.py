@@ -64,22 +64,32 @@ class Series:
         if x.size == 0:
             return
         xmin, xmax = int(x.min()), int(x.max())
-        lo, hi = (xmin, xmax) if self.counts is None else (min(self.lo, xmin), max(self.hi, xmax))
+        if self.counts is None:
+            lo, hi = xmin, xmax
+        else:
+            lo, hi = min(self.lo, xmin), max(self.hi, xmax)
         shift = self.shift
         while (hi >> shift) - (lo >> shift) + 1 > MAX_BINS:
             shift += 1
         first, last = lo >> shift, hi >> shift
-        if self.counts is None:
+        counts = self.counts
+        if counts is None:
             counts = np.zeros(last - first + 1, dtype=np.int64)
-        else:
-            old = self.counts
+        elif shift != self.shift or first < self.base or last >= self.base + counts.size:
+            old = counts                # the range grew: a new array, the old counts merged in
             counts = np.zeros(last - first + 1, dtype=np.int64)
             if shift == self.shift:
                 counts[self.base - first:self.base - first + old.size] = old
             else:                       # merge 2**(shift - old shift) old bins into each new one
                 bins = ((np.arange(old.size, dtype=np.int64) + self.base) >> (shift - self.shift)) - first
                 np.add.at(counts, bins, old)
-        counts += np.bincount((x >> shift) - first, minlength=counts.size)
+        else:
+            first = self.base
+        # count over the chunk's own range only: a short chunk costs little in a wide histogram
+        b0 = xmin >> shift
+        idx = (x >> shift) - b0 if shift else x - b0
+        hits = np.bincount(idx)
+        counts[b0 - first:b0 - first + hits.size] += hits
         self.counts, self.base, self.shift, self.lo, self.hi = counts, first, shift, lo, hi
         self.n += x.size
         self.total += int(x.sum())
@@ -224,14 +234,15 @@ class Accumulator:
         n = b.view.shape[0]
         self.refreshes += n
         f = b.frame
-        ids = np.unique(f) + frame_base
-        if ids[-1] >= self.shown.size:
-            self.shown = np.concatenate([self.shown, np.zeros(max(ids[-1] + 1, 2 * self.shown.size) - self.shown.size, bool)])
-        new = ids[~self.shown[ids]]
-        self.shown[new] = True
+        lo, hi = int(f.min()) + frame_base, int(f.max()) + frame_base
+        if hi >= self.shown.size:
+            self.shown = np.concatenate([self.shown, np.zeros(max(hi + 1, 2 * self.shown.size) - self.shown.size, bool)])
+        before = self.shown[lo:hi + 1].copy()
+        self.shown[f.ravel() + frame_base] = True
+        new = np.flatnonzero(self.shown[lo:hi + 1] & ~before) + lo      # ids shown for the first time
         self.busy_total += int(b.log.frame_array("busy_wait")[new - frame_base].sum())
-        self.first_id = int(ids[0]) if self.first_id < 0 else min(self.first_id, int(ids[0]))
-        self.last_id = max(self.last_id, int(ids[-1]))
+        self.first_id = lo if self.first_id < 0 else min(self.first_id, lo)
+        self.last_id = max(self.last_id, hi)
         last = f[:, -1:] + frame_base
         self.repeated += int(np.all(f[1:] + frame_base == last[:-1], axis=1).sum())
         if self.prev_last is not None:
@@ -298,7 +309,9 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
     action = photon - log.frame_array("action_measured")[f]
     age = photon - log.frame_array("sim_start")[f]
 
-    ids = np.unique(f)
+    seen = np.zeros(int(f.max()) - int(f.min()) + 1, dtype=bool)      # np.unique(f), without sorting
+    seen[f.ravel() - f.min()] = True
+    ids = np.flatnonzero(seen) + f.min()
     dropped = int(ids.max() - ids.min() + 1 - ids.size)
     repeated = int(np.all(f[1:] == f[:-1, -1:], axis=1).sum())
     busy = log.frame_array("busy_wait")[ids]

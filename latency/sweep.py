@@ -37,7 +37,6 @@ from itertools import product
 from pathlib import Path
 from typing import Any
 
-import configs
 from devices.atomic import atomic_write
 from devices.files import file_problem
 from latency.config import load_pipeline
@@ -254,12 +253,11 @@ def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
 
 def run_point(p: Point) -> dict[str, Any]:
     """Run one point (on a Dask worker): its row of inputs and figures."""
-    from latency.metrics import measure
-    from latency.pipeline import simulate
+    from latency.metrics import run_budget
     from latency.report import budget_json
 
     cfg = load_pipeline(p.pipeline, headset=p.headset or None, sets=p.sets(), frames=p.frames, seed=p.seed)
-    obj = budget_json(measure(cfg, simulate(cfg)))
+    obj = budget_json(run_budget(cfg))          # exactly what vr-latency budget --json runs
     return point_row(p, obj)
 
 
@@ -385,5 +383,3 @@ def best_rows(rows: list[dict[str, Any]], by: str = "view_latency_ms.all.mean", 
     return sorted(have, key=lambda r: r[by])[:n]
 
 
-def shipped_pipelines() -> list[str]:
-    return configs.names("pipelines")

@@ -1,0 +1,78 @@
+"""End-to-end benchmark of ``vr-latency budget``: the command line as a user runs it, metrics and
+JSON included, against bare simpy timeouts measured in the same run; and its peak memory.
+
+Workloads (each a separate ``vr-latency`` process, timed from exec to exit, peak RSS from
+``wait4``):
+
+* one simulated hour of ``vr-latency budget timewarp --headset cv1 --set display.refresh_hz=90
+  --json`` (324,000 refreshes, 129 measured lines): cost in bare simpy timeouts per simulated frame
+  (the issue's goal: <= 25), i.e. (wall seconds x raw timeouts per second) / refreshes;
+* the same at 1,000,000 refreshes: peak memory (goal: < 400 MB);
+* ``--quick``: 32,400 and 100,000 refreshes instead.
+
+Usage: ``.venv/bin/python bench/latency_budget.py [--quick]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from latency_sim import raw_timeout_rate  # noqa: E402  (the one raw-rate measurement of bench/)
+
+COMMAND = ["budget", "timewarp", "--headset", "cv1", "--set", "display.refresh_hz=90", "--json"]
+
+
+def run(frames: int) -> tuple[float, int, bytes]:
+    """Wall seconds, peak RSS (bytes) and stdout of one ``vr-latency`` process."""
+    exe = str(Path(sys.executable).with_name("vr-latency"))
+    r, w = os.pipe()
+    t0 = time.perf_counter()
+    pid = os.fork()
+    if pid == 0:                                   # the child: exec vr-latency, stdout to the pipe
+        os.close(r)
+        os.dup2(w, 1)
+        os.execv(exe, [exe, *COMMAND, "--frames", str(frames)])
+    os.close(w)
+    chunks = []
+    while (data := os.read(r, 1 << 16)):
+        chunks.append(data)
+    os.close(r)
+    _pid, status, usage = os.wait4(pid, 0)
+    wall = time.perf_counter() - t0
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"vr-latency exited with {os.waitstatus_to_exitcode(status)}")
+    return wall, usage.ru_maxrss * 1024, b"".join(chunks)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="a tenth of an hour, and 100,000 refreshes for memory")
+    args = p.parse_args(argv)
+    hour = 32_400 if args.quick else 324_000
+    big = 100_000 if args.quick else 1_000_000
+
+    before = raw_timeout_rate()
+    wall, rss, out = run(hour)
+    after = raw_timeout_rate()
+    rate = (before + after) / 2
+    refreshes = hour + 12
+    cost = wall * rate / refreshes
+    print(f"command: vr-latency {' '.join(COMMAND)} --frames {hour}")
+    print(f"end to end:        {refreshes / wall:10.0f} simulated frames / wall s  ({wall:.2f} s, peak {rss / 2**20:.0f} MiB)")
+    print(f"raw simpy:         {rate:10.0f} timeouts / wall s  (before {before:.0f}, after {after:.0f})")
+    print(f"cost:              {cost:10.1f} bare timeouts per simulated frame, metrics and JSON included  "
+          f"(goal <= 25: {'met' if cost <= 25 else 'NOT met'})")
+    assert out.lstrip().startswith(b"{")
+    wall2, rss2, _ = run(big)
+    print(f"memory:            {rss2 / 2**20:10.0f} MiB peak at {big:,} refreshes ({wall2:.1f} s)  "
+          f"(goal < 400 MB: {'met' if rss2 < 400e6 else 'NOT met'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
