@@ -354,9 +354,15 @@ def _execute(points: list[Point], scheduler: str | None, workers: int | None,
             except (OSError, TimeoutError) as err:
                 raise LatencyError("--scheduler", f"cannot reach a Dask scheduler at {scheduler} ({err})") from None
         else:
+            import dask
+
             n = workers or os.cpu_count() or 1
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
-                                   host="127.0.0.1", silence_logs=logging.ERROR)
+            # Dask starts workers with MALLOC_TRIM_THRESHOLD_=64 KiB, which hands every freed chunk
+            # array back to the OS: a budget point then runs ~1.7x slower than in process (measured,
+            # bench/latency_sweep.py); 64 MiB keeps a point's arrays in the allocator.
+            with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 64 * 2**20}):
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                                       host="127.0.0.1", silence_logs=logging.ERROR)
             client = Client(cluster)
         try:
             futures = client.map(run_point, points, key=[f"sweep-point-{p.index}-{p.seed}" for p in points], pure=False)
