@@ -184,11 +184,11 @@ def test_bad_empirical_csv_names_the_line(cli, tmp_path, data, line_no, what):
     (("budget", "vsync", "--json", "--markdown"), "vr-latency budget: argument --markdown"),
     (("frobnicate",), "vr-latency: argument command"),
     (("budget", "vsync", "--frames", "99999999999"),
-     "--frames: 99999999999 refreshes would need ~2.04e+06 GiB of memory at 129 lines each; at most 1000000"),
-    (("budget", "vsync", "--frames", "100000", "--set", "report.lines=all"),
-     "--frames: 100000 refreshes at 1080 measured lines each would need ~16.2 GiB of memory, more than the 16 GiB limit"),
-    (("budget", "vsync", "--frames", "1000", "--set", "display.refresh_hz=0.0167", "--set", "sensor.rate_hz=10000",
-      "--set", "sensor.jitter_ms=0.1"), "--frames: 1000 refreshes at 129 measured lines each and 606"),
+     "--frames: 99999999999 refreshes would need ~3.73e+03 GiB of memory at 129 lines each; at most 1000000"),
+    # measured as it runs, a long run at every line is no longer refused (memory is per chunk);
+    # a jittered 10 kHz sensor over 10,000 minute-long refreshes still is: 8 B a sample
+    (("budget", "vsync", "--frames", "10000", "--set", "display.refresh_hz=0.0167", "--set", "sensor.rate_hz=10000",
+      "--set", "sensor.jitter_ms=0.1"), "--frames: 10000 refreshes at 129 measured lines each and 5995808383 jittered sensor samples would need ~44.8 GiB"),
     (("timeline", "vsync", "--frames", "100000"), "--frames: must be between 1 and 1000 frames, got 100000"),
     (("timeline", "vsync", "--frames", "500"), "--frames: the run shows only 240 frames in its 240 measured refreshes"),
 ])
