@@ -276,7 +276,7 @@ def compare_table(a: Budget | Figures, b: Budget | Figures, overrides: list[str]
 def markdown(header: list[str], rows: list[list[str]], title: str = "", notes_: list[str] | tuple[str, ...] = ()) -> str:
     """A GitHub markdown table (``|`` in cells escaped), then one paragraph per note."""
     def cell(x: str) -> str:
-        return x.replace("|", "\\|")
+        return x.replace("|", "\\|").replace("\n", " ")
     lines = [f"**{title}**", ""] if title else []
     lines.append("| " + " | ".join(cell(h) for h in header) + " |")
     lines.append("| " + " | ".join("---" for _ in header) + " |")

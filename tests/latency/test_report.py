@@ -184,3 +184,10 @@ def test_compare_markdown_json_plot(cli, tmp_path):
     target = tmp_path / "c.png"
     rc, _out, err = cli("compare", "vsync", "timewarp", "--frames", "30", "--plot", str(target))
     assert rc == 0 and target.read_bytes()[:4] == b"\x89PNG" and f"wrote the plot to {target}" in err
+
+
+def test_markdown_rows_are_one_line_each(cli):
+    rc, out, _ = cli("budget", "--markdown", "--frames", "30")
+    table = [line for line in out.splitlines() if line.startswith("|")]
+    assert rc == 0 and len(table) == 2 + 12 and all(line.endswith("|") for line in table)
+    assert table[0] == "| pipeline | article diagram | article ms | view first–last | every line min–max | action first–last | match |"
