@@ -210,7 +210,7 @@ def _configs(names: Sequence[str], args: argparse.Namespace, frames: int | None 
     return [load_pipeline(n, headset=args.headset, sets=args.sets, frames=frames, seed=args.seed) for n in names]
 
 
-def _run(cfgs: list[PipelineConfig], csv_file: str | None = None) -> list[Figures]:
+def _run(cfgs: list[PipelineConfig], csv_file: str | None = None, plot: bool = False) -> list[Figures]:
     """Run and measure each config, streamed (bounded memory); with ``csv_file``, its per-refresh
     rows are written as the run goes, to a temporary file renamed into place at the end."""
     bar = _Progress(len(cfgs))
@@ -220,7 +220,7 @@ def _run(cfgs: list[PipelineConfig], csv_file: str | None = None) -> list[Figure
         for cfg in cfgs:
             if writer is not None:
                 writer.pipeline_start()
-            out.append(run_budget(cfg, progress=bar.update, on_chunk=writer.chunk if writer else None))
+            out.append(run_budget(cfg, progress=bar.update, on_chunk=writer.chunk if writer else None, bands=plot))
             bar.next()
         return out
 
@@ -249,7 +249,7 @@ def _budget(args: argparse.Namespace) -> int:
         _print("".join(f"{line}\n" for line in legend()))
         return 0
     names = list(args.pipelines) or list(ARTICLE_ORDER)
-    budgets = _run(_configs(names, args, args.frames), args.csv)
+    budgets = _run(_configs(names, args, args.frames), args.csv, plot=bool(args.plot))
     if args.csv:
         _wrote("one row per displayed refresh", args.csv)
     if args.plot:
@@ -294,7 +294,7 @@ def _timeline(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    a, b = _run(_configs([args.a, args.b], args, args.frames))
+    a, b = _run(_configs([args.a, args.b], args, args.frames), plot=bool(args.plot))
     if args.plot:
         from latency.plot import write_plot
         write_plot([a, b], args.plot)

@@ -59,7 +59,10 @@ class Series:
         self.base = 0
         self.counts: np.ndarray | None = None
 
-    def add(self, x: np.ndarray) -> None:
+    def add(self, x: np.ndarray, repeat: int = 1) -> None:
+        """Add the values of ``x`` (each ``repeat`` times)."""
+        if isinstance(x, np.ndarray) and x.ndim == 2 and x.shape[1] > 1 and x.strides[1] == 0:
+            x, repeat = x[:, 0], repeat * x.shape[1]      # a row broadcast along the lines: add it once
         x = np.asarray(x, dtype=np.int64).ravel()
         if x.size == 0:
             return
@@ -89,10 +92,10 @@ class Series:
         b0 = xmin >> shift
         idx = (x >> shift) - b0 if shift else x - b0
         hits = np.bincount(idx)
-        counts[b0 - first:b0 - first + hits.size] += hits
+        counts[b0 - first:b0 - first + hits.size] += hits * repeat if repeat != 1 else hits
         self.counts, self.base, self.shift, self.lo, self.hi = counts, first, shift, lo, hi
-        self.n += x.size
-        self.total += int(x.sum())
+        self.n += x.size * repeat
+        self.total += int(x.sum()) * repeat
 
     def quantile(self, q: float) -> float:
         """The ``q``-th percentile (ns), linear between order statistics as numpy's default."""
@@ -199,12 +202,12 @@ class Accumulator:
     """Running figures of a run's refreshes, fed a chunk :class:`Budget` at a time; memory bounded
     by the number of figures (and one bit per frame for the frames shown), not by refreshes."""
 
-    def __init__(self, cfg: PipelineConfig, lines: int) -> None:
+    def __init__(self, cfg: PipelineConfig, lines: int, bands: bool = True) -> None:
         self.cfg, self.lines = cfg, lines
         self.series = {m: {p: Series() for p in POSITIONS} for m in ("view", "action", "age")}
         self.stage_sums: dict[str, dict[str, int]] = {}
         self.stage_all: dict[str, Series] = {}
-        self.groups = np.array_split(np.arange(lines), min(PLOT_BANDS, lines))
+        self.groups = np.array_split(np.arange(lines), min(PLOT_BANDS, lines)) if bands else []
         self.band_series = [Series() for _ in self.groups]
         self.refreshes = 0
         self.shown = np.zeros(1024, dtype=bool)     # frame id -> shown by some measured line
@@ -227,7 +230,8 @@ class Accumulator:
             sums = self.stage_sums.setdefault(name, dict.fromkeys(POSITIONS, 0))
             for p, k in zip(POSITIONS, pick):
                 sums[p] += int(x[:, k].sum())
-            sums["all"] += int(x.sum())
+            per_refresh = x.strides[1] == 0         # the same for every line of a refresh
+            sums["all"] += int(x[:, 0].sum()) * self.lines if per_refresh else int(x.sum())
             self.stage_all.setdefault(name, Series()).add(x)
         for g, ser in zip(self.groups, self.band_series):
             ser.add(b.view[:, g])
@@ -291,23 +295,40 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
     """The :class:`Budget` of the refreshes ``sh`` answers for (frame ids: positions in ``log``)."""
     frame_parts, frame_done = _frame_stages(log)
     f, shape = sh.frame, sh.scan.shape
-    if cfg.warp.mode == "none":
-        parts = {name: frame_parts[name][f] for name in STAGES}
-        parts["wait"] = parts["wait"] + (sh.segment - frame_done[f])
+    # One image per refresh (no tear, no bands): everything but the scanout is the same for every
+    # line of a refresh, so it is computed per refresh and broadcast along the lines (no copies).
+    uniform = bool((sh.segment == sh.segment[:, :1]).all() and (f == f[:, :1]).all() and (sh.warp == sh.warp[:, :1]).all())
+    if uniform:
+        def rows(a: np.ndarray) -> np.ndarray:
+            return a[:, :1]
+
+        def lines(a: np.ndarray) -> np.ndarray:
+            return np.broadcast_to(a, shape)
     else:
-        w = sh.warp
+        def rows(a: np.ndarray) -> np.ndarray:
+            return a
+
+        def lines(a: np.ndarray) -> np.ndarray:
+            return a
+    fr, seg, read, measured = rows(f), rows(sh.segment), rows(sh.read), rows(sh.measured)
+    if cfg.warp.mode == "none":
+        parts = {name: frame_parts[name][fr] for name in STAGES}
+        parts["wait"] = parts["wait"] + (seg - frame_done[fr])
+    else:
+        w = rows(sh.warp)
         w_start, w_end = log.warp_array("start")[w], log.warp_array("end")[w]
-        zero = np.zeros(shape, dtype=np.int64)
+        zero = np.zeros(w.shape, dtype=np.int64)
         parts = {name: zero for name in STAGES}
         parts["warp"] = w_end - w_start
-        parts["wait"] = (w_start - sh.read) + (sh.segment - w_end)
-    parts["sensor"] = sh.read - sh.measured
+        parts["wait"] = (w_start - read) + (seg - w_end)
+    parts["sensor"] = read - measured
+    parts["display"] = np.full(fr.shape, cfg.timing.delay_ns, dtype=np.int64)
+    parts = {name: lines(x) for name, x in parts.items()}
     parts["scanout"] = sh.scan - sh.segment
-    parts["display"] = np.full(shape, cfg.timing.delay_ns, dtype=np.int64)
     photon = sh.photon
-    view = photon - sh.measured
-    action = photon - log.frame_array("action_measured")[f]
-    age = photon - log.frame_array("sim_start")[f]
+    view = photon - measured
+    action = photon - log.frame_array("action_measured")[fr]
+    age = photon - log.frame_array("sim_start")[fr]
 
     seen = np.zeros(int(f.max()) - int(f.min()) + 1, dtype=bool)      # np.unique(f), without sorting
     seen[f.ravel() - f.min()] = True
@@ -315,7 +336,7 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
     dropped = int(ids.max() - ids.min() + 1 - ids.size)
     repeated = int(np.all(f[1:] == f[:-1, -1:], axis=1).sum())
     busy = log.frame_array("busy_wait")[ids]
-    stages = {name: np.ascontiguousarray(parts[name]) for name in STAGES if np.any(parts[name])}
+    stages = {name: parts[name] for name in STAGES if np.any(parts[name][:, :1] if uniform and name != "scanout" else parts[name])}
     return Budget(cfg, log, sh.vsync, photon, view, action, age, f, stages, dropped, repeated,
                   warps_missed, float(busy.mean()), sh.warp)
 
@@ -345,16 +366,17 @@ def _window(log: EventLog) -> EventLog:
 
 def run_budget(cfg: PipelineConfig, progress: Callable[[float], None] | None = None,
                chunk: int | None = None, head: int = HEAD,
-               on_chunk: Callable[[Budget, int, int], None] | None = None) -> Figures:
+               on_chunk: Callable[[Budget, int, int], None] | None = None, bands: bool = False) -> Figures:
     """Simulate ``cfg`` and measure it as it runs, ``chunk`` refreshes at a time, dropping the
     records of measured refreshes: memory stays bounded by the chunk and the figures, not by the
     run's length (``chunk`` default: :data:`latency.config.CHUNK_CELLS` cells at a time). The same
     figures as ``measure(cfg, simulate(cfg)).figures()``.
-    ``on_chunk(budget, frame_base, first_refresh)`` sees each chunk's arrays before they go."""
+    ``on_chunk(budget, frame_base, first_refresh)`` sees each chunk's arrays before they go;
+    ``bands``: also the view latency per group of lines (``Figures.bands``, for ``--plot``)."""
     model = Model(cfg)
     log, clock = model.log, model.clock
     pos = scan_positions(cfg)
-    acc = Accumulator(cfg, pos.size)
+    acc = Accumulator(cfg, pos.size, bands=bands)
     chunk = chunk or max(1, CHUNK_CELLS // pos.size)
     w0, end = cfg.warmup_frames, cfg.warmup_frames + cfg.frames
     first_budget: Budget | None = None

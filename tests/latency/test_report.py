@@ -27,7 +27,7 @@ def test_streamed_figures_equal_the_whole_run(name, headset, chunk):
     """Measuring chunk by chunk while dropping records gives the figures of the whole arrays."""
     cfg = load_pipeline(name, headset=headset, frames=600 if chunk > 1 else 60)
     whole = dataclasses.asdict(measure(cfg, simulate(cfg)).figures())
-    streamed = dataclasses.asdict(run_budget(cfg, chunk=chunk))
+    streamed = dataclasses.asdict(run_budget(cfg, chunk=chunk, bands=True))
     for k in ("head", "cfg"):
         whole.pop(k), streamed.pop(k)
     assert streamed == whole
