@@ -187,7 +187,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "pipeline, headset, seed and every budget --json figure flattened with dots. "
                                    "Spec format: docs/latency.md#sweeps."),
                        epilog=_epilog("""
-                           vr-latency sweep configs/sweeps/late-scheduling-vs-bypass.toml --plot sweep.png
+                           vr-latency sweep configs/sweeps/late-scheduling-vs-view-bypass.toml --plot sweep.png
                            vr-latency sweep my.toml --workers 2 --out my.parquet
                            vr-latency sweep my.toml --scheduler tcp://127.0.0.1:8786 --resume
                        """))

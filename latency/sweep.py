@@ -50,6 +50,8 @@ __all__ = ["Spec", "Point", "load_spec", "run_point", "point_row", "run_sweep", 
 KEY_COLUMNS = ("pipeline", "headset", "seed")
 #: The most points one sweep may have (a typo in a range must not queue a billion runs).
 MAX_POINTS = 100_000
+#: How long to try reaching a ``--scheduler`` before saying it cannot be reached (s).
+SCHEDULER_TIMEOUT_S = 10
 _TOP = ("pipelines", "headsets", "frames", "seed", "sample", "grid")
 
 
@@ -350,7 +352,7 @@ def _execute(points: list[Point], scheduler: str | None, workers: int | None,
     try:
         if scheduler:
             try:
-                client = Client(scheduler, timeout="10s")
+                client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
             except (OSError, TimeoutError) as err:
                 raise LatencyError("--scheduler", f"cannot reach a Dask scheduler at {scheduler} ({err})") from None
         else:

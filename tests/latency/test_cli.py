@@ -105,7 +105,7 @@ def test_budget_json_headset_is_null_without_a_headset(cli):
     assert rc == 0 and "headset" in o and o["headset"] is None
 
 
-@pytest.mark.parametrize("argv", [(), ("budget",), ("timeline",), ("compare",)])
+@pytest.mark.parametrize("argv", [(), ("budget",), ("timeline",), ("compare",), ("sweep",)])
 def test_help_teaches_examples_names_units_and_where_the_keys_are(capsys, argv):
     from latency.cli import main
     with pytest.raises(SystemExit) as exit_:

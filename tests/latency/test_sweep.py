@@ -170,3 +170,13 @@ def test_missing_spec_and_bad_options(tmp_path, cli):
     assert cli("sweep", str(spec), "--workers", "0")[2] == "error: --workers: must be >= 1, got 0\n"
     assert cli("sweep", str(spec), "--out", "x.csv")[2] == "error: --out: must end in .parquet, got 'x.csv'\n"
     assert sorted(os.listdir(tmp_path)) == ["s.toml"]
+
+
+def test_unreachable_scheduler_is_one_line_and_writes_nothing(tmp_path, cli, monkeypatch):
+    import latency.sweep
+    monkeypatch.setattr(latency.sweep, "SCHEDULER_TIMEOUT_S", 1)
+    spec = _spec(tmp_path)
+    rc, out, err = cli("sweep", str(spec), "--scheduler", "tcp://127.0.0.1:9")
+    assert rc == 2 and out == "" and err.count("\n") == 1
+    assert err.startswith("error: --scheduler: cannot reach a Dask scheduler at tcp://127.0.0.1:9")
+    assert sorted(os.listdir(tmp_path)) == ["s.toml"]
