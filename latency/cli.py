@@ -329,11 +329,11 @@ def _sweep(args: argparse.Namespace) -> int:
         bar.close()
     console = Console(stderr=False)
     console.print(sweep_table(rows, spec.keys))
-    print(f"wrote {len(rows)} rows to {out}")
+    _wrote(f"{len(rows)} rows", out)
     if args.plot:
         from latency.plot import write_sweep_plot
         write_sweep_plot(rows, spec.keys, args.plot)
-        print(f"wrote the plot to {args.plot}")
+        _wrote("the plot", args.plot)
     return 0
 
 

@@ -52,6 +52,8 @@ KEY_COLUMNS = ("pipeline", "headset", "seed")
 MAX_POINTS = 100_000
 #: How long to try reaching a ``--scheduler`` before saying it cannot be reached (s).
 SCHEDULER_TIMEOUT_S = 10
+#: The most points one Dask task runs.
+BATCH_MAX = 16
 _TOP = ("pipelines", "headsets", "frames", "seed", "sample", "grid")
 
 
@@ -263,6 +265,11 @@ def run_point(p: Point) -> dict[str, Any]:
     return point_row(p, obj)
 
 
+def run_points(points: list[Point]) -> list[dict[str, Any]]:
+    """Run a batch of points on one worker: their rows, in order."""
+    return [run_point(p) for p in points]
+
+
 def point_row(p: Point, obj: dict[str, Any]) -> dict[str, Any]:
     """A point's row from its ``budget --json`` object (the object's own pipeline, headset and
     seed are the point's inputs, already columns)."""
@@ -367,14 +374,21 @@ def _execute(points: list[Point], scheduler: str | None, workers: int | None,
                                        host="127.0.0.1", silence_logs=logging.ERROR)
             client = Client(cluster)
         try:
-            futures = client.map(run_point, points, key=[f"sweep-point-{p.index}-{p.seed}" for p in points], pure=False)
-            index = {f.key: p for f, p in zip(futures, points)}
+            # points go in batches, a few per worker: one task per point spent more on scheduling
+            # than a short point costs (bench/latency_sweep.py); results do not depend on batching
+            n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+            size = max(1, min(BATCH_MAX, len(points) // (4 * n_workers)))
+            batches = [points[i:i + size] for i in range(0, len(points), size)]
+            futures = client.map(run_points, batches, key=[f"sweep-points-{b[0].index}-{b[0].seed}-{len(b)}" for b in batches],
+                                 pure=False)
+            index = {f.key: b for f, b in zip(futures, batches)}
             done = done0
             results = []
             for fut in as_completed(futures):
-                row = fut.result()
-                done += 1
-                results.append((index[fut.key], row))
+                rows = fut.result()
+                batch = index[fut.key]
+                done += len(batch)
+                results.extend(zip(batch, rows))
                 if progress is not None:
                     progress(done, total)
             return results
