@@ -180,3 +180,18 @@ def test_unreachable_scheduler_is_one_line_and_writes_nothing(tmp_path, cli, mon
     assert rc == 2 and out == "" and err.count("\n") == 1
     assert err.startswith("error: --scheduler: cannot reach a Dask scheduler at tcp://127.0.0.1:9")
     assert sorted(os.listdir(tmp_path)) == ["s.toml"]
+
+
+def test_resume_keeps_rows_it_finds(tmp_path, local_cluster):
+    """A row already in the file is kept as it is, not rerun: a marked figure survives --resume."""
+    import pyarrow as pa
+
+    part = load_spec(str(_spec(tmp_path, SPEC.replace("seed = 1", "seed = 1\nsample = 3"), "part.toml")))
+    full = load_spec(str(_spec(tmp_path)))
+    out = tmp_path / "r.parquet"
+    run_sweep(part, str(out), scheduler=local_cluster.scheduler_address)
+    table = pq.read_table(out)
+    i = table.column_names.index("frames_dropped")
+    pq.write_table(table.set_column(i, "frames_dropped", pa.array([-7] * table.num_rows)), out)
+    rows = run_sweep(full, str(out), scheduler=local_cluster.scheduler_address, resume=True)
+    assert sum(r["frames_dropped"] == -7 for r in rows) == 3 and len(rows) == N_POINTS
