@@ -41,6 +41,7 @@ from devices.atomic import atomic_write
 from devices.files import file_problem
 from latency.config import load_pipeline
 from latency.errors import LatencyConfigError, LatencyError
+from configs.schema import unknown_key
 from latency.schema import SCHEMA
 
 __all__ = ["Spec", "Point", "load_spec", "run_point", "point_row", "run_sweep", "read_results",
@@ -180,8 +181,7 @@ def load_spec(path: str) -> Spec:
     for key, spec in grid.items():
         where = f"{path}: grid.{key}"
         if key not in SCHEMA:
-            from latency.config import _unknown       # the same suggestion as --set gives
-            raise LatencyError(where, _unknown(key))
+            raise LatencyError(where, unknown_key(key, SCHEMA))     # the same suggestion as --set gives
         if key in ("run.frames", "run.seed"):
             raise LatencyError(where, "set by the spec's frames and seed, not swept")
         # a table with from/to/step is a range; any other table (a distribution) is one value
