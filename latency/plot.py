@@ -37,8 +37,8 @@ def write_plot(budgets: list, path: str, gantt_frames: int = 3) -> None:
         ax_d.set_xlabel(f"group of sampled lines, image order (1 = {first if first in ('top', 'left') else last} edge; "
                         f"scanned {f.cfg.scanout.direction.replace('-', ' ')})", fontsize=8)
         ax_d.set_ylabel("view latency (ms)")
-        ax_d.set_title(f"{f.cfg.name}: view latency per group of lines over {f.refreshes} refreshes "
-                       "(box: quartiles, whiskers p1–p99)", fontsize=9)
+        ax_d.set_title(f"{f.cfg.name}: view latency per group of lines, {f.refreshes} refreshes\n"
+                       "(box: quartiles and median, whiskers p1–p99)", fontsize=9)
         if f.head is not None:
             _gantt(ax_g, f.head, gantt_frames)
     fig.tight_layout()
@@ -86,7 +86,7 @@ def _gantt(ax, b: Budget, count: int) -> None:
     ax.set_yticks(range(5), lanes)
     ax.set_ylim(4.6, -0.6)
     ax.set_xlabel("ms from the first frame's start (dotted: vsync)")
-    ax.set_title(f"{b.cfg.name}: frames {first}–{first + count - 1} (alternate frames shaded light and dark)", fontsize=9)
+    ax.set_title(f"{b.cfg.name}: frames {first}–{first + count - 1}\n(alternate frames shaded light and dark)", fontsize=9)
     handles = [Patch(color=c, label=f"{k} {_LETTERS[k]}") for k, c in _COLOURS.items()]
     handles.append(Patch(color="tab:gray", alpha=0.5, label="light / dark: consecutive frames"))
     ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
