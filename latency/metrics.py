@@ -291,13 +291,20 @@ def _frame_stages(log: EventLog) -> tuple[dict[str, np.ndarray], np.ndarray]:
     return parts, cursor
 
 
+def one_image_per_refresh(cfg: PipelineConfig) -> bool:
+    """Whether every line of a refresh shows the same image (frame, warp, segment start): vsync
+    presentation without warp, or one late warp per refresh (tests/latency/test_report.py checks
+    it against what each line shows)."""
+    return cfg.warp.mode == "late" or (cfg.warp.mode == "none" and cfg.present.mode == "vsync")
+
+
 def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) -> Budget:
     """The :class:`Budget` of the refreshes ``sh`` answers for (frame ids: positions in ``log``)."""
     frame_parts, frame_done = _frame_stages(log)
     f, shape = sh.frame, sh.scan.shape
     # One image per refresh (no tear, no bands): everything but the scanout is the same for every
     # line of a refresh, so it is computed per refresh and broadcast along the lines (no copies).
-    uniform = bool((sh.segment == sh.segment[:, :1]).all() and (f == f[:, :1]).all() and (sh.warp == sh.warp[:, :1]).all())
+    uniform = one_image_per_refresh(cfg)
     if uniform:
         def rows(a: np.ndarray) -> np.ndarray:
             return a[:, :1]

@@ -191,3 +191,17 @@ def test_markdown_rows_are_one_line_each(cli):
     table = [line for line in out.splitlines() if line.startswith("|")]
     assert rc == 0 and len(table) == 2 + 12 and all(line.endswith("|") for line in table)
     assert table[0] == "| pipeline | article diagram | article ms | view first–last | every line min–max | action first–last | match |"
+
+
+@pytest.mark.parametrize("name", ["carmack/vsync", "carmack/timewarp", "carmack/afr", "carmack/unsynchronized",
+                                  "carmack/continuous-warp", "front-buffer"])
+def test_one_image_per_refresh_is_what_the_lines_show(name):
+    """The metrics' shortcut (stages per refresh, broadcast along the lines) is taken exactly
+    when every line of every refresh shows the same frame, warp and segment."""
+    from latency.metrics import one_image_per_refresh
+    from latency.shown import Showing, scan_positions
+
+    cfg = load_pipeline(name, frames=60)
+    sh = Showing(cfg, simulate(cfg)).refreshes(cfg.warmup_frames, cfg.frames, scan_positions(cfg))
+    same = all(bool((a == a[:, :1]).all()) for a in (sh.frame, sh.warp, sh.segment, sh.read, sh.measured))
+    assert one_image_per_refresh(cfg) == same
