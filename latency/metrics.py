@@ -90,7 +90,9 @@ class Series:
             first = self.base
         # count over the chunk's own range only: a short chunk costs little in a wide histogram
         b0 = xmin >> shift
-        idx = (x >> shift) - b0 if shift else x - b0
+        idx = x >> shift if shift else x - b0
+        if shift:
+            idx -= b0                   # in place: one array, not two
         hits = np.bincount(idx)
         counts[b0 - first:b0 - first + hits.size] += hits * repeat if repeat != 1 else hits
         self.counts, self.base, self.shift, self.lo, self.hi = counts, first, shift, lo, hi
