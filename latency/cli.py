@@ -4,7 +4,13 @@
   by side with the article's ranges; with one, a row per stage; ``--json`` / ``--markdown`` /
   ``--plot FILE.png``.
 * ``vr-latency timeline PIPELINE``: the article-style diagram of the simulated event log.
-* ``vr-latency compare A B``: what B saves over A, per scanline and per stage.
+* ``vr-latency compare A B``: what B saves over A, per scanline and per stage (``--json``,
+  ``--markdown``, ``--plot``).
+* ``vr-latency sweep SPEC.toml``: budgets over a grid of pipelines, headsets and keys on Dask,
+  results as Parquet (latency/sweep.py).
+
+``budget`` also writes ``--csv FILE`` (one row per displayed refresh) and ``--explain`` says what
+the three figures are.
 
 Bad input is one line on stderr (``error: FILE: key.path: what``) and exit status 2.
 """

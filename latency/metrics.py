@@ -13,6 +13,11 @@ For every measured refresh n and sampled scanline k:
 The view latency is split into stages along the path from the sample to the photon (sensor,
 input, simulation, render, gpu, warp, wait, scanout, display); for every line the stage values
 add up to its view latency exactly, so their means add up to the mean.
+
+:func:`measure` gives a :class:`Budget` of whole (refreshes, lines) arrays; :func:`run_budget`
+measures while the model runs, a chunk of refreshes at a time, and keeps only :class:`Figures`
+(running :class:`Series` per figure), so memory does not grow with refreshes x lines. Both give
+the same figures (:meth:`Budget.figures` runs the same :class:`Accumulator`).
 """
 
 from __future__ import annotations
