@@ -7,6 +7,7 @@ are validated with :func:`check_value`, so a headset file means the same to ever
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from collections.abc import Callable
@@ -169,6 +170,12 @@ def check_value(path: str, key: Key, value: Any, where: str, base: Path | None =
     return value
 
 
+def unknown_key(key: str, known) -> str:
+    """``unknown key``, with the nearest of ``known`` when one is close (``did you mean gpu.draw_ms?``)."""
+    near = difflib.get_close_matches(key, list(known), n=1, cutoff=0.75)
+    return f"unknown key; did you mean {near[0]}?" if near else "unknown key"
+
+
 def flatten(table: dict[str, Any], where: str, allowed_sections: tuple[str, ...], allowed_top: tuple[str, ...],
             schema: dict[str, Key]) -> dict[str, Any]:
     """``{"cpu": {"render_ms": 4}}`` -> ``{"cpu.render_ms": 4}``, rejecting unknown keys."""
@@ -180,12 +187,12 @@ def flatten(table: dict[str, Any], where: str, allowed_sections: tuple[str, ...]
             for sub, v in value.items():
                 full = f"{key}.{sub}"
                 if full not in schema:
-                    raise ConfigError(f"{where}: {full}", "unknown key")
+                    raise ConfigError(f"{where}: {full}", unknown_key(full, schema))
                 flat[full] = v
         elif key in allowed_top:
             flat[key] = value
         else:
-            raise ConfigError(f"{where}: {key}", "unknown key")
+            raise ConfigError(f"{where}: {key}", unknown_key(key, allowed_sections + allowed_top))
     return flat
 
 
@@ -197,7 +204,7 @@ def parse_override(item: str, schema: dict[str, Key]) -> tuple[str, Any]:
     if not sep or not key:
         raise ConfigError(f"--set: {item}", "expected key.path=value")
     if key not in schema:
-        raise ConfigError(f"--set: {key}", "unknown key")
+        raise ConfigError(f"--set: {key}", unknown_key(key, schema))
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:

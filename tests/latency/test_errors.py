@@ -184,11 +184,11 @@ def test_bad_empirical_csv_names_the_line(cli, tmp_path, data, line_no, what):
     (("budget", "vsync", "--json", "--markdown"), "vr-latency budget: argument --markdown"),
     (("frobnicate",), "vr-latency: argument command"),
     (("budget", "vsync", "--frames", "99999999999"),
-     "--frames: 99999999999 refreshes would need ~2.04e+06 GiB of memory at 129 lines each; at most 1000000"),
-    (("budget", "vsync", "--frames", "100000", "--set", "report.lines=all"),
-     "--frames: 100000 refreshes at 1080 measured lines each would need ~16.2 GiB of memory, more than the 16 GiB limit"),
-    (("budget", "vsync", "--frames", "1000", "--set", "display.refresh_hz=0.0167", "--set", "sensor.rate_hz=10000",
-      "--set", "sensor.jitter_ms=0.1"), "--frames: 1000 refreshes at 129 measured lines each and 606"),
+     "--frames: 99999999999 refreshes would need ~3.73e+03 GiB of memory at 129 lines each; at most 1000000"),
+    # measured as it runs, a long run at every line is no longer refused (memory is per chunk);
+    # a jittered 10 kHz sensor over 10,000 minute-long refreshes still is: 8 B a sample
+    (("budget", "vsync", "--frames", "10000", "--set", "display.refresh_hz=0.0167", "--set", "sensor.rate_hz=10000",
+      "--set", "sensor.jitter_ms=0.1"), "--frames: 10000 refreshes at 129 measured lines each and 5995808383 jittered sensor samples would need ~44.8 GiB"),
     (("timeline", "vsync", "--frames", "100000"), "--frames: must be between 1 and 1000 frames, got 100000"),
     (("timeline", "vsync", "--frames", "500"), "--frames: the run shows only 240 frames in its 240 measured refreshes"),
 ])
@@ -201,3 +201,18 @@ def test_debug_shows_the_traceback(cli):
     rc, _out, err = cli("budget", "vsync", "--set", "display.refresh_hz=0", "--debug")
     assert rc == 2
     assert "Traceback" in err and err.rstrip().splitlines()[-1].startswith("error: --set: display.refresh_hz")
+
+
+@pytest.mark.parametrize("item, line", [
+    ("gpu.draw=5", "error: --set: gpu.draw: unknown key; did you mean gpu.draw_ms?"),
+    ("display.refresh=90", "error: --set: display.refresh: unknown key; did you mean display.refresh_hz?"),
+    ("gpu.buffered_frame=2", "error: --set: gpu.buffered_frame: unknown key; did you mean gpu.buffered_frames?"),
+    ("zzz.qqq=1", "error: --set: zzz.qqq: unknown key"),          # nothing near: no guess
+])
+def test_unknown_key_suggests_the_near_one(cli, item, line):
+    assert _one_error_line(*cli("budget", "vsync", "--set", item)) == line
+
+
+def test_unknown_key_in_a_file_suggests_too(cli, tmp_path):
+    p = _write(tmp_path, "[gpu]\ndraw = 5.0\n", "p.toml")
+    assert _one_error_line(*cli("budget", str(p))) == f"error: {p}: gpu.draw: unknown key; did you mean gpu.draw_ms?"
