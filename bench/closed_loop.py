@@ -72,46 +72,54 @@ def hour_trace(seconds: float) -> Trace:
 
 
 def render_bench(seconds: float) -> int:
-    """--render: the closed loop with the compositor in it at 2 x 540 x 600, against the compositor alone."""
+    """--render: the closed loop with the compositor in it at 2 x 540 x 600, against the compositor alone.
+
+    In one run: the compositor alone, then the closed loop with the loop's default renders (no
+    multisampling) and with 4x multisampled renders, each on its own GL context."""
     import tempfile
 
     from devices.pose import Pose
-    from latency.registration_render import Renderer
+    from latency.registration_render import COMPARE_LINES, SAMPLES, Renderer
     from warp.gpu import EyeTextures
 
     start = 38.0              # a fast head turn of the real trace
+    loops = []
     with tempfile.TemporaryDirectory() as tmp:
-        r = Renderer(Path(tmp) / "out", eyes=2, video=False)
-        try:
-            t0 = time.perf_counter()
-            res = r.replay("carmack/timewarp", TRACE, headset="cv1", predict="constant-velocity", start_s=start, seconds=seconds)
-            loop_s = time.perf_counter() - t0
-            run = r.runs[-1]
-            n = res.refreshes
-            # the compositor alone, same context, display and eye-buffer size: one warp and read-back per eye per refresh
-            eye = r.scene.render(Pose(), run.src_fov, run.src_w, run.src_h)
-            src = EyeTextures(r.ctx, eye)
-            q = np.array([0.0, 0.0, 0.0, 1.0])
-            t0 = time.perf_counter()
-            for i in range(n):
-                for e in run.eyes:
-                    src.update(eye)        # warpd uploads each new frame from shared memory
-                    a = Pose((0.0, np.sin(0.001 * i), 0.0, np.cos(0.001 * i)), tuple(e))
-                    b = Pose((0.0, np.sin(0.001 * i + 0.002), 0.0, np.cos(0.001 * i + 0.002)), tuple(e))
-                    run.comp.composite(src, a, b, age_ns=5_000_000, age_end_ns=20_000_000).read()
-            comp_s = time.perf_counter() - t0
-            src.release()
-            del q
-        finally:
-            r.close()
-    d = run.display
+        for k, samples in enumerate((SAMPLES, 4)):
+            r = Renderer(Path(tmp) / f"out{k}", eyes=2, video=False, samples=samples)
+            try:
+                t0 = time.perf_counter()
+                res = r.replay("carmack/timewarp", TRACE, headset="cv1", predict="constant-velocity", start_s=start, seconds=seconds)
+                loops.append((samples, time.perf_counter() - t0, res))
+                run = r.runs[-1]
+                n = res.refreshes
+                if k == 0:
+                    # the compositor alone, same context, display and eye-buffer size: per eye per
+                    # refresh, the eye buffer's upload (as warpd uploads each frame from shared
+                    # memory), one warp and the read-back
+                    eye = r.scene.render(Pose(), run.src_fov, run.src_w, run.src_h, depth=False)
+                    src = EyeTextures(r.ctx, eye)
+                    t0 = time.perf_counter()
+                    for i in range(n):
+                        for e in run.eyes:
+                            src.update(eye)
+                            a = Pose((0.0, np.sin(0.001 * i), 0.0, np.cos(0.001 * i)), tuple(e))
+                            b = Pose((0.0, np.sin(0.001 * i + 0.002), 0.0, np.cos(0.001 * i + 0.002)), tuple(e))
+                            run.comp.composite(src, a, b, age_ns=5_000_000, age_end_ns=20_000_000).read()
+                    comp_s = time.perf_counter() - t0
+                    src.release()
+                    d, first = run.display, run
+            finally:
+                r.close()
     print(f"closed loop --render: timewarp on cv1, constant-velocity prediction, {seconds:g} s of {TRACE.name} from {start:g} s, "
-          f"2 x {d.width_px} x {d.height_px} (eye buffers {run.src_w} x {run.src_h}), {os.cpu_count()} CPUs, Mesa llvmpipe")
-    print(f"  compositor alone   {n:>5} refreshes in {comp_s:7.2f} s: {n / comp_s:7.1f} refreshes/s (eye-buffer upload + warp + read-back, both eyes)")
-    print(f"  closed loop        {n:>5} refreshes in {loop_s:7.2f} s: {n / loop_s:7.1f} refreshes/s "
-          f"(model, eye buffers, warps, truth in {len(run.truth_bands)} bands, comparison)")
-    print(f"  ratio              {loop_s / comp_s:.2f}x the compositor alone (target <= 3x)")
-    print(f"  image error        mae {res.image_error['mae_255']['mean']:.2f}/255, PSNR {res.image_error['psnr_db']['mean']:.1f} dB")
+          f"2 x {d.width_px} x {d.height_px} (eye buffers {first.src_w} x {first.src_h}), {os.cpu_count()} CPUs, Mesa llvmpipe")
+    print(f"  compositor alone      {n:>5} refreshes in {comp_s:7.2f} s: {n / comp_s:7.1f} refreshes/s (eye-buffer upload + warp + read-back, both eyes)")
+    for samples, loop_s, res in loops:
+        print(f"  closed loop, {samples}x MSAA  {res.refreshes:>5} refreshes in {loop_s:7.2f} s: {res.refreshes / loop_s:7.1f} refreshes/s, "
+              f"ratio {loop_s / comp_s:.2f}x the compositor alone (target <= 3x); image error mae "
+              f"{res.image_error['mae_255']['mean']:.2f}/255, PSNR {res.image_error['psnr_db']['mean']:.1f} dB")
+    print(f"  (closed loop: model, app frames once each, warps, truth at the middle {COMPARE_LINES} lines of each of "
+          f"{len(first.truth_bands)} bands, comparison; {'0x MSAA is the default' if SAMPLES == 0 else ''})")
     return 0
 
 

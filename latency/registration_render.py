@@ -10,10 +10,19 @@ For every measured refresh of every pipeline, per eye:
   false) and their ages, so the compositor applies its own warp-age limits and fade; continuous
   warp band by band (``composite_continuous``) with each band's poses; no warp: the frame as
   rendered, each scanline from the frame it shows (torn frames included);
-* the ground truth is the scene rendered band by band (``TRUTH_BANDS`` bands along the scan) at
-  the true head orientation at each band's middle photon time (``Scene.render(window=...)``);
+* the ground truth is the scene rendered independently, band by band (``TRUTH_BANDS`` bands along
+  the scan), at the true head orientation at each band's middle photon time: for the comparison,
+  only the ``COMPARE_LINES`` scanlines at the middle of each band (the lines whose photon time
+  the band's truth pose is exactly), all bands drawn in one pass (``Scene.render_windows``); the
+  whole image, band by band, only for the refreshes that go into the strip and the video;
 * image error per refresh: mean absolute difference of RGB (0–255, ``mae_255``) and PSNR (dB)
-  over both eyes.
+  over those compared scanlines of both eyes (``TRUTH_BANDS x COMPARE_LINES`` lines per eye).
+
+The app's frames are rendered once per frame (not per refresh) straight into the textures the
+compositor warps (``Scene.render_texture``: no read-back, no upload). Renders are not
+multisampled by default (``samples``): on llvmpipe 4x multisampling makes a render about five
+times dearer, and the checker is box-filtered in the shader, so only the boxes' silhouettes
+alias, in the app's frames and the truth alike (``samples=4`` is there for comparison).
 
 The display is the pipeline's panel scaled to fit ``MAX_SIZE`` per eye (even sizes; a panel
 without ``display.fov_deg`` is assumed to span 90° across). Each eye turns about its own centre,
@@ -50,11 +59,15 @@ from warp.gpu import EyeTextures
 from warp.scan import bands as scan_bands, scanline_count
 from warp.scene import Scene
 
-__all__ = ["Renderer", "check_out_dir", "render_display", "MAX_SIZE", "TRUTH_BANDS", "image_error"]
+__all__ = ["Renderer", "check_out_dir", "render_display", "MAX_SIZE", "TRUTH_BANDS", "COMPARE_LINES", "SAMPLES", "image_error"]
 
 MAX_SIZE = (540, 600)
 """Largest rendered image per eye (width, height), px."""
 TRUTH_BANDS = 16
+COMPARE_LINES = 4
+"""Scanlines compared per truth band, centred on the band's middle scanline."""
+SAMPLES = 0
+"""Multisampling of the closed loop's scene renders (app frames and truth alike)."""
 OVERSCAN_DEG = 10.0
 EYE_OFFSET_M = 0.032
 STRIP_REFRESHES = 4
@@ -132,6 +145,15 @@ class _Run:
         # model scan position of each rendered scanline (scan order)
         self.positions = np.rint(np.arange(n) * (lines - 1) / max(n - 1, 1)).astype(np.int64)
         self.truth_bands = scan_bands(d.width_px, d.height_px, d.scan_direction, min(TRUTH_BANDS, n))
+        # the compared scanlines: COMPARE_LINES at the middle of each truth band (scan order)
+        self.compare = []
+        for b in self.truth_bands:
+            k = min(COMPARE_LINES, b.last_line - b.first_line + 1)
+            a = (b.first_line + b.last_line + 1 - k) // 2
+            ys, xs = self._line_slices(a, a + k - 1)
+            y0, y1 = (ys.start or 0, ys.stop if ys.stop is not None else d.height_px)
+            x0, x1 = (xs.start or 0, xs.stop if xs.stop is not None else d.width_px)
+            self.compare.append((x0, y0, x1 - x0, y1 - y0))
         self.warp_bands = scan_bands(d.width_px, d.height_px, d.scan_direction, cfg.warp.bands) if cfg.warp.mode == "continuous" else None
         self.eyes = [np.array([-EYE_OFFSET_M, 0.0, 0.0]), np.array([EYE_OFFSET_M, 0.0, 0.0])][: r.eyes]
         self.frames: dict[int, list] = {}      # frame id -> per eye: EyeTextures (warped) or colour array (no warp)
@@ -155,7 +177,7 @@ class _Run:
                 d = self.display
                 got = [scene.render(self._pose(q, e), d.fov, d.width_px, d.height_px, depth=False).color for e in self.eyes]
             else:
-                got = [EyeTextures(ctx, scene.render(self._pose(q, e), self.src_fov, self.src_w, self.src_h, depth=False)) for e in self.eyes]
+                got = [scene.render_texture(self._pose(q, e), self.src_fov, self.src_w, self.src_h) for e in self.eyes]
             self.frames[f] = got
         return got
 
@@ -187,6 +209,7 @@ class _Run:
         mode = cfg.warp.mode
         o = loop.origin
         for i, n in enumerate(s.refresh.tolist()):
+            row = n - cfg.warmup_frames
             frames_i = s.frame[i]
             self._forget_frames_before(int(frames_i.min()))
             # render pose of each frame shown (the analysis has it for frames on its sampled lines)
@@ -200,7 +223,8 @@ class _Run:
                     m = loop.log.frame_array("view_measured")[f]
                     poses[f] = predict(loop.ti.sensed(np.array([o + m]), loop.period_ns), np.array([o + target]), loop.method)[0]
             truth_q = loop.ti.truth(np.array([o + int(s.photon[i][(b.first_line + b.last_line) // 2]) for b in self.truth_bands]))
-            shown_eyes, truth_eyes = [], []
+            picture = row in self.strip_at or (self.video is not None and self.video_left > 0)
+            shown_eyes, truth_eyes, pairs = [], [], []
             for e_i, eye in enumerate(self.eyes):
                 d = self.display
                 if mode == "none":
@@ -213,16 +237,19 @@ class _Run:
                             img[ys, xs] = colour[ys, xs]
                 else:
                     img = self._warped(c, s, i, e_i, eye, poses)
-                truth = np.zeros_like(img)
-                for b, q in zip(self.truth_bands, truth_q):
-                    x, y, w, h = b.rect
-                    truth[y:y + h, x:x + w] = r.scene.render(self._pose(q, eye), d.fov, d.width_px, d.height_px, window=b.rect, depth=False).color
+                poses_eye = [self._pose(q, eye) for q in truth_q]
+                lines = r.scene.render_windows(d.fov, d.width_px, d.height_px, list(zip(poses_eye, self.compare)))
+                for (x, y, w, h), t in zip(self.compare, lines):
+                    pairs.append((img[y:y + h, x:x + w], t))
                 shown_eyes.append(img)
-                truth_eyes.append(truth)
-            shown = np.concatenate(shown_eyes, axis=1)
-            truth = np.concatenate(truth_eyes, axis=1)
-            mae, psnr = image_error(shown, truth)
-            row = n - cfg.warmup_frames
+                if picture:       # the whole truth, band by band, for the strip and the video
+                    truth = np.zeros_like(img)
+                    parts = r.scene.render_windows(d.fov, d.width_px, d.height_px, [(p, b.rect) for p, b in zip(poses_eye, self.truth_bands)])
+                    for b, t in zip(self.truth_bands, parts):
+                        x, y, w, h = b.rect
+                        truth[y:y + h, x:x + w] = t
+                    truth_eyes.append(truth)
+            mae, psnr = image_error(np.concatenate([a.reshape(-1, 4) for a, _ in pairs]), np.concatenate([t.reshape(-1, 4) for _, t in pairs]))
             rec = {"refresh": int(n), "t_s": round((o + int(s.vsync[i])) / 1e9 - loop.ti.first_ns / 1e9, 6),
                    "mae_255": round(mae, 4), "psnr_db": round(psnr, 3),
                    "registration_error_deg_mean": round(float(np.degrees(c.error[i]).mean()), 5)}
@@ -230,7 +257,7 @@ class _Run:
             if row in self.strip_at:
                 self.strip.append((shown_eyes[0][..., :3].copy(), truth_eyes[0][..., :3].copy()))
             if self.video is not None and self.video_left > 0:
-                self._encode(np.concatenate([shown, truth], axis=1)[..., :3])
+                self._encode(np.concatenate([*shown_eyes, *truth_eyes], axis=1)[..., :3])
 
     def _warped(self, c: Chunk, s, i: int, e_i: int, eye: np.ndarray, poses: dict) -> np.ndarray:
         cfg, log = self.cfg, self.r_log
@@ -324,15 +351,15 @@ def _safe(name: str) -> str:
 
 class Renderer:
     """Renders every pipeline of a ``vr-latency registration --render`` run (see the module
-    docstring). ``eyes``: 1 or 2; ``wrong_warp_deg``: turn every warp pose by this much about +Y
+    docstring). ``eyes``: 1 or 2; ``samples``: multisampling of every scene render; ``wrong_warp_deg``: turn every warp pose by this much about +Y
     (a deliberately wrong warp, the negative control of the image-error tests); ``video``:
     write the MP4s."""
 
     def __init__(self, out: str | os.PathLike, *, eyes: int = 2, max_size: tuple[int, int] = MAX_SIZE,
-                 wrong_warp_deg: float = 0.0, video: bool = True) -> None:
+                 wrong_warp_deg: float = 0.0, video: bool = True, samples: int = SAMPLES) -> None:
         self.out = check_out_dir(str(out))
         self.ctx = create_context()
-        self.scene = Scene(self.ctx)
+        self.scene = Scene(self.ctx, samples=samples)
         self.eyes, self.max_size, self.wrong_warp_deg, self.want_video = eyes, max_size, wrong_warp_deg, video
         self.runs: list[_Run] = []
         self._current: _Run | None = None

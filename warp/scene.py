@@ -26,7 +26,7 @@ from devices.pose import Pose
 from warp.color import srgb_to_linear
 from warp.errors import WarpError
 from warp.eye import EyeBuffer, Fov
-from warp.gpu import GL_FRAMEBUFFER_SRGB, GL_SRGB8_ALPHA8, DisplayTarget, load_program, read_float, release_framebuffer
+from warp.gpu import GL_FRAMEBUFFER_SRGB, GL_SRGB8_ALPHA8, DisplayTarget, EyeTextures, load_program, read_float, release_framebuffer
 
 __all__ = [
     "Box",
@@ -35,6 +35,7 @@ __all__ = [
     "NEAR_M",
     "FAR_M",
     "Scene",
+    "SceneTextures",
     "render_scene",
     "projection_matrix",
     "srgb_to_linear",  # re-exported from warp.color
@@ -145,6 +146,26 @@ def _mesh() -> np.ndarray:
     return np.asarray(rows, dtype="f4")
 
 
+class SceneTextures(EyeTextures):
+    """A colour-only eye buffer rendered by :meth:`Scene.render_texture` straight into a GL
+    texture (no read-back, no upload): what the compositor warps, as an :class:`EyeTextures`."""
+
+    def __init__(self, ctx: moderngl.Context, pose: Pose, fov: Fov, width: int, height: int) -> None:
+        self.ctx, self.pose, self.fov, self.size = ctx, pose, fov, (int(width), int(height))
+        self.color = ctx.texture(self.size, 4, internal_format=GL_SRGB8_ALPHA8)
+        self.color.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self.color.repeat_x = self.color.repeat_y = False
+        self.depth = None
+        self.fbo = ctx.framebuffer([self.color])
+
+    def update(self, eye: EyeBuffer) -> None:
+        raise WarpError("scene textures", "are rendered, not uploaded: render a new one")
+
+    def release(self) -> None:
+        release_framebuffer(self.ctx, self.fbo)
+        self.color.release()
+
+
 class Scene:
     """The test scene bound to one GL context; GL resources are kept across renders
     (framebuffers per image size)."""
@@ -152,8 +173,10 @@ class Scene:
     def __init__(self, ctx: moderngl.Context, *, samples: int = 4) -> None:
         self.ctx = ctx
         self.samples = max(0, min(int(samples), ctx.max_samples))
-        self._color_prog = load_program(ctx, "scene", DEPTH_PASS=0)
-        self._depth_prog = load_program(ctx, "scene", DEPTH_PASS=1)
+        self._color_prog = load_program(ctx, "scene", DEPTH_PASS=0, RESOLVE_PASS=0)
+        self._depth_prog = load_program(ctx, "scene", DEPTH_PASS=1, RESOLVE_PASS=0)
+        self._resolve_prog = load_program(ctx, "scene", DEPTH_PASS=0, RESOLVE_PASS=1)
+        self._resolve_vao = ctx.vertex_array(self._resolve_prog, [])
         self._vbo = ctx.buffer(_mesh().tobytes())
         layout = "3f 3f 3f 3f 1f"
         names = ("in_position", "in_normal", "in_color_a", "in_color_b", "in_cell")
@@ -197,23 +220,16 @@ class Scene:
         msaa, resolved, depth_fbo = self._targets_for(width, height)
         view = pose.inverse_matrix().astype("f4")
         proj = projection_matrix(fov, window=frac).astype("f4")
-        for prog in (self._color_prog, self._depth_prog):
-            # moderngl takes matrices column-major: pass the transpose of the row-major array.
+        self._draw(msaa, [(view, proj, (0, 0, width, height))])
+        self._resolve(msaa, resolved.fbo, width, height)
+        if not depth:
+            return EyeBuffer(color=resolved.read(), pose=pose, fov=fov)
+
+        for prog in (self._depth_prog,):
             prog["u_view"].write(view.T.tobytes())
             prog["u_projection"].write(proj.T.tobytes())
-
         ctx.enable(moderngl.DEPTH_TEST)
         try:
-            msaa.use()
-            msaa.viewport = (0, 0, width, height)
-            msaa.scissor = None
-            ctx.enable_direct(GL_FRAMEBUFFER_SRGB)
-            msaa.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
-            self._color_vao.render(moderngl.TRIANGLES)
-            ctx.copy_framebuffer(resolved.fbo, msaa)  # multisample resolve
-            if not depth:
-                return EyeBuffer(color=resolved.read(), pose=pose, fov=fov)
-
             depth_fbo.use()
             depth_fbo.viewport = (0, 0, width, height)
             depth_fbo.scissor = None
@@ -226,6 +242,89 @@ class Scene:
         depth = read_float(depth_fbo, (width, height))  # warp.gpu does the origin flip
         return EyeBuffer(color=color, pose=pose, fov=fov, depth=depth)
 
+    def render_texture(self, pose: Pose, fov: Fov, width: int, height: int) -> SceneTextures:
+        """The colour of :meth:`render` (``depth=False``), left on the GPU as an eye buffer the
+        compositor can warp directly (the closed loop's app frames: no read-back, no upload).
+        The caller releases it."""
+        width, height = int(width), int(height)
+        if width <= 0 or height <= 0:
+            raise WarpError("scene", f"image size must be positive, got {width}x{height}")
+        msaa = self._targets_for(width, height)[0]
+        self._draw(msaa, [(pose.inverse_matrix().astype("f4"), projection_matrix(fov).astype("f4"), (0, 0, width, height))])
+        out = SceneTextures(self.ctx, pose, fov, width, height)
+        self._resolve(msaa, out.fbo, width, height)
+        return out
+
+    def render_windows(self, fov: Fov, width: int, height: int, views: list[tuple[Pose, tuple[int, int, int, int]]]) -> list[np.ndarray]:
+        """Several windows of one ``width`` x ``height`` image through ``fov``, each seen from
+        its own pose: ``views`` is [(pose, (x, y, w, h)), ...]; returns each window's colour,
+        (h, w, 4) uint8 sRGB, equal to ``render(pose, fov, width, height, window=...,
+        depth=False).color``. All are drawn into one target (stacked top to bottom), resolved
+        and read back once: the closed loop's ground truth, band by band."""
+        width, height = int(width), int(height)
+        if width <= 0 or height <= 0:
+            raise WarpError("scene", f"image size must be positive, got {width}x{height}")
+        if not views:
+            return []
+        rects = []
+        for _pose, window in views:
+            x, y, w, h = (int(v) for v in window)
+            if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > width or y + h > height:
+                raise WarpError("scene", f"window {window} is not inside the {width}x{height} image")
+            rects.append((x, y, w, h))
+        tw, th = max(r[2] for r in rects), sum(r[3] for r in rects)
+        msaa, resolved, _depth = self._targets_for(tw, th)
+        draws, top = [], 0
+        for (pose, _w), (x, y, w, h) in zip(views, rects):
+            frac = (x / width, y / height, (x + w) / width, (y + h) / height)
+            draws.append((pose.inverse_matrix().astype("f4"), projection_matrix(fov, window=frac).astype("f4"), (0, th - top - h, w, h)))
+            top += h
+        self._draw(msaa, draws)
+        self._resolve(msaa, resolved.fbo, tw, th)
+        img = resolved.read()
+        out, top = [], 0
+        for x, y, w, h in rects:
+            out.append(img[top:top + h, :w])
+            top += h
+        return out
+
+    def _draw(self, msaa: moderngl.Framebuffer, draws: list) -> None:
+        """Clear ``msaa`` and draw the scene's colour once per (view, projection, GL viewport)."""
+        ctx = self.ctx
+        ctx.enable(moderngl.DEPTH_TEST)
+        try:
+            msaa.use()
+            msaa.viewport = (0, 0, *msaa.size)
+            msaa.scissor = None
+            ctx.enable_direct(GL_FRAMEBUFFER_SRGB)
+            msaa.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+            for view, proj, viewport in draws:
+                # moderngl takes matrices column-major: pass the transpose of the row-major array.
+                self._color_prog["u_view"].write(view.T.tobytes())
+                self._color_prog["u_projection"].write(proj.T.tobytes())
+                msaa.viewport = viewport
+                msaa.scissor = viewport
+                self._color_vao.render(moderngl.TRIANGLES)
+            msaa.scissor = None
+        finally:
+            ctx.disable(moderngl.DEPTH_TEST)
+
+    def _resolve(self, msaa: moderngl.Framebuffer, dst: moderngl.Framebuffer, width: int, height: int) -> None:
+        """Multisample resolve of ``msaa`` into ``dst`` (a shader pass; a plain copy when not multisampled)."""
+        ctx = self.ctx
+        if self.samples == 0:
+            ctx.copy_framebuffer(dst, msaa)
+            return
+        dst.use()
+        dst.viewport = (0, 0, width, height)
+        dst.scissor = None
+        ctx.enable_direct(GL_FRAMEBUFFER_SRGB)
+        msaa.color_attachments[0].use(location=0)
+        prog = self._resolve_prog
+        prog["u_msaa"].value = 0
+        prog["u_samples"].value = self.samples
+        self._resolve_vao.render(moderngl.TRIANGLES, vertices=3)
+
     def release(self) -> None:
         for msaa, resolved, depth_fbo in self._targets.values():
             attachments = (*msaa.color_attachments, msaa.depth_attachment, *depth_fbo.color_attachments, depth_fbo.depth_attachment)
@@ -235,7 +334,7 @@ class Scene:
                 att.release()
             resolved.release()
         self._targets.clear()
-        for obj in (self._color_vao, self._depth_vao, self._vbo, self._color_prog, self._depth_prog):
+        for obj in (self._color_vao, self._depth_vao, self._resolve_vao, self._vbo, self._color_prog, self._depth_prog, self._resolve_prog):
             obj.release()
 
 

@@ -1,10 +1,31 @@
 // The test scene (warp/scene.py): boxes with a box-filtered checker, lit by a fixed light.
 // Nothing depends on the eye position except the projection, so every view is ground truth
-// for every other. Compiled twice: DEPTH_PASS=0 writes linear-light colour (into an sRGB
-// multisample target), DEPTH_PASS=1 writes linear depth in metres along -Z (into R32F).
+// for every other. Compiled three times: DEPTH_PASS=0 writes linear-light colour (into an sRGB
+// multisample target), DEPTH_PASS=1 writes linear depth in metres along -Z (into R32F),
+// RESOLVE_PASS=1 resolves the multisample colour (the mean of its samples in linear light,
+// written through GL_FRAMEBUFFER_SRGB) with one full-screen triangle: on llvmpipe a shader
+// resolve costs a fraction of glBlitFramebuffer's.
 #version 330 core
 
+#if RESOLVE_PASS
 #if defined VERTEX_SHADER
+void main() {
+    vec2 p = vec2(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0);
+    gl_Position = vec4(p, 0.0, 1.0);
+}
+#elif defined FRAGMENT_SHADER
+uniform sampler2DMS u_msaa;  // sRGB: texelFetch decodes each sample to linear light
+uniform int u_samples;
+out vec4 f_out;
+void main() {
+    ivec2 at = ivec2(gl_FragCoord.xy);
+    vec4 sum = vec4(0.0);
+    for (int i = 0; i < u_samples; ++i) sum += texelFetch(u_msaa, at, i);
+    f_out = sum / float(u_samples);
+}
+#endif
+
+#elif defined VERTEX_SHADER
 uniform mat4 u_view;        // eye from world
 uniform mat4 u_projection;  // clip from eye
 in vec3 in_position;        // world, metres
@@ -12,29 +33,29 @@ in vec3 in_normal;          // world, unit
 in vec3 in_color_a;         // linear RGB of the checker's even cells
 in vec3 in_color_b;         // linear RGB of the odd cells
 in float in_cell;           // checker cell size, metres
-out vec3 v_world;
-out vec3 v_normal;
-out vec3 v_color_a;
-out vec3 v_color_b;
-out float v_cell;
+// Everything but the checker's filter is constant over a face or affine in the world position,
+// so it is computed here, per vertex, and the fragment shader only filters the checker.
+out vec2 v_checker;         // checker coordinates in the face's own plane, cells
+flat out vec3 v_color_a;    // lit colours of the even and odd cells
+flat out vec3 v_color_b;
 out float v_eye_depth;
 void main() {
     vec4 eye = u_view * vec4(in_position, 1.0);
-    v_world = in_position;
-    v_normal = in_normal;
-    v_color_a = in_color_a;
-    v_color_b = in_color_b;
-    v_cell = in_cell;
+    vec3 n = normalize(in_normal);
+    vec2 p = abs(n.x) > 0.5 ? in_position.zy : (abs(n.y) > 0.5 ? in_position.xz : in_position.xy);
+    v_checker = p / in_cell + 0.25;  // offset so cell edges do not line up with the eye's axes
+    const vec3 light = normalize(vec3(0.3, 0.8, 0.5));
+    float shade = 0.6 + 0.4 * abs(dot(n, light));
+    v_color_a = in_color_a * shade;
+    v_color_b = in_color_b * shade;
     v_eye_depth = -eye.z;
     gl_Position = u_projection * eye;
 }
 
 #elif defined FRAGMENT_SHADER
-in vec3 v_world;
-in vec3 v_normal;
-in vec3 v_color_a;
-in vec3 v_color_b;
-in float v_cell;
+in vec2 v_checker;
+flat in vec3 v_color_a;
+flat in vec3 v_color_b;
 in float v_eye_depth;
 out vec4 f_out;
 
@@ -53,17 +74,11 @@ void main() {
 #if DEPTH_PASS
     f_out = vec4(v_eye_depth, 0.0, 0.0, 1.0);
 #else
-    vec3 n = normalize(v_normal);
-    // Checker coordinates in the face's own plane.
-    vec2 p = abs(n.x) > 0.5 ? v_world.zy : (abs(n.y) > 0.5 ? v_world.xz : v_world.xy);
-    p = p / v_cell + 0.25;  // offset so cell edges do not line up with the eye's axes
+    vec2 p = v_checker;
     vec2 w = fwidth(p);
     // A separable box filter of a separable product is the product of the 1-D filters.
     float c = filtered_square(p.x, w.x) * filtered_square(p.y, w.y);
-    vec3 base = mix(v_color_b, v_color_a, 0.5 + 0.5 * c);
-    const vec3 light = normalize(vec3(0.3, 0.8, 0.5));
-    float shade = 0.6 + 0.4 * abs(dot(n, light));
-    f_out = vec4(base * shade, 1.0);
+    f_out = vec4(mix(v_color_b, v_color_a, 0.5 + 0.5 * c), 1.0);
 #endif
 }
 #endif
