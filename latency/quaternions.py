@@ -63,9 +63,15 @@ def align(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation angle (rad, in [0, π]) from each a to each b; stable for tiny angles."""
-    b = align(np.asarray(b, dtype=np.float64), a)
-    return 4.0 * np.arctan2(_norm(a - b), _norm(a + b))
+    """Rotation angle (rad, in [0, π]) from each a to each b; stable for tiny angles.
+
+    4 atan2(|a - b|, |a + b|) with b on a's hemisphere: the shorter of the two is the aligned
+    difference (|a ± b|² = 2 ± 2 a·b), so no sign flip of b is made."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    d, s = a - b, a + b
+    dd, ss = np.einsum("...i,...i->...", d, d), np.einsum("...i,...i->...", s, s)
+    return 4.0 * np.arctan2(np.sqrt(np.minimum(dd, ss)), np.sqrt(np.maximum(dd, ss)))
 
 
 def slerp(a: np.ndarray, b: np.ndarray, f: np.ndarray) -> np.ndarray:

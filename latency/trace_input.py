@@ -112,9 +112,12 @@ class TraceInput:
             self.omega = None
         # each segment's slerp, prepared once: half the rotation angle between its ends, and its sine
         a, b = self.q[:-1], Q.align(self.q[1:], self.q[:-1])
-        self._next = b
-        self._half = 2.0 * np.arctan2(np.sqrt(np.einsum("ij,ij->i", a - b, a - b)), np.sqrt(np.einsum("ij,ij->i", a + b, a + b)))
-        self._sin = np.sin(self._half)
+        half = 2.0 * np.arctan2(np.sqrt(np.einsum("ij,ij->i", a - b, a - b)), np.sqrt(np.einsum("ij,ij->i", a + b, a + b)))
+        # below 1e-6 rad sin(k h) / sin(h) is k to 1e-13: one formula serves every segment
+        self._half = np.maximum(half, 1e-6)
+        self._inv_sin = 1.0 / np.sin(self._half)
+        self._ends = np.ascontiguousarray(np.concatenate([a, b], axis=1))     # (n - 1, 8): both ends, one gather
+        self._inv_dt = 1.0 / np.diff(self.t_ns).astype(np.float64)
         self.noise_rad = float(np.radians(noise_deg))
         self.seed = int(seed)
 
@@ -132,9 +135,11 @@ class TraceInput:
 
     def _segment(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Index i of the segment [t_i, t_i+1] holding each instant, and its fraction (clamped)."""
-        i = np.clip(np.searchsorted(self.t_ns, t, side="right") - 1, 0, len(self.t_ns) - 2)
-        t0, t1 = self.t_ns[i], self.t_ns[i + 1]
-        f = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
+        i = np.searchsorted(self.t_ns, t, side="right")
+        i -= 1
+        np.clip(i, 0, len(self.t_ns) - 2, out=i)
+        f = (t - self.t_ns[i]) * self._inv_dt[i]
+        np.clip(f, 0.0, 1.0, out=f)
         return i, f
 
     def truth(self, t_ns: np.ndarray) -> np.ndarray:
@@ -143,12 +148,16 @@ class TraceInput:
         t = np.asarray(t_ns, dtype=np.int64)
         flat = t.reshape(-1)
         i, f = self._segment(flat)
-        half, sin = self._half[i], self._sin[i]
-        small = half < 1e-6
-        safe = np.where(small, 1.0, sin)
-        ka = np.where(small, 1.0 - f, np.sin((1.0 - f) * half) / safe)
-        kb = np.where(small, f, np.sin(f * half) / safe)
-        q = ka[:, None] * self.q[i] + kb[:, None] * self._next[i]     # slerp (unit length up to ~1e-13)
+        half, inv = self._half[i], self._inv_sin[i]
+        kb = np.sin(f * half)
+        kb *= inv
+        f -= 1.0
+        f *= -half
+        ka = np.sin(f, out=f)                                           # sin((1 - f) half)
+        ka *= inv
+        ends = self._ends[i]
+        q = ends[:, :4] * ka[:, None]
+        q += ends[:, 4:] * kb[:, None]                                  # slerp (unit length up to ~1e-13)
         return q.reshape(t.shape + (4,))
 
     def angular_speed_deg_s(self, t_ns: np.ndarray) -> np.ndarray:
