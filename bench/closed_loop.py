@@ -142,9 +142,16 @@ def main() -> int:
     del cfg
     gc.collect()          # the bare run's model (simpy processes hold cycles) goes before the timed loop starts
 
+    model_end = []
+
+    def note(fraction: float) -> None:    # the model's run reports 1.0 as it ends
+        if fraction >= 1.0:
+            model_end.append(time.perf_counter())
+
     t0 = time.perf_counter()
-    r = registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=args.seconds)
+    r = registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=args.seconds, progress=note)
     loop_s = time.perf_counter() - t0
+    model_s = model_end[0] - t0
 
     # memory, in a second run (tracemalloc slows numpy down, so it is not on during the timing)
     marks: dict[str, int] = {}
@@ -170,6 +177,8 @@ def main() -> int:
     print(f"  bare model      {frames:>9,} refreshes in {bare_s:7.2f} s: {frames / bare_s:9,.0f} refreshes/s")
     print(f"  closed loop     {n:>9,} refreshes in {loop_s:7.2f} s: {n / loop_s:9,.0f} refreshes/s "
           f"(model + registration of {n * len(r.positions):,} line-refreshes)")
+    print(f"    of which      config + model run {model_s:7.2f} s, then the analysis {loop_s - model_s:7.2f} s "
+          f"({(loop_s - model_s) / n * 1e6:.1f} us per refresh)")
     ratio = (loop_s / n) / (bare_s / frames)
     print(f"  cost ratio      {ratio:.2f}x the bare model per refresh (target <= 3x)")
     print(f"  analysis memory peak ({mem_s:g} s run, tracemalloc): first tenth {marks.get('first tenth', 0) / 2**20:.1f} MiB, "
