@@ -140,10 +140,27 @@ def _box_faces(box: Box) -> list[np.ndarray]:
 
 
 def _mesh() -> np.ndarray:
+    """The objects, nearest first, then the room: drawn front to back, so the depth test rejects
+    hidden fragments before they are shaded. The image is the order's alone where two visible
+    faces share a depth; the one coplanar pair, the pillar's base on the floor, is hidden by the
+    pillar from any eye above the floor (renders checked bit for bit against room-first order)."""
     rows = []
-    for box in (ROOM, *OBJECTS):
+    for box in (*OBJECTS, ROOM):
         rows.extend(_box_faces(box))
     return np.asarray(rows, dtype="f4")
+
+
+def _view_matrix(pose: Pose) -> np.ndarray:
+    """``pose.inverse_matrix()`` as float32, from the quaternion's closed form (the closed loop
+    makes dozens per refresh; scipy's Rotation costs more than the arithmetic)."""
+    x, y, z, w = pose.orientation
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    m = np.eye(4)
+    m[:3, :3] = r.T
+    m[:3, 3] = -r.T @ np.asarray(pose.position)
+    return m.astype("f4")
 
 
 class SceneTextures(EyeTextures):
@@ -218,7 +235,7 @@ class Scene:
             width, height = w, h
         ctx = self.ctx
         msaa, resolved, depth_fbo = self._targets_for(width, height)
-        view = pose.inverse_matrix().astype("f4")
+        view = _view_matrix(pose)
         proj = projection_matrix(fov, window=frac).astype("f4")
         self._draw(msaa, [(view, proj, (0, 0, width, height))])
         self._resolve(msaa, resolved.fbo, width, height)
@@ -250,7 +267,7 @@ class Scene:
         if width <= 0 or height <= 0:
             raise WarpError("scene", f"image size must be positive, got {width}x{height}")
         msaa = self._targets_for(width, height)[0]
-        self._draw(msaa, [(pose.inverse_matrix().astype("f4"), projection_matrix(fov).astype("f4"), (0, 0, width, height))])
+        self._draw(msaa, [(_view_matrix(pose), projection_matrix(fov).astype("f4"), (0, 0, width, height))])
         out = SceneTextures(self.ctx, pose, fov, width, height)
         self._resolve(msaa, out.fbo, width, height)
         return out
@@ -277,7 +294,7 @@ class Scene:
         draws, top = [], 0
         for (pose, _w), (x, y, w, h) in zip(views, rects):
             frac = (x / width, y / height, (x + w) / width, (y + h) / height)
-            draws.append((pose.inverse_matrix().astype("f4"), projection_matrix(fov, window=frac).astype("f4"), (0, th - top - h, w, h)))
+            draws.append((_view_matrix(pose), projection_matrix(fov, window=frac).astype("f4"), (0, th - top - h, w, h)))
             top += h
         self._draw(msaa, draws)
         self._resolve(msaa, resolved.fbo, tw, th)
