@@ -54,7 +54,7 @@ from latency.registration import ASSUMED_FOV_DEG, Chunk, Loop, Result
 from latency.trace_input import predict
 from warp.compositor import Compositor
 from warp.context import create_context
-from warp.eye import DisplaySpec, EyeBuffer, Fov
+from warp.eye import DisplaySpec, Fov
 from warp.gpu import EyeTextures
 from warp.scan import bands as scan_bands, scanline_count
 from warp.scene import Scene
