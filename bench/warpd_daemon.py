@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -44,10 +45,21 @@ def _records(stats_path: Path) -> dict[str, np.ndarray]:
     return {k: body[:, i] for i, k in enumerate(rows[0])}
 
 
-def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, client_args: list[str]) -> dict:
+def _serve_argv(pose_read: str) -> list[str]:
+    """The daemon's command: ``python -m warp serve``, or (``pose_read="history"``) the same with
+    the loop reading poses the way it did before the tracker's lock-free snapshot (under the pose
+    history's lock; ``warp.daemon.server.POSE_READ``), for a before/after comparison in one run."""
+    if pose_read == "snapshot":
+        return [sys.executable, "-m", "warp", "serve"]
+    code = ("import sys, warp.daemon.server as s; s.POSE_READ = 'history'; "
+            "from warp.cli import main; sys.exit(main(['serve', *sys.argv[1:]]))")
+    return [sys.executable, "-c", code]
+
+
+def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, client_args: list[str], pose_read: str = "snapshot") -> dict:
     sock = tmp / name / "warpd.sock"
     stats = tmp / f"{name}.json"
-    serve = [sys.executable, "-m", "warp", "serve", "--socket", str(sock), "--stats-out", str(stats),
+    serve = [*_serve_argv(pose_read), "--socket", str(sock), "--stats-out", str(stats),
              "--set", f"display.width_px={size[0]}", "--set", f"display.height_px={size[1]}", "--frames", str(refreshes)]
     d = subprocess.Popen(serve, stderr=subprocess.PIPE, text=True)
     calib = ""
@@ -92,15 +104,29 @@ def first_photon_check(s: dict, margin_ms: float, fixed_ms: float) -> dict:
     }
 
 
-def model_view_mean(lead_ms: float | None, refreshes: int) -> float:
+def model(sets: list[str], refreshes: int) -> dict:
+    """The simulator's ``warpd`` model (configs/pipelines/warpd.toml plus ``sets``) through
+    latency's public API: its view latency mean and the mean lead its warps woke with (ms)."""
     from latency.config import load_pipeline
     from latency.metrics import measure
     from latency.pipeline import simulate
 
-    sets = [f"warp.lead_ms={lead_ms:.4f}"] if lead_ms is not None else []
     cfg = load_pipeline("warpd", sets=sets, frames=min(refreshes, 20_000))
-    b = measure(cfg, simulate(cfg))
-    return float(b.view.mean() / 1e6)
+    log = simulate(cfg)
+    b = measure(cfg, log)
+    first = cfg.warmup_frames
+    lead = [w.deadline - w.start for w in log.warps if w.refresh >= first and w.band == 0]
+    missed = sum(not w.on_time for w in log.warps if w.refresh >= first)
+    return {"view_mean_ms": round(float(b.view.mean() / 1e6), 4), "lead_ms_mean": round(float(np.mean(lead)) / 1e6, 4),
+            "missed": int(missed), "sets": sets}
+
+
+def write_warp_times(s: dict, path: Path) -> Path:
+    """The warp time of each refresh of a daemon run (``warp_work``, what its pacer was told), ms,
+    as an empirical-distribution CSV (column ``warp_ms``) the model can draw from."""
+    ms = s["records"]["warp_work"] / 1e6
+    path.write_text("warp_ms\n" + "".join(f"{v:.4f}\n" for v in ms))
+    return path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,6 +134,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refreshes", type=int, default=10_000, help="refreshes per run (default 10,000)")
     ap.add_argument("--size", default="240x270", help="per-eye size WxH (default 240x270: a DK2 eye at 1/4 scale)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--pose-read", choices=("both", "snapshot", "history"), default="both",
+                    help="how the loop reads the newest pose: the tracker's lock-free snapshot (the daemon's way), under the "
+                         "history's lock (the way before it), or both, each with both clients, interleaved (default)")
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="copy each run's stats JSON and CSV here")
+    ap.add_argument("--warp-times-out", type=Path, default=None, metavar="FILE.csv",
+                    help="write the full-rate run's per-refresh warp times here (the empirical input of configs/pipelines/warpd.toml)")
     a = ap.parse_args(argv)
     w, h = (int(v) for v in a.size.lower().split("x"))
     from warp.daemon.headset import load_display
@@ -116,12 +148,26 @@ def main(argv: list[str] | None = None) -> int:
     period_ms = display.period_ns / 1e6
     fixed_ms = (display.timing.vblank_ns + display.timing.delay_ns) / 1e6
     out: dict = {"size": [w, h], "refreshes": a.refreshes, "period_ms": round(period_ms, 4), "panel_fixed_delay_ms": fixed_ms}
+    reads = ["history", "snapshot"] if a.pose_read == "both" else [a.pose_read]
+    clients = {"full_rate": [], "stalling": ["--stall-every", "100", "--stall-ms", "50"]}
     with tempfile.TemporaryDirectory(prefix="m2p-bench-warpd-") as tmp:
         tmp = Path(tmp)
-        runs = {
-            "full_rate": run_daemon(tmp, "full", (w, h), a.refreshes, []),
-            "stalling": run_daemon(tmp, "stall", (w, h), a.refreshes, ["--stall-every", "100", "--stall-ms", "50"]),
-        }
+        runs = {}
+        for client, client_args in clients.items():
+            for read in reads:
+                name = client if len(reads) == 1 else f"{client}_{read}"
+                runs[name] = run_daemon(tmp, name, (w, h), a.refreshes, client_args, read)
+                if a.keep is not None:
+                    a.keep.mkdir(parents=True, exist_ok=True)
+                    for suffix in (".json", ".csv"):
+                        shutil.copy(tmp / f"{name}{suffix}", a.keep / f"{name}{suffix}")
+        full_name = "full_rate" if len(reads) == 1 else "full_rate_snapshot"
+        if a.warp_times_out is not None:
+            write_warp_times(runs[full_name], a.warp_times_out)
+        this_run = write_warp_times(runs[full_name], tmp / "warp-times.csv")
+        size_sets = [f"display.width_px={w}", f"display.height_px={h}"]
+        shipped = model(size_sets, a.refreshes)
+        fed = model([*size_sets, f'warp.duration_ms={{dist = "empirical", csv = "{this_run}", column = "warp_ms"}}'], a.refreshes)
     for name, s in runs.items():
         calibrated = s["calibrated_warp_ms"]
         out[name] = {
@@ -130,21 +176,22 @@ def main(argv: list[str] | None = None) -> int:
             "warp_fraction_of_period (calibrated)": None if calibrated is None else round(calibrated / period_ms, 4),
             "warp_fraction_of_period (p99)": round(s["warp_ms"]["p99"] / period_ms, 4),
             "wake_jitter_ms": s["wake_jitter_ms"], "warp_ms": s["warp_ms"], "pose_to_photon_ms": s["pose_to_photon_ms"],
-            "comp_time_ms_final": s["comp_time_ms"],
+            "comp_time_ms_final": s["comp_time_ms"], "scheduling": s.get("scheduling"),
+            "slow_warps_over_3ms": int((s["records"]["warp_work"] > 3_000_000).sum()),
             **first_photon_check(s, 1.0, fixed_ms),
         }
-    full = out["full_rate"]
+    full = out[full_name]
     measured = full["pose_to_photon_ms"]["mean"]
-    shipped = model_view_mean(None, a.refreshes)
-    lead = full["lead_ms_mean (vsync - wake target)"]
-    fitted = model_view_mean(lead, a.refreshes)
-    out["model"] = {"shipped_warpd_toml_view_mean_ms": round(shipped, 4), "daemon_pose_to_photon_mean_ms": measured,
-                    "difference_ms": round(measured - shipped, 4),
-                    "with_the_daemons_mean_lead_ms": lead, "model_at_that_lead_view_mean_ms": round(fitted, 4),
-                    "difference_at_that_lead_ms": round(measured - fitted, 4)}
+    out["model"] = {
+        "daemon_run": full_name, "daemon_pose_to_photon_mean_ms": measured,
+        "daemon_lead_ms_mean": full["lead_ms_mean (vsync - wake target)"],
+        "shipped_warpd_toml": shipped, "difference_ms": round(measured - shipped["view_mean_ms"], 4),
+        "fed_this_runs_warp_times": fed, "difference_fed_ms": round(measured - fed["view_mean_ms"], 4),
+    }
+    stall_name = "stalling" if len(reads) == 1 else "stalling_snapshot"
     goals = {
         "0 missed, full-rate client": full["missed"] == 0,
-        "0 missed, stalling client": out["stalling"]["missed"] == 0,
+        "0 missed, stalling client": out[stall_name]["missed"] == 0,
         "wake jitter p99 <= 0.5 ms": full["wake_jitter_ms"]["p99"] <= 0.5,
         "model within 1 ms of the daemon (shipped warpd.toml)": abs(out["model"]["difference_ms"]) <= 1.0,
         "warp under 30 % of the period (p99)": full["warp_fraction_of_period (p99)"] < 0.30,

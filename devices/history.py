@@ -23,7 +23,7 @@ from devices.errors import DeviceError
 from devices.pose import Pose, slerp_quaternions
 from devices.samples import Quat, Vec3
 
-__all__ = ["PoseHistory", "HistoryError", "HistoryResult", "LookupKind"]
+__all__ = ["PoseHistory", "HistoryError", "HistoryResult", "LookupKind", "NewestPoses"]
 
 LookupKind = Literal["exact", "interpolated", "extrapolated", "clamped", "oldest"]
 
@@ -49,6 +49,50 @@ class HistoryResult:
 
 
 _ROW = 11  # (unused), qx qy qz qw, px py pz, wx wy wz; times live in an int64 array
+
+
+@dataclass(frozen=True, slots=True)
+class NewestPoses:
+    """The newest two samples of a history, copied (:meth:`PoseHistory.newest_poses`): all a
+    lookup past the newest sample needs, so a reader holding one extrapolates without the
+    history's lock (the writer publishes a fresh one after each push). ``t_ns``/``last``: the
+    newest sample's time and row; ``prev_t_ns``/``prev``: the one before it (the newest again
+    when there is only one)."""
+
+    t_ns: int
+    last: np.ndarray
+    prev_t_ns: int
+    prev: np.ndarray
+    max_extrapolation_ns: int
+
+    @property
+    def pose(self) -> Pose:
+        return _pose(self.last)
+
+    @classmethod
+    def of(cls, newest: tuple, previous: tuple | None, max_extrapolation_ns: int) -> "NewestPoses":
+        """From the two newest samples as pushed, ``(t_ns, orientation, position, angular_velocity)``
+        each (``previous`` None: only one), built into rows exactly as :meth:`PoseHistory.push`
+        stores them."""
+        last = _row(*newest[1:])
+        if previous is None:
+            return cls(int(newest[0]), last, int(newest[0]), last, max_extrapolation_ns)
+        return cls(int(newest[0]), last, int(previous[0]), _row(*previous[1:]), max_extrapolation_ns)
+
+    def extrapolate(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(orientations (N, 4), positions (N, 3), kinds, sample times) at instants ``t_ns`` after
+        the newest sample: exactly what :meth:`PoseHistory.lookup` answers for them."""
+        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        dt_ns = t - self.t_ns
+        if (dt_ns <= 0).any():
+            raise HistoryError(None, "extrapolation is for instants after the newest sample")
+        clamp = dt_ns > self.max_extrapolation_ns
+        dt_ns = np.minimum(dt_ns, self.max_extrapolation_ns)
+        omega, velocity = _rates(self.last, self.prev, int(self.t_ns - self.prev_t_ns))
+        dt = dt_ns * 1e-9
+        r = Rotation.from_rotvec(np.outer(dt, omega)) * Rotation.from_quat(self.last[1:5])
+        kinds = np.where(clamp, "clamped", "extrapolated").astype(object)
+        return r.as_quat(), self.last[5:8] + np.outer(dt, velocity), kinds, self.t_ns + dt_ns
 
 
 class PoseHistory:
@@ -79,14 +123,7 @@ class PoseHistory:
     def push(self, t_ns: int, orientation: Quat, position: Vec3 | None = None,
              angular_velocity: Vec3 | None = None) -> None:
         """Append a pose; raises HistoryError when t_ns is not later than the newest."""
-        q = np.asarray(orientation, dtype=np.float64)
-        n = float(np.linalg.norm(q))
-        if q.shape != (4,) or not math.isfinite(n) or n < 1e-9:
-            raise HistoryError(None, f"bad orientation {orientation}")
-        row = np.zeros(_ROW)
-        row[1:5] = q / n
-        row[5:8] = position if position is not None else (0.0, 0.0, 0.0)
-        row[8:11] = angular_velocity if angular_velocity is not None else (np.nan, np.nan, np.nan)
+        row = _row(orientation, position, angular_velocity)
         t = int(t_ns)
         with self._lock:
             if self._count:
@@ -107,6 +144,15 @@ class PoseHistory:
             row = self._buf[(self._head - 1) % self._cap].copy()
             t = int(self._t[(self._head - 1) % self._cap])
         return t, _pose(row)
+
+    def newest_poses(self) -> NewestPoses:
+        """The newest two samples, copied under the lock (see :class:`NewestPoses`)."""
+        with self._lock:
+            if not self._count:
+                raise HistoryError(None, "pose history is empty")
+            i = (self._head - 1) % self._cap
+            j = (self._head - 2) % self._cap if min(self._count, self._cap) > 1 else i
+            return NewestPoses(int(self._t[i]), self._buf[i].copy(), int(self._t[j]), self._buf[j].copy(), self.max_extrapolation_ns)
 
     def _ordered(self) -> tuple[np.ndarray, np.ndarray]:
         """(times, rows) oldest first; call with the lock held."""
@@ -187,17 +233,23 @@ class PoseHistory:
             p_out[between] = (1 - f)[:, None] * a[:, 5:8] + f[:, None] * b[:, 5:8]
             kinds[between] = "interpolated"
         if future.any():
-            dt_ns = t[future] - times[n - 1]
-            clamp = dt_ns > self.max_extrapolation_ns
-            dt_ns = np.minimum(dt_ns, self.max_extrapolation_ns)
-            omega, velocity = _rates(last, prev, int(times[n - 1] - times[max(n - 2, 0)]))
-            dt = dt_ns * 1e-9
-            r = Rotation.from_rotvec(np.outer(dt, omega)) * Rotation.from_quat(last[1:5])
-            q_out[future] = r.as_quat()
-            p_out[future] = last[5:8] + np.outer(dt, velocity)
-            kinds[future] = np.where(clamp, "clamped", "extrapolated")
-            sample_t[future] = times[n - 1] + dt_ns
+            newest = NewestPoses(int(times[n - 1]), last, int(times[max(n - 2, 0)]), prev, self.max_extrapolation_ns)
+            q_out[future], p_out[future], kinds[future], sample_t[future] = newest.extrapolate(t[future])
         return q_out, p_out, kinds, sample_t
+
+
+def _row(orientation: Quat, position: Vec3 | None, angular_velocity: Vec3 | None) -> np.ndarray:
+    """The stored row of a sample (orientation normalised; no position: the origin; no angular
+    velocity: NaN, so extrapolation takes the one the last two samples imply)."""
+    q = np.asarray(orientation, dtype=np.float64)
+    n = float(np.linalg.norm(q))
+    if q.shape != (4,) or not math.isfinite(n) or n < 1e-9:
+        raise HistoryError(None, f"bad orientation {orientation}")
+    row = np.zeros(_ROW)
+    row[1:5] = q / n
+    row[5:8] = position if position is not None else (0.0, 0.0, 0.0)
+    row[8:11] = angular_velocity if angular_velocity is not None else (np.nan, np.nan, np.nan)
+    return row
 
 
 def _pose(row: np.ndarray) -> Pose:

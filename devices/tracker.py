@@ -5,6 +5,9 @@ history. Readers on any thread ask :meth:`Tracker.state` for the newest pose (wi
 *stale* flag when no sample arrived for longer than ``stale_after_ns``; the last pose is then
 held) or :meth:`Tracker.pose_at` for the pose at an instant (history lookup).
 Staleness is judged on the host clock at arrival, so a device clock can run on its own base.
+A reader that must not wait for any lock (a compositor's refresh loop) asks :meth:`Tracker.snapshot`
+instead: after each sample the tracker's thread publishes an immutable snapshot (the newest two
+samples, copied, and the counts) by one reference assignment, which the reader just picks up.
 """
 
 from __future__ import annotations
@@ -15,12 +18,12 @@ from dataclasses import dataclass
 
 from devices.errors import DeviceError
 from devices.fusion import Fusion, FusionSettings
-from devices.history import HistoryError, HistoryResult, PoseHistory
+from devices.history import HistoryError, HistoryResult, NewestPoses, PoseHistory
 from devices.pose import IDENTITY, Pose, rotate_vector
 from devices.samples import IMUSample
 from devices.source import Clock, SampleSource
 
-__all__ = ["Tracker", "TrackerState", "TrackerError"]
+__all__ = ["Tracker", "TrackerState", "TrackerError", "TrackerSnapshot"]
 
 
 class TrackerError(DeviceError):
@@ -38,6 +41,18 @@ class TrackerState:
     t_ns: int
     stale: bool
     age_ns: int
+    samples: int
+    rejected: int
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerSnapshot:
+    """What the tracker's thread published after its newest sample: ``newest`` (the history's
+    newest two samples, copied: pose and extrapolation past it without the history's lock),
+    ``arrival_ns`` (host clock), ``samples`` and ``rejected`` counts then."""
+
+    newest: NewestPoses
+    arrival_ns: int
     samples: int
     rejected: int
 
@@ -60,6 +75,8 @@ class Tracker:
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
+        # (newest sample, the one before, arrival, samples, rejected): replaced whole, never mutated
+        self._published: tuple | None = None
 
     def start(self) -> "Tracker":
         if self._thread is None:
@@ -82,11 +99,17 @@ class Tracker:
                 except HistoryError:
                     accepted = False
                 with self._lock:
-                    self._last_arrival = self._clock()
+                    self._last_arrival = arrival = self._clock()
                     if accepted:
                         self._samples += 1
                     else:
                         self._rejected += 1
+                    n, rej = self._samples, self._rejected
+                if accepted:    # one tuple, assigned whole: the reader builds the rows (snapshot())
+                    last = self._published
+                    self._published = ((s.t_ns, q, pos, w), last[0] if last is not None else None, arrival, n, rej)
+                elif self._published is not None:
+                    self._published = (*self._published[:2], arrival, n, rej)
         except BaseException as err:  # noqa: BLE001 - handed to the reader thread
             self._error = err
         finally:
@@ -113,6 +136,23 @@ class Tracker:
         t, pose = self.history.newest()
         age = self._clock() - arrival if arrival is not None else -1
         return TrackerState(pose, t, age > self.stale_after_ns, age, n, rej)
+
+    def snapshot(self) -> TrackerSnapshot | None:
+        """The newest published snapshot (None before the first sample), taken without any lock:
+        what the tracker's thread last assigned. Raises the source's error as :meth:`state` does."""
+        self._check()
+        pub = self._published
+        if pub is None:
+            return None
+        newest, previous, arrival, n, rej = pub
+        return TrackerSnapshot(NewestPoses.of(newest, previous, self.history.max_extrapolation_ns), arrival, n, rej)
+
+    def state_of(self, snap: TrackerSnapshot | None) -> TrackerState:
+        """:meth:`state` as of a snapshot (stale judged now, on the host clock)."""
+        if snap is None:
+            return TrackerState(IDENTITY, 0, True, -1, 0, 0)
+        age = self._clock() - snap.arrival_ns
+        return TrackerState(snap.newest.pose, snap.newest.t_ns, age > self.stale_after_ns, age, snap.samples, snap.rejected)
 
     def pose_at(self, t_ns: int) -> HistoryResult:
         """The history's answer for t_ns (exact, interpolated or bounded extrapolation)."""

@@ -123,6 +123,7 @@ class WarpConfig:
     duration: DistSpec
     interpolate_scanlines: bool
     bands: int
+    pacer: str = "fixed"        # fixed: lead_ns before each deadline; adaptive: warp.pacing's CompositorPacer
 
 
 @dataclass(frozen=True)
@@ -333,7 +334,7 @@ def _check_pairs(v: dict[str, Any], src: _Sources, period_ns: float) -> None:
     shorter_than_period("scanout.vblank_ms", _ns(v["scanout.vblank_ms"]))
     if v["input.late_lead_ms"] != "off":
         shorter_than_period("input.late_lead_ms", _ns(v["input.late_lead_ms"]))
-    if v["warp.mode"] != "none":        # without a warp the lead is never used
+    if v["warp.mode"] != "none" and v["warp.pacer"] == "fixed":   # without a warp, or paced, the lead is never used
         shorter_than_period("warp.lead_ms", _ns(v["warp.lead_ms"]))
     if v["cpu.render_offset_ms"] > 0 and v["cpu.threads"] != 2:
         raise LatencyConfigError(src.at("cpu.render_offset_ms"), "the render thread's offset needs cpu.threads = 2")
@@ -379,7 +380,7 @@ def _build(v: dict[str, Any], src: _Sources, refresh: Fraction) -> PipelineConfi
         input=InputConfig(v["input.view"], None if lead == "off" else _ns(lead)),
         gpu=GpuConfig(v["gpu.draw_ms"], v["gpu.start"], _ns(v["gpu.stream_lag_ms"]), v["gpu.buffered_frames"], v["gpu.sync_after_swap"], v["gpu.count"]),
         present=PresentConfig(v["present.mode"], v["present.swap_chain"]),
-        warp=WarpConfig(v["warp.mode"], _ns(v["warp.lead_ms"]), v["warp.duration_ms"], v["warp.interpolate_scanlines"], v["warp.bands"]),
+        warp=WarpConfig(v["warp.mode"], _ns(v["warp.lead_ms"]), v["warp.duration_ms"], v["warp.interpolate_scanlines"], v["warp.bands"], v["warp.pacer"]),
         display=DisplayConfig(refresh, v["display.width_px"], v["display.height_px"], v["display.fov_deg"], _ns(v["display.processing_ms"]),
                               v["display.buffered_frames"], _ns(v["display.switching_ms"]), v["display.persistence"], _ns(v["display.illumination_ms"])),
         scanout=ScanoutConfig(v["scanout.direction"], v["scanout.eyes"], _ns(v["scanout.vblank_ms"])),

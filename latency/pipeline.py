@@ -9,7 +9,11 @@ Processes (one concept each):
 * one process per GPU (alternate frame rendering: frame k on GPU k mod count), fed through a
   driver queue of ``gpu.buffered_frames`` frames; streaming, after-submit or vsync start;
   swap-chain back-pressure; vsync'd (in order) or immediate presentation;
-* the warp (late: once per refresh; continuous: once per band).
+* the warp (late: once per refresh; continuous: once per band), woken a fixed lead before its
+  deadline or, with ``warp.pacer = "adaptive"``, by the compositor daemon's own pacer
+  (:mod:`warp.pacing`, built as ``warpd serve`` builds it and told what happened in the daemon's
+  call order: calibration ``observe_work``, then per refresh ``predict`` and ``info``; per band
+  ``deadline`` and ``info``), on simpy's clock instead of the monotonic one.
 
 A stage computes its own end time from its drawn duration and yields one timeout to get there;
 the sensor and the vsync clock are computed, not simulated (see :mod:`latency.sensor`,
@@ -25,7 +29,7 @@ import numpy as np
 import simpy
 
 from latency.channel import Channel
-from warp.pacing import VsyncClock, late_warp_start_ns
+from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_pacer, calibrated_work_ns, frame_pacer, late_warp_start_ns, band_calibration_ns, band_refresh
 from latency.config import PipelineConfig
 from latency.records import EventLog, FrameRecord, WarpRecord, no_cyclic_gc
 from latency.sensor import Sensor
@@ -59,6 +63,7 @@ class Model:
         self._finish_wait: dict[int, simpy.Event] = {}  # frame id -> event fired when the GPU is done
         self._next_present = 0                    # vsync presentation is in frame order
         self._last_vsync = -1
+        self.calibration_ns: int | None = None    # adaptive pacer: what its calibration measured (ns)
         env.process(self._main_thread())
         if self._render_q is not None:
             env.process(self._render_thread())
@@ -230,6 +235,9 @@ class Model:
 
     # -- warp -------------------------------------------------------------------------------
     def _late_warp(self) -> Proc:
+        if self.cfg.warp.pacer == "adaptive":
+            yield from self._paced_late_warp()
+            return
         env, clock, lead = self.env, self.clock, self.cfg.warp.lead_ns
         warps = self.log.warps
         n = 1
@@ -242,7 +250,60 @@ class Model:
             warps.append(WarpRecord(n, 0, t, self.sensor.measured_at(t), t, w, v, self._latest, w <= v))
             n += 1
 
+    def _calibrated_ns(self, draws_per_warp: int) -> int:
+        """What the daemon's calibration measures before its first refresh: the
+        :func:`~warp.pacing.calibrated_work_ns` of :data:`~warp.pacing.CALIBRATION_WARPS` warps
+        of ``draws_per_warp`` drawn durations each (the bands of one refresh, continuous)."""
+        self.calibration_ns = calibrated_work_ns([sum(self._warp.draw() for _ in range(draws_per_warp)) for _ in range(CALIBRATION_WARPS)])
+        return self.calibration_ns
+
+    def _paced_late_warp(self) -> Proc:
+        """One warp per refresh, woken by the daemon's pacer: predict at the end of the previous
+        warp (the daemon's one loop thread), wake, warp for the drawn duration, info."""
+        env, clock, timing = self.env, self.clock, self.cfg.timing
+        warps = self.log.warps
+        pacer = frame_pacer(clock.period_ns, timing.delay_ns)
+        pacer.observe_work(self._calibrated_ns(1))
+        while True:
+            pred = pacer.predict(env.now, clock)
+            v = pred.desired_present_ns
+            if pred.wake_up_ns > env.now:
+                yield env.timeout(pred.wake_up_ns - env.now)
+            t = env.now
+            w = t + self._warp.draw()
+            warps.append(WarpRecord(clock.index_at_or_after(v), 0, t, self.sensor.measured_at(t), t, w, v, self._latest, w <= v))
+            pacer.info(pred.frame_id, v, w, w - t)
+            yield env.timeout(w - t)
+
+    def _paced_continuous_warp(self) -> Proc:
+        """Band by band, woken by the daemon's band pacer: it picks the refresh
+        (:func:`~warp.pacing.band_refresh`), wakes each band before its scanout and is told how
+        each went; every warp runs on the one loop thread, in turn."""
+        env, clock, cfg = self.env, self.clock, self.cfg
+        bands, timing = cfg.warp.bands, cfg.timing
+        warps = self.log.warps
+        bpacer = band_pacer(clock.period_ns, bands, timing.delay_ns)
+        bpacer.observe_work(band_calibration_ns(self._calibrated_ns(bands), bands))
+        while True:
+            pred = band_refresh(bpacer, env.now, clock, timing.vblank_ns)
+            v = pred.desired_present_ns
+            n = clock.index_at_or_after(v)
+            if pred.wake_up_ns > env.now:
+                yield env.timeout(pred.wake_up_ns - env.now)
+            for b, deadline in enumerate(timing.band_starts_ns(v, clock.time(n + 1), bands).tolist()):
+                wake = bpacer.deadline(deadline)
+                if wake > env.now:
+                    yield env.timeout(wake - env.now)
+                t = env.now
+                w = t + self._warp.draw()
+                warps.append(WarpRecord(n, b, t, self.sensor.measured_at(t), t, w, deadline, self._latest, w <= deadline))
+                bpacer.info(pred.frame_id, deadline, w, w - t)
+                yield env.timeout(w - t)
+
     def _continuous_warp(self) -> Proc:
+        if self.cfg.warp.pacer == "adaptive":
+            yield from self._paced_continuous_warp()
+            return
         env, clock, cfg = self.env, self.clock, self.cfg
         lead, bands, timing = cfg.warp.lead_ns, cfg.warp.bands, cfg.timing
         warps = self.log.warps

@@ -58,6 +58,7 @@ _PIPELINE: dict[str, Key] = {
     "present.swap_chain": _K("int", 2, "buffers", "Swap-chain depth (front buffer included): the GPU may not draw frame k before frame k - depth + 1 is on screen.", minimum=2, maximum=16, why="no driver or display queues more"),
     # warp
     "warp.mode": _K("str", "none", "-", "`none`; `late`: late-scheduled time warp before each vsync; `continuous`: band by band just before scanout reaches each band.", choices=("none", "late", "continuous")),
+    "warp.pacer": _K("str", "fixed", "-", "When each warp wakes: `fixed`: `warp.lead_ms` before its deadline; `adaptive`: the compositor daemon's own pacer (`warp.pacing.CompositorPacer`, as `warpd serve` builds it: calibrated on the first warps drawn, then told what each warp took), so the lead follows the warp times drawn and `warp.lead_ms` is not used.", choices=("fixed", "adaptive")),
     "warp.lead_ms": _K("float", 2.0, "ms", "The warp samples fresh input this long before the vsync (late) or before its band's scanout (continuous).", positive=True),
     "warp.duration_ms": _K("dist", 1.0, "ms", "W: time one warp (or one band) takes; a warp that ends after its deadline is not shown (the previous image repeats).", positive=True),
     "warp.interpolate_scanlines": _K("bool", False, "-", "Per-scanline interpolation between a top and a bottom warp matrix predicted from the same sample; it corrects the shear, not the sample age, so view latency is unchanged.", ),

@@ -11,13 +11,14 @@ Scan positions count scanlines along the scan direction (0 = first scanned line)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from fractions import Fraction
 
 import numpy as np
 
 __all__ = ["VsyncClock", "band_edges", "band_of", "photon_delay_ns", "DisplayTiming", "late_warp_start_ns",
-           "CompositorPacer", "PacerPrediction", "PacerInfo", "client_frame"]
+           "CompositorPacer", "PacerPrediction", "PacerInfo", "client_frame", "frame_pacer", "band_pacer",
+           "CALIBRATION_WARPS", "calibrated_work_ns", "BAND_CALIBRATION_HEADROOM", "band_calibration_ns", "band_refresh"]
 
 
 class VsyncClock:
@@ -242,6 +243,59 @@ class CompositorPacer:
         comp = max(comp, need, self.min_comp_ns)
         self._comp_ns = min(comp, self.max_comp_ns)
         return PacerInfo(frame_id, int(desired_present_ns), int(actual_present_ns), margin, int(work_ns), missed, self._comp_ns)
+
+
+# -- the compositor's pacers as the daemon builds them (the model builds the same ones) -----------
+
+CALIBRATION_WARPS = 8
+"""Warps the compositor times before its first refresh; the first two (shader compilation, first
+use) are dropped and the median of the rest seeds the pacer (:func:`calibrated_work_ns`)."""
+BAND_CALIBRATION_HEADROOM = 1.5
+"""A band's calibrated share of a refresh's warp is budgeted this many times over: fixed per-draw
+costs do not shrink with the band."""
+
+
+def calibrated_work_ns(times_ns) -> int:
+    """The calibrated compositor time (ns) from :data:`CALIBRATION_WARPS` timed warps: the median
+    of all but the first two."""
+    times = [int(t) for t in times_ns]
+    if len(times) < 3:
+        raise ValueError(f"need at least 3 calibration warps, got {len(times)}")
+    return int(np.median(times[2:]))
+
+
+def frame_pacer(period_ns: float, present_to_display_ns: int, margin_ns: int = 1_000_000) -> CompositorPacer:
+    """The pacer of one warp per refresh (and of a continuous warp's refresh): Monado's defaults,
+    the panel's own photon delay as present-to-display."""
+    return CompositorPacer(period_ns, present_to_display_ns=present_to_display_ns, margin_ns=margin_ns)
+
+
+def band_pacer(period_ns: float, bands_per_refresh: int, present_to_display_ns: int, margin_ns: int = 1_000_000) -> CompositorPacer:
+    """The pacer of a continuous warp's bands (``bands_per_refresh`` band warps a refresh, both
+    eyes' counted on a sequential panel): a band's slot is ``period / bands_per_refresh``; its warp
+    costs a larger share of that slot than a frame's warp of its period (fixed per-draw costs), so
+    its budget may grow to 75 % of the slot in 10 % steps after a miss, the margin at most a
+    quarter of the slot."""
+    slot = period_ns / bands_per_refresh
+    return CompositorPacer(slot, present_to_display_ns=present_to_display_ns, margin_ns=min(margin_ns, int(slot // 4)),
+                           max_fraction=0.75, miss_fraction=0.10)
+
+
+def band_calibration_ns(work_ns: int, band_warps: int) -> int:
+    """What a continuous warp's band pacer is seeded with (ns): a band's share of a calibrated
+    refresh's warp time ``work_ns`` (``band_warps`` band warps a refresh) times
+    :data:`BAND_CALIBRATION_HEADROOM`."""
+    return int(work_ns / band_warps * BAND_CALIBRATION_HEADROOM)
+
+
+def band_refresh(bands: CompositorPacer, now_ns: int, clock: VsyncClock, first_band_ns: int) -> PacerPrediction:
+    """Continuous warp: the next refresh, chosen by the band pacer: the first vsync v whose first
+    band (scanout from ``v + first_band_ns``, the vertical blank) can still be woken for, ``v +
+    first_band_ns - lead >= now``; its ``wake_up_ns`` is that first band's wake-up. (A refresh
+    pacer with a whole warp's lead before the vsync would ask the loop to wake for the next
+    refresh before the last bands of this one are done, and skip refreshes.)"""
+    pred = bands.predict(now_ns - first_band_ns, clock)
+    return replace(pred, wake_up_ns=pred.wake_up_ns + first_band_ns)
 
 
 def client_frame(now_ns: int, clock: VsyncClock, compositor_lead_ns: int, app_time_ns: int, margin_ns: int,

@@ -122,3 +122,60 @@ def test_source_errors_reach_the_reader(err: BaseException, expected: type) -> N
         tr.state()
     with pytest.raises(expected):
         tr.stop()
+
+
+# -- the lock-free snapshot the compositor's loop reads -------------------------------------------
+
+def _turning(n: int, rate: float = 0.8) -> list[PoseSample]:
+    """Pose samples 1 ms apart of a head turning about +Y at ``rate`` rad/s (no stored angular
+    velocity, so extrapolation uses the last two samples), moving 0.1 m/s along +X."""
+    return [PoseSample(1_000_000 * (i + 1), tuple(Rotation.from_rotvec([0.0, rate * 1e-3 * (i + 1), 0.0]).as_quat()),
+                       (1e-4 * (i + 1), 0.0, 0.0)) for i in range(n)]
+
+
+def test_snapshot_answers_as_the_history_does_past_the_newest() -> None:
+    clock = Clock()
+    src = GatedSource()
+    tr = Tracker(src, stale_after_ns=50_000_000, clock=clock).start()
+    assert tr.snapshot() is None and not tr.state_of(None).samples
+    samples = _turning(20)
+    src.give(*samples)
+    _wait_for(tr, 20)
+    snap = tr.snapshot()
+    t_last, pose = tr.history.newest()
+    assert (snap.newest.t_ns, snap.samples) == (t_last, 20)
+    np.testing.assert_allclose(snap.newest.pose.orientation, pose.orientation, atol=1e-15)
+    times = t_last + np.array([1, 4_000_000, 12_000_000, 80_000_000])     # the last one past the 50 ms horizon
+    q, p, kinds, sample_t = snap.newest.extrapolate(times)
+    hq, hp, hk, ht = tr.history.lookup(times)
+    np.testing.assert_allclose(q, hq, atol=1e-15)
+    np.testing.assert_allclose(p, hp, atol=1e-15)
+    assert kinds.tolist() == hk.tolist() == ["extrapolated"] * 3 + ["clamped"]
+    assert sample_t.tolist() == ht.tolist()
+    # independent truth: 0.8 rad/s about +Y for 12 ms beyond the newest sample, 0.1 m/s along +X
+    step = Rotation.from_quat(q[2]) * Rotation.from_quat(pose.orientation).inv()
+    np.testing.assert_allclose(step.as_rotvec(), [0.0, 0.8 * 0.012, 0.0], atol=1e-9)
+    np.testing.assert_allclose(p[2], [2e-3 + 0.1 * 0.012, 0.0, 0.0], atol=1e-9)
+    clock.now = 60_000_000
+    assert tr.state_of(snap).stale and tr.state_of(snap).age_ns == 60_000_000
+    tr.stop()
+
+
+def test_snapshot_is_a_copy_the_writer_does_not_touch() -> None:
+    """A snapshot taken before more samples arrive still describes the sample it was taken at
+    (negative control for a snapshot that aliases the writer's buffers)."""
+    src = GatedSource()
+    tr = Tracker(src).start()
+    samples = _turning(5)
+    src.give(*samples[:3])
+    _wait_for(tr, 3)
+    before = tr.snapshot()
+    src.give(*samples[3:])
+    _wait_for(tr, 5)
+    after = tr.snapshot()
+    assert before.newest.t_ns == samples[2].t_ns and after.newest.t_ns == samples[4].t_ns
+    assert not np.allclose(before.newest.last, after.newest.last)
+    np.testing.assert_allclose(before.newest.pose.orientation, samples[2].orientation, atol=1e-15)
+    with pytest.raises(DeviceError, match="after the newest"):
+        before.newest.extrapolate([before.newest.t_ns])
+    tr.stop()

@@ -87,3 +87,101 @@ def test_channel_waits_only_when_it_must():
     env.process(consumer())
     env.run()
     assert log == [("put", 0, 0), ("got", 0, 5), ("put", 1, 5), ("got", 1, 10), ("put", 2, 10), ("got", 2, 15)]
+
+
+# -- the daemon's own pacer on simpy's clock (warp.pacer = "adaptive") --------------------------
+
+from latency.config import LatencyConfigError  # noqa: E402
+from latency.pipeline import Model  # noqa: E402
+from warp.pacing import band_pacer, frame_pacer  # noqa: E402
+
+_ADAPTIVE = ['warp.pacer="adaptive"']
+_PERIOD_75 = 1e9 / 75
+
+
+@pytest.mark.parametrize("warp_ms, lead_ms", [
+    (0.5, 0.10 * _PERIOD_75 / MS + 1),     # cheaper than the 10 % floor: comp_time = 10 % of the period
+    (2.0, 1.2 * 2.0 + 1),                  # m2p's rule: 1.2 x the longest recent warp, + the 1 ms margin
+    (3.0, 1.2 * 3.0 + 1),
+    (3.5, 0.30 * _PERIOD_75 / MS + 1),     # 4.2 ms needed, bounded by Monado's 30 % (4 ms)
+])
+def test_adaptive_lead_is_the_pacers_closed_form(warp_ms, lead_ms):
+    """With a fixed warp time W at 75 Hz every warp wakes max(10 %, min(30 %, 1.2 W)) of the
+    period + 1 ms before its vsync (warp.pacing.CompositorPacer's rules, worked by hand)."""
+    log = simulate(load_pipeline("warpd", sets=[*_ADAPTIVE, f"warp.duration_ms={warp_ms}"], frames=100))
+    leads = {round((w.deadline - w.start) / MS, 3) for w in log.warps}
+    assert leads == {round(lead_ms, 3)}
+    assert all(w.on_time for w in log.warps)
+
+
+def _replay(model: Model) -> list[tuple[int, int]]:
+    """The daemon's call sequence, by hand, on the durations the model's log shows: calibration
+    observe_work, then per refresh predict(at the previous warp's end), wake, info. Returns
+    (wake, deadline) per warp, to set beside the log's (start, deadline)."""
+    cfg = model.cfg
+    pacer = frame_pacer(model.clock.period_ns, cfg.timing.delay_ns)
+    pacer.observe_work(model.calibration_ns)
+    now, out = 0, []
+    for w in model.log.warps:
+        pred = pacer.predict(now, model.clock)
+        out.append((max(pred.wake_up_ns, now), pred.desired_present_ns))
+        pacer.info(pred.frame_id, pred.desired_present_ns, w.end, w.end - w.start)
+        now = w.end
+    return out
+
+
+def test_adaptive_late_warp_asks_the_daemons_pacer_in_the_daemons_order():
+    """Warp times from 0.3 to 7 ms (some miss their vsync, the pacer grows after each): the log's
+    wake-ups and deadlines are exactly what the pacer answers when driven by hand."""
+    cfg = load_pipeline("warpd", sets=[*_ADAPTIVE, 'warp.duration_ms={dist = "lognormal", median_ms = 1.0, sigma = 0.8}'], frames=600)
+    model = Model(cfg)
+    model.run()
+    got = [(w.start, w.deadline) for w in model.log.warps]
+    assert got == _replay(model)
+    assert any(not w.on_time for w in model.log.warps)          # the case covers misses
+    assert len({w.deadline - w.start for w in model.log.warps}) > 10   # and a lead that moves
+
+
+def test_replay_check_can_fail():
+    """Negative control: a fixed-lead run's log is not what the pacer would have done."""
+    cfg = load_pipeline("warpd", sets=['warp.pacer="fixed"', 'warp.duration_ms={dist = "lognormal", median_ms = 1.0, sigma = 0.8}'], frames=200)
+    model = Model(cfg)
+    model.run()
+    model.calibration_ns = 1_000_000
+    assert [(w.start, w.deadline) for w in model.log.warps] != _replay(model)
+
+
+def test_adaptive_continuous_warp_paces_each_band_on_one_thread():
+    """Continuous: each band wakes the band pacer's lead before its scanout (or at once, when the
+    previous band ran late), the bands of a refresh run one after another, and a refresh starts
+    no earlier than the frame pacer's wake-up."""
+    cfg = load_pipeline("warpd", sets=[*_ADAPTIVE, 'warp.mode="continuous"', "warp.bands=8",
+                                       'warp.duration_ms={dist = "uniform", low_ms = 0.2, high_ms = 0.6}'], frames=200)
+    model = Model(cfg)
+    log = model.run()
+    bp = band_pacer(model.clock.period_ns, 8, cfg.timing.delay_ns)
+    assert bp.min_comp_ns == round(0.10 * model.clock.period_ns / 8)
+    ws = log.warps
+    assert all(b.start >= a.end for a, b in zip(ws, ws[1:]))            # one thread, in turn
+    assert [w.band for w in ws[:16]] == list(range(8)) * 2
+    lead = [w.deadline - w.start for w in ws]
+    assert min(lead) > 0 and max(lead) <= 0.75 * model.clock.period_ns / 8 + bp.margin_ns
+    b = measure_view(cfg, log)
+    fixed = measure_view(load_pipeline("warpd", sets=['warp.pacer="fixed"', "warp.lead_ms=2.333", 'warp.mode="continuous"', "warp.bands=8"], frames=200))
+    assert b < fixed           # racing the beam band by band with a sub-ms lead beats one warp's 2.33 ms
+
+
+def measure_view(cfg, log=None) -> float:
+    from latency.metrics import measure
+    return float(measure(cfg, log if log is not None else simulate(cfg)).view.mean())
+
+
+def test_pacer_key_is_checked():
+    with pytest.raises(LatencyConfigError, match="warp.pacer"):
+        load_pipeline("warpd", sets=['warp.pacer="sometimes"'])
+
+
+def test_fixed_pacer_is_the_default_and_keeps_the_lead():
+    cfg = load_pipeline("timewarp", frames=10)
+    assert cfg.warp.pacer == "fixed"
+    assert {w.deadline - w.start for w in simulate(cfg).warps} == {cfg.warp.lead_ns}

@@ -44,7 +44,7 @@ from warp.daemon.wire import listen
 from warp.errors import WarpError
 from warp.eye import EyeBuffer
 from warp.gpu import DisplayTarget
-from warp.pacing import CompositorPacer, VsyncClock
+from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_pacer, calibrated_work_ns, frame_pacer, band_calibration_ns, band_refresh
 from warp.scan import bands as scan_bands
 
 __all__ = ["Daemon", "ServeOptions", "IPD_M", "eye_pose"]
@@ -59,6 +59,13 @@ SWITCH_INTERVAL_S = 0.0005
 """Python's thread switch interval while serving (default 5 ms): how long the tracker's thread may
 keep the interpreter lock when the refresh loop wants it back."""
 
+
+POSE_READ = "snapshot"
+"""How the loop reads the newest pose: ``snapshot``: the tracker's lock-free snapshot
+(:meth:`devices.tracker.Tracker.snapshot`, extrapolated to the photon times on the loop's own
+copy); ``history``: :meth:`~devices.tracker.Tracker.state` and the pose history's lookup, each
+under a lock the tracker's thread takes too (the way before the snapshot, kept so
+bench/warpd_daemon.py can compare the two in one run)."""
 
 GC_SLACK_NS = 3_000_000
 """Collect garbage only when the next wake-up is at least this far away (ns)."""
@@ -125,15 +132,9 @@ class Daemon(ClientService):
         self.targets = [DisplayTarget(ctx, d.spec.width_px, d.spec.height_px) for _ in range(2)]
         if options.bands and not 1 <= options.bands <= d.eye_lines:
             raise WarpError("--continuous", f"need 1..{d.eye_lines} bands (the scanlines of one eye), got {options.bands}")
-        self.pacer = CompositorPacer(d.period_ns, present_to_display_ns=d.timing.delay_ns, margin_ns=options.margin_ns)
+        self.pacer = frame_pacer(d.period_ns, d.timing.delay_ns, options.margin_ns)
         if options.bands:
-            band_period = d.period_ns / (options.bands * (2 if d.eyes == "sequential" else 1))
-            # a band's warp costs a larger share of its (short) slot than a frame's warp of its
-            # period: fixed per-draw costs do not shrink with the band, so its budget may grow to
-            # 75 % of the slot (10 % steps after a miss), the margin to a quarter of it
-            self.band_pacer = CompositorPacer(band_period, present_to_display_ns=d.timing.delay_ns,
-                                              margin_ns=min(options.margin_ns, int(band_period // 4)),
-                                              max_fraction=0.75, miss_fraction=0.10)
+            self.band_pacer = band_pacer(d.period_ns, self._band_warps(), d.timing.delay_ns, options.margin_ns)
         self.ring = RecordRing(options.ring)
         self.counters = {"connections": 0, "clients_connected": 0, "clients_dropped": 0, "clients_left": 0, "tracker_errors": 0,
                          "tracker_error": None, "tracker_ended": False, "tracker_stale_refreshes": 0,
@@ -148,6 +149,7 @@ class Daemon(ClientService):
         self.sock: socket.socket | None = None
         self.clock: VsyncClock | None = None
         self._held_pose: tuple[int, Pose] | None = None
+        self._snap = None                  # the tracker snapshot the current refresh's pose came from
         self._tracker_samples = 0
         self._positions = np.rint(np.linspace(0, d.timing.lines - 1, SAMPLED_LINES)).astype(np.int64)
 
@@ -174,18 +176,26 @@ class Daemon(ClientService):
         for e in range(2):
             frame.textures[e].update(EyeBuffer(color, IDENTITY, self.spec.fov, depth))
         times = []
-        for _ in range(8):
+        for _ in range(CALIBRATION_WARPS):
             t0 = self.now()
             self._warp_all(frame, lambda times: ([IDENTITY] * len(times), 0), 0, self.clock.time(1), self.clock.time(2), measure_only=True)
             self.ctx.finish()
             times.append(self.now() - t0)
         self._spare.append(frame)
-        work = int(np.median(times[2:]))
+        work = calibrated_work_ns(times)
         if self.opt.bands:
-            per_band = work / (self.opt.bands * (2 if self.display.eyes == "sequential" else 1))
-            self.band_pacer.observe_work(int(per_band * 1.5))
-        self.pacer.observe_work(work)
+            self.band_pacer.observe_work(band_calibration_ns(work, self._band_warps()))
+        else:
+            self.pacer.observe_work(work)
         self._log(f"warpd: calibrated: a refresh's warp takes {work / 1e6:.2f} ms ({100 * work / self.display.period_ns:.0f}% of the period); compositor time {self.pacer.comp_time_ns / 1e6:.2f} ms")
+
+    def _pacer(self):
+        """The pacer that wakes the loop: the band pacer with ``--continuous``, else the frame's."""
+        return self.band_pacer if self.opt.bands else self.pacer
+
+    def _band_warps(self) -> int:
+        """Band warps a refresh with ``--continuous``: BANDS per eye, both eyes' on a sequential panel."""
+        return self.opt.bands * (2 if self.display.eyes == "sequential" else 1)
 
     def close(self) -> None:
         for s in list(self.sessions.values()):
@@ -218,7 +228,7 @@ class Daemon(ClientService):
     def stats(self, last: int | None = None) -> dict:
         c = dict(self.counters)
         c["clients"] = len(self.sessions)
-        c["comp_time_ms"] = round(self.pacer.comp_time_ns / 1e6, 4)
+        c["comp_time_ms"] = round(self._pacer().comp_time_ns / 1e6, 4)
         c["period_ms"] = round(self.display.period_ns / 1e6, 4)
         c["mode"] = self.opt.mode
         c["bands"] = self.opt.bands
@@ -236,9 +246,17 @@ class Daemon(ClientService):
         atomic_write_many([(out, lambda f: f.write(text), False), (csv_path, lambda f: f.write(rows), False)], error=WarpError)
 
     def _pose_sample(self) -> tuple[int, Pose]:
-        """(time, pose) of the newest tracker sample; the last one held when the tracker fails."""
+        """(time, pose) of the newest tracker sample; the last one held when the tracker fails.
+        With :data:`POSE_READ` ``snapshot`` the tracker's published snapshot is kept for
+        :meth:`_predicted_many` (no lock is taken on the way)."""
+        self._snap = None
         try:
-            st = self.tracker.state()
+            snapshot = getattr(self.tracker, "snapshot", None) if POSE_READ == "snapshot" else None
+            if snapshot is not None:
+                self._snap = snapshot()
+                st = self.tracker.state_of(self._snap)
+            else:
+                st = self.tracker.state()
             self._tracker_samples = st.samples
             if st.samples > 0:
                 self._held_pose = (st.t_ns, st.pose)
@@ -267,8 +285,13 @@ class Daemon(ClientService):
         or a failed tracker)."""
         if self.opt.predict == "none" or self.counters["tracker_error"] is not None:
             return [sample[1]] * len(times)
+        t = np.asarray(times, dtype=np.int64)
         try:
-            q, p, _ = self.tracker.history.get_many(np.asarray(times, dtype=np.int64))
+            snap = self._snap
+            if snap is not None and snap.newest.t_ns == sample[0] and (t > snap.newest.t_ns).all():
+                q, p, _, _ = snap.newest.extrapolate(t)     # the lookup's own answer, on the snapshot's copy
+            else:
+                q, p, _ = self.tracker.history.get_many(t)
         except M2PError:
             return [sample[1]] * len(times)
         return [Pose(tuple(q[i].tolist()), tuple(p[i].tolist())) for i in range(len(times))]
@@ -341,7 +364,7 @@ class Daemon(ClientService):
         eyes_in_band = [(0, 1)] if self.display.eyes != "sequential" else [((0,) if self.display.eye_offset(0) == 0 else (1,)), ((1,) if self.display.eye_offset(0) == 0 else (0,))]
         bands = scan_bands(self.spec.width_px, self.spec.height_px, self.spec.scan_direction, self.opt.bands)
         missed_bands = work = 0
-        first_sample = first_end = None
+        first_sample = None
         for group in eyes_in_band:
             off = self.display.eye_offset(group[0])
             for band in bands:
@@ -363,16 +386,17 @@ class Daemon(ClientService):
                 if not measure_only:
                     self.ctx.finish()
                     end = self.now()
-                    info = self.band_pacer.info(0, deadline, end, end - t0)
+                    info = self.band_pacer.info(n, deadline, end, end - t0)
                     missed_bands += int(info.missed)
                     work += end - t0
-                    if first_end is None:
-                        first_end = (deadline, end, end - t0)
-        return {"faded": faded, "samples": sample_of_line, "first_sample": first_sample, "missed_bands": missed_bands, "work": work, "first_band": first_end}
+        return {"faded": faded, "samples": sample_of_line, "first_sample": first_sample, "missed_bands": missed_bands, "work": work}
 
     def _refresh(self) -> None:
         c = self.clock
-        pred = self.pacer.predict(self.now(), c)
+        if self.opt.bands:
+            pred = band_refresh(self.band_pacer, self.now(), c, self.display.timing.vblank_ns)
+        else:
+            pred = self.pacer.predict(self.now(), c)
         v = pred.desired_present_ns
         n = c.index_at_or_after(v)
         v_next = c.time(n + 1)
@@ -397,8 +421,7 @@ class Daemon(ClientService):
             used = self._warp_all(frame, self._poses_for, n, v, v_next)
         self.ctx.finish()
         warp_end = self.now()
-        if used.get("first_band") is not None:   # continuous: the frame's deadline is its first band's
-            info = self.pacer.info(pred.frame_id, *used["first_band"])
+        if self.opt.bands:                       # continuous: the band pacer was told of each band
             missed = used["missed_bands"] > 0
         else:
             info = self.pacer.info(pred.frame_id, v, warp_end, warp_end - warp_start)
@@ -414,7 +437,7 @@ class Daemon(ClientService):
             "content_age": pf - frame.grant.issued_ns if frame is not None and frame.grant else -1,
             "frame": frame.grant.frame_id if frame is not None and frame.grant else -1,
             "new": int(new), "missed": int(missed), "faded": int(used["faded"]),
-            "comp_time": self.pacer.comp_time_ns, "p2p_mean": int(p2p.mean()),
+            "comp_time": self._pacer().comp_time_ns, "p2p_mean": int(p2p.mean()),
             "warp_work": used.get("work") or warp_end - warp_start,
         }
         self.ring.add(row, p2p)
@@ -427,7 +450,7 @@ class Daemon(ClientService):
     def _collect_in_slack(self) -> None:
         """Collect garbage now if the next wake-up is far enough away (see :meth:`run`)."""
         c = self.clock
-        lead = self.pacer.lead_ns
+        lead = self._pacer().lead_ns
         next_wake = c.next(self.now() + lead) - lead
         if next_wake - self.now() < GC_SLACK_NS:
             return
