@@ -101,6 +101,14 @@ def first_photon_check(s: dict, margin_ms: float, fixed_ms: float) -> dict:
         "fraction_within_bound_photon": round(float((p2f <= bound).mean()), 4),
         "fraction_within_bound_without_panel_delay": round(float((p2f - fixed_ms <= bound).mean()), 4),
         "lead_ms_mean (vsync - wake target)": round(float(((r["vsync"] - r["wake_target"])[shown]).mean() / 1e6), 4),
+        # sample -> first photon = (lead - warp - margin) + warp + margin + (wake - sample) + (vblank + photon delay):
+        # the parts over the bound's warp + margin + 1 ms, means over the refreshes showing a client frame
+        "parts_ms_mean": {
+            "pacer_headroom (lead - this warp - margin)": round(float(((r["vsync"] - r["wake_target"])[shown] / 1e6 - warp - margin_ms).mean()), 4),
+            "sample_age (wake - pose sample)": round(float(((r["wake"] - r["pose_sample"]) / 1e6)[shown].mean()), 4),
+            "wake_late (wake - wake target)": round(float(((r["wake"] - r["wake_target"]) / 1e6)[shown].mean()), 4),
+            "panel (vblank + photon delay)": fixed_ms,
+        },
     }
 
 

@@ -330,3 +330,7 @@ def test_continuous_bands_sample_the_pose_as_the_beam_goes(tmp_path):
     one_sample = ((r["photon_first"] + r["photon_last"]) // 2 - r["pose_sample"])[shown]
     assert r["p2p_mean"][shown].mean() < one_sample.mean() - 0.25 * 1e9 / 75
     assert (r["warp_work"][shown] < r["warp_end"][shown] - r["warp_start"][shown]).all()  # waits are not work
+    # the band pacer picks each refresh (warp.pacing.band_refresh): one with a whole warp's lead
+    # before the vsync skipped every other refresh while a client's frames were warped
+    gaps = np.round(np.diff(r["vsync"][shown]) / (1e9 / 75)).astype(int)
+    assert (gaps - 1).sum() < 0.3 * len(gaps), gaps

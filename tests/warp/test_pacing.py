@@ -101,3 +101,60 @@ def test_client_frame_targets_the_first_refresh_it_can_make(now, app_ms, last, e
     # one vsync earlier would not leave the client its time (unless it was given already)
     if n - 1 > last:
         assert clock.time(n - 1) - lead - int(app_ms * 1e6) - 1_000_000 < now
+
+
+# -- the pacers as the daemon (and the model) build them -----------------------------------------
+
+from warp.pacing import band_calibration_ns, band_pacer, band_refresh, calibrated_work_ns, frame_pacer  # noqa: E402
+from warp.pacing import DisplayTiming  # noqa: E402
+
+
+def test_frame_and_band_pacers():
+    f = frame_pacer(PERIOD, 1_550_000)
+    assert (f.present_to_display_ns, f.margin_ns, f.min_comp_ns, f.max_comp_ns) == (1_550_000, 1_000_000, round(0.1 * PERIOD), round(0.3 * PERIOD))
+    b = band_pacer(PERIOD, 8, 1_550_000)
+    slot = PERIOD / 8
+    assert (b.margin_ns, b.min_comp_ns, b.max_comp_ns, b.miss_step_ns) == (int(slot // 4), round(0.1 * slot), round(0.75 * slot), round(0.1 * slot))
+    assert band_pacer(PERIOD, 2, 0).margin_ns == 1_000_000          # a long slot keeps the 1 ms margin
+
+
+@pytest.mark.parametrize("times, expect", [
+    ([90, 80, 5, 6, 7, 8, 9, 10], 7),        # the first two (compilation, first use) dropped: median of 5..10
+    ([1, 1, 4, 2, 3], 3),
+])
+def test_calibration_is_the_median_after_the_first_two(times, expect):
+    assert calibrated_work_ns(times) == int(expect)
+
+
+def test_calibration_needs_three_warps():
+    with pytest.raises(ValueError, match="at least 3"):
+        calibrated_work_ns([1, 2])
+
+
+def test_band_refresh_never_skips_a_refresh():
+    """A continuous warp of 8 band warps a refresh on a 75 Hz panel: the last band ends ~2 ms
+    before the next vsync. The band pacer's choice (the first band's wake-up) takes every refresh;
+    the refresh pacer's own predict (a 2.33 ms lead before the vsync) skips every other one, the
+    daemon's behaviour before band_refresh (negative control)."""
+    clock = VsyncClock(HZ)
+    timing = DisplayTiming(240, 500_000, 1_550_000)
+
+    def run(choose) -> list[int]:
+        bp = band_pacer(PERIOD, 8, timing.delay_ns)
+        bp.observe_work(band_calibration_ns(3_200_000, 8))
+        refresh = frame_pacer(PERIOD, timing.delay_ns)
+        now, out = 0, []
+        for _ in range(60):
+            pred = choose(bp, refresh, now)
+            n = clock.index_at_or_after(pred.desired_present_ns)
+            out.append(n)
+            now = max(now, pred.wake_up_ns)
+            for deadline in timing.band_starts_ns(clock.time(n), clock.time(n + 1), 8).tolist():
+                now = max(now, bp.deadline(deadline)) + 450_000
+                bp.info(pred.frame_id, deadline, now, 450_000)
+        return out
+
+    banded = run(lambda bp, refresh, now: band_refresh(bp, now, clock, timing.vblank_ns))
+    assert banded == list(range(banded[0], banded[0] + 60))
+    by_vsync = run(lambda bp, refresh, now: refresh.predict(now, clock))
+    assert by_vsync[-1] - by_vsync[0] >= 2 * 59 - 1
