@@ -8,11 +8,13 @@
    compositor can shorten;
 5. the simulator's ``warpd`` model (configs/pipelines/warpd.toml, run through latency's public
    API) against the daemon's measured pose-to-photon mean (goal: within 1 ms);
-6. the size: the daemon's calibrated warp time as a fraction of the period (goal: under 30 %).
+6. the size: the daemon's calibrated warp time as a fraction of the period (goal: under 30 %);
+7. how the loop reads the pose (``--pose-read``): the tracker's lock-free snapshot against the
+   pose history under its lock, interleaved in one run.
 
-    .venv/bin/python bench/warpd_daemon.py                 # 10,000 refreshes per run
-    .venv/bin/python bench/warpd_daemon.py --refreshes 600 # a quick look
-    .venv/bin/python bench/warpd_daemon.py --json
+    .venv/bin/python bench/warpd_daemon.py --size 120x135 --json   # 10,000 refreshes per run, 4 runs
+    .venv/bin/python bench/warpd_daemon.py --refreshes 600         # a quick look
+    .venv/bin/python bench/warpd_daemon.py --clients full_rate --pose-read snapshot,history,snapshot,history
 
 The daemon and the client are separate processes on this machine's CPU renderer, so the figures
 include whatever else the machine runs; the record of every refresh is in the CSV beside each
@@ -56,11 +58,12 @@ def _serve_argv(pose_read: str) -> list[str]:
     return [sys.executable, "-c", code]
 
 
-def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, client_args: list[str], pose_read: str = "snapshot") -> dict:
+def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, client_args: list[str], pose_read: str = "snapshot",
+               serve_args: list[str] = ()) -> dict:
     sock = tmp / name / "warpd.sock"
     stats = tmp / f"{name}.json"
     serve = [*_serve_argv(pose_read), "--socket", str(sock), "--stats-out", str(stats),
-             "--set", f"display.width_px={size[0]}", "--set", f"display.height_px={size[1]}", "--frames", str(refreshes)]
+             "--set", f"display.width_px={size[0]}", "--set", f"display.height_px={size[1]}", "--frames", str(refreshes), *serve_args]
     d = subprocess.Popen(serve, stderr=subprocess.PIPE, text=True)
     calib = ""
     while True:
@@ -142,9 +145,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refreshes", type=int, default=10_000, help="refreshes per run (default 10,000)")
     ap.add_argument("--size", default="240x270", help="per-eye size WxH (default 240x270: a DK2 eye at 1/4 scale)")
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--pose-read", choices=("both", "snapshot", "history"), default="both",
-                    help="how the loop reads the newest pose: the tracker's lock-free snapshot (the daemon's way), under the "
-                         "history's lock (the way before it), or both, each with both clients, interleaved (default)")
+    ap.add_argument("--pose-read", default="history,snapshot", metavar="LIST",
+                    help="how the loop reads the newest pose, a comma list run in this order for each client, interleaved: "
+                         "snapshot (the tracker's lock-free snapshot), history (under the pose history's lock); "
+                         "default history,snapshot")
+    ap.add_argument("--clients", default="full_rate,stalling", metavar="LIST", help="which clients: full_rate, stalling (default both)")
+    ap.add_argument("--tracker", default=None, metavar="SPEC", help="warpd serve's --tracker (default: its synthetic 1 kHz head)")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="copy each run's stats JSON and CSV here")
     ap.add_argument("--warp-times-out", type=Path, default=None, metavar="FILE.csv",
                     help="write the full-rate run's per-refresh warp times here (the empirical input of configs/pipelines/warpd.toml)")
@@ -156,20 +162,29 @@ def main(argv: list[str] | None = None) -> int:
     period_ms = display.period_ns / 1e6
     fixed_ms = (display.timing.vblank_ns + display.timing.delay_ns) / 1e6
     out: dict = {"size": [w, h], "refreshes": a.refreshes, "period_ms": round(period_ms, 4), "panel_fixed_delay_ms": fixed_ms}
-    reads = ["history", "snapshot"] if a.pose_read == "both" else [a.pose_read]
-    clients = {"full_rate": [], "stalling": ["--stall-every", "100", "--stall-ms", "50"]}
+    reads = a.pose_read.split(",")
+    every = {"full_rate": [], "stalling": ["--stall-every", "100", "--stall-ms", "50"]}
+    if not reads or not set(reads) <= {"history", "snapshot"} or not set(a.clients.split(",")) <= set(every):
+        ap.error("--pose-read takes history and/or snapshot, --clients full_rate and/or stalling")
+    clients = {c: every[c] for c in a.clients.split(",")}
+    if "full_rate" not in clients:
+        ap.error("--clients must include full_rate (the model is compared with that run)")
     with tempfile.TemporaryDirectory(prefix="m2p-bench-warpd-") as tmp:
         tmp = Path(tmp)
         runs = {}
         for client, client_args in clients.items():
-            for read in reads:
+            for i, read in enumerate(reads):
                 name = client if len(reads) == 1 else f"{client}_{read}"
-                runs[name] = run_daemon(tmp, name, (w, h), a.refreshes, client_args, read)
+                if reads.count(read) > 1:
+                    name += f"_{reads[:i + 1].count(read)}"          # a repeated variant: full_rate_snapshot_2
+                runs[name] = run_daemon(tmp, name, (w, h), a.refreshes, client_args, read,
+                                        ["--tracker", a.tracker] if a.tracker else [])
                 if a.keep is not None:
                     a.keep.mkdir(parents=True, exist_ok=True)
                     for suffix in (".json", ".csv"):
                         shutil.copy(tmp / f"{name}{suffix}", a.keep / f"{name}{suffix}")
-        full_name = "full_rate" if len(reads) == 1 else "full_rate_snapshot"
+        full_name = next(n for n in runs if n.startswith("full_rate") and "history" not in n) if any(
+            n.startswith("full_rate") and "history" not in n for n in runs) else next(n for n in runs if n.startswith("full_rate"))
         if a.warp_times_out is not None:
             write_warp_times(runs[full_name], a.warp_times_out)
         this_run = write_warp_times(runs[full_name], tmp / "warp-times.csv")
@@ -196,15 +211,15 @@ def main(argv: list[str] | None = None) -> int:
         "shipped_warpd_toml": shipped, "difference_ms": round(measured - shipped["view_mean_ms"], 4),
         "fed_this_runs_warp_times": fed, "difference_fed_ms": round(measured - fed["view_mean_ms"], 4),
     }
-    stall_name = "stalling" if len(reads) == 1 else "stalling_snapshot"
+    stall_name = full_name.replace("full_rate", "stalling")
     goals = {
         "0 missed, full-rate client": full["missed"] == 0,
-        "0 missed, stalling client": out[stall_name]["missed"] == 0,
+        "0 missed, stalling client": out[stall_name]["missed"] == 0 if stall_name in out else None,
         "wake jitter p99 <= 0.5 ms": full["wake_jitter_ms"]["p99"] <= 0.5,
         "model within 1 ms of the daemon (shipped warpd.toml)": abs(out["model"]["difference_ms"]) <= 1.0,
         "warp under 30 % of the period (p99)": full["warp_fraction_of_period (p99)"] < 0.30,
     }
-    out["goals"] = {k: ("met" if v else "MISSED") for k, v in goals.items()}
+    out["goals"] = {k: ("not run" if v is None else "met" if v else "MISSED") for k, v in goals.items()}
     if a.json:
         print(json.dumps(out, indent=2))
     else:
