@@ -88,3 +88,20 @@ def test_demo_client_stalls_are_rewarped(tmp_path):
     rewarped = shown & (r["new"] == 0)
     longest = max((len(run) for run in np.split(rewarped, np.where(~rewarped)[0]) if len(run)), default=0)
     assert longest >= 4
+
+
+def test_a_shared_socket_directory_is_refused_and_left_alone(tmp_path, capsys):
+    """``--socket DIR/warpd.sock`` in an existing directory open to others (as /tmp is) is one
+    line and exit 2, and the directory keeps its mode (the daemon once chmod-ed it to 0700)."""
+    import os
+
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o1777)
+    assert main(["serve", "--socket", str(shared / "warpd.sock"), *SMALL, "--frames", "2"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {shared}: is open to other users (mode 1777)") and err.count("\n") == 1, err
+    assert (shared.stat().st_mode & 0o7777) == 0o1777 and not (shared / "warpd.sock").exists()
+    fresh = tmp_path / "fresh" / "run"                 # a directory the daemon creates is made private
+    assert main(["serve", "--socket", str(fresh / "warpd.sock"), *SMALL, "--frames", "2"]) == 0
+    assert (fresh.stat().st_mode & 0o777) == 0o700

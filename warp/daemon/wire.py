@@ -35,6 +35,10 @@ def default_socket_path() -> Path:
 
 
 def _private_dir(d: Path) -> None:
+    """Make ``d`` the socket's private directory: created 0700 when it is missing; an existing
+    one must belong to this user and be closed to others already. An existing directory is never
+    chmod-ed: ``--socket /tmp/warpd.sock`` run as root once made /tmp itself 0700."""
+    existed = os.path.lexists(d)
     try:
         d.mkdir(mode=0o700, parents=True, exist_ok=True)
     except OSError as err:
@@ -45,7 +49,10 @@ def _private_dir(d: Path) -> None:
     if st.st_uid != os.getuid():
         raise WarpError(str(d), f"belongs to uid {st.st_uid}, not to this user ({os.getuid()})")
     if st.st_mode & 0o077:
-        os.chmod(d, 0o700)  # ours: make it private rather than refuse
+        if existed:
+            raise WarpError(str(d), f"is open to other users (mode {stat.S_IMODE(st.st_mode):04o}); the socket needs a private "
+                                    "directory: name one that does not exist yet (--socket NEWDIR/warpd.sock) or chmod 700 this one")
+        os.chmod(d, 0o700)  # created just now, under a permissive umask
 
 
 def listen(path: Path | str, backlog: int = 64) -> socket.socket:
