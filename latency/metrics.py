@@ -244,7 +244,7 @@ class Accumulator:
             ser.add(b.view[:, g])
         n = b.view.shape[0]
         self.refreshes += n
-        f = b.frame
+        f = _per_refresh(b.frame)
         lo, hi = int(f.min()) + frame_base, int(f.max()) + frame_base
         if hi >= self.shown.size:
             self.shown = np.concatenate([self.shown, np.zeros(max(hi + 1, 2 * self.shown.size) - self.shown.size, bool)])
@@ -285,6 +285,13 @@ class Accumulator:
         )
 
 
+def _per_refresh(x: np.ndarray) -> np.ndarray:
+    """``x`` (N, K), or its (N, 1) first column when it is one value per refresh broadcast along
+    the lines (what :class:`latency.shown.Shown` gives where a refresh shows one image): the same
+    set of values per row, without K copies."""
+    return x[:, :1] if x.ndim == 2 and x.shape[1] > 1 and x.strides[1] == 0 else x
+
+
 def _frame_stages(log: EventLog) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Per frame: each stage's part of the path from the view read to the GPU's end, and that end."""
     cursor = log.frame_array("view_read").copy()
@@ -307,7 +314,6 @@ def one_image_per_refresh(cfg: PipelineConfig) -> bool:
 
 def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) -> Budget:
     """The :class:`Budget` of the refreshes ``sh`` answers for (frame ids: positions in ``log``)."""
-    frame_parts, frame_done = _frame_stages(log)
     f, shape = sh.frame, sh.scan.shape
     # One image per refresh (no tear, no bands): everything but the scanout is the same for every
     # line of a refresh, so it is computed per refresh and broadcast along the lines (no copies).
@@ -326,6 +332,7 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
             return a
     fr, seg, read, measured = rows(f), rows(sh.segment), rows(sh.read), rows(sh.measured)
     if cfg.warp.mode == "none":
+        frame_parts, frame_done = _frame_stages(log)
         parts = {name: frame_parts[name][fr] for name in STAGES}
         parts["wait"] = parts["wait"] + (seg - frame_done[fr])
     else:
@@ -344,11 +351,13 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
     action = photon - log.frame_array("action_measured")[fr]
     age = photon - log.frame_array("sim_start")[fr]
 
-    seen = np.zeros(int(f.max()) - int(f.min()) + 1, dtype=bool)      # np.unique(f), without sorting
-    seen[f.ravel() - f.min()] = True
-    ids = np.flatnonzero(seen) + f.min()
+    fl = _per_refresh(f)
+    f_min = int(fl.min())
+    seen = np.zeros(int(fl.max()) - f_min + 1, dtype=bool)      # np.unique(f), without sorting
+    seen[fl.ravel() - f_min] = True
+    ids = np.flatnonzero(seen) + f_min
     dropped = int(ids.max() - ids.min() + 1 - ids.size)
-    repeated = int(np.all(f[1:] == f[:-1, -1:], axis=1).sum())
+    repeated = int(np.all(fl[1:] == fl[:-1, -1:], axis=1).sum())
     busy = log.frame_array("busy_wait")[ids]
     stages = {name: parts[name] for name in STAGES if np.any(parts[name][:, :1] if uniform and name != "scanout" else parts[name])}
     return Budget(cfg, log, sh.vsync, photon, view, action, age, f, stages, dropped, repeated,

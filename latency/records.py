@@ -9,7 +9,6 @@ from __future__ import annotations
 import gc
 from collections.abc import Iterator
 from contextlib import contextmanager
-from itertools import chain
 from dataclasses import dataclass, field, fields
 from operator import attrgetter
 
@@ -78,6 +77,7 @@ class WarpRecord:
 
 FRAME_FIELDS = tuple(f.name for f in fields(FrameRecord))
 WARP_FIELDS = tuple(f.name for f in fields(WarpRecord))
+_FRAME_SET, _WARP_SET = frozenset(FRAME_FIELDS), frozenset(WARP_FIELDS)
 
 
 @contextmanager
@@ -93,18 +93,18 @@ def no_cyclic_gc() -> Iterator[None]:
             gc.enable()
 
 
-def _columns(records: list, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+def _column(records: list, name: str) -> np.ndarray:
+    """One field of every record as an int64 array (booleans as 0/1)."""
     with no_cyclic_gc():
-        flat = chain.from_iterable(map(attrgetter(*names), records))
-        table = np.fromiter(flat, dtype=np.int64, count=len(records) * len(names)).reshape(len(records), len(names))
-    return {n: np.ascontiguousarray(table[:, i]) for i, n in enumerate(names)}
+        return np.fromiter(map(attrgetter(name), records), dtype=np.int64, count=len(records))
 
 
 @dataclass
 class EventLog:
     """Everything the model logged: frames by id, warps in time order, and the run's bounds.
-    ``frame_array``/``warp_array`` give one field of every record as an int64 column (cached
-    until the log grows)."""
+    ``frame_array``/``warp_array`` give one field of every record as an int64 column, each field
+    built when first asked for (a measurement reads a few of the 23 frame fields) and cached until
+    the log grows."""
 
     frames: list[FrameRecord] = field(default_factory=list)
     warps: list[WarpRecord] = field(default_factory=list)
@@ -115,10 +115,10 @@ class EventLog:
     warp_base: int = 0
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
-    def _table(self, kind: str, records: list, names: tuple[str, ...]) -> dict[str, np.ndarray]:
-        hit = self._cache.get(kind)
+    def _column(self, kind: str, records: list, name: str) -> np.ndarray:
+        hit = self._cache.get((kind, name))
         if hit is None or hit[0] != len(records):
-            hit = self._cache[kind] = (len(records), _columns(records, names))
+            hit = self._cache[kind, name] = (len(records), _column(records, name))
         return hit[1]
 
     def drop(self, frames_before: int, warps_before: int) -> None:
@@ -138,7 +138,11 @@ class EventLog:
 
     def frame_array(self, name: str) -> np.ndarray:
         """One field of every frame as an int64 array indexed by frame id (less ``frame_base``)."""
-        return self._table("frames", self.frames, FRAME_FIELDS)[name]
+        if name not in _FRAME_SET:
+            raise KeyError(name)
+        return self._column("frames", self.frames, name)
 
     def warp_array(self, name: str) -> np.ndarray:
-        return self._table("warps", self.warps, WARP_FIELDS)[name]
+        if name not in _WARP_SET:
+            raise KeyError(name)
+        return self._column("warps", self.warps, name)

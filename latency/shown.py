@@ -69,6 +69,8 @@ class Showing:
         self.cfg, self.log = cfg, log
         self.clock = VsyncClock(cfg.display.refresh_hz)
         self.timing = cfg.timing
+        hz = self.clock.refresh_hz
+        self._rate = (10**9 * hz.denominator, hz.numerator)     # vsync n at phase + n * num // den
         mode = cfg.warp.mode
         self.bands = cfg.warp.bands if mode == "continuous" else 1
         if mode == "none":
@@ -109,26 +111,46 @@ class Showing:
         n = np.arange(first, first + count)
         return int((~self._warp_ok[np.minimum(n, len(self._warp_ok) - 1)]).sum() + self.bands * (n >= len(self._warp_ok)).sum())
 
+    def vsyncs(self, first: int, count: int) -> np.ndarray:
+        """(count,) int64 vsync times of refreshes ``first .. first + count - 1``, as
+        :meth:`warp.pacing.VsyncClock.time` gives them (in one vectorised step while n x 1e9 x
+        the rate's denominator fits int64)."""
+        n = np.arange(first, first + count, dtype=np.int64)
+        num, den = self._rate
+        if count and (first + count) * num < 1 << 62 and first >= 0:
+            return self.clock.phase_ns + n * num // den
+        clock = self.clock
+        return np.fromiter((clock.time(int(i)) for i in n.tolist()), dtype=np.int64, count=count)
+
     def refreshes(self, first: int, count: int, positions: np.ndarray) -> Shown:
-        """What refreshes ``first .. first + count - 1`` show at scan ``positions``."""
-        cfg, log, clock, timing = self.cfg, self.log, self.clock, self.timing
+        """What refreshes ``first .. first + count - 1`` show at scan ``positions``.
+
+        Where every line of a refresh shows the same image (vsync presentation without warp,
+        one late warp), the per-refresh arrays (``frame``, ``warp``, ``segment``, ``read``,
+        ``measured``) are (N, 1) columns broadcast along the lines (read-only, no copies)."""
+        cfg, log, timing = self.cfg, self.log, self.timing
         pos = np.asarray(positions, dtype=np.int64)
-        n_idx = np.arange(first, first + count + 1, dtype=np.int64)
-        vs = np.fromiter((clock.time(int(n)) for n in n_idx), dtype=np.int64, count=n_idx.size)
+        vs = self.vsyncs(first, count + 1)
         vsync, next_vsync = vs[:-1], vs[1:]
-        scan = timing.scan_ns(vsync[:, None], next_vsync[:, None], pos[None, :])
+        scan = self._scan(vsync, next_vsync, pos)
         scan_start = vsync + timing.vblank_ns
         shape = scan.shape
         band = band_of(pos, timing.lines, self.bands) if self.bands > 1 else np.zeros_like(pos)
-        warp = np.full(shape, -1, dtype=np.int64)
+
+        def lines(a: np.ndarray) -> np.ndarray:      # a per-refresh value along the lines
+            return np.broadcast_to(a[:, None], shape)
+
         if self._warp_table is None:
+            warp = np.broadcast_to(np.int64(-1), shape)
             if cfg.present.mode == "vsync":
                 if self._shown.size == 0 or self._present[0] > vsync[0]:   # a stage longer than the warm-up
                     raise self.no_frame(first)
                 pick = np.searchsorted(self._present, vsync, side="right") - 1
                 fid = np.where(pick >= 0, self._shown[np.maximum(pick, 0)], -1)
-                fid = np.broadcast_to(fid[:, None], shape).copy()
-                segment = np.broadcast_to(scan_start[:, None], shape).copy()
+                bad = fid < 0
+                f = np.maximum(fid, 0)
+                read, measured = lines(log.frame_array("view_read")[f]), lines(log.frame_array("view_measured")[f])
+                f, bad, segment = lines(f), lines(bad), lines(scan_start)
             else:
                 if self._order_end.size == 0:
                     raise self.no_frame(first)
@@ -136,12 +158,14 @@ class Showing:
                 fid = np.where(pick >= 0, self._newest[np.maximum(pick, 0)], -1)
                 end = log.frame_array("gpu_end")
                 segment = np.maximum(end[np.maximum(fid, 0)], scan_start[:, None])
-            bad = fid < 0
-            f = np.maximum(fid, 0)
-            read, measured = log.frame_array("view_read")[f], log.frame_array("view_measured")[f]
+                bad = fid < 0
+                f = np.maximum(fid, 0)
+                read, measured = log.frame_array("view_read")[f], log.frame_array("view_measured")[f]
         else:
-            rows = np.minimum(n_idx[:-1], len(self._warp_filled) - 1)
-            wid = self._warp_filled[rows[:, None], band[None, :]]
+            rows = np.minimum(np.arange(first, first + count), len(self._warp_filled) - 1)
+            # per (refresh, band) first, then along the lines: a band's lines share their warp
+            used, inv = np.unique(band, return_inverse=True)
+            wid = self._warp_filled[rows[:, None], used[None, :]]
             bad = wid < 0
             warp = np.maximum(wid, 0)
             fid = log.warp_array("frame")[warp]
@@ -149,14 +173,29 @@ class Showing:
             f = np.maximum(fid, 0)
             read, measured = log.warp_array("read")[warp], log.warp_array("measured")[warp]
             if self.bands > 1:
-                starts = timing.scan_ns(vsync[:, None], next_vsync[:, None], band_edges(timing.lines, self.bands)[None, band])
-                segment = np.maximum(starts, log.warp_array("deadline")[warp])
+                starts = timing.scan_ns(vsync[:, None], next_vsync[:, None], band_edges(timing.lines, self.bands)[None, used])
+                segment = np.maximum(starts, log.warp_array("deadline")[warp])[:, inv]
             else:
-                segment = np.broadcast_to(scan_start[:, None], shape).copy()
+                segment = lines(scan_start)
+            if used.size == 1:
+                warp, f, bad, read, measured = (np.broadcast_to(a, shape) for a in (warp, f, bad, read, measured))
+            else:
+                warp, f, bad, read, measured = (a[:, inv] for a in (warp, f, bad, read, measured))
         if bad.any():
-            raise self.no_frame(int(n_idx[np.argmax(bad.any(axis=1))]))
-        return Shown(n_idx[:-1], vsync, next_vsync, pos, band, scan, scan + timing.delay_ns, segment, f, warp, read, measured)
+            raise self.no_frame(first + int(np.argmax(bad.any(axis=1))))
+        return Shown(np.arange(first, first + count, dtype=np.int64), vsync, next_vsync, pos, band, scan,
+                     scan + timing.delay_ns, segment, f, warp, read, measured)
 
+    def _scan(self, vsync: np.ndarray, next_vsync: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """(N, K) scanout times: :meth:`warp.pacing.ScanTiming.scan_ns` depends on a refresh only
+        through its start and its length, and a clock's periods take one or two values (floor or
+        ceiling of 1e9 / rate), so each length's offsets along the lines are computed once."""
+        period = next_vsync - vsync
+        lengths, cls = np.unique(period, return_inverse=True)
+        if lengths.size > 4:
+            return self.timing.scan_ns(vsync[:, None], next_vsync[:, None], pos[None, :])
+        offsets = self.timing.scan_ns(np.int64(0), lengths[:, None], pos[None, :])     # (lengths, K)
+        return vsync[:, None] + offsets[cls.ravel()]
 
 def shown(cfg: PipelineConfig, log: EventLog, first_refresh: int, count: int, positions: np.ndarray) -> Shown:
     """What refreshes ``first_refresh .. first_refresh + count - 1`` of a run show at scan
