@@ -8,9 +8,12 @@ Workloads (each a separate ``vr-latency`` process, timed from exec to exit, peak
   --json`` (324,000 refreshes, 129 measured lines): cost in bare simpy timeouts per simulated frame
   (the issue's goal: <= 25), i.e. (wall seconds x raw timeouts per second) / refreshes;
 * the same at 1,000,000 refreshes: peak memory (goal: < 400 MB);
-* ``--quick``: 32,400 and 100,000 refreshes instead.
+* ``--quick``: 32,400 and 100,000 refreshes instead;
+* ``--against TREE``: the hour also run with the code of another checkout (say the commit before
+  a change, ``git archive COMMIT | tar -x -C TREE``), alternating with this one, so before and
+  after are measured in the same run against the same raw rate.
 
-Usage: ``.venv/bin/python bench/latency_budget.py [--quick]``
+Usage: ``.venv/bin/python bench/latency_budget.py [--quick] [--against TREE]``
 """
 
 from __future__ import annotations
@@ -27,16 +30,22 @@ from latency_sim import raw_timeout_rate  # noqa: E402  (the one raw-rate measur
 COMMAND = ["budget", "timewarp", "--headset", "cv1", "--set", "display.refresh_hz=90", "--json"]
 
 
-def run(frames: int) -> tuple[float, int, bytes]:
-    """Wall seconds, peak RSS (bytes) and stdout of one ``vr-latency`` process."""
+def run(frames: int, tree: str | None = None) -> tuple[float, int, bytes]:
+    """Wall seconds, peak RSS (bytes) and stdout of one ``vr-latency`` process (``tree``: with
+    the packages of that checkout first on the path, the same interpreter and dependencies)."""
     exe = str(Path(sys.executable).with_name("vr-latency"))
+    argv = [exe, *COMMAND, "--frames", str(frames)]
+    if tree is not None:
+        exe = sys.executable
+        argv = [exe, "-c", f"import sys; sys.path.insert(0, {str(Path(tree).resolve())!r}); "
+                           "from latency.cli import main; sys.exit(main())", *argv[1:]]
     r, w = os.pipe()
     t0 = time.perf_counter()
     pid = os.fork()
     if pid == 0:                                   # the child: exec vr-latency, stdout to the pipe
         os.close(r)
         os.dup2(w, 1)
-        os.execv(exe, [exe, *COMMAND, "--frames", str(frames)])
+        os.execv(exe, argv)
     os.close(w)
     chunks = []
     while (data := os.read(r, 1 << 16)):
@@ -52,22 +61,41 @@ def run(frames: int) -> tuple[float, int, bytes]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="a tenth of an hour, and 100,000 refreshes for memory")
+    p.add_argument("--against", metavar="TREE", help="also run the hour with the code of this checkout, alternating")
+    p.add_argument("--repeat", type=int, default=1, help="runs of the hour per tree (best reported)")
+    p.add_argument("--no-memory", action="store_true", help="skip the 1,000,000-refresh memory run")
     args = p.parse_args(argv)
     hour = 32_400 if args.quick else 324_000
     big = 100_000 if args.quick else 1_000_000
 
-    before = raw_timeout_rate()
-    wall, rss, out = run(hour)
-    after = raw_timeout_rate()
-    rate = (before + after) / 2
+    p_tree = args.against
     refreshes = hour + 12
-    cost = wall * rate / refreshes
+    rates = [raw_timeout_rate()]
+    walls: dict[str | None, list[float]] = {None: []}
+    if p_tree:
+        walls[p_tree] = []
+    for _ in range(args.repeat):
+        for tree in walls:
+            wall, rss, out = run(hour, tree)
+            walls[tree].append(wall)
+            rates.append(raw_timeout_rate())
+    rate = sum(rates) / len(rates)
     print(f"command: vr-latency {' '.join(COMMAND)} --frames {hour}")
-    print(f"end to end:        {refreshes / wall:10.0f} simulated frames / wall s  ({wall:.2f} s, peak {rss / 2**20:.0f} MiB)")
-    print(f"raw simpy:         {rate:10.0f} timeouts / wall s  (before {before:.0f}, after {after:.0f})")
-    print(f"cost:              {cost:10.1f} bare timeouts per simulated frame, metrics and JSON included  "
-          f"(goal <= 25: {'met' if cost <= 25 else 'NOT met'})")
+    print(f"raw simpy:         {rate:10.0f} timeouts / wall s  (mean of {len(rates)}: {min(rates):.0f} – {max(rates):.0f}; "
+          f"load average {os.getloadavg()[0]:.1f})")
+    for tree, ws in walls.items():
+        wall = min(ws)
+        cost = wall * rate / refreshes
+        name = "this tree" if tree is None else f"against {tree}"
+        print(f"{name + ':':18} {refreshes / wall:10.0f} simulated frames / wall s  (best of {len(ws)}: {wall:.2f} s; "
+              f"all {', '.join(f'{w:.2f}' for w in ws)})")
+        print(f"{'':18} {cost:10.1f} bare timeouts per simulated frame, metrics and JSON included  "
+              f"(goal <= 25: {'met' if cost <= 25 else 'NOT met'})")
+    if p_tree:
+        print(f"speed-up:          {min(walls[p_tree]) / min(walls[None]):10.2f}x this tree over {p_tree}")
     assert out.lstrip().startswith(b"{")
+    if args.no_memory:
+        return 0
     wall2, rss2, _ = run(big)
     print(f"memory:            {rss2 / 2**20:10.0f} MiB peak at {big:,} refreshes ({wall2:.1f} s)  "
           f"(goal < 400 MB: {'met' if rss2 < 400e6 else 'NOT met'})")

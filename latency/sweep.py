@@ -12,6 +12,13 @@ The spec (TOML)::
     "display.refresh_hz" = [60, 72, 90, 120]            # a list of values
     "gpu.draw_ms" = { from = 2.0, to = 8.0, step = 2.0 }  # or a range, both ends included
 
+With ``trace = "FILE"`` (any head trace ``vr-trace`` reads; optional ``predict``, ``start`` and
+``seconds`` as for ``vr-latency registration``), each point also runs the closed loop
+(:func:`latency.registration.registration`) on that trace, and its row gains the figures of
+``vr-latency registration PIPELINE --trace FILE ... --json`` (``registration_error_deg.all.p99``,
+``registration_error_px...``, the rest under ``registration.``: ``registration.view_latency_ms...``)
+and the inputs ``registration.trace``/``.predict``/``.start_s``/``.seconds``.
+
 A point is one pipeline, one headset and one value of every grid key; it is run exactly as
 ``vr-latency budget PIPELINE --headset H --set KEY=VALUE ... --frames F --seed S --json`` and its
 row holds the grid keys (columns named as in the spec), ``pipeline``, ``headset`` (as the spec
@@ -25,6 +32,7 @@ Every point is loaded and checked before anything runs: a bad spec is one line
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -38,13 +46,14 @@ from pathlib import Path
 from typing import Any
 
 from devices.atomic import atomic_write
+from devices.errors import M2PError
 from devices.files import file_problem
 from latency.config import load_pipeline
 from latency.errors import LatencyConfigError, LatencyError
 from configs.schema import unknown_key
 from latency.schema import SCHEMA
 
-__all__ = ["Spec", "Point", "load_spec", "run_point", "point_row", "run_sweep", "read_results",
+__all__ = ["Spec", "Point", "Registration", "registration_figures", "REGISTRATION_INPUTS", "load_spec", "run_point", "point_row", "run_sweep", "read_results",
            "write_results", "best_rows", "KEY_COLUMNS", "MAX_POINTS"]
 
 #: Columns that name a point, besides its grid keys.
@@ -55,7 +64,26 @@ MAX_POINTS = 100_000
 SCHEDULER_TIMEOUT_S = 10
 #: The most points one Dask task runs.
 BATCH_MAX = 16
-_TOP = ("pipelines", "headsets", "frames", "seed", "sample", "grid")
+_TOP = ("pipelines", "headsets", "frames", "seed", "sample", "trace", "predict", "start", "seconds", "grid")
+#: Columns of a row's registration inputs (None without a trace); they name a point for --resume.
+REGISTRATION_INPUTS = ("registration.trace", "registration.predict", "registration.start_s", "registration.seconds")
+
+
+@dataclass(frozen=True)
+class Registration:
+    """A sweep's closed-loop run, the same for every point: the trace as the spec names it, the
+    file it resolves to (absolute, so a worker elsewhere on the machine finds it), the predictor,
+    and the stretch replayed (s from the trace's first sample; ``seconds`` None: to its end)."""
+
+    trace: str
+    path: str
+    predict: str
+    start_s: float
+    seconds: float | None
+    span_s: float                     # the stretch's length (seconds, or to the trace's end)
+
+    def inputs(self) -> dict[str, Any]:
+        return dict(zip(REGISTRATION_INPUTS, (self.trace, self.predict, self.start_s, self.seconds)))
 
 
 @dataclass(frozen=True)
@@ -68,6 +96,7 @@ class Point:
     values: tuple[tuple[str, Any], ...]   # (grid key, value), in the spec's key order
     frames: int | None
     seed: int
+    registration: Registration | None = None
 
     def sets(self) -> list[str]:
         """The ``--set KEY=VALUE`` items of this point."""
@@ -82,6 +111,23 @@ class Point:
             parts += ["--set", f"'{s}'"]
         if self.frames is not None:
             parts += ["--frames", str(self.frames)]
+        return " ".join(parts + ["--seed", str(self.seed), "--json"])
+
+    def registration_command(self) -> str | None:
+        """The ``vr-latency registration`` command line whose ``--json`` gives this point's
+        registration figures (None without a trace)."""
+        r = self.registration
+        if r is None:
+            return None
+        parts = ["vr-latency registration", self.pipeline, "--trace", r.trace, "--predict", r.predict]
+        if self.headset:
+            parts += ["--headset", self.headset]
+        for s in self.sets():
+            parts += ["--set", f"'{s}'"]
+        if r.start_s:
+            parts += ["--start", repr(r.start_s)]
+        if r.seconds is not None:
+            parts += ["--seconds", repr(r.seconds)]
         return " ".join(parts + ["--seed", str(self.seed), "--json"])
 
 
@@ -174,6 +220,7 @@ def load_spec(path: str) -> Spec:
     seed = table.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise LatencyError(f"{path}: seed", f"must be an integer >= 0, got {seed!r}")
+    reg = _registration(path, table)
     grid = table.get("grid", {})
     if not isinstance(grid, dict):
         raise LatencyError(f"{path}: grid", "must be a table of KEY = [values] or {from, to, step}")
@@ -207,18 +254,73 @@ def load_spec(path: str) -> Spec:
     checked: set[tuple[str, str]] = set()
     for i, (pipeline, headset, *vals) in enumerate(combos):
         values = tuple(zip(keys, vals))
-        p = Point(i, pipeline, headset, values, frames, _point_seed(seed, pipeline, headset, values))
+        p = Point(i, pipeline, headset, values, frames, _point_seed(seed, pipeline, headset, values), reg)
         _check_point(path, p, checked)
         points.append(p)
     return Spec(path, keys, tuple(points))
 
 
+def _registration(path: str, table: dict[str, Any]) -> Registration | None:
+    """The spec's ``trace``/``predict``/``start``/``seconds``, checked against the trace itself
+    (read once here: a bad file is an error naming ``trace`` before anything runs)."""
+    from latency.registration import run_span
+    from latency.trace_input import PREDICTORS, load_input
+
+    if "trace" not in table:
+        for k in ("predict", "start", "seconds"):
+            if k in table:
+                raise LatencyError(f"{path}: {k}", "is for the registration runs: give trace = \"FILE\" too")
+        return None
+    trace = table["trace"]
+    if not isinstance(trace, str) or not trace:
+        raise LatencyError(f"{path}: trace", f"must be a head trace file name (a string), got {trace!r}")
+    predict = table.get("predict", "none")
+    if predict not in PREDICTORS:
+        raise LatencyError(f"{path}: predict", f"unknown predictor {predict!r}; choose one of {', '.join(PREDICTORS)}")
+    start = table.get("start", 0.0)
+    if not _num(start) or start < 0:
+        raise LatencyError(f"{path}: start", f"must be a number >= 0 (s from the trace's first sample), got {start!r}")
+    seconds = table.get("seconds")
+    if seconds is not None and (not _num(seconds) or seconds <= 0):
+        raise LatencyError(f"{path}: seconds", f"must be a number > 0 (s of the trace replayed), got {seconds!r}")
+    try:
+        ti = load_input(_trace(os.path.abspath(trace)))
+    except M2PError as err:
+        raise LatencyError(f"{path}: trace", err.line()) from None
+    dur = ti.duration_s
+    if start >= dur:
+        raise LatencyError(f"{path}: start", f"{start:g} s is past the end of the trace ({dur:.3f} s long)")
+    if seconds is not None and start + seconds > dur + 1e-9:
+        raise LatencyError(f"{path}: seconds", f"start {start:g} s + {seconds:g} s goes past the end of the trace "
+                                               f"({dur:.3f} s long)")
+    run_span(ti, float(start), None if seconds is None else float(seconds))      # the loop's own check, passed
+    return Registration(trace, os.path.abspath(trace), predict, float(start), None if seconds is None else float(seconds),
+                        float(seconds) if seconds is not None else dur - start)
+
+
+@functools.lru_cache(maxsize=4)
+def _trace(path: str):
+    """A trace file read once per process (every point of a sweep replays the same one)."""
+    from devices.readers import load_trace
+
+    return load_trace(path)
+
+
+def registration_figures(obj: dict[str, Any]) -> dict[str, Any]:
+    """A pipeline's object of ``vr-latency registration --json`` (``pipelines[i]``) as row
+    columns: ``registration_error_deg.all.p99``, ...; its other figures under ``registration.``
+    (``registration.view_latency_ms.all.mean``: not the budget's own view latency)."""
+    out = {k if k.startswith("registration_") else f"registration.{k}": v
+           for k, v in obj.items() if k not in ("pipeline", "headset")}
+    return flatten(out)
+
+
 def _check_point(path: str, p: Point, checked: set[tuple[str, str]]) -> None:
     """Load the point's config (no run): a bad name or value is an error naming the spec's key
     (``pipelines``, ``headsets``, ``frames`` or ``grid.KEY``)."""
-    def load(where: str, **kw: Any) -> None:
+    def load(where: str, **kw: Any) -> Any:
         try:
-            load_pipeline(p.pipeline, **kw)
+            return load_pipeline(p.pipeline, **kw)
         except LatencyConfigError as err:
             at = err.where or ""
             if at.startswith("--set: "):
@@ -236,8 +338,15 @@ def _check_point(path: str, p: Point, checked: set[tuple[str, str]]) -> None:
     if p.headset and ("", p.headset) not in checked:
         load("headsets", headset=p.headset)
         checked.add(("", p.headset))
-    load(f"grid (point {p.index}: {p.pipeline}{' on ' + p.headset if p.headset else ''})",
-         headset=p.headset or None, sets=p.sets(), frames=p.frames, seed=p.seed)
+    cfg = load(f"grid (point {p.index}: {p.pipeline}{' on ' + p.headset if p.headset else ''})",
+               headset=p.headset or None, sets=p.sets(), frames=p.frames, seed=p.seed)
+    r = p.registration
+    if r is not None:       # the stretch replayed must hold one refresh and its photons
+        span_s = r.span_s
+        need_s = 1 / float(cfg.display.refresh_hz) + cfg.timing.delay_ns / 1e9
+        if span_s < need_s:
+            raise LatencyError(f"{path}: seconds", f"{span_s:g} s replayed is shorter than one refresh of point {p.index} "
+                                                   f"plus its display delay ({need_s * 1e3:.3f} ms)")
 
 
 def flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
@@ -262,7 +371,19 @@ def run_point(p: Point) -> dict[str, Any]:
 
     cfg = load_pipeline(p.pipeline, headset=p.headset or None, sets=p.sets(), frames=p.frames, seed=p.seed)
     obj = budget_json(run_budget(cfg))          # exactly what vr-latency budget --json runs
-    return point_row(p, obj)
+    row = point_row(p, obj)
+    r = p.registration
+    if r is not None:                           # exactly what vr-latency registration --json runs
+        from latency.registration import registration
+        from latency.trace_input import load_input
+
+        noise = float(cfg.values.get("sensor.noise_deg", 0.0) or 0.0)
+        ti = load_input(_trace(r.path), noise_deg=noise, seed=cfg.seed)
+        res = registration(p.pipeline, ti, headset=p.headset or None, predict=r.predict, start_s=r.start_s,
+                           seconds=r.seconds, sets=p.sets(), seed=p.seed)
+        row.update(r.inputs())
+        row.update(registration_figures(res.to_json()))
+    return row
 
 
 def run_points(points: list[Point]) -> list[dict[str, Any]]:
@@ -281,7 +402,7 @@ def point_row(p: Point, obj: dict[str, Any]) -> dict[str, Any]:
 
 
 def _key(row: dict[str, Any], keys: Sequence[str]) -> str:
-    return json.dumps([row.get(k) for k in (*keys, *KEY_COLUMNS)], sort_keys=True)
+    return json.dumps([row.get(k) for k in (*keys, *KEY_COLUMNS, *REGISTRATION_INPUTS)], sort_keys=True)
 
 
 def read_results(path: str) -> list[dict[str, Any]]:
@@ -343,6 +464,8 @@ def run_sweep(spec: Spec, out: str, *, scheduler: str | None = None, workers: in
 def _inputs(p: Point) -> dict[str, Any]:
     row: dict[str, Any] = {k: _cell(v) for k, v in p.values}
     row.update(pipeline=p.pipeline, headset=p.headset, seed=p.seed)
+    if p.registration is not None:
+        row.update(p.registration.inputs())
     return row
 
 
@@ -371,7 +494,7 @@ def _execute(points: list[Point], scheduler: str | None, workers: int | None,
             # bench/latency_sweep.py); 64 MiB keeps a point's arrays in the allocator.
             with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 64 * 2**20}):
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
-                                       host="127.0.0.1", silence_logs=logging.ERROR)
+                                       host="127.0.0.1", silence_logs=logging.CRITICAL)   # a point's error: one line, below
             client = Client(cluster)
         try:
             # points go in batches, a few per worker: one task per point spent more on scheduling
