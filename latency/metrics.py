@@ -64,14 +64,16 @@ class Series:
         self.base = 0
         self.counts: np.ndarray | None = None
 
-    def add(self, x: np.ndarray, repeat: int = 1) -> None:
-        """Add the values of ``x`` (each ``repeat`` times)."""
+    def add(self, x: np.ndarray, repeat: int = 1, known: tuple[int, int, int] | None = None) -> None:
+        """Add the values of ``x`` (each ``repeat`` times). ``known``: their (min, max, sum),
+        when the caller has them exactly without a pass over ``x``."""
         if isinstance(x, np.ndarray) and x.ndim == 2 and x.shape[1] > 1 and x.strides[1] == 0:
             x, repeat = x[:, 0], repeat * x.shape[1]      # a row broadcast along the lines: add it once
+            known = None
         x = np.asarray(x, dtype=np.int64).ravel()
         if x.size == 0:
             return
-        xmin, xmax = int(x.min()), int(x.max())
+        xmin, xmax = (int(x.min()), int(x.max())) if known is None else known[:2]
         if self.counts is None:
             lo, hi = xmin, xmax
         else:
@@ -98,11 +100,16 @@ class Series:
         idx = x >> shift if shift else x - b0
         if shift:
             idx -= b0                   # in place: one array, not two
-        hits = np.bincount(idx)
-        counts[b0 - first:b0 - first + hits.size] += hits * repeat if repeat != 1 else hits
+        span = (xmax >> shift) - b0 + 1
+        if x.size * 16 < span:          # few values over many bins: count the bins hit, not the span
+            hit, n_hit = np.unique(idx, return_counts=True)
+            counts[hit + (b0 - first)] += n_hit * repeat if repeat != 1 else n_hit
+        else:
+            hits = np.bincount(idx, minlength=span)
+            counts[b0 - first:b0 - first + span] += hits * repeat if repeat != 1 else hits
         self.counts, self.base, self.shift, self.lo, self.hi = counts, first, shift, lo, hi
         self.n += x.size * repeat
-        self.total += int(x.sum()) * repeat
+        self.total += (int(x.sum()) if known is None else known[2]) * repeat
 
     def quantile(self, q: float) -> float:
         """The ``q``-th percentile (ns), linear between order statistics as numpy's default."""
@@ -159,6 +166,11 @@ class Budget:
     warps_missed: int
     busy_wait_ns: float          # mean busy-wait per shown frame (late frame scheduling)
     warp: np.ndarray | None = None   # (N, K) index into ``log``'s warps of each line's warp (-1: none)
+    #: (cls (N,), offsets (C, K)) when every line of a refresh shows one image: then ``view``,
+    #: ``action``, ``age`` and ``stages["scanout"]`` are each a value per refresh plus the line's
+    #: scan offset, ``x[n, k] = x[n, 0] + offsets[cls[n], k] - offsets[cls[n], 0]`` (so their
+    #: min, max and sum need no pass over the lines; :class:`Accumulator` uses it)
+    lines_from: tuple[np.ndarray, np.ndarray] | None = None
 
     def positions(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """First, middle and last sampled line in image order (top, middle, bottom; left to right
@@ -232,14 +244,24 @@ class Accumulator:
             ser = self.series[m]
             for p, k in zip(POSITIONS, pick):
                 ser[p].add(x[:, k])
-            ser["all"].add(x)
+            ser["all"].add(x, known=_known(x, b.lines_from))
         for name, x in b.stages.items():
             sums = self.stage_sums.setdefault(name, dict.fromkeys(POSITIONS, 0))
             for p, k in zip(POSITIONS, pick):
                 sums[p] += int(x[:, k].sum())
-            per_refresh = x.strides[1] == 0         # the same for every line of a refresh
-            sums["all"] += int(x[:, 0].sum()) * self.lines if per_refresh else int(x.sum())
-            self.stage_all.setdefault(name, Series()).add(x)
+            series = self.stage_all.setdefault(name, Series())
+            if x.strides[1] == 0:                   # the same for every line of a refresh
+                sums["all"] += int(x[:, 0].sum()) * self.lines
+                series.add(x)
+            elif name == "scanout" and (per_class := _scanout_rows(x, b.lines_from)) is not None:
+                # a refresh's scanout depends only on its length class: each class's row of
+                # values, added once per refresh of that class (the same multiset of values)
+                for line, count in per_class:
+                    sums["all"] += int(line.sum()) * count
+                    series.add(line, repeat=count)
+            else:
+                sums["all"] += int(x.sum())
+                series.add(x)
         for g, ser in zip(self.groups, self.band_series):
             ser.add(b.view[:, g])
         n = b.view.shape[0]
@@ -283,6 +305,45 @@ class Accumulator:
             busy_wait_ns=self.busy_total / shown,
             head=head,
         )
+
+
+def _known(x: np.ndarray, lines_from: tuple[np.ndarray, np.ndarray] | None) -> tuple[int, int, int] | None:
+    """(min, max, sum) of ``x`` (N, K) from its first column and the scan offsets, when
+    ``x[n, k] = x[n, 0] + offsets[cls[n], k] - offsets[cls[n], 0]`` (see :attr:`Budget.lines_from`),
+    exact, without a pass over the lines; None otherwise."""
+    if lines_from is None or x.strides[1] == 0:
+        return None
+    cls, offsets = lines_from
+    rel = offsets - offsets[:, :1]                  # (C, K): each line's offset from the first
+    r = x[:, 0]
+    lo = hi = None
+    total = 0
+    for c in range(len(offsets)):
+        rows = r[cls == c]
+        if rows.size == 0:
+            continue
+        a, b = int(rows.min()) + int(rel[c].min()), int(rows.max()) + int(rel[c].max())
+        lo, hi = (a, b) if lo is None else (min(lo, a), max(hi, b))
+        total += int(rows.sum()) * rel.shape[1] + rows.size * int(rel[c].sum())
+    return lo, hi, total
+
+
+def _scanout_rows(x: np.ndarray, lines_from: tuple[np.ndarray, np.ndarray] | None) -> list[tuple[np.ndarray, int]] | None:
+    """The scanout stage ``x`` (N, K) as (row of K values, how many refreshes have it) per scan
+    length class, when every refresh of a class starts its image at the same offset from its
+    vsync (then its row is the class's scan offsets less that start); None otherwise."""
+    if lines_from is None:
+        return None
+    cls, offsets = lines_from
+    start = offsets[cls, 0] - x[:, 0]                 # when the image's scanout starts, after the vsync
+    out = []
+    for c, count in enumerate(np.bincount(cls, minlength=len(offsets)).tolist()):
+        if count:
+            s = start[cls == c]
+            if np.any(s != s[0]):
+                return None
+            out.append((offsets[c] - s[0], count))
+    return out
 
 
 def _per_refresh(x: np.ndarray) -> np.ndarray:
@@ -359,9 +420,12 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
     dropped = int(ids.max() - ids.min() + 1 - ids.size)
     repeated = int(np.all(fl[1:] == fl[:-1, -1:], axis=1).sum())
     busy = log.frame_array("busy_wait")[ids]
+    # one image per refresh, and the scan's offsets known: view, action, age and scanout are a
+    # value per refresh plus the line's scan offset (the Accumulator's min, max and sums use it)
+    lines_from = (sh.period_class, sh.scan_offsets) if uniform and sh.scan_offsets is not None else None
     stages = {name: parts[name] for name in STAGES if np.any(parts[name][:, :1] if uniform and name != "scanout" else parts[name])}
     return Budget(cfg, log, sh.vsync, photon, view, action, age, f, stages, dropped, repeated,
-                  warps_missed, float(busy.mean()), sh.warp)
+                  warps_missed, float(busy.mean()), sh.warp, lines_from)
 
 
 def measure(cfg: PipelineConfig, log: EventLog) -> Budget:

@@ -58,6 +58,10 @@ class Shown:
     warp: np.ndarray
     read: np.ndarray
     measured: np.ndarray
+    #: when set: ``scan[n, k] = vsync[n] + scan_offsets[period_class[n], k]`` (a refresh's scan
+    #: depends only on its length, see :meth:`Showing._scan`)
+    period_class: np.ndarray | None = None
+    scan_offsets: np.ndarray | None = None
 
 
 class Showing:
@@ -89,8 +93,11 @@ class Showing:
             warp_ref = log.warp_array("refresh")
             if warp_ref.size == 0:
                 raise self.no_frame(cfg.warmup_frames)
-            table = -np.ones((int(warp_ref.max()) + 2, self.bands), dtype=np.int64)
-            table[warp_ref, log.warp_array("band")] = np.arange(len(warp_ref))
+            # rows from the oldest refresh the log still has warps of (a streamed run drops the
+            # rest), so the table's size follows the log, not the run's length
+            self._row0 = int(warp_ref.min())
+            table = -np.ones((int(warp_ref.max()) - self._row0 + 2, self.bands), dtype=np.int64)
+            table[warp_ref - self._row0, log.warp_array("band")] = np.arange(len(warp_ref))
             on_time = log.warp_array("on_time").astype(bool)
             # a warp that missed its deadline is not shown: the last image that made it stays up
             flat = table.ravel()
@@ -108,8 +115,9 @@ class Showing:
         shown (late or never run)."""
         if self._warp_table is None:
             return 0
-        n = np.arange(first, first + count)
-        return int((~self._warp_ok[np.minimum(n, len(self._warp_ok) - 1)]).sum() + self.bands * (n >= len(self._warp_ok)).sum())
+        n = np.arange(first, first + count) - self._row0
+        inside = (n >= 0) & (n < len(self._warp_ok))
+        return int((~self._warp_ok[n[inside]]).sum() + self.bands * (~inside).sum())
 
     def vsyncs(self, first: int, count: int) -> np.ndarray:
         """(count,) int64 vsync times of refreshes ``first .. first + count - 1``, as
@@ -132,7 +140,7 @@ class Showing:
         pos = np.asarray(positions, dtype=np.int64)
         vs = self.vsyncs(first, count + 1)
         vsync, next_vsync = vs[:-1], vs[1:]
-        scan = self._scan(vsync, next_vsync, pos)
+        scan, period_class, scan_offsets = self._scan(vsync, next_vsync, pos)
         scan_start = vsync + timing.vblank_ns
         shape = scan.shape
         band = band_of(pos, timing.lines, self.bands) if self.bands > 1 else np.zeros_like(pos)
@@ -162,10 +170,13 @@ class Showing:
                 f = np.maximum(fid, 0)
                 read, measured = log.frame_array("view_read")[f], log.frame_array("view_measured")[f]
         else:
-            rows = np.minimum(np.arange(first, first + count), len(self._warp_filled) - 1)
+            n = np.arange(first, first + count) - self._row0
+            rows = np.clip(n, 0, len(self._warp_filled) - 1)
             # per (refresh, band) first, then along the lines: a band's lines share their warp
             used, inv = np.unique(band, return_inverse=True)
             wid = self._warp_filled[rows[:, None], used[None, :]]
+            if n[0] < 0:                              # before the oldest warp: nothing shown
+                wid = np.where((n < 0)[:, None], -1, wid)
             bad = wid < 0
             warp = np.maximum(wid, 0)
             fid = log.warp_array("frame")[warp]
@@ -184,18 +195,21 @@ class Showing:
         if bad.any():
             raise self.no_frame(first + int(np.argmax(bad.any(axis=1))))
         return Shown(np.arange(first, first + count, dtype=np.int64), vsync, next_vsync, pos, band, scan,
-                     scan + timing.delay_ns, segment, f, warp, read, measured)
+                     scan + timing.delay_ns, segment, f, warp, read, measured, period_class, scan_offsets)
 
-    def _scan(self, vsync: np.ndarray, next_vsync: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """(N, K) scanout times: :meth:`warp.pacing.ScanTiming.scan_ns` depends on a refresh only
-        through its start and its length, and a clock's periods take one or two values (floor or
-        ceiling of 1e9 / rate), so each length's offsets along the lines are computed once."""
-        period = next_vsync - vsync
-        lengths, cls = np.unique(period, return_inverse=True)
+    def _scan(self, vsync: np.ndarray, next_vsync: np.ndarray,
+              pos: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """(N, K) scanout times, and (N,) the class of each refresh's length and (C, K) each
+        class's offsets from its vsync (None, None: computed directly).
+        :meth:`warp.pacing.ScanTiming.scan_ns` depends on a refresh only through its start and
+        its length, and a clock's periods take one or two values (floor or ceiling of 1e9 /
+        rate), so each length's offsets along the lines are computed once."""
+        lengths, cls = np.unique(next_vsync - vsync, return_inverse=True)
         if lengths.size > 4:
-            return self.timing.scan_ns(vsync[:, None], next_vsync[:, None], pos[None, :])
+            return self.timing.scan_ns(vsync[:, None], next_vsync[:, None], pos[None, :]), None, None
         offsets = self.timing.scan_ns(np.int64(0), lengths[:, None], pos[None, :])     # (lengths, K)
-        return vsync[:, None] + offsets[cls.ravel()]
+        cls = cls.ravel()
+        return vsync[:, None] + offsets[cls], cls, offsets
 
 def shown(cfg: PipelineConfig, log: EventLog, first_refresh: int, count: int, positions: np.ndarray) -> Shown:
     """What refreshes ``first_refresh .. first_refresh + count - 1`` of a run show at scan
