@@ -6,7 +6,10 @@ Reports, all measured in this one run (the machine is shared, so ratios are what
 * the in-process time per point (the work itself);
 * wall time of the sweep on 1 and on 2 workers (cluster started beforehand, Parquet written);
 * the speed-up of 2 workers over 1 (the issue's goal: >= 1.7x on this machine);
-* Dask's overhead per point: (1-worker wall - in-process total) / points.
+* Dask's overhead per point: (1-worker wall - in-process total) / points;
+* the 1-minute load average before and after each timed part: the machine is shared, and with
+  other jobs on both cores a second worker only adds contention (the ratio then says more about
+  the load than about the sweep).
 
 Usage: ``.venv/bin/python bench/latency_sweep.py [--points N] [--frames F]``
 """
@@ -46,10 +49,13 @@ def main(argv: list[str] | None = None) -> int:
         spec_path.write_text(spec_text(args.points, args.frames))
         spec = load_spec(str(spec_path))
         n = len(spec.points)
+        loads = {}
+        load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
         for pt in spec.points:
             run_point(pt)
         serial = time.perf_counter() - t0
+        loads["in process"] = (load0, os.getloadavg()[0])
         walls = {}
         outs = {}
         for workers in (1, 2):
@@ -60,9 +66,11 @@ def main(argv: list[str] | None = None) -> int:
             start = time.perf_counter() - t0
             try:
                 out = Path(d) / f"w{workers}.parquet"
+                load0 = os.getloadavg()[0]
                 t0 = time.perf_counter()
                 run_sweep(spec, str(out), scheduler=cluster.scheduler_address)
                 walls[workers] = time.perf_counter() - t0
+                loads[f"{workers} worker{'s' if workers > 1 else ''}"] = (load0, os.getloadavg()[0])
                 outs[workers] = out.read_bytes()
             finally:
                 cluster.close()
@@ -71,10 +79,13 @@ def main(argv: list[str] | None = None) -> int:
         speedup = walls[1] / walls[2]
         print(f"in process: {serial:8.2f} s for {n} points ({1000 * serial / n:.1f} ms a point, {args.frames} refreshes each)")
         print(f"speed-up:   {speedup:8.2f}x with 2 workers over 1  (goal >= 1.7x: {'met' if speedup >= 1.7 else 'NOT met'}; "
-              f"{os.cpu_count()} cores, shared)")
+              f"{os.cpu_count()} cores, shared; load average {loads['2 workers'][0]:.1f} when the 2-worker run began)")
         print(f"overhead:   {1000 * (walls[1] - serial) / n:8.2f} ms a point on 1 worker (Dask scheduling, transfer, "
               "Parquet) over the in-process run")
         print(f"same bytes from 1 and 2 workers: {outs[1] == outs[2]}")
+        print("load average (1 min, before -> after): "
+              + "; ".join(f"{k} {a:.1f} -> {b:.1f}" for k, (a, b) in loads.items())
+              + f"  ({os.cpu_count()} cores; above ~{os.cpu_count() - 1} other jobs share the cores the workers need)")
     return 0
 
 

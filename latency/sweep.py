@@ -387,8 +387,13 @@ def run_point(p: Point) -> dict[str, Any]:
 
 
 def run_points(points: list[Point]) -> list[dict[str, Any]]:
-    """Run a batch of points on one worker: their rows, in order."""
-    return [run_point(p) for p in points]
+    """Run a batch of points on one worker: their rows, in order. The cyclic garbage collector
+    is paused meanwhile (latency.records.no_cyclic_gc): a point allocates no cycles, but a Dask
+    worker holds many objects that each collection would scan again."""
+    from latency.records import no_cyclic_gc
+
+    with no_cyclic_gc():
+        return [run_point(p) for p in points]
 
 
 def point_row(p: Point, obj: dict[str, Any]) -> dict[str, Any]:
