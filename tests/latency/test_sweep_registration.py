@@ -86,6 +86,11 @@ def test_resume_reruns_points_when_the_trace_inputs_change(tmp_path, cluster):
                      progress=lambda done, total: calls.append(done))
     assert min(calls) < 4                                # nothing kept: the stretch replayed differs
     assert all(r["registration.seconds"] == 1.5 for r in rows)
+    calls.clear()
+    before = out.read_bytes()
+    run_sweep(load_spec(str(_spec(tmp_path))), str(out), scheduler=cluster.scheduler_address, resume=True,
+                      progress=lambda done, total: calls.append(done))
+    assert calls == [4] and out.read_bytes() == before    # the same inputs: every row kept, none rerun
 
 
 @pytest.mark.parametrize("change, line", [
