@@ -119,3 +119,13 @@ def test_a_file_that_is_not_a_trace_names_the_trace_key(tmp_path, cli):
     assert rc == 2 and out == "" and err.count("\n") == 1
     assert err.startswith(f"error: {spec}: trace: "), err
     assert sorted(os.listdir(tmp_path)) == ["bad.txt", "s.toml"]
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).resolve().parents[2] / "configs/sweeps").glob("*.toml")))
+def test_shipped_sweep_specs_load(name, monkeypatch):
+    root = Path(__file__).resolve().parents[2]
+    monkeypatch.chdir(root)                     # their traces are named from the repository root
+    spec = load_spec(str(root / "configs/sweeps" / name))
+    assert spec.points
+    if name.startswith("registration"):
+        assert all(p.registration is not None and p.registration.seconds == 20.0 for p in spec.points)
