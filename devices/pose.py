@@ -7,11 +7,14 @@ Vectorised work over many poses uses scipy's ``Rotation``/``Slerp`` directly on 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from devices.samples import Quat, Vec3
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 __all__ = ["Pose", "IDENTITY", "slerp", "slerp_quaternions", "angle_between_deg", "angles_between_deg", "rotate_vector",
            "unit_quaternion"]
@@ -57,6 +60,7 @@ class Pose:
 
     @property
     def rotation(self) -> Rotation:
+        from scipy.spatial.transform import Rotation  # imported here: scipy.spatial costs 0.3 s at start-up
         return Rotation.from_quat(self.orientation)
 
     def matrix(self) -> np.ndarray:
