@@ -279,21 +279,36 @@ def test_other_users_are_refused(tmp_path):
     os.chmod(d.sock, 0o777)            # let the other user reach the socket: SO_PEERCRED must still refuse
     r, w = os.pipe()
     pid = os.fork()
-    if pid == 0:
-        os.close(r)
-        os.setuid(65534)
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.settimeout(10)
-        s.connect(str(d.sock))
-        data = b""
-        while chunk := s.recv(4096):
-            data += chunk
-        os.write(w, data)
-        os._exit(0)
+    if pid == 0:                       # the other user: whatever happens, this process ends here
+        code = 1
+        try:
+            os.close(r)
+            os.setuid(65534)
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            s.settimeout(10)
+            s.connect(str(d.sock))
+            data = b""
+            while chunk := s.recv(4096):
+                data += chunk
+            os.write(w, data)
+            code = 0
+        finally:
+            os._exit(code)
     os.close(w)
-    os.waitpid(pid, 0)
-    data = os.read(r, 4096)
-    os.close(r)
+    try:
+        deadline = time.monotonic() + 30
+        while os.waitpid(pid, os.WNOHANG) == (0, 0):
+            if time.monotonic() > deadline:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                pytest.fail("the other user's client did not finish in 30 s")
+            time.sleep(0.05)
+        data = os.read(r, 4096)
+    except BaseException:
+        d.proc.kill()                  # no daemon left running after a failure
+        raise
+    finally:
+        os.close(r)
     msg = P.decode(P.check_header(data[:12]), data[12:])
     assert isinstance(msg, P.Error) and msg.code == P.ERROR_CODES["denied"] and "uid 65534" in msg.message
     assert d.stop() == 0
