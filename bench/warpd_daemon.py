@@ -63,7 +63,7 @@ def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, clie
     sock = tmp / name / "warpd.sock"
     stats = tmp / f"{name}.json"
     serve = [*_serve_argv(pose_read), "--socket", str(sock), "--stats-out", str(stats),
-             "--set", f"display.width_px={size[0]}", "--set", f"display.height_px={size[1]}", "--frames", str(refreshes), *serve_args]
+             "--set", f"display.width_px={size[0]}", "--set", f"display.height_px={size[1]}", "--frames", str(refreshes), "--realtime", *serve_args]
     d = subprocess.Popen(serve, stderr=subprocess.PIPE, text=True)
     calib = ""
     while True:

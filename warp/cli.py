@@ -220,6 +220,8 @@ def _add_daemon_parsers(sub, fmt) -> None:
     s.add_argument("--metrics", default=None, metavar="HOST:PORT", help="serve /metrics (Prometheus) and a live frame-timing page at http://HOST:PORT/ (default off; HOST 127.0.0.1)")
     s.add_argument("--frames", type=int, default=None, metavar="N", help="stop after N refreshes and write the stats")
     s.add_argument("--stats-out", default=None, metavar="FILE.json", help="write the summary here and the per-refresh records to FILE.csv beside it")
+    s.add_argument("--realtime", action="store_true", help="run the refresh loop under SCHED_FIFO when permitted (root or CAP_SYS_NICE): "
+                   "wake-up jitter p99 ~0.2 ms instead of ~1-2 ms on a loaded machine; its children do not inherit it")
 
     d = sub.add_parser("demo-client", help="an application stand-in: renders the test scene at the predicted display pose",
                        description="Connect to 'warpd serve' and render warp/scene.py for each frame at the display pose the daemon\n"

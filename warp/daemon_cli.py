@@ -103,7 +103,7 @@ def serve(a: argparse.Namespace) -> int:
             metrics = MetricsServer(*metrics_addr, period_ms=display.period_ns / 1e6)
             _log(f"warpd: metrics on http://{metrics.host}:{metrics.port}/ (/metrics for Prometheus)")
         opts = ServeOptions(socket_path, mode=o["mode"], bands=bands, predict=o["predict"], frames=o["frames"],
-                            stats_out=stats_out, log=_log)
+                            stats_out=stats_out, log=_log, realtime=bool(getattr(a, "realtime", False)))
         daemon = Daemon(ctx, display, tracker, opts, sink=sink, head=head, metrics=metrics)
         sink = None  # the daemon closes it
         stats = daemon.run()

@@ -2,6 +2,7 @@
 re-plugged while the display runs. The daemon runs in a thread of this process so the fake bus
 can be handed to it; the display keeps its refreshes and the stats count the events."""
 
+import os
 import sys
 import threading
 import time
@@ -36,6 +37,7 @@ def test_unplug_and_replug_while_displaying(tmp_path):
         try:
             d = result["daemon"] = Daemon(ctx, display, tracker, ServeOptions(tmp_path / "run" / "warpd.sock", frames=300))
             result["stats"] = d.run()
+            result["policy"] = os.sched_getscheduler(0)
         except BaseException as err:  # noqa: BLE001
             result["error"] = err
         finally:
@@ -55,6 +57,8 @@ def test_unplug_and_replug_while_displaying(tmp_path):
     assert "error" not in result, result.get("error")
     s = result["stats"]
     assert s["refreshes"] == 300
+    # without --realtime the loop leaves its (here: pytest's) threads' scheduling alone
+    assert result["policy"] == os.SCHED_OTHER and os.sched_getscheduler(0) == os.SCHED_OTHER
     assert s["tracker_events"].get("unplugged") == 1 and s["tracker_events"].get("reconnected") == 1
     assert s["tracker_stale_refreshes"] > 0      # while it was away the pose was held, flagged stale
     assert s["tracker_error"] is None and s["tracker_samples"] > 300

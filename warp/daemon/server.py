@@ -73,8 +73,10 @@ GC_FULL_EVERY = 600
 """A full collection every this many refreshes (in slack time)."""
 
 REALTIME_PRIORITY = 10
-"""SCHED_FIFO priority the refresh loop asks for (like Monado's compositor thread): a wake-up then
-preempts ordinary work instead of queueing behind it. Without the permission it runs as is."""
+"""SCHED_FIFO priority the refresh loop asks for with ``--realtime`` (like Monado's compositor
+thread): a wake-up then preempts ordinary work instead of queueing behind it. Without the
+permission it runs as is. Opt-in: on a small machine a real-time process that spins can starve
+everything else, and children inherit the policy unless it is reset on fork (it is)."""
 
 
 def _realtime() -> str:
@@ -83,14 +85,14 @@ def _realtime() -> str:
     loop, and one of them preempted by an ordinary process while it holds the lock would hold
     the loop up (priority inversion). Returns what the loop runs under."""
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(REALTIME_PRIORITY))
     except (OSError, AttributeError) as err:
         return f"SCHED_OTHER ({getattr(err, 'strerror', None) or 'no real-time scheduling'})"
     me = threading.get_native_id()
     for t in threading.enumerate():
         if t.native_id is not None and t.native_id != me:
             try:
-                os.sched_setscheduler(t.native_id, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY - 1))
+                os.sched_setscheduler(t.native_id, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(REALTIME_PRIORITY - 1))
             except OSError:
                 pass
     return f"SCHED_FIFO {REALTIME_PRIORITY}"
@@ -118,6 +120,7 @@ class ServeOptions:
     spin_ns: int = SPIN_NS
     ring: int = 65536
     log: object = None                 # callable(str) for status lines (stderr)
+    realtime: bool = False             # --realtime: the loop under SCHED_FIFO (when permitted)
 
 
 class Daemon(ClientService):
@@ -478,7 +481,7 @@ class Daemon(ClientService):
                 old[sig] = signal.signal(sig, lambda num, _f: self.request_stop(signal.Signals(num).name))
             except ValueError:  # not the main thread (tests run the daemon in a thread)
                 pass
-        self.counters["scheduling"] = _realtime()
+        self.counters["scheduling"] = _realtime() if self.opt.realtime else "SCHED_OTHER (--realtime not asked)"
         switch = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL_S)  # the tracker thread hands the GIL back sooner
         try:
