@@ -22,7 +22,7 @@ from rich.table import Table
 
 from latency.errors import LatencyError
 from latency.registration import POSITIONS, Result, registration
-from latency.report import markdown
+from latency.report import scan_order, markdown
 from latency.trace_input import PREDICTORS, load_input
 
 __all__ = ["add_parser", "run", "report_json", "summary_rows"]
@@ -71,7 +71,8 @@ def _cell(s: dict[str, float]) -> str:
 def summary_rows(results: list[Result]) -> tuple[list[str], list[list[str]]]:
     """Header and rows: view latency (mean ms, first – last line) and registration error (deg,
     p50 / p95 / p99 / max) of the top, middle and bottom line, and p99 in pixels over all lines."""
-    header = ["pipeline", "view ms top – bottom", "error ° top p50/p95/p99/max", "middle", "bottom", "p99 px (all)"]
+    _keys, (first, middle, last) = scan_order(results[0].cfg)   # the keys here are already in scan order
+    header = ["pipeline", f"view ms {first} – {last}", f"error ° {first} p50/p95/p99/max", middle, last, "p99 px (all)"]
     rows = []
     for r in results:
         v = r.view_latency_ms
@@ -151,5 +152,7 @@ def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
         t.add_column(h, justify="left" if i == 0 else "right")
     for row in rows:
         t.add_row(*row)
-    Console(width=max(Console().width, 170)).print(t)
+    console = Console()
+    # a terminal gets its own width (rich folds the cells to fit); a file or pipe the whole row
+    (console if console.is_terminal else Console(width=170)).print(t)
     return 0
