@@ -21,18 +21,6 @@ SMALL = (160, 120)
 
 
 @pytest.fixture
-def cli(capsys):
-    """Run ``vr-latency`` in process: (exit status, stdout, stderr)."""
-    from latency.cli import main
-
-    def run(*argv: str) -> tuple[int, str, str]:
-        rc = main(list(argv))
-        out = capsys.readouterr()
-        return rc, out.out, out.err
-    return run
-
-
-@pytest.fixture
 def renderer(tmp_path: Path):
     r = Renderer(tmp_path / "out", eyes=1, max_size=SMALL, video=False)
     yield r

@@ -79,6 +79,22 @@ def window_depth(linear_m: np.ndarray, near_m: float, far_m: float) -> np.ndarra
     return ((ndc + 1.0) / 2.0).astype(np.float32)
 
 
+def _connect(socket_path: str | Path | None, timeout_s: float) -> tuple[socket.socket, Path]:
+    """A stream socket connected to the daemon at ``socket_path`` (default: the daemon's default
+    path), with ``timeout_s`` on every operation; a one-line ClientError when nobody listens."""
+    from warp.daemon.wire import default_socket_path
+
+    path = Path(socket_path) if socket_path is not None else default_socket_path()
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(timeout_s)
+    try:
+        s.connect(str(path))
+    except OSError as err:
+        s.close()
+        raise ClientError(str(path), f"cannot connect: {err.strerror or err} (is 'warpd serve' running?)") from None
+    return s, path
+
+
 class WarpClient:
     """A connection to the daemon (see the module docstring). ``connect`` sends HELLO and maps the
     swapchains; ``close`` says BYE and unmaps them."""
@@ -99,16 +115,7 @@ class WarpClient:
     @classmethod
     def connect(cls, socket_path: str | Path | None = None, *, name: str = "client", depth: bool = False,
                 quad_size: tuple[int, int] | None = None, timeout_s: float = 5.0) -> "WarpClient":
-        from warp.daemon.wire import default_socket_path
-
-        path = Path(socket_path) if socket_path is not None else default_socket_path()
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.settimeout(timeout_s)
-        try:
-            s.connect(str(path))
-        except OSError as err:
-            s.close()
-            raise ClientError(str(path), f"cannot connect: {err.strerror or err} (is 'warpd serve' running?)") from None
+        s, path = _connect(socket_path, timeout_s)
         flags = (P.HELLO_WANTS_DEPTH if depth else 0) | (P.HELLO_WANTS_QUADS if quad_size else 0)
         qw, qh = quad_size or (0, 0)
         try:
@@ -197,16 +204,7 @@ def request_stats(socket_path: str | Path | None = None, timeout_s: float = 2.0)
     """The daemon's last-second summary without opening a session (``warpd stats``)."""
     import json
 
-    from warp.daemon.wire import default_socket_path
-
-    path = Path(socket_path) if socket_path is not None else default_socket_path()
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    s.settimeout(timeout_s)
-    try:
-        s.connect(str(path))
-    except OSError as err:
-        s.close()
-        raise ClientError(str(path), f"cannot connect: {err.strerror or err} (is 'warpd serve' running?)") from None
+    s, path = _connect(socket_path, timeout_s)
     try:
         _send(s, P.StatsRequest(), str(path))
         reply = _expect(s, P.Stats, str(path))

@@ -18,16 +18,3 @@ def _run_budget(name: str, **kw) -> Budget:
 def run_budget():
     """Load, simulate and measure a pipeline: ``run_budget(name, **load_pipeline_kwargs)``."""
     return _run_budget
-
-
-@pytest.fixture
-def cli(capsys):
-    """Run ``vr-latency`` in process: returns (exit status, stdout, stderr)."""
-    from latency.cli import main
-
-    def run(*argv: str) -> tuple[int, str, str]:
-        rc = main(list(argv))
-        out = capsys.readouterr()
-        return rc, out.out, out.err
-
-    return run

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from warp import protocol as P
-from warp.client import ClientError, WarpClient
+from warp.client import ClientError, WarpClient, request_stats
 from warp.shm import leaked_segments
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -164,6 +164,9 @@ def test_client_killed_mid_frame(tmp_path):
     p.wait()
     with WarpClient.connect(d.sock, name="next") as c:   # the daemon serves the next one
         submit_frames(c, 5)
+    end = time.monotonic() + 10       # the daemon sees the second goodbye on its next refreshes
+    while request_stats(d.sock)["clients_left"] < 2 and time.monotonic() < end:
+        time.sleep(0.05)
     assert d.stop() == 0, d.stderr
     s = d.stats()
     assert s["clients_left"] == 2 and s["clients_dropped"] == 0 and s["new_frames"] >= 1
