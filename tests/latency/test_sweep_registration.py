@@ -94,7 +94,7 @@ def test_resume_reruns_points_when_the_trace_inputs_change(tmp_path, cluster):
 
 
 @pytest.mark.parametrize("change, line", [
-    (("/work", "/no-such/work"), "trace: "),
+    ((TRACE, TRACE + ".missing"), "trace: "),                 # wherever the clone lives
     (("predict = \"constant-velocity\"", "predict = \"kalman\""), "predict: unknown predictor 'kalman'"),
     (("seconds = 1.5", "seconds = 1000.0"), "seconds: "),
     (("seconds = 1.5", "seconds = -1"), "seconds: must be a number > 0"),
