@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     v = budget.summary(budget.view)
     print(f"simulated: {seconds:g} s at 90 Hz = {refreshes} refreshes, {len(log.frames)} frames rendered, "
           f"{len(log.warps)} warps, {budget.frames_repeated} repeated, {budget.warps_missed} warps missed")
-    print(f"view latency top/bottom mean: {v['top']['mean']:.2f} / {v['bottom']['mean']:.2f} ms, p99 {v['all']['p99']:.2f} ms")
+    print(f"view latency first/last line mean: {v['first']['mean']:.2f} / {v['last']['mean']:.2f} ms, p99 {v['all']['p99']:.2f} ms")
     print(f"model:            {sim_fps:10.0f} simulated frames / wall s  ({t1 - t0:.2f} s, of which "
           f"{tb - t0:.2f} s drawing the sensor's jittered sample times)")
     print(f"model + metrics:  {all_fps:10.0f} simulated frames / wall s  ({t2 - t0:.2f} s)")

@@ -38,6 +38,7 @@ from latency.pipeline import simulate
 from latency.report import (CsvWriter, budget_json, compare_json, compare_rows, compare_table, compare_title, dumps,
                             legend, markdown, notes, stage_rows, stage_table, summary_rows, summary_table,
                             sweep_table, title)
+from latency.textable import output_width, wrap
 from latency.timeline import MAX_TIMELINE_FRAMES, frames_shown, render_timeline
 
 __all__ = ["main", "ARTICLE_ORDER"]
@@ -254,7 +255,8 @@ def _wrote(what: str, path: str) -> None:
 
 def _budget(args: argparse.Namespace) -> int:
     if args.explain:
-        _print("".join(f"{line}\n" for line in legend()))
+        width = output_width()
+        _print("".join(f"{line}\n" for text in legend() for line in wrap(text, width)))
         return 0
     names = list(args.pipelines) or list(ARTICLE_ORDER)
     budgets = _run(_configs(names, args, args.frames), args.csv, plot=bool(args.plot))
@@ -283,8 +285,8 @@ def _budget(args: argparse.Namespace) -> int:
             header, rows = stage_rows(budgets[0])
             _print(markdown(header, rows, title=title(budgets[0], args.sets), notes_=notes(budgets[0]) + legend()))
         return 0
-    console = Console()
-    console.print(summary_table(budgets, title_, check, console.width) if side_by_side else stage_table(budgets[0], args.sets))
+    width = output_width()
+    _print(summary_table(budgets, title_, check, width) if side_by_side else stage_table(budgets[0], args.sets, width))
     return 0
 
 
@@ -297,7 +299,7 @@ def _timeline(args: argparse.Namespace) -> int:
     if args.frames > shown:
         raise LatencyError("--frames", f"the run shows only {shown} frames in its {cfg.frames} measured refreshes; "
                                        f"ask for at most {shown}, or raise them with --set run.frames=N")
-    _print(render_timeline(b, frames=args.frames))
+    _print(render_timeline(b, frames=args.frames, width=output_width()))
     return 0
 
 
@@ -314,7 +316,7 @@ def _compare(args: argparse.Namespace) -> int:
         header, rows = compare_rows(a, b)
         _print(markdown(header, rows, title=compare_title(a, b, args.sets), notes_=legend()))
         return 0
-    Console().print(compare_table(a, b, args.sets))
+    _print(compare_table(a, b, args.sets, output_width()))
     return 0
 
 
@@ -335,8 +337,7 @@ def _sweep(args: argparse.Namespace) -> int:
                          progress=lambda done, total: bar.set(done))
     finally:
         bar.close()
-    console = Console(stderr=False)
-    console.print(sweep_table(rows, spec.keys))
+    _print(sweep_table(rows, spec.keys, width=output_width()))
     _wrote(f"{len(rows)} rows", out)
     if args.plot:
         from latency.plot import write_sweep_plot

@@ -33,10 +33,18 @@ from latency.pipeline import Model
 from latency.records import FRAME_STAGES, EventLog
 from latency.shown import Showing, Shown, scan_positions
 
-__all__ = ["Budget", "Figures", "Series", "Accumulator", "measure", "run_budget", "STAGES", "POSITIONS", "stats"]
+__all__ = ["Budget", "Figures", "Series", "Accumulator", "measure", "run_budget", "STAGES", "POSITIONS", "scan_picks", "stats"]
 
 STAGES = ("sensor", "input", "simulation", "render", "gpu", "warp", "wait", "scanout", "display")
-POSITIONS = ("top", "middle", "bottom", "all")
+POSITIONS = ("first", "middle", "last", "all")
+"""The first, middle and last sampled line along the scan, and every sampled line."""
+
+
+def scan_picks(cfg: PipelineConfig, lines: int) -> tuple[int, int, int]:
+    """Columns (image order) of the first, middle and last sampled line along the scan."""
+    if cfg.scanout.direction in ("bottom-to-top", "right-to-left"):
+        return lines - 1, lines - 1 - lines // 2, 0
+    return 0, lines // 2, lines - 1
 
 
 #: Bins of a :class:`Series` histogram at most: 2 MB of counts per figure whatever the run's length.
@@ -173,10 +181,9 @@ class Budget:
     lines_from: tuple[np.ndarray, np.ndarray] | None = None
 
     def positions(self, x: np.ndarray) -> dict[str, np.ndarray]:
-        """First, middle and last sampled line in image order (top, middle, bottom; left to right
-        for horizontal scans), and every sampled line."""
-        k = x.shape[1]
-        return {"top": x[:, 0], "middle": x[:, k // 2], "bottom": x[:, k - 1], "all": x.ravel()}
+        """First, middle and last sampled line along the scan, and every sampled line."""
+        a, m, z = scan_picks(self.cfg, x.shape[1])
+        return {"first": x[:, a], "middle": x[:, m], "last": x[:, z], "all": x.ravel()}
 
     def summary(self, x: np.ndarray) -> dict[str, dict[str, float]]:
         return {p: stats(v) for p, v in self.positions(x).items()}
@@ -193,9 +200,9 @@ class Budget:
 class Figures:
     """What a report needs of a run, however long: summaries (ms) instead of arrays.
 
-    ``view``, ``action``, ``age``: position -> :func:`stats` (``top``/``middle``/``bottom`` are the
-    first, middle and last sampled line in image order, ``all`` every sampled line); ``stages``:
-    name -> {``top``, ``middle``, ``bottom``, ``all``: mean ms, ``p99``: ms over every line};
+    ``view``, ``action``, ``age``: position -> :func:`stats` (``first``/``middle``/``last`` are the
+    first, middle and last sampled line along the scan, ``all`` every sampled line); ``stages``:
+    name -> {``first``, ``middle``, ``last``, ``all``: mean ms, ``p99``: ms over every line};
     ``bands``: box-plot figures of the view latency per group of sampled lines (image order);
     ``head``: the full :class:`Budget` of the first refreshes (timeline, Gantt chart)."""
 
@@ -239,7 +246,7 @@ class Accumulator:
 
     def add(self, b: Budget, frame_base: int) -> None:
         """Add chunk ``b`` whose frame ids are ``b.frame + frame_base``."""
-        pick = (0, self.lines // 2, self.lines - 1)
+        pick = scan_picks(self.cfg, self.lines)
         for m, x in (("view", b.view), ("action", b.action), ("age", b.age)):
             ser = self.series[m]
             for p, k in zip(POSITIONS, pick):

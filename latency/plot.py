@@ -14,6 +14,7 @@ from devices.atomic import atomic_write  # noqa: E402
 from latency.errors import LatencyError  # noqa: E402
 from latency.metrics import Budget  # noqa: E402
 from latency.records import FRAME_STAGES  # noqa: E402
+from latency.report import scan_edges  # noqa: E402
 
 __all__ = ["write_plot"]
 
@@ -32,7 +33,7 @@ def write_plot(budgets: list, path: str, gantt_frames: int = 3) -> None:
     fig, axes = plt.subplots(rows, 2, figsize=(13, 3.4 * rows), squeeze=False)
     for (ax_d, ax_g), f in zip(axes, figs):
         ax_d.bxp(f.bands, showfliers=False)
-        first, last = _edges(f.cfg)
+        first, last = scan_edges(f.cfg)
         ax_d.set_xticks(range(1, len(f.bands) + 1), [str(i + 1) for i in range(len(f.bands))])
         ax_d.set_xlabel(f"group of sampled lines, image order (1 = {first if first in ('top', 'left') else last} edge; "
                         f"scanned {f.cfg.scanout.direction.replace('-', ' ')})", fontsize=8)
@@ -46,12 +47,6 @@ def write_plot(budgets: list, path: str, gantt_frames: int = 3) -> None:
         atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True, error=LatencyError)
     finally:
         plt.close(fig)
-
-
-def _edges(cfg) -> tuple[str, str]:
-    d = cfg.scanout.direction
-    return {"top-to-bottom": ("top", "bottom"), "bottom-to-top": ("bottom", "top"),
-            "left-to-right": ("left", "right"), "right-to-left": ("right", "left")}[d]
 
 
 def _gantt(ax, b: Budget, count: int) -> None:

@@ -58,7 +58,7 @@ from warp.pacing import VsyncClock, band_edges
 
 __all__ = ["registration", "Result", "Loop", "Chunk", "POSITIONS", "PREDICTORS", "px_per_degree", "run_span"]
 
-POSITIONS = ("top", "middle", "bottom", "all")
+POSITIONS = ("first", "middle", "last", "all")
 CHUNK_CELLS = 1 << 17
 """Scanline cells (refreshes × sampled lines) analysed at once: bounds the loop's memory."""
 KEEP_CELLS = 4_000_000
@@ -267,8 +267,8 @@ class Loop:
 class Result:
     """Registration error of one pipeline on one trace.
 
-    ``error_deg``/``error_px``/``view_latency_ms``: per position (top, middle, bottom, all; first,
-    middle, last along the scan) the p50, p95, p99, max and mean. ``error_deg_lines``: (N, K)
+    ``error_deg``/``error_px``/``view_latency_ms``: per position (first, middle, last along the
+    scan, and all) the p50, p95, p99, max and mean. ``error_deg_lines``: (N, K)
     degrees per measured refresh and sampled line (image order) when the run is small enough
     (see KEEP_CELLS), else None; ``positions``: scan position of each line;
     ``view_line_mean_ms`` (K,): each line's mean view latency. ``heat``: (T, K) mean
@@ -324,7 +324,7 @@ class Result:
 def _columns(positions: np.ndarray) -> dict[str, int]:
     """Column of the first, middle and last line along the scan."""
     order = np.argsort(positions, kind="stable")
-    return {"top": int(order[0]), "middle": int(order[len(order) // 2]), "bottom": int(order[-1])}
+    return {"first": int(order[0]), "middle": int(order[len(order) // 2]), "last": int(order[-1])}
 
 
 def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | TraceInput, *, headset: str | None = None,

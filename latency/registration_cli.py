@@ -17,12 +17,10 @@ import sys
 import textwrap
 from collections.abc import Callable
 
-from rich.console import Console
-from rich.table import Table
-
 from latency.errors import LatencyError
 from latency.registration import POSITIONS, Result, registration
-from latency.report import scan_order, markdown
+from latency.report import markdown, scan_edges, scan_order
+from latency.textable import output_width, render
 from latency.trace_input import PREDICTORS, load_input
 
 __all__ = ["add_parser", "run", "report_json", "summary_rows"]
@@ -58,26 +56,51 @@ def add_parser(sub, formatter: type, common: Callable[..., None], epilog: Callab
     out = r.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="print JSON: per pipeline registration_error_deg, registration_error_px, view_latency_ms")
     out.add_argument("--markdown", action="store_true", help="print a markdown table")
+    r.add_argument("--stats", metavar="LIST", help="error statistics in the table, from p50,p95,p99,max,mean "
+                   "(default p99: fits 80 columns)")
+    r.add_argument("--wide", action="store_true", help="the same as --stats p50,p95,p99,max (about 150 columns)")
     r.add_argument("--plot", metavar="FILE.png", help="write heat maps of error by scanline and time, distributions, and head speed to a PNG")
     r.add_argument("--render", action="store_true", help="put the real compositor in the loop: render, warp and compare images (needs --out)")
     r.add_argument("--out", metavar="DIR", help="with --render: folder for the per-refresh image error JSON, a PNG strip and an MP4")
     return r
 
 
-def _cell(s: dict[str, float]) -> str:
-    return f"{s['p50']:.3f} / {s['p95']:.3f} / {s['p99']:.3f} / {s['max']:.2f}"
+STATS = ("p50", "p95", "p99", "max", "mean")
+WIDE_STATS = ("p50", "p95", "p99", "max")
 
 
-def summary_rows(results: list[Result]) -> tuple[list[str], list[list[str]]]:
-    """Header and rows: view latency (mean ms, first – last line) and registration error (deg,
-    p50 / p95 / p99 / max) of the top, middle and bottom line, and p99 in pixels over all lines."""
-    _keys, (first, middle, last) = scan_order(results[0].cfg)   # the keys here are already in scan order
-    header = ["pipeline", f"view ms {first} – {last}", f"error ° {first} p50/p95/p99/max", middle, last, "p99 px (all)"]
+def parse_stats(text: str | None, wide: bool = False) -> tuple[str, ...]:
+    """The error statistics the table shows: ``--stats p50,p95,p99,max`` (``--wide``: those four;
+    default p99 alone, which fits 80 columns)."""
+    if wide:
+        return WIDE_STATS
+    if text is None:
+        return ("p99",)
+    got = tuple(x.strip() for x in text.split(",") if x.strip())
+    bad = [x for x in got if x not in STATS]
+    if bad or not got:
+        raise LatencyError("--stats", f"unknown statistic {bad[0]!r}; choose from {', '.join(STATS)}" if bad
+                           else f"names no statistic; choose from {', '.join(STATS)}")
+    return got
+
+
+def summary_rows(results: list[Result], stats: tuple[str, ...] = ("p99",)) -> tuple[list[str], list[list[str]]]:
+    """Header and rows, one per pipeline: the view latency (mean ms of the first and last line
+    along the scan), then for each statistic in ``stats`` the registration error (degrees) at the
+    first, middle and last line along the scan, and the p99 in pixels over every line."""
+    _keys, (first, middle, last) = scan_order(results[0].cfg)
+    header = ["pipeline", "view ms\nfirst–last"]
+    for s in stats:
+        header += [f"error {s} °\n{first}", f"\n{middle}", f"\n{last}"]
+    header.append("p99 px\nall")
     rows = []
     for r in results:
         v = r.view_latency_ms
-        rows.append([r.pipeline, f"{v['top']['mean']:.1f} – {v['bottom']['mean']:.1f}", _cell(r.error_deg["top"]),
-                     _cell(r.error_deg["middle"]), _cell(r.error_deg["bottom"]), f"{r.error_px['all']['p99']:.1f}"])
+        row = [r.pipeline, f"{v['first']['mean']:.1f}–{v['last']['mean']:.1f}"]
+        for s in stats:
+            row += [f"{r.error_deg[p][s]:.2f}" for p in ("first", "middle", "last")]
+        row.append(f"{r.error_px['all']['p99']:.1f}")
+        rows.append(row)
     return header, rows
 
 
@@ -94,7 +117,16 @@ def report_json(results: list[Result], sets: list[str]) -> dict:
     r = results[0]
     return {"trace": r.trace, "span_s": [round(r.start_s, 6), round(r.end_s, 6)], "predictor": r.predictor,
             "headset": r.cfg.headset, "overrides": list(sets), "positions": list(POSITIONS),
-            "pipelines": [x.to_json() for x in results]}
+            "pipelines": [_with_scan(x) for x in results]}
+
+
+def _with_scan(r: Result) -> dict:
+    """A pipeline's JSON object with ``scan``: its direction and the panel edges of the first
+    and last line (the ``first``/``middle``/``last`` keys are along the scan)."""
+    first_edge, last_edge = scan_edges(r.cfg)
+    out = r.to_json()
+    scan = {"direction": r.cfg.scanout.direction, "first_edge": first_edge, "last_edge": last_edge}
+    return {k: v for k, v in [*list(out.items())[:2], ("scan", scan), *list(out.items())[2:]]}
 
 
 def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
@@ -105,6 +137,7 @@ def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
         raise LatencyError("--out", "is for --render's files; add --render")
     if args.seed is not None and args.seed < 0:
         raise LatencyError("--seed", f"must be >= 0, got {args.seed}")
+    stats = parse_stats(args.stats, args.wide)
     if args.render:
         from latency.registration_render import check_out_dir
         check_out_dir(args.out)
@@ -143,16 +176,13 @@ def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
     if args.json:
         sys.stdout.write(json.dumps(report_json(results, list(args.sets)), indent=2) + "\n")
         return 0
-    header, rows = summary_rows(results)
+    header, rows = summary_rows(results, stats)
     if args.markdown:
         sys.stdout.write(markdown(header, rows, title=_title(results, list(args.sets))))
         return 0
-    t = Table(title=_title(results, list(args.sets)), title_justify="left")
-    for i, h in enumerate(header):
-        t.add_column(h, justify="left" if i == 0 else "right")
-    for row in rows:
-        t.add_row(*row)
-    console = Console()
-    # a terminal gets its own width (rich folds the cells to fit); a file or pipe the whole row
-    (console if console.is_terminal else Console(width=170)).print(t)
+    # a terminal gets its own width, a pipe or a file the whole row (latency.textable)
+    notes = ["registration error: the angle between the head orientation a line was drawn (or warped) for and "
+             "the true one at its photon time, degrees (px: at the panel's centre); first, middle, last: sampled "
+             "lines along the scan" + ("" if len(stats) > 1 else "; --wide or --stats p50,p95,p99,max for more")]
+    sys.stdout.write(render(_title(results, list(args.sets)), header, rows, notes=notes, width=output_width()))
     return 0

@@ -5,10 +5,10 @@ Reports read :class:`latency.metrics.Figures` (a :class:`~latency.metrics.Budget
 so a run of a million refreshes reports like one of sixty. All figures are milliseconds, rounded
 to 0.1 us in JSON; the same run gives the same bytes.
 
-Scanlines are named along the scan: the *first*, *middle* and *last* sampled line in scan order,
-with the panel edge they are at (``top``/``bottom`` for vertical scans, ``left``/``right`` for
-horizontal ones). JSON keeps its keys in image order (``top`` = row 0, or column 0 for horizontal
-scans) and says which of them is scanned first and last in ``scan.first`` / ``scan.last``.
+Scanlines are named along the scan: the *first*, *middle* and *last* sampled line in scan order
+(keys ``first``/``middle``/``last`` in JSON, CSV and Parquet), and tables add the panel edge the
+first and last are at (``top``/``bottom`` for vertical scans, ``left``/``right`` for horizontal
+ones), which JSON gives as ``scan.first_edge`` / ``scan.last_edge``.
 """
 
 from __future__ import annotations
@@ -17,14 +17,13 @@ import csv
 import json
 from typing import IO, Any
 
-from rich.table import Table
-
-from latency.metrics import POSITIONS, Budget, Figures
+from latency.metrics import POSITIONS, Budget, Figures, scan_picks
+from latency.textable import render
 
 __all__ = [
     "budget_json", "dumps", "article_check", "stage_rows", "stage_table", "summary_rows",
     "summary_table", "compare_rows", "compare_table", "compare_json", "markdown", "TOLERANCE_MS",
-    "LEGEND", "legend", "scan_order", "title", "notes", "CSV_FIELDS", "CsvWriter", "sweep_table",
+    "LEGEND", "legend", "scan_order", "scan_edges", "title", "notes", "CSV_FIELDS", "CsvWriter", "sweep_table",
 ]
 
 TOLERANCE_MS = 0.5
@@ -47,15 +46,17 @@ def _fig(b: Budget | Figures) -> Figures:
     return b.figures() if isinstance(b, Budget) else b
 
 
+def scan_edges(cfg) -> tuple[str, str]:
+    """The panel edges (``top``, ``bottom``, ``left``, ``right``) of the first and last line scanned."""
+    return _EDGES[cfg.scanout.direction]
+
+
 def scan_order(cfg) -> tuple[tuple[str, str, str], tuple[str, str, str]]:
-    """The position keys (image order: ``top`` is row or column 0) of the first, middle and last
-    sampled line in scan order, and their labels (``first (top)``, ``middle``, ``last (bottom)``;
-    ``first (right)`` ... for a right-to-left scan)."""
-    d = cfg.scanout.direction
-    first_edge, last_edge = _EDGES[d]
-    reverse = d in ("bottom-to-top", "right-to-left")
-    keys = ("bottom", "middle", "top") if reverse else ("top", "middle", "bottom")
-    return keys, (f"first ({first_edge})", "middle", f"last ({last_edge})")
+    """The position keys of the first, middle and last sampled line along the scan, and their
+    labels with the panel edge (``first (top)``, ``middle``, ``last (bottom)``; ``first (right)``
+    ... for a right-to-left scan)."""
+    first_edge, last_edge = scan_edges(cfg)
+    return ("first", "middle", "last"), (f"first ({first_edge})", "middle", f"last ({last_edge})")
 
 
 def _direction(cfg) -> str:
@@ -71,7 +72,7 @@ def budget_json(b: Budget | Figures) -> dict[str, Any]:
     """The JSON object of one budget (see docs/latency.md, Figures)."""
     f = _fig(b)
     cfg = f.cfg
-    keys, _labels = scan_order(cfg)
+    first_edge, last_edge = scan_edges(cfg)
     out: dict[str, Any] = {
         "pipeline": cfg.name,
         "headset": cfg.headset or None,     # null: no headset given
@@ -79,7 +80,7 @@ def budget_json(b: Budget | Figures) -> dict[str, Any]:
         "frames": f.refreshes,
         "lines": f.lines,
         "scan": {"direction": cfg.scanout.direction, "eyes": cfg.scanout.eyes, "panel_lines": cfg.scan_lines,
-                 "first": keys[0], "last": keys[2]},
+                 "first_edge": first_edge, "last_edge": last_edge},
         "seed": cfg.seed,
         "view_latency_ms": f.view,
         "action_latency_ms": f.action,
@@ -92,7 +93,7 @@ def budget_json(b: Budget | Figures) -> dict[str, Any]:
     }
     a = cfg.article
     if a.diagram:
-        out["article"] = {"diagram": a.diagram, "top_ms": a.top_ms, "bottom_ms": a.bottom_ms,
+        out["article"] = {"diagram": a.diagram, "first_ms": a.top_ms, "last_ms": a.bottom_ms,
                           "lowest_ms": a.lowest_ms, "highest_ms": a.highest_ms, "check": article_check(f)}
     return out
 
@@ -105,14 +106,15 @@ def dumps(objs: list[dict[str, Any]]) -> str:
 def article_check(b: Budget | Figures) -> str:
     """``"ok"`` when the run reproduces the article's range within ±0.5 ms, ``"off"`` when not,
     ``""`` when the config cites no figure. With a lowest/highest figure (tear lines, bands) the
-    lowest scanline latency must match and no scanline may exceed the highest, and the top and
-    bottom means must lie in the range; otherwise the top and bottom means must match."""
+    lowest scanline latency must match and no scanline may exceed the highest, and the first and
+    last line's means must lie in the range; otherwise the first and last means must match (the
+    article's panels scan top to bottom: its top is the first line)."""
     f = _fig(b)
     a = f.cfg.article
     if a.top_ms is None or a.bottom_ms is None:
         return ""
     s = f.view
-    top, bottom = s["top"]["mean"], s["bottom"]["mean"]
+    top, bottom = s["first"]["mean"], s["last"]["mean"]
     tol = TOLERANCE_MS
     if a.lowest_ms is not None and a.highest_ms is not None:
         ok = (abs(s["all"]["min"] - a.lowest_ms) <= tol and s["all"]["max"] <= a.highest_ms + tol
@@ -176,29 +178,11 @@ def notes(b: Budget | Figures) -> list[str]:
     return out
 
 
-def _table(title_: str, header: list[str], rows: list[list[str]], total_from: int | None = None,
-           caption: list[str] | None = None, text_columns: int = 1, compact: bool = False) -> Table:
-    """A rich table: the first ``text_columns`` columns left-aligned and folded when narrow, the
-    figures right-aligned and never broken; ``compact``: no vertical rules (fits 80 columns)."""
-    from rich import box
-
-    t = Table(title=title_, title_justify="left", caption="\n".join(caption or []) or None,
-              caption_justify="left", box=box.SIMPLE_HEAD if compact else box.HEAVY_HEAD,
-              padding=(0, 1))
-    for i, h in enumerate(header):
-        if i < text_columns:
-            t.add_column(h, justify="left", overflow="fold", min_width=12 if i == 0 else None)
-        else:
-            t.add_column(h, justify="right", no_wrap=True)
-    for i, r in enumerate(rows):
-        t.add_row(*r, end_section=total_from is not None and i == total_from - 1)
-    return t
-
-
-def stage_table(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()) -> Table:
+def stage_table(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = (), width: int | None = None) -> str:
+    """The one-pipeline table as text, fitted to ``width`` (None: as wide as it needs)."""
     f = _fig(b)
     header, rows = stage_rows(f)
-    return _table(title(f, overrides), header, rows, total_from=len(f.stages), caption=notes(f) + legend())
+    return render(title(f, overrides), header, rows, notes=notes(f) + legend(), width=width)
 
 
 def summary_rows(budgets: list[Budget | Figures], check: bool = True) -> tuple[list[str], list[list[str]]]:
@@ -222,25 +206,19 @@ def summary_rows(budgets: list[Budget | Figures], check: bool = True) -> tuple[l
     return header, rows
 
 
-#: Below this console width the side-by-side table leaves out the article's diagram names.
-WIDE = 110
-
-
-def summary_table(budgets: list[Budget | Figures], title_: str, check: bool = True, width: int = 80) -> Table:
-    """The side-by-side table, fitted to ``width`` columns: from :data:`WIDE` on with the article's
-    diagram names, below without them (the ranges and the match stay)."""
+def summary_table(budgets: list[Budget | Figures], title_: str, check: bool = True, width: int | None = 80) -> str:
+    """The side-by-side table as text, fitted to ``width`` columns (None: as wide as it needs):
+    the article's diagram names are left out first, and the line under the table says so."""
     header, rows = summary_rows(budgets, check)
-    if width < WIDE:
-        header, rows = header[:1] + header[2:], [r[:1] + r[2:] for r in rows]
     figs = [_fig(b) for b in budgets]
     caption = [n for f in figs for n in [f"{f.cfg.name}: {x}" for x in notes(f)]]
-    return _table(title_, header, rows, caption=caption + legend(), text_columns=1 if width < WIDE else 2,
-                  compact=True)
+    return render(title_, header, rows, notes=caption + legend(), width=width, text_columns=2, optional=(1,),
+                  what={1: "the article's diagram names"})
 
 
 def compare_rows(a: Budget | Figures, b: Budget | Figures) -> tuple[list[str], list[list[str]]]:
     """What ``b`` saves over ``a``: mean view latency per scanline and per stage, action latency.
-    Rows name lines in image order (``view top`` ...), as the JSON does."""
+    Rows name lines along the scan (``view first`` ...), as the JSON does."""
     fa, fb = _fig(a), _fig(b)
     header = ["", fa.cfg.name, fb.cfg.name, "saved"]
     rows = []
@@ -268,9 +246,10 @@ def compare_title(a: Budget | Figures, b: Budget | Figures, overrides: list[str]
     return f"what {fb.cfg.name} saves over {fa.cfg.name}{head}{sets} (ms, means)"
 
 
-def compare_table(a: Budget | Figures, b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()) -> Table:
+def compare_table(a: Budget | Figures, b: Budget | Figures, overrides: list[str] | tuple[str, ...] = (),
+                  width: int | None = None) -> str:
     header, rows = compare_rows(a, b)
-    return _table(compare_title(a, b, overrides), header, rows, total_from=5, caption=legend())
+    return render(compare_title(a, b, overrides), header, rows, notes=legend(), width=width)
 
 
 def markdown(header: list[str], rows: list[list[str]], title: str = "", notes_: list[str] | tuple[str, ...] = ()) -> str:
@@ -319,9 +298,7 @@ class CsvWriter:
         import numpy as np
 
         cfg, log = b.cfg, b.log
-        keys, _labels = scan_order(cfg)
-        k = b.view.shape[1]
-        first_col, last_col = (k - 1, 0) if keys[0] == "bottom" else (0, k - 1)
+        first_col, _mid, last_col = scan_picks(cfg, b.view.shape[1])
         fa = {name: log.frame_array(name) for _s, a_, b_ in _CSV_STAGES for name in (a_, b_)}
         present = log.frame_array("present")
         warp_mode = cfg.warp.mode != "none"             # then: the warp of the first scanned line
@@ -348,24 +325,24 @@ class CsvWriter:
                               f"{b.age[i, first_col] / 1e6:.6f}", f"{b.age[i, last_col] / 1e6:.6f}"])
 
 
-def sweep_table(rows: list[dict[str, Any]], keys: tuple[str, ...] | list[str], n: int = 5) -> Table:
-    """The best points of a sweep (lowest mean view latency over every line), with their inputs."""
+def sweep_table(rows: list[dict[str, Any]], keys: tuple[str, ...] | list[str], n: int = 5,
+                width: int | None = None) -> str:
+    """The best points of a sweep (lowest mean view latency over every line), with their inputs,
+    as text fitted to ``width``: the swept keys stay; content age, action latency, the p99 and
+    the headset are left out first (in that order)."""
     from latency.sweep import best_rows
 
     best = best_rows(rows, n=n)
-    t = Table(title=f"best {len(best)} of {len(rows)} points (lowest mean view latency, every line; ms)",
-              title_justify="left")
-    t.add_column("pipeline", no_wrap=True)
-    t.add_column("headset", no_wrap=True)
-    for h in keys:
-        t.add_column(h, justify="right", overflow="fold")
-    for h in ("view", "view p99", "action", "age"):
-        t.add_column(h, justify="right", no_wrap=True)
-    for r in best:
-        def f(k: str) -> str:
-            v = r.get(k)
-            return "" if v is None else f"{v:.2f}"
-        t.add_row(r["pipeline"], r["headset"] or "(own)", *[str(r.get(k)) for k in keys],
-                  f("view_latency_ms.all.mean"), f("view_latency_ms.all.p99"),
-                  f("action_latency_ms.all.mean"), f("content_age_ms.all.mean"))
-    return t
+    header = ["pipeline", "headset", *keys, "view", "view p99", "action", "age"]
+
+    def f(r: dict[str, Any], k: str) -> str:
+        v = r.get(k)
+        return "" if v is None else f"{v:.2f}"
+
+    body = [[r["pipeline"], r["headset"] or "(own)", *[str(r.get(k)) for k in keys],
+             f(r, "view_latency_ms.all.mean"), f(r, "view_latency_ms.all.p99"),
+             f(r, "action_latency_ms.all.mean"), f(r, "content_age_ms.all.mean")] for r in best]
+    k = len(keys)
+    return render(f"best {len(best)} of {len(rows)} points (lowest mean view latency, every line; ms)", header, body,
+                  width=width, text_columns=2, optional=(k + 5, k + 4, k + 3, 1),
+                  what={k + 5: "content age", k + 4: "action latency", k + 3: "view p99", 1: "headset"})

@@ -5,8 +5,9 @@ Lanes ``CPU1``, ``CPU2``, ``GPU`` (``GPU1``, ``GPU2``... with alternate frame re
 V (scanout); one character per millisecond, ``|`` at each vsync (each refresh period takes
 ``ceil(period_ms)`` characters plus its ``|``), ``-`` where a lane waits inside a period in which
 it works. A character shows a stage when the stage covers its middle, or lies wholly inside it.
-Under the lanes, dots span from the sensor sample that set the top scanline's view to that
-scanline's photon time; the figure after them is that frame's, not the run's.
+Under the lanes, dots span from the sensor sample that set the first scanline's view to that
+scanline's photon time; the figure after them (under them when the line would pass ``width``)
+is that frame's, not the run's.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 from warp.pacing import VsyncClock
 from latency.metrics import Budget
 from latency.records import FRAME_STAGES
+from latency.textable import wrap
 
 __all__ = ["render_timeline", "frames_shown", "MAX_TIMELINE_FRAMES"]
 
@@ -99,8 +101,9 @@ def frames_shown(b: Budget) -> int:
     return max(0, int(b.frame.max()) - _first(b) + 1)
 
 
-def render_timeline(b: Budget, frames: int = 1) -> str:
-    """The diagram of ``frames`` consecutive frames, from the first one shown in the measured window."""
+def render_timeline(b: Budget, frames: int = 1, width: int | None = None) -> str:
+    """The diagram of ``frames`` consecutive frames, from the first one shown in the measured
+    window; its caption wraps at ``width`` columns (None: one line)."""
     cfg, log = b.cfg, b.log
     clock = VsyncClock(cfg.display.refresh_hz)
     immediate = cfg.present.mode == "immediate" and cfg.warp.mode == "none"
@@ -146,6 +149,12 @@ def render_timeline(b: Budget, frames: int = 1) -> str:
     a, z = grid.col(sample0), grid.col(photon0)
     top, bottom = lat.min() / 1e6, lat.max() / 1e6
     which = "this frame" if frames == 1 else f"frame {first}, the first drawn"
-    out.append(" " * (5 + a) + "." * max(1, z - a + 1) + f" view latency {top:.1f} – {bottom:.1f} ms ({which}, "
-               f"first to last line showing it; the run's figures: vr-latency budget)")
+    dots = " " * (5 + a) + "." * max(1, z - a + 1)
+    caption = (f"view latency {top:.1f} – {bottom:.1f} ms ({which}, first to last line showing it; the run's "
+               "figures: vr-latency budget)")
+    if width is None or len(dots) + 1 + len(caption) <= width:
+        out.append(f"{dots} {caption}")
+    else:                                   # the caption under the dots, wrapped at the terminal's width
+        out.append(dots)
+        out += wrap(caption, width, indent="     ")
     return "\n".join(out) + "\n"

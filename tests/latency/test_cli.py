@@ -19,8 +19,8 @@ def test_budget_with_no_arguments_runs_the_twelve_strategies(cli):
     rc, out, err = cli("budget", "--frames", "60")
     assert rc == 0, err
     for name in ARTICLE_ORDER:
-        assert name.split("/")[1][:16] in out
-    assert out.count(" yes ") == 12 and " NO " not in out
+        assert f"\n{name.split('/')[1]} " in out            # one line each, the name whole
+    assert sum(line.endswith(" yes") for line in out.splitlines()) == 12 and " NO" not in out
 
 
 def test_budget_json_of_the_twelve_is_a_list_that_matches_the_article(cli):
@@ -37,7 +37,7 @@ def test_budget_json_fields_and_stage_sum(cli):
     assert o["pipeline"] == "timewarp" and o["headset"] == "Oculus Rift CV1"
     assert o["frame_ms"] == pytest.approx(1000 / 90, abs=1e-3) and o["frames"] == 100
     for key in ("view_latency_ms", "action_latency_ms", "content_age_ms"):
-        assert set(o[key]) == {"top", "middle", "bottom", "all"}
+        assert set(o[key]) == {"first", "middle", "last", "all"}
         assert all(set(v) == STATS for v in o[key].values())
     assert {"frames_dropped", "frames_repeated"} <= set(o)
     assert sum(s["mean_ms"] for s in o["stages"]) == pytest.approx(o["view_latency_ms"]["all"]["mean"], abs=1e-3)
@@ -48,7 +48,7 @@ def test_set_overrides_a_key(cli):
     _rc, out, _ = cli("budget", "vsync", "--set", "display.refresh_hz=90", "--json", "--frames", "30")
     o = json.loads(out)
     assert o["frame_ms"] == pytest.approx(11.1111, abs=1e-4)
-    assert o["view_latency_ms"]["top"]["mean"] == pytest.approx(11.111, abs=1e-3)
+    assert o["view_latency_ms"]["first"]["mean"] == pytest.approx(11.111, abs=1e-3)
 
 
 def test_one_pipeline_table_has_a_row_per_stage_adding_up(cli):
@@ -57,7 +57,7 @@ def test_one_pipeline_table_has_a_row_per_stage_adding_up(cli):
     stages = [r for r in rows if r[0].strip() not in ("view latency", "action latency", "content age")]
     total = next(r for r in rows if r[0].strip() == "view latency")
     assert rc == 0 and {r[0].strip() for r in stages} == {"input", "simulation", "render", "gpu", "wait", "scanout"}
-    for col in (1, 3, 4, 5):        # mean, top, middle, bottom
+    for col in (1, 3, 4, 5):        # mean, first, middle, last
         assert sum(float(r[col]) for r in stages) == pytest.approx(float(total[col]), abs=0.005)
     assert float(total[3]) == pytest.approx(32.0) and float(total[5]) == pytest.approx(47.985, abs=0.01)
 
@@ -79,7 +79,7 @@ def test_compare_says_what_b_saves(cli):
     rc, out, _ = cli("compare", "vsync", "timewarp", "--json", "--frames", "30")
     saved = json.loads(out)["saved_ms"]
     assert rc == 0
-    assert saved["view top"] == pytest.approx(14.0, abs=0.01)
+    assert saved["view first"] == pytest.approx(14.0, abs=0.01)
     assert saved["action all"] == pytest.approx(-16.0, abs=0.01)   # warping does not speed up actions
     rc, text, _ = cli("compare", "pipelined", "view-bypass", "--frames", "30")
     assert rc == 0 and "view-bypass" in text and "stage scanout" in text

@@ -75,7 +75,7 @@ def test_gpu_bound_budget_top_line(d, q):
     cfg, log = _run(d, q, 2, "vsync", frames=240)
     b = measure(cfg, log)
     t = math.ceil(d / P_MS) * P_MS
-    assert b.summary(b.view)["top"]["mean"] == pytest.approx((q + 2) * t + (t - P_MS) / 2, abs=1e-9)
+    assert b.summary(b.view)["first"]["mean"] == pytest.approx((q + 2) * t + (t - P_MS) / 2, abs=1e-9)
 
 
 def test_negative_control_depth_off_by_one_fails():

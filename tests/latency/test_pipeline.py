@@ -56,7 +56,7 @@ def test_each_buffered_frame_adds_a_gpu_frame_of_latency(run_budget):
     tops = []
     for depth in (1, 2, 3):
         b = run_budget("pipelined", sets=["gpu.draw_ms=20", f"gpu.buffered_frames={depth}", "run.warmup_frames=40"], frames=100)
-        tops.append(b.summary(b.view)["top"]["mean"])
+        tops.append(b.summary(b.view)["first"]["mean"])
         assert b.frames_repeated == pytest.approx(50, abs=2)      # half the refreshes repeat
     assert tops[1] - tops[0] == pytest.approx(32, abs=0.5)
     assert tops[2] - tops[1] == pytest.approx(32, abs=0.5)

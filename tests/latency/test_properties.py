@@ -37,15 +37,18 @@ def test_top_to_bottom_scan_never_shows_the_bottom_first(run_budget, name):
     assert np.all(b.view[same, -1] >= b.view[same, 0])
 
 
-@pytest.mark.parametrize("direction, first", [
-    ("top-to-bottom", "top"), ("bottom-to-top", "bottom"), ("left-to-right", "top"), ("right-to-left", "bottom"),
+@pytest.mark.parametrize("direction, lit_first", [
+    ("top-to-bottom", 0), ("bottom-to-top", -1), ("left-to-right", 0), ("right-to-left", -1),
 ])
-def test_scan_direction_sets_which_line_is_lit_first(run_budget, direction, first):
+def test_scan_direction_sets_which_line_is_lit_first(run_budget, direction, lit_first):
+    """``first`` is the first line along the scan whatever the direction: the sampled column (image
+    order) that is lit first, 16 ms after its sample, and ``last`` the one lit a frame later."""
     b = run_budget("vsync", sets=[f'scanout.direction="{direction}"'], frames=20)
     v = b.summary(b.view)
-    other = "bottom" if first == "top" else "top"
-    assert v[first]["mean"] == pytest.approx(16.0, abs=0.01)
-    assert v[other]["mean"] > v[first]["mean"] + 15
+    assert v["first"]["mean"] == pytest.approx(16.0, abs=0.01)
+    assert v["last"]["mean"] > v["first"]["mean"] + 15
+    assert v["first"]["mean"] == pytest.approx(b.view[:, lit_first].mean() / 1e6, abs=1e-3)
+    assert v["last"]["mean"] == pytest.approx(b.view[:, -1 - lit_first].mean() / 1e6, abs=1e-3)
 
 
 def test_sequential_eyes_scan_the_second_eye_after_the_first(run_budget):
@@ -53,7 +56,7 @@ def test_sequential_eyes_scan_the_second_eye_after_the_first(run_budget):
     seq = run_budget("vsync", sets=['scanout.eyes="sequential"', 'scanout.direction="left-to-right"'], frames=20)
     # the middle line of a sequential panel is the first line of the second eye: half a frame in
     assert seq.summary(seq.view)["middle"]["mean"] == pytest.approx(24.0, abs=0.05)
-    assert both.summary(both.view)["top"]["mean"] == pytest.approx(16.0, abs=0.01)
+    assert both.summary(both.view)["first"]["mean"] == pytest.approx(16.0, abs=0.01)
 
 
 @settings(max_examples=20, deadline=None)
@@ -62,7 +65,7 @@ def test_a_faster_refresh_never_raises_vsync_latency(run_budget, hz_a, hz_b):
     slow, fast = sorted((hz_a, hz_b))
     a = run_budget("vsync", sets=[f"display.refresh_hz={slow}"], frames=30)
     b = run_budget("vsync", sets=[f"display.refresh_hz={fast}"], frames=30)
-    for pos in ("top", "middle", "bottom", "all"):
+    for pos in ("first", "middle", "last", "all"):
         assert b.summary(b.view)[pos]["mean"] <= a.summary(a.view)[pos]["mean"] + 1e-6
 
 
@@ -85,7 +88,7 @@ def test_jittered_stages_drop_and_repeat_frames(run_budget):
     age = b.summary(b.age)
     # a re-warped old frame keeps its view fresh, its content gets older
     assert age["all"]["max"] > age["all"]["min"] + b.cfg.display.period_ns / 1e6
-    assert b.summary(b.view)["top"]["max"] <= 3.0
+    assert b.summary(b.view)["first"]["max"] <= 3.0
 
 
 @settings(max_examples=int(os.environ.get("M2P_EXAMPLES", "40")), deadline=None)
@@ -142,7 +145,7 @@ def test_sampled_lines_agree_with_every_line(run_budget, name):
     some = run_budget(name, frames=60)
     assert every.view.shape[1] == 1080
     e, s = every.summary(every.view), some.summary(some.view)
-    for pos in ("top", "middle", "bottom"):
+    for pos in ("first", "middle", "last"):
         assert s[pos] == e[pos]                                 # the same lines, the same figures
     assert s["all"]["mean"] == pytest.approx(e["all"]["mean"], abs=0.05)      # 129 evenly spaced lines: little bias
     assert s["all"]["min"] >= e["all"]["min"] and s["all"]["max"] <= e["all"]["max"]

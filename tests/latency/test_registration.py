@@ -93,14 +93,14 @@ def test_constant_velocity_error_on_constant_acceleration_matches_closed_form(pi
 def test_per_scanline_interpolation_removes_the_shear() -> None:
     on, got_on = _run("carmack/timewarp", turn(100.0), predict="constant-velocity", sets=["warp.interpolate_scanlines=true"])
     off, got_off = _run("carmack/timewarp", turn(100.0), predict="constant-velocity", sets=["warp.interpolate_scanlines=false"])
-    top, bottom = on.error_deg["top"]["mean"], on.error_deg["bottom"]["mean"]
+    top, bottom = on.error_deg["first"]["mean"], on.error_deg["last"]["mean"]
     assert abs(bottom - top) < 0.05 and max(top, bottom) < 0.05
     # one pose for the whole refresh, aimed at the first scanline: the bottom lags by the scanout
     photon = got_off["photon"]
     scanout_s = float(np.mean(photon[:, -1] - photon[:, 0])) * 1e-9
-    shear = off.error_deg["bottom"]["mean"] - off.error_deg["top"]["mean"]
+    shear = off.error_deg["last"]["mean"] - off.error_deg["first"]["mean"]
     assert shear == pytest.approx(100.0 * scanout_s, rel=0.02)
-    assert off.error_deg["top"]["mean"] < 0.05
+    assert off.error_deg["first"]["mean"] < 0.05
 
 
 def test_sensor_noise_is_seeded_per_sample_and_of_its_size() -> None:

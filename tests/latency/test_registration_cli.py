@@ -15,7 +15,7 @@ from latency.cli import ARTICLE_ORDER
 ROOT = Path(__file__).resolve().parents[2]
 TRACE = ROOT / "data" / "head" / "mmsys18-user1-quaternion.txt"
 STATS = ["p50", "p95", "p99", "max", "mean"]
-POS = ["top", "middle", "bottom", "all"]
+POS = ["first", "middle", "last", "all"]
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,7 @@ def test_table_markdown_and_plot(cli, tmp_path: Path) -> None:
     rc, out, err = cli("registration", "--trace", str(TRACE), "--seconds", "5", "--headset", "cv1", "--plot", str(plot))
     assert rc == 0, err
     for name in ARTICLE_ORDER:
-        assert name.split("/")[1][:16] in out
+        assert f"\n{name.split('/')[1]} " in out
     assert "Oculus Rift CV1" in out and plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rc, out, err = cli("registration", "timewarp", "--trace", str(TRACE), "--seconds", "5", "--markdown", "--set", "warp.interpolate_scanlines=false")
     assert rc == 0, err

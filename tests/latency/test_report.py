@@ -94,7 +94,7 @@ def test_side_by_side_table_fits_the_terminal(cli, monkeypatch, columns):
     rc, out, _ = cli("budget", "--frames", "30")
     lines = out.splitlines()
     assert rc == 0 and max(len(x) for x in lines) <= columns
-    assert out.count(" yes ") == 12
+    assert sum(line.endswith(" yes") for line in lines) == 12
     if columns >= 110:
         assert "Ample performance, vsync" in out and max(len(x) for x in lines) > 110   # uses the width
 
@@ -176,11 +176,11 @@ def test_csv_of_two_pipelines_and_a_bad_path(cli, tmp_path):
 def test_compare_markdown_json_plot(cli, tmp_path):
     rc, out, _ = cli("compare", "vsync", "timewarp", "--markdown", "--frames", "30", "--headset", "cv1")
     assert rc == 0 and out.startswith("**what timewarp saves over vsync on Oculus Rift CV1 (ms, means)**")
-    assert "| view top |" in out and "view latency:" in out
+    assert "| view first |" in out and "view latency:" in out
     rc, out, _ = cli("compare", "vsync", "timewarp", "--json", "--frames", "30")
     o = json.loads(out)
     assert rc == 0 and set(o) == {"a", "b", "saved_ms"}
-    assert o["saved_ms"]["view top"] == pytest.approx(o["a"]["view_latency_ms"]["top"]["mean"] - o["b"]["view_latency_ms"]["top"]["mean"], abs=1e-3)
+    assert o["saved_ms"]["view first"] == pytest.approx(o["a"]["view_latency_ms"]["first"]["mean"] - o["b"]["view_latency_ms"]["first"]["mean"], abs=1e-3)
     target = tmp_path / "c.png"
     rc, _out, err = cli("compare", "vsync", "timewarp", "--frames", "30", "--plot", str(target))
     assert rc == 0 and target.read_bytes()[:4] == b"\x89PNG" and f"wrote the plot to {target}" in err

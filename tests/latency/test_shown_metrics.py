@@ -59,9 +59,11 @@ def test_figures_equal_numpy_over_the_whole_arrays(name, headset, sets):
     cfg = load_pipeline(name, headset=headset, sets=sets, frames=1500)
     b = measure(cfg, simulate(cfg))
     f = run_budget(cfg, chunk=211)
+    order = np.argsort(scan_positions(cfg))        # the sampled lines along the scan (DK2: right to left)
+    first, last = int(order[0]), int(order[-1])
     for key, x in (("view", b.view), ("action", b.action), ("age", b.age)):
         x = np.asarray(x, dtype=np.int64)
-        for pos, col in (("top", x[:, 0]), ("bottom", x[:, -1]), ("all", x.ravel())):
+        for pos, col in (("first", x[:, first]), ("last", x[:, last]), ("all", x.ravel())):
             got = getattr(f, key)[pos]
             assert got["min"] == round(col.min() / 1e6, 4) and got["max"] == round(col.max() / 1e6, 4)
             assert got["mean"] == round(col.sum() / col.size / 1e6, 4)
@@ -73,7 +75,7 @@ def test_figures_equal_numpy_over_the_whole_arrays(name, headset, sets):
     for name_, x in b.stages.items():
         x = np.broadcast_to(x, b.view.shape)
         assert f.stages[name_]["all"] == round(int(x.sum()) / x.size / 1e6, 4)
-        assert f.stages[name_]["top"] == round(int(x[:, 0].sum()) / len(x) / 1e6, 4)
+        assert f.stages[name_]["first"] == round(int(x[:, first].sum()) / len(x) / 1e6, 4)
 
 
 def test_known_bounds_equal_the_direct_ones_and_can_fail():

@@ -31,11 +31,11 @@ def test_article_range(run_budget, name, top, bottom, lowest, highest):
     if name == "unsynchronized":
         # tear bands: every scanline's mean lies in the article's 5 – 8 range; the lowest is
         # ~5 and none exceeds 10 (the article's "lowest scanline latency ≈ 5, highest ≤ 10")
-        for pos in ("top", "middle", "bottom"):
+        for pos in ("first", "middle", "last"):
             assert top - TOL <= v[pos]["mean"] <= bottom + TOL, (pos, v[pos])
     else:
-        assert v["top"]["mean"] == pytest.approx(top, abs=TOL)
-        assert v["bottom"]["mean"] == pytest.approx(bottom, abs=TOL)
+        assert v["first"]["mean"] == pytest.approx(top, abs=TOL)
+        assert v["last"]["mean"] == pytest.approx(bottom, abs=TOL)
     if lowest is not None:
         assert v["all"]["min"] == pytest.approx(lowest, abs=TOL)
         assert v["all"]["max"] <= highest + TOL
@@ -50,9 +50,9 @@ def test_article_range(run_budget, name, top, bottom, lowest, highest):
 def test_warp_and_bypass_cut_view_latency_only(run_budget, name, view_top, action_top):
     b = run_budget(f"carmack/{name}")
     v, a = b.summary(b.view), b.summary(b.action)
-    assert v["top"]["mean"] == pytest.approx(view_top, abs=TOL)
-    assert a["top"]["mean"] == pytest.approx(action_top, abs=TOL)
-    assert a["bottom"]["mean"] == pytest.approx(action_top + 16, abs=TOL)
+    assert v["first"]["mean"] == pytest.approx(view_top, abs=TOL)
+    assert a["first"]["mean"] == pytest.approx(action_top, abs=TOL)
+    assert a["last"]["mean"] == pytest.approx(action_top + 16, abs=TOL)
 
 
 def test_late_frame_scheduling_reports_its_busy_wait(run_budget):
@@ -92,7 +92,7 @@ def test_pinned_figures(run_budget, name):
 
     def three(x):
         s = b.summary(x)
-        return tuple(s[p]["mean"] for p in ("top", "middle", "bottom"))
+        return tuple(s[p]["mean"] for p in ("first", "middle", "last"))
 
     v = b.summary(b.view)
     assert three(b.view) == pytest.approx(view, abs=PIN_ABS)
