@@ -1,5 +1,6 @@
-"""vr-trace: inspect, convert, fuse, plot, replay and record head-tracking traces; measure
-prediction error; list trackers. Status goes to stderr, results to stdout."""
+"""vr-trace: inspect, convert, fuse, plot, replay and record head-tracking traces;
+measure prediction error; list trackers. Status goes to stderr, results to
+stdout."""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ EPILOG = """examples:
   vr-trace info data/imu/xio-fusion-sensor_data.csv --json
   vr-trace fuse imu.csv --out poses.csv
   vr-trace predict-error poses.csv --horizon-ms 20 --json
-  vr-trace record 'serial:/dev/ttyUSB0?framing=teapot' --out head.csv --duration 10
+  vr-trace record 'serial:/dev/ttyUSB0?framing=teapot' --out head.csv \\
+                  --duration 10
   vr-trace record dk2 --out dk2.npz --duration 30
 """
 
@@ -80,8 +82,8 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("predict-error", help="angular error of holding vs predicting the pose H ms ahead",
                        **_examples("vr-trace predict-error poses.csv --horizon-ms 20        # errors in degrees",
-                                   "vr-trace predict-error imu.csv --horizon-ms 45 --method acceleration "
-                                   "--smooth-ms 10 --json"))
+                                   "vr-trace predict-error imu.csv --horizon-ms 45 --method acceleration \\",
+                                   "                       --smooth-ms 10 --json"))
     _add_input(p, help_="pose or IMU trace")
     p.add_argument("--horizon-ms", type=float, required=True, help="prediction horizon, ms (> 0, at most 60000)")
     p.add_argument("--method", choices=("velocity", "acceleration"), default="velocity",
@@ -91,7 +93,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("record", help="record a tracker or a replayed trace to a trace file",
-                       **_examples("vr-trace record 'serial:/dev/ttyUSB0?framing=teapot' --out head.csv --duration 10",
+                       **_examples("vr-trace record 'serial:/dev/ttyUSB0?framing=teapot' --out head.csv \\",
+                                   "                --duration 10",
                                    "vr-trace record dk2 --out dk2.npz --samples 5000",
                                    "vr-trace record imu.csv --out copy.csv --fast --loop --duration 60"))
     p.add_argument("source", help="dk1 | dk2 | serial:URL?framing=teapot|hatire | a trace file (replayed)")

@@ -105,10 +105,10 @@ def _epilog(examples: str) -> str:
     return (f"examples:\n{textwrap.indent(textwrap.dedent(examples).strip(), '  ')}\n\n"
             f"pipelines (a name, or any pipeline TOML file):\n{_names('pipelines')}\n"
             f"headsets (a name, or any headset TOML file):\n{_names('headsets')}\n\n"
-            "--set KEY.PATH=VALUE overrides one config key, in the key's unit (ms, Hz, px), e.g.\n"
+            "--set KEY.PATH=VALUE overrides one config key, in its unit (ms, Hz, px), e.g.\n"
             "  --set display.refresh_hz=90 --set gpu.draw_ms=5.5\n"
             "  --set 'gpu.draw_ms={dist=\"normal\",mean_ms=9,sd_ms=0.5}'\n"
-            "Every key, its unit, default and limits: docs/config.md. Times in reports are ms.")
+            "Every key, its unit, default and limits: docs/config.md. Reports are in ms.")
 
 
 def _common(p: argparse.ArgumentParser, frames: bool = True) -> None:
@@ -131,12 +131,12 @@ def _parser() -> argparse.ArgumentParser:
         description=_wrap("Motion-to-photon latency budgets of VR pipelines, simulated in integer nanoseconds and "
                     "reported in milliseconds per scanline (top, middle, bottom) and per stage."),
         epilog=_epilog("""
-            vr-latency budget                                  # the article's twelve strategies side by side
-            vr-latency budget timewarp --headset dk2 --json    # one pipeline on one headset, as JSON
+            vr-latency budget                           # the article's twelve strategies
+            vr-latency budget timewarp --headset dk2 --json
             vr-latency budget vsync --set display.refresh_hz=90 --frames 900
-            vr-latency timeline late-input-view-bypass         # the article-style diagram
-            vr-latency compare vsync timewarp                  # what time warp saves, in ms
-            vr-latency budget --help                           # help of one command
+            vr-latency timeline late-input-view-bypass  # the article-style diagram
+            vr-latency compare vsync timewarp           # what time warp saves, in ms
+            vr-latency budget --help                    # help of one command
         """))
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
@@ -144,7 +144,7 @@ def _parser() -> argparse.ArgumentParser:
                        description=_wrap("View latency, action latency and content age (ms) of each pipeline; with one "
                                    "pipeline, a row per stage adding up to the view latency."),
                        epilog=_epilog("""
-                           vr-latency budget                                   # the twelve, checked against the article
+                           vr-latency budget              # the twelve, checked against the article
                            vr-latency budget timewarp continuous-warp --markdown
                            vr-latency budget timewarp --headset cv1 --json --frames 900
                            vr-latency budget vsync --set gpu.draw_ms=9 --plot budget.png
@@ -194,7 +194,8 @@ def _parser() -> argparse.ArgumentParser:
                                    "pipeline, headset, seed and every budget --json figure flattened with dots. "
                                    "Spec format: docs/latency.md#sweeps."),
                        epilog=_epilog("""
-                           vr-latency sweep configs/sweeps/late-scheduling-vs-view-bypass.toml --plot sweep.png
+                           vr-latency sweep configs/sweeps/late-scheduling-vs-view-bypass.toml \\
+                             --plot sweep.png
                            vr-latency sweep my.toml --workers 2 --out my.parquet
                            vr-latency sweep my.toml --scheduler tcp://127.0.0.1:8786 --resume
                        """))

@@ -40,10 +40,15 @@ def add_parser(sub, formatter: type, common: Callable[..., None], epilog: Callab
             "With no pipeline: the article's twelve strategies side by side.", width=78),
         epilog=epilog(f"""
             vr-latency registration --trace {EXAMPLE_TRACE}
-            vr-latency registration vsync timewarp --trace {EXAMPLE_TRACE} --predict constant-velocity --json
-            vr-latency registration timewarp --trace data/imu/xio-fusion-sensor_data.csv --headset cv1 --seconds 20
-            vr-latency registration --trace {EXAMPLE_TRACE} --start 60 --seconds 30 --plot registration.png
-            vr-latency registration timewarp --trace {EXAMPLE_TRACE} --seconds 5 --render --out shown/
+            vr-latency registration --trace {EXAMPLE_TRACE} --wide
+            vr-latency registration vsync timewarp --predict constant-velocity \\
+              --trace {EXAMPLE_TRACE} --json
+            vr-latency registration timewarp --headset cv1 --seconds 20 \\
+              --trace data/imu/xio-fusion-sensor_data.csv
+            vr-latency registration --start 60 --seconds 30 --plot registration.png \\
+              --trace {EXAMPLE_TRACE}
+            vr-latency registration timewarp --seconds 5 --render --out shown/ \\
+              --trace {EXAMPLE_TRACE}
         """))
     r.add_argument("pipelines", nargs="*", metavar="PIPELINE", help="pipeline name or TOML file (default: the article's twelve)")
     r.add_argument("--trace", required=True, metavar="FILE",

@@ -7,6 +7,7 @@ import json
 import math
 import re
 import sys
+import textwrap
 from collections.abc import Sequence
 
 import moderngl
@@ -25,23 +26,24 @@ yet small enough for float32 on the GPU (0.06 mm steps at 1 km)."""
 MAX_SIZE_PX = 65536
 """The largest side a size option parses, pixels; the GL context's own limit is checked next."""
 
-CONVENTIONS = """\
-Conventions: angles in degrees, field of view as L,R,U,D tangent angles (left and down negative,
-write --fov=-50,50,40,-40); poses are world-from-eye in OpenXR axes (+X right, +Y up, -Z forward),
-QX,QY,QZ,QW[,PX,PY,PZ] with the quaternion scalar last and of unit length within 1% (OpenXR's rule),
-positions in metres (within +-1000); images have row 0 at the top."""
+CONVENTIONS = textwrap.fill(
+    "Conventions: angles in degrees; field of view as L,R,U,D tangent angles (left and down negative: write "
+    "--fov=-50,50,40,-40); poses are world-from-eye in OpenXR axes (+X right, +Y up, -Z forward), "
+    "QX,QY,QZ,QW[,PX,PY,PZ] with the quaternion scalar last and of unit length within 1% (OpenXR's rule), "
+    "positions in metres (within +-1000); images have row 0 at the top.", width=79, break_on_hyphens=False)
 
-DESCRIPTION = """\
-warpd: the m2p late-warp compositor, headless (OpenGL 3.3 through EGL; Mesa llvmpipe without a GPU).
+DESCRIPTION = textwrap.fill(
+    "warpd: the m2p late-warp compositor, headless (OpenGL 3.3 through EGL; Mesa llvmpipe without a GPU).",
+    width=79) + "\n\n" + textwrap.fill(
+    "It re-projects a rendered frame to newer head poses: rotation-only reverse time warp interpolated per "
+    "scanline, or a depth-aware positional warp (forward grid or reverse search); as a daemon (serve) it keeps "
+    "a virtual display's vsync and warps its clients' newest frames before each scanout.", width=79) + "\n\n" + CONVENTIONS
 
-It re-projects a rendered frame to newer head poses: rotation-only reverse time warp interpolated
-per scanline, or a depth-aware positional warp (forward grid or reverse search); as a daemon
-(serve) it keeps a virtual display's vsync and warps its clients' newest frames before each scanout.
+ERRORS = """\
+errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows
+the traceback)."""
 
-""" + CONVENTIONS
-
-EPILOG = """\
-examples:
+WARP_EXAMPLES = """\
   # a frame to try it on: the built-in test scene, colour and linear depth:
   warpd scene --out frame.png --depth-out depth.npy --fov=-45,45,45,-45
   # turn the head 10 degrees to the left (about +Y) after rendering:
@@ -49,20 +51,33 @@ examples:
              --display-pose 0,0.0871557,0,0.9961947 --out warped.png
   # per-scanline: the top row sees the first pose, the bottom row the end pose:
   warpd warp --color frame.png --fov=-45,45,45,-45 --render-pose 0,0,0,1 \\
-             --display-pose 0,0,0,1 --display-pose-end 0,0.0436194,0,0.9990482 --scan top-to-bottom --out w.png --json
-  # positional warp with a depth map (float32 .npy, linear metres), eye moved 5 cm right:
-  warpd warp --color frame.png --depth depth.npy --fov=-45,45,45,-45 --render-pose 0,0,0,1 \\
+             --display-pose 0,0,0,1 --display-pose-end 0,0.0436194,0,0.9990482 \\
+             --scan top-to-bottom --out w.png --json
+  # positional warp with a depth map (float32 .npy, linear metres), the eye
+  # moved 5 cm right:
+  warpd warp --color frame.png --depth depth.npy --fov=-45,45,45,-45 \\
+             --render-pose 0,0,0,1 --display-pose 0,0,0,1,0.05,0,0 \\
+             --mode reverse-depth --out w.png
+  # the same with the renderer's GL depth buffer (window depth 0..1, near
+  # 0.05 m, far 100 m):
+  warpd warp --color frame.png --depth zbuffer.npy --depth-range 0.05,100 \\
+             --fov=-45,45,45,-45 --render-pose 0,0,0,1 \\
              --display-pose 0,0,0,1,0.05,0,0 --mode reverse-depth --out w.png
-  # the same with the renderer's GL depth buffer (window depth 0..1, near 0.05 m, far 100 m):
-  warpd warp --color frame.png --depth zbuffer.npy --depth-range 0.05,100 --fov=-45,45,45,-45 \\
-             --render-pose 0,0,0,1 --display-pose 0,0,0,1,0.05,0,0 --mode reverse-depth --out w.png
+"""
+
+EPILOG = """\
+examples:
+""" + WARP_EXAMPLES + """\
   warpd bench --quick
-  # the daemon, a client that stalls now and then, and its live statistics (docs/warpd.md):
-  warpd serve --set display.width_px=120 --set display.height_px=135 --stats-out run.json &
+  # the daemon, a client that stalls now and then, and its live statistics
+  # (docs/warpd.md):
+  warpd serve --set display.width_px=120 --set display.height_px=135 \\
+              --stats-out run.json &
   warpd demo-client --stall-every 100 --stall-ms 50 --frames 600
   warpd stats
 
-errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows the traceback)."""
+""" + ERRORS
+
 
 _NEEDS_VALUE = ("--pose", "--fov", "--display-fov", "--render-pose", "--display-pose", "--display-pose-end")
 _NUMBER_LIST = re.compile(r"^-[\d.]")
@@ -146,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=CommandLineParser)
 
-    w = sub.add_parser("warp", help="re-project one captured frame to new display poses (offline)", description="Re-project one frame: read a colour PNG (and a depth .npy), warp it from --render-pose to\n--display-pose (and --display-pose-end for the last scanline), write a PNG.\n\n" + CONVENTIONS, epilog=EPILOG, formatter_class=fmt)
+    w = sub.add_parser("warp", help="re-project one captured frame to new display poses (offline)", description="Re-project one frame: read a colour PNG (and a depth .npy), warp it from\n--render-pose to --display-pose (and --display-pose-end for the last scanline),\nwrite a PNG.\n\n" + CONVENTIONS, epilog="examples:\n" + WARP_EXAMPLES + "\n" + ERRORS, formatter_class=fmt)
     w.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     g = w.add_argument_group("input frame")
     g.add_argument("--color", required=True, metavar="IN.png", help="rendered colour, sRGB (PNG or any image Pillow reads)")
@@ -159,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--display-size", metavar="WxH", help="output size in pixels (default: the input's)")
     g.add_argument("--display-pose", required=True, metavar="QX,QY,QZ,QW[,PX,PY,PZ]", help="display pose; with --display-pose-end, the first scanline's")
     g.add_argument("--display-pose-end", metavar="QX,QY,QZ,QW[,PX,PY,PZ]", help="the last scanline's pose; scanlines in between are interpolated")
-    g.add_argument("--scan", choices=SCAN_DIRECTIONS, default="top-to-bottom", help="scan direction (default top-to-bottom)")
+    g.add_argument("--scan", choices=SCAN_DIRECTIONS, default="top-to-bottom", metavar="DIRECTION",
+                   help=f"scan direction: {', '.join(SCAN_DIRECTIONS)} (default top-to-bottom)")
     g = w.add_argument_group("warp")
     g.add_argument("--mode", choices=("rotation", "forward-depth", "reverse-depth"), default="rotation", help="rotation: orientation only (default); forward-depth: triangle grid; reverse-depth: per-pixel search")
     g.add_argument("--edge", choices=("black", "clamp"), default="black", help="pixels with no source: black (default) or clamp to the edge")
@@ -169,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", required=True, metavar="OUT.png", help="where to write the warped image (atomically)")
     g.add_argument("--json", action="store_true", help="print what was done as one JSON object on stdout")
 
-    sc = sub.add_parser("scene", help="render the built-in test scene to a colour PNG and a depth .npy (a frame to warp)", description="Render m2p's test scene (a checkered room with objects at several depths) at a pose: the\ncolour as an sRGB PNG and, with --depth-out, linear depth in metres as float32 .npy. The\nresult is a ready input for 'warpd warp', and the ground truth the warp tests compare with.\n\n" + CONVENTIONS, epilog="example:\n  warpd scene --out frame.png --depth-out depth.npy --fov=-45,45,45,-45 --size 640x640\n", formatter_class=fmt)
+    sc = sub.add_parser("scene", help="render the built-in test scene to a colour PNG and a depth .npy (a frame to warp)", description="Render m2p's test scene (a checkered room with objects at several depths)\nat a pose: the colour as an sRGB PNG and, with --depth-out, linear depth in\nmetres as float32 .npy. The result is a ready input for 'warpd warp', and the\nground truth the warp tests compare with.\n\n" + CONVENTIONS, epilog="example:\n  warpd scene --out frame.png --depth-out depth.npy --fov=-45,45,45,-45 \\\n              --size 640x640\n", formatter_class=fmt)
     sc.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     sc.add_argument("--pose", default="0,0,0,1", metavar="QX,QY,QZ,QW[,PX,PY,PZ]", help="eye pose, world from eye (default: identity, at the room's eye height)")
     sc.add_argument("--fov", default="-45,45,45,-45", metavar="L,R,U,D", help="field of view, degrees (default -45,45,45,-45)")
@@ -177,7 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", required=True, metavar="OUT.png", help="colour image to write (atomically)")
     sc.add_argument("--depth-out", metavar="OUT.npy", help="also write the linear depth map (metres along -Z)")
 
-    b = sub.add_parser("bench", help="time the warps against a plain textured copy on this GL context", description="Time each warp against a plain textured copy of the same size on one GL context; prints ratios (and milliseconds).", formatter_class=fmt)
+    b = sub.add_parser("bench", help="time the warps against a plain textured copy on this GL context", description="Time each warp against a plain textured copy of the same size on one GL\ncontext; prints ratios (and milliseconds).",
+                       epilog="examples:\n  warpd bench --quick                  # a smoke test in seconds\n"
+                              "  warpd bench --size 540x600 --repeats 20 --json\n", formatter_class=fmt)
     b.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     b.add_argument("--quick", action="store_true", help="small frame and few repeats: a smoke test in seconds (fixed costs dominate there, so the ratios say little)")
     b.add_argument("--size", default=None, metavar="WxH", help="per-eye size (default 1080x1200; --quick: 270x300)")
@@ -189,23 +207,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 SERVE_EPILOG = """\
 examples:
-  # a DK2 at a size this machine's CPU renderer keeps up with, a synthetic head, 600 refreshes:
-  warpd serve --headset dk2 --set display.width_px=240 --set display.height_px=270 --frames 600 --stats-out s.json
-  # in another shell: an application that stalls 50 ms every 100 frames (the display keeps going):
+  # a DK2 at a size this machine's CPU renderer keeps up with, a synthetic
+  # head, 600 refreshes:
+  warpd serve --headset dk2 --set display.width_px=240 \\
+              --set display.height_px=270 --frames 600 --stats-out s.json
+  # in another shell: an application that stalls 50 ms every 100 frames (the
+  # display keeps going):
   warpd demo-client --stall-every 100 --stall-ms 50 --frames 1000
   warpd stats
   # race the beam in 8 bands, record what the user saw:
   warpd serve --continuous 8 --sink video:seen.mp4 --frames 300
 
-SIGINT/SIGTERM stop it cleanly (socket, shared memory and sinks closed, stats written).
-errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows the traceback)."""
+SIGINT/SIGTERM stop it cleanly (socket, shared memory and sinks closed, stats
+written).
+""" + ERRORS
 
 
 def _add_daemon_parsers(sub, fmt) -> None:
     s = sub.add_parser("serve", help="run the compositor daemon: a virtual display fed by client applications",
-                       description="Run the warp compositor daemon: keep a virtual display's vsync on the monotonic clock, take\n"
-                                   "frames from client applications (warp.client, docs/warpd-protocol.md), and warp the newest to\n"
-                                   "the newest head pose just before each scanout, re-warping the last one when a client is late.",
+                       description="Run the warp compositor daemon: keep a virtual display's vsync on the\n"
+                                   "monotonic clock, take frames from client applications (warp.client,\n"
+                                   "docs/warpd-protocol.md), and warp the newest to the newest head pose just\n"
+                                   "before each scanout, re-warping the last one when a client is late.",
                        epilog=SERVE_EPILOG, formatter_class=fmt)
     s.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     s.add_argument("--headset", default=None, metavar="NAME|FILE", help="headset config (default dk2): its panel, refresh and scanout timing")
@@ -224,9 +247,11 @@ def _add_daemon_parsers(sub, fmt) -> None:
                    "wake-up jitter p99 ~0.2 ms instead of ~1-2 ms on a loaded machine; its children do not inherit it")
 
     d = sub.add_parser("demo-client", help="an application stand-in: renders the test scene at the predicted display pose",
-                       description="Connect to 'warpd serve' and render warp/scene.py for each frame at the display pose the daemon\n"
-                                   "predicts, optionally stalling, so you can watch time warp keep the display alive.",
-                       epilog="example:\n  warpd demo-client --render-ms 4 --stall-every 100 --stall-ms 50 --frames 600\n", formatter_class=fmt)
+                       description="Connect to 'warpd serve' and render warp/scene.py for each frame at the\n"
+                                   "display pose the daemon predicts, optionally stalling, so you can watch\n"
+                                   "time warp keep the display alive.",
+                       epilog="example:\n  warpd demo-client --render-ms 4 --stall-every 100 --stall-ms 50 \\\n"
+                              "                    --frames 600\n", formatter_class=fmt)
     d.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     d.add_argument("--socket", metavar="PATH", help="the daemon's socket (default $XDG_RUNTIME_DIR/m2p/warpd.sock)")
     d.add_argument("--render-ms", type=float, default=0.0, metavar="MS", help="extra time each frame takes, ms (on top of the real rendering)")
@@ -235,7 +260,10 @@ def _add_daemon_parsers(sub, fmt) -> None:
     d.add_argument("--frames", type=int, default=None, metavar="N", help="end after N frames (default: until the daemon stops)")
 
     st = sub.add_parser("stats", help="the daemon's last second: refreshes, new vs re-warped frames, missed, timings",
-                        description="Ask a running 'warpd serve' for its last second of refreshes.", formatter_class=fmt)
+                        description="Ask a running 'warpd serve' for its last second of refreshes.",
+                        epilog="examples:\n  warpd stats                      # the last second, once\n"
+                               "  warpd stats --watch              # every second until Ctrl-C\n"
+                               "  warpd stats --json --socket /run/user/1000/m2p/warpd.sock\n", formatter_class=fmt)
     st.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     st.add_argument("--socket", metavar="PATH", help="the daemon's socket (default $XDG_RUNTIME_DIR/m2p/warpd.sock)")
     st.add_argument("--json", action="store_true", help="print the summary as JSON")
