@@ -18,6 +18,7 @@ Bad input is one line on stderr (``error: FILE: key.path: what``) and exit statu
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import textwrap
 import time
@@ -197,13 +198,17 @@ def _parser() -> argparse.ArgumentParser:
                            vr-latency sweep configs/sweeps/late-scheduling-vs-view-bypass.toml \\
                              --plot sweep.png
                            vr-latency sweep my.toml --workers 2 --out my.parquet
+                           vr-latency sweep my.toml --set sensor.rate_hz=500 --set report.lines=33
                            vr-latency sweep my.toml --scheduler tcp://127.0.0.1:8786 --resume
                        """))
     w.add_argument("spec", metavar="SPEC.toml", help="the sweep spec (TOML)")
     where = w.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on an existing Dask cluster (default: a local one)")
     where.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster (default: one per core)")
-    w.add_argument("--out", metavar="RESULTS.parquet", help="results file (default: SPEC with .parquet)")
+    w.add_argument("--out", metavar="RESULTS.parquet",
+                   help="results file (default: the spec's name with .parquet, in the working directory)")
+    w.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY.PATH=VALUE",
+                   help="override a config key at every point, in its unit (repeatable; not a swept key)")
     w.add_argument("--resume", action="store_true", help="keep the points already in --out, run only the others")
     w.add_argument("--plot", metavar="FILE.png", help="a figure per swept key: view latency against it, one line per pipeline")
     w.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -326,16 +331,20 @@ def _sweep(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise LatencyError("--workers", f"must be >= 1, got {args.workers}")
-    out = args.out or str(Path(args.spec).with_suffix(".parquet"))
+    out = args.out or Path(args.spec).with_suffix(".parquet").name     # in the working directory
     if not out.endswith(".parquet"):
         raise LatencyError("--out", f"must end in .parquet, got {out!r}")
     if args.plot and not args.plot.lower().endswith(".png"):
         raise LatencyError("--plot", f"must end in .png, got {args.plot!r}")
-    spec = load_spec(args.spec)            # every point checked before anything runs or is written
+    for opt, path in (("--out", out), ("--plot", args.plot)):
+        folder = Path(path).parent if path else None
+        if folder is not None and not folder.is_dir():
+            raise LatencyError(opt, f"{path}: no such folder {str(folder)!r}")
+    spec = load_spec(args.spec, sets=args.sets)   # every point checked before anything runs or is written
     bar = _Progress(len(spec.points), label="sweeping")
     try:
         rows = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers, resume=args.resume,
-                         progress=lambda done, total: bar.set(done))
+                         progress=lambda done, total: bar.set(done), command=shlex.join(["vr-latency", *args.argv]))
     finally:
         bar.close()
     _print(sweep_table(rows, spec.keys, width=output_width()))
@@ -349,6 +358,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
+    args.argv = list(argv)          # the command line, as a sweep's results record it
     if args.command == "registration":
         from latency import registration_cli
         return registration_cli.run(args, list(args.pipelines) or list(ARTICLE_ORDER), _Progress)

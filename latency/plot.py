@@ -87,15 +87,52 @@ def _gantt(ax, b: Budget, count: int) -> None:
     ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
 
 
+_FIGURES = {"view_latency_ms": "view latency", "action_latency_ms": "action latency", "content_age_ms": "content age",
+            "registration_error_deg": "registration error", "registration_error_px": "registration error"}
+_WHERE = {"all": "every line", "first": "the first line", "middle": "the middle line", "last": "the last line"}
+_UNITS = {"ms": "ms", "deg": "°", "px": "px"}
+
+
+def figure_words(column: str) -> str:
+    """A results column in words with its unit: ``view_latency_ms.all.mean`` -> ``mean view
+    latency of every line (ms)``; other columns as they are."""
+    parts = column.split(".")
+    if len(parts) == 3 and parts[0] in _FIGURES and parts[1] in _WHERE:
+        unit = _UNITS[parts[0].rsplit("_", 1)[1]]
+        return f"{parts[2]} {_FIGURES[parts[0]]} of {_WHERE[parts[1]]} ({unit})"
+    return column
+
+
+def key_words(key: str) -> str:
+    """A config key in words with its unit, from its documentation (``display.refresh_hz`` ->
+    ``refresh rate (Hz)``); ``pipeline`` as it is."""
+    from latency.schema import SCHEMA
+
+    k = SCHEMA.get(key)
+    if k is None:
+        return key
+    doc = k.doc
+    for stop in (";", ". ", ", ", " (", ": every"):        # the first clause: a name, not the explanation
+        doc = doc.split(stop)[0]
+    doc = doc.rstrip(".")
+    if len(doc) > 2 and doc[1] == ":" and doc[0].isupper():        # "G: GPU drawing time": the lane letter
+        doc = doc[2:].strip()
+    doc = doc[0].lower() + doc[1:] if doc[:2].isupper() is False else doc
+    unit = "" if k.unit in ("", "-") else f" ({k.unit})"
+    return f"{doc}{unit}"
+
+
 def write_sweep_plot(rows: list[dict], keys, path: str, figure: str = "view_latency_ms.all.mean") -> None:
     """One panel per swept key: ``figure`` (ms) against the key's value, one line per pipeline (and
-    headset), averaged over the other keys' values; written atomically to ``path``."""
+    headset), averaged over the other keys' values; titles and axes in words with units (from
+    the keys' documentation); written atomically to ``path``."""
     keys = list(keys) or ["pipeline"]
-    fig, axes = plt.subplots(1, len(keys), figsize=(5.5 * len(keys), 4), squeeze=False)
+    fig, axes = plt.subplots(1, len(keys), figsize=(5.5 * len(keys), 4.2), squeeze=False)
+    what = figure_words(figure)
     for ax, key in zip(axes[0], keys):
         lines: dict[str, dict] = {}
         for r in rows:
-            label = r["pipeline"] + (f" on {r['headset']}" if r["headset"] else "")
+            label = r["pipeline"] + (f" on {r['headset']}" if r["headset"] and r["headset"] != "own" else "")
             lines.setdefault(label, {}).setdefault(r.get(key), []).append(r[figure])
         xs_all = sorted({r.get(key) for r in rows}, key=lambda v: (isinstance(v, str), v))
         numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs_all)
@@ -105,10 +142,12 @@ def write_sweep_plot(rows: list[dict], keys, path: str, figure: str = "view_late
             ax.plot(xs if numeric else [xs_all.index(x) for x in xs], ys, marker="o", label=label)
         if not numeric:
             ax.set_xticks(range(len(xs_all)), [str(x) for x in xs_all], rotation=30, ha="right")
-        ax.set_xlabel(key)
-        ax.set_ylabel(f"{figure} (ms)")
-        others = [k for k in keys if k != key]
-        ax.set_title(f"{figure} against {key}" + (f"\n(mean over {', '.join(others)})" if others else ""), fontsize=9)
+        ax.set_xlabel(f"{key_words(key)}\n[{key}]", fontsize=9)
+        ax.set_ylabel(what)
+        others = [key_words(k).split(" (")[0] for k in keys if k != key]
+        head = what.split(" (")[0]
+        ax.set_title(f"{head[0].upper() + head[1:]} against {key_words(key).split(' (')[0]}"
+                     + (f"\n(mean over {', '.join(others)})" if others else ""), fontsize=9)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()

@@ -38,6 +38,7 @@ import json
 import math
 import os
 import random
+import tempfile
 import tomllib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -54,10 +55,13 @@ from configs.schema import unknown_key
 from latency.schema import SCHEMA
 
 __all__ = ["Spec", "Point", "Registration", "registration_figures", "REGISTRATION_INPUTS", "load_spec", "run_point", "point_row", "run_sweep", "read_results",
-           "write_results", "best_rows", "KEY_COLUMNS", "MAX_POINTS"]
+           "write_results", "run_metadata", "best_rows", "KEY_COLUMNS", "OWN_HEADSET", "MAX_POINTS"]
 
-#: Columns that name a point, besides its grid keys.
-KEY_COLUMNS = ("pipeline", "headset", "seed")
+#: Columns that name a point, besides its grid keys (``overrides``: the ``--set`` items given to
+#: every point, space-separated, "" for none).
+KEY_COLUMNS = ("pipeline", "headset", "seed", "overrides")
+#: The ``headset`` of a point run on its pipeline's own display (the spec names no headsets).
+OWN_HEADSET = "own"
 #: The most points one sweep may have (a typo in a range must not queue a billion runs).
 MAX_POINTS = 100_000
 #: How long to try reaching a ``--scheduler`` before saying it cannot be reached (s).
@@ -97,10 +101,16 @@ class Point:
     frames: int | None
     seed: int
     registration: Registration | None = None
+    overrides: tuple[str, ...] = ()       # the command line's --set KEY=VALUE items, for every point
 
     def sets(self) -> list[str]:
-        """The ``--set KEY=VALUE`` items of this point."""
-        return [f"{k}={_toml(v)}" for k, v in self.values]
+        """The ``--set KEY=VALUE`` items of this point: the grid's values, then ``overrides``."""
+        return [f"{k}={_toml(v)}" for k, v in self.values] + list(self.overrides)
+
+    @property
+    def headset_name(self) -> str:
+        """The row's ``headset``: the spec's name for it, or :data:`OWN_HEADSET`."""
+        return self.headset or OWN_HEADSET
 
     def command(self) -> str:
         """The ``vr-latency budget`` command line whose ``--json`` this point's row holds."""
@@ -181,9 +191,11 @@ def _range(where: str, r: dict[str, Any]) -> list[Any]:
     return [lo + i * step if ints else round(lo + i * step, 12) for i in range(n)]
 
 
-def _point_seed(seed: int, pipeline: str, headset: str, values: Sequence[tuple[str, Any]]) -> int:
+def _point_seed(seed: int, pipeline: str, headset: str, values: Sequence[tuple[str, Any]],
+                overrides: Sequence[str] = ()) -> int:
     """A seed in [0, 2**31) from the sweep's seed and the point's inputs only."""
-    text = json.dumps([seed, pipeline, headset, [[k, _cell(v)] for k, v in values]], sort_keys=True)
+    inputs = [seed, pipeline, headset, [[k, _cell(v)] for k, v in values]] + ([list(overrides)] if overrides else [])
+    text = json.dumps(inputs, sort_keys=True)
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "big") >> 1
 
 
@@ -195,8 +207,10 @@ def _names(where: str, value: Any) -> list[str]:
     return value
 
 
-def load_spec(path: str) -> Spec:
-    """Read and check a sweep spec; every point is loaded once, so a bad value is found now."""
+def load_spec(path: str, sets: Sequence[str] = ()) -> Spec:
+    """Read and check a sweep spec; every point is loaded once, so a bad value is found now.
+    ``sets``: ``KEY.PATH=VALUE`` overrides applied to every point (``--set``); a key the grid
+    sweeps cannot be one of them."""
     if (problem := file_problem(path, "sweep spec")):
         raise LatencyError(path, problem)
     try:
@@ -250,11 +264,17 @@ def load_spec(path: str) -> Spec:
         keep = sorted(random.Random(seed).sample(range(len(combos)), min(sample, len(combos))))
         combos = [combos[i] for i in keep]
     keys = tuple(k for k, _ in axes)
+    overrides = tuple(sets)
+    for item in overrides:
+        key = item.split("=", 1)[0].strip()
+        if key in keys:
+            raise LatencyError(f"--set: {key}", f"is swept by {path}'s grid; --set applies one value to every point")
     points = []
     checked: set[tuple[str, str]] = set()
     for i, (pipeline, headset, *vals) in enumerate(combos):
         values = tuple(zip(keys, vals))
-        p = Point(i, pipeline, headset, values, frames, _point_seed(seed, pipeline, headset, values), reg)
+        p = Point(i, pipeline, headset, values, frames, _point_seed(seed, pipeline, headset, values, overrides), reg,
+                  overrides)
         _check_point(path, p, checked)
         points.append(p)
     return Spec(path, keys, tuple(points))
@@ -325,6 +345,8 @@ def _check_point(path: str, p: Point, checked: set[tuple[str, str]]) -> None:
             at = err.where or ""
             if at.startswith("--set: "):
                 key = at.removeprefix("--set: ")
+                if key not in dict(p.values):           # one of the command line's --set items
+                    raise LatencyError(at, err.what) from None
                 value = dict(p.values).get(key)
                 shown = f" (value {_toml(value)})" if value is not None else ""
                 raise LatencyError(f"{path}: grid.{key}", err.what + shown) from None
@@ -400,7 +422,7 @@ def point_row(p: Point, obj: dict[str, Any]) -> dict[str, Any]:
     """A point's row from its ``budget --json`` object (the object's own pipeline, headset and
     seed are the point's inputs, already columns)."""
     row: dict[str, Any] = {k: _cell(v) for k, v in p.values}
-    row.update(pipeline=p.pipeline, headset=p.headset, seed=p.seed)
+    row.update(pipeline=p.pipeline, headset=p.headset_name, seed=p.seed, overrides=" ".join(p.overrides))
     figures = flatten({k: v for k, v in obj.items() if k not in KEY_COLUMNS})
     row.update(figures)
     return row
@@ -420,9 +442,51 @@ def read_results(path: str) -> list[dict[str, Any]]:
         raise LatencyError(path, f"cannot read as Parquet results ({type(err).__name__}: {err})") from None
 
 
-def write_results(path: str, rows: list[dict[str, Any]], keys: Sequence[str]) -> None:
-    """Write ``rows`` as one Parquet table, columns: grid keys, pipeline, headset, seed, figures
-    (in order of first appearance); written atomically."""
+def run_metadata(spec_path: str, command: str | None = None) -> dict[str, str]:
+    """What a results file records of how it was made (Parquet key-value metadata): the m2p
+    version, the git commit of the source tree when it is a git checkout, the spec's text and
+    the command line."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        m2p_version = version("m2p")
+    except PackageNotFoundError:
+        m2p_version = "unknown"
+    out = {"m2p.version": m2p_version}
+    commit = _git_commit()
+    if commit:
+        out["m2p.git_commit"] = commit
+    try:
+        out["m2p.spec"] = Path(spec_path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        pass
+    out["m2p.spec_path"] = spec_path
+    if command:
+        out["m2p.command"] = command
+    return out
+
+
+def _git_commit() -> str | None:
+    """The commit of the checkout m2p runs from (with ``-dirty`` when it has changes), or None."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return head.stdout.strip() + ("-dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
+
+
+def write_results(path: str, rows: list[dict[str, Any]], keys: Sequence[str],
+                  metadata: dict[str, str] | None = None) -> None:
+    """Write ``rows`` as one Parquet table, columns: grid keys, pipeline, headset, seed,
+    overrides, figures (in order of first appearance; a figure null in every row is left out),
+    ``metadata`` as the file's key-value metadata; written atomically."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -430,21 +494,28 @@ def write_results(path: str, rows: list[dict[str, Any]], keys: Sequence[str]) ->
     for r in rows:
         for k in r:
             names.setdefault(k, None)
+    fixed = set(keys) | set(KEY_COLUMNS)
     columns = {}
     for name in names:
         values = [r.get(name) for r in rows]
+        if name not in fixed and all(v is None for v in values):
+            continue
         try:
             columns[name] = pa.array(values)
         except (pa.ArrowInvalid, pa.ArrowTypeError):      # a key swept over numbers and words
             columns[name] = pa.array([None if v is None else _toml(v) if not isinstance(v, str) else v for v in values])
     table = pa.table(columns)
+    if metadata:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **metadata})
     atomic_write(path, lambda f: pq.write_table(table, f, compression="zstd"), binary=True, error=LatencyError)
 
 
 def run_sweep(spec: Spec, out: str, *, scheduler: str | None = None, workers: int | None = None,
-              resume: bool = False, progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
+              resume: bool = False, progress: Callable[[int, int], None] | None = None,
+              command: str | None = None) -> list[dict[str, Any]]:
     """Run the spec's points not yet in ``out`` (with ``resume``) on Dask and write every row to
-    ``out``; returns the rows in point order. ``progress(done, total)`` after each point."""
+    ``out``; returns the rows in point order. ``progress(done, total)`` after each point;
+    ``command``: the command line, recorded in the file (:func:`run_metadata`)."""
     keys = spec.keys
     done: dict[str, dict[str, Any]] = {}
     if resume and os.path.exists(out):
@@ -462,13 +533,13 @@ def run_sweep(spec: Spec, out: str, *, scheduler: str | None = None, workers: in
     elif progress is not None:
         progress(len(spec.points), len(spec.points))
     ordered = [rows[p.index] for p in spec.points]
-    write_results(out, ordered, keys)
+    write_results(out, ordered, keys, run_metadata(spec.path, command))
     return ordered
 
 
 def _inputs(p: Point) -> dict[str, Any]:
     row: dict[str, Any] = {k: _cell(v) for k, v in p.values}
-    row.update(pipeline=p.pipeline, headset=p.headset, seed=p.seed)
+    row.update(pipeline=p.pipeline, headset=p.headset_name, seed=p.seed, overrides=" ".join(p.overrides))
     if p.registration is not None:
         row.update(p.registration.inputs())
     return row
@@ -484,6 +555,8 @@ def _execute(points: list[Point], scheduler: str | None, workers: int | None,
 
     logging.getLogger("distributed").setLevel(logging.ERROR)
     cluster = None
+    # the embedded cluster's scratch space (spilled data, worker files) in a folder removed after
+    scratch = tempfile.TemporaryDirectory(prefix="m2p-dask-", ignore_cleanup_errors=True)
     try:
         if scheduler:
             try:
@@ -499,7 +572,7 @@ def _execute(points: list[Point], scheduler: str | None, workers: int | None,
             # bench/latency_sweep.py); 64 MiB keeps a point's arrays in the allocator.
             with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 64 * 2**20}):
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
-                                       host="127.0.0.1", silence_logs=logging.CRITICAL)   # a point's error: one line, below
+                                       host="127.0.0.1", silence_logs=logging.CRITICAL, local_directory=scratch.name)   # a point's error: one line, below
             client = Client(cluster)
         try:
             # points go in batches, a few per worker: one task per point spent more on scheduling
@@ -525,6 +598,7 @@ def _execute(points: list[Point], scheduler: str | None, workers: int | None,
     finally:
         if cluster is not None:
             cluster.close()
+        scratch.cleanup()
 
 
 def best_rows(rows: list[dict[str, Any]], by: str = "view_latency_ms.all.mean", n: int = 5) -> list[dict[str, Any]]:
