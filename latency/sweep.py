@@ -570,7 +570,8 @@ def _execute(points: list[Point], scheduler: str | None, workers: int | None,
             # Dask starts workers with MALLOC_TRIM_THRESHOLD_=64 KiB, which hands every freed chunk
             # array back to the OS: a budget point then runs ~1.7x slower than in process (measured,
             # bench/latency_sweep.py); 64 MiB keeps a point's arrays in the allocator.
-            with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 64 * 2**20}):
+            with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 64 * 2**20,
+                                  "temporary-directory": scratch.name}):
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
                                        host="127.0.0.1", silence_logs=logging.CRITICAL, local_directory=scratch.name)   # a point's error: one line, below
             client = Client(cluster)

@@ -84,7 +84,11 @@ def test_local_cluster_and_user_cluster_give_the_same_bytes(tmp_path, cli, local
     rc, out, err = cli("sweep", str(spec), "--scheduler", user_cluster, "--out", str(b))
     assert rc == 0, err
     assert f"wrote {N_POINTS} rows to {b}" in err and "best 5 of 24 points" in out
-    assert a.read_bytes() == b.read_bytes()           # worker count and placement change nothing
+    ta, tb = pq.read_table(a), pq.read_table(b)
+    assert ta.equals(tb)                              # worker count and placement change nothing
+    ma, mb = ta.schema.metadata, tb.schema.metadata   # only the command line differs: the CLI's is recorded
+    assert b"m2p.command" not in ma and mb.pop(b"m2p.command").decode() == f"vr-latency sweep {spec} --scheduler {user_cluster} --out {b}"
+    assert ma == mb and ma[b"m2p.spec"] == spec.read_bytes() and ma[b"m2p.version"]
 
 
 def test_columns_and_rows_equal_budget_json(tmp_path, cli, local_cluster):
@@ -107,8 +111,11 @@ def test_columns_and_rows_equal_budget_json(tmp_path, cli, local_cluster):
         obj = json.loads(text)
         expected = flatten({k: v for k, v in obj.items() if k not in ("pipeline", "headset", "seed")})
         row = rows[p.index]
-        assert {k: row[k] for k in expected} == expected
-        assert all(row[k] is None for k in row if k not in expected and k not in (*spec.keys, "pipeline", "headset", "seed"))
+        assert {k: row.get(k) for k in expected} == expected     # a null figure of every row: no column
+        assert row["overrides"] == ""
+        assert all(row[k] is None for k in row if k not in expected and k not in (*spec.keys, "pipeline", "headset", "seed", "overrides"))
+    nulls = [c for c in table.column_names if all(v is None for v in table.column(c).to_pylist())]
+    assert nulls == []                                # a figure no point has is no column
 
 
 def test_seeds_do_not_depend_on_the_rest_of_the_grid(tmp_path):
@@ -134,13 +141,36 @@ def test_resume_runs_only_the_missing_points(tmp_path, local_cluster):
     assert resumed.read_bytes() == fresh.read_bytes()
 
 
-def test_embedded_cluster_by_default(tmp_path, cli):
-    spec = _spec(tmp_path, SPEC.replace('headsets = ["cv1", "dk2"]\n', "").replace("[60, 90]", "[90]"))
-    rc, out, err = cli("sweep", str(spec), "--workers", "1", "--plot", str(tmp_path / "s.png"))
+def test_embedded_cluster_by_default(tmp_path, cli, monkeypatch):
+    """Results go to the working directory (not the spec's folder), headsets are named ("own":
+    the pipeline's own display), --set applies to every point, Dask's scratch space is removed."""
+    specs, work, scratch = tmp_path / "specs", tmp_path / "work", tmp_path / "tmp"
+    for d in (specs, work, scratch):
+        d.mkdir()
+    spec = _spec(specs, SPEC.replace('headsets = ["cv1", "dk2"]\n', "").replace("[60, 90]", "[90]"))
+    monkeypatch.chdir(work)
+    monkeypatch.setattr("tempfile.tempdir", str(scratch))
+    rc, out, err = cli("sweep", str(spec), "--workers", "1", "--plot", "s.png", "--set", "report.lines=33")
     assert rc == 0, err
-    assert f"wrote 6 rows to {tmp_path / 's.parquet'}\n" in err and f"wrote the plot to {tmp_path / 's.png'}\n" in err
-    assert pq.read_table(tmp_path / "s.parquet").column("headset").to_pylist() == [""] * 6
-    assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "wrote 6 rows to s.parquet\n" in err and "wrote the plot to s.png\n" in err
+    assert sorted(os.listdir(specs)) == ["s.toml"] and sorted(os.listdir(work)) == ["s.parquet", "s.png"]
+    assert os.listdir(scratch) == []                  # the cluster's scratch folder went with it
+    table = pq.read_table(work / "s.parquet")
+    assert table.column("headset").to_pylist() == ["own"] * 6
+    assert table.column("overrides").to_pylist() == ["report.lines=33"] * 6
+    assert table.column("lines").to_pylist() == [33] * 6            # the override reached every point
+    assert (work / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_set_of_a_swept_key_or_a_bad_value_is_one_line(tmp_path, cli):
+    spec = _spec(tmp_path)
+    rc, out, err = cli("sweep", str(spec), "--set", "gpu.draw_ms=3")
+    assert rc == 2 and err == f"error: --set: gpu.draw_ms: is swept by {spec}'s grid; --set applies one value to every point\n"
+    rc, out, err = cli("sweep", str(spec), "--set", "report.lines=4")
+    assert rc == 2 and err.startswith("error: --set: report.lines: ") and err.count("\n") == 1
+    rc, out, err = cli("sweep", str(spec), "--out", str(tmp_path / "no" / "x.parquet"))
+    assert rc == 2 and err == f"error: --out: {tmp_path / 'no' / 'x.parquet'}: no such folder '{tmp_path / 'no'}'\n"
+    assert sorted(os.listdir(tmp_path)) == ["s.toml"]
 
 
 @pytest.mark.parametrize("text, line", [
