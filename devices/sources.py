@@ -10,6 +10,8 @@ Drivers are imported only when named, so trace replay works without them.
 
 from __future__ import annotations
 
+import os
+import re
 from urllib.parse import parse_qsl, urlencode
 
 from devices.errors import DeviceError
@@ -53,5 +55,9 @@ def open_source(spec: str, *, speed: float = 1.0, fast: bool = False, loop: bool
         from devices import serial_imu  # noqa: PLC0415
 
         return serial_imu.open_serial_source(url, framing)
+    kind = re.match(r"([A-Za-z][A-Za-z0-9+-]*):", spec)
+    if kind and not os.path.exists(spec):          # "bogus:thing" names a kind of tracker, not a file
+        raise SourceSpecError(spec, f"unknown tracker kind {kind[1]!r}: a source is dk1, dk2, "
+                                    "serial:URL?framing=teapot|hatire, or a trace file")
     trace = load_trace(spec, format=format, repair_time=repair_time)
     return ReplaySource(trace, speed=speed, fast=fast, loop=loop)

@@ -170,7 +170,14 @@ def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
             results.append(res)
             bar.next()
         if renderer is not None:
-            renderer.write(results)
+            written = renderer.write(results)
+            for res in results:         # what the images say, and where they are (stderr: stdout stays clean)
+                e = res.image_error
+                print(f"{res.pipeline}: image error {e['mae_255']['p50']:.2f}/255 p50, {e['mae_255']['p95']:.2f} p95; "
+                      f"PSNR {e['psnr_db']['p50']:.1f} dB p50, {e['psnr_db']['p5']:.1f} p5 (the worst 5 %), "
+                      f"{e['refreshes']} refreshes", file=sys.stderr)
+            for path in written:
+                print(f"wrote {path}", file=sys.stderr)
     finally:
         bar.close()
         if renderer is not None:

@@ -32,8 +32,9 @@ left is registration error plus resampling.
 Files written to DIR when the run ends (nothing before; a failed run leaves none of them):
 ``image-error.json`` (per pipeline, per refresh: refresh, time in the trace, mae_255, psnr_db,
 the mean analytic registration error), ``strip-<pipeline>.png`` (``STRIP_REFRESHES`` refreshes
-of the left eye: shown | truth | difference × 4), ``video-<pipeline>.mp4`` (PyAV, H.264: the first
-``VIDEO_SECONDS`` s at the display's rate, shown beside truth, both eyes).
+of the left eye: shown | truth | difference × 4, labelled, each row with its refresh, time and
+error), ``video-<pipeline>.mp4`` (PyAV, H.264: the first ``VIDEO_SECONDS`` s at the display's
+rate, shown beside truth, both eyes, each panel named in a bar over it).
 """
 
 from __future__ import annotations
@@ -81,7 +82,48 @@ def check_out_dir(out: str) -> Path:
         raise LatencyError(out, "--out must be a folder, this is a file")
     if not p.exists() and not p.resolve().parent.is_dir():
         raise LatencyError(out, f"--out: its parent folder {p.resolve().parent} does not exist")
+    try:                                        # made now: a folder that cannot be made fails before the run
+        p.mkdir(exist_ok=True)
+    except OSError as err:
+        raise LatencyError(out, f"--out: cannot make the folder ({err.strerror or err})") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise LatencyError(out, "--out: the folder is not writable")
     return p
+
+
+LABEL_PX = 18
+"""Height of a label bar over the strip's columns, its rows and the video's panels (even: H.264)."""
+DIFF_GAIN = 4
+"""The strip's difference column: |shown - truth| times this."""
+
+
+def label_bar(spans: list[tuple[int, int, str]], width: int, height: int = LABEL_PX) -> np.ndarray:
+    """A dark (height, width, 3) uint8 bar with each text centred over its span of columns (x0, x1)."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    img = Image.new("RGB", (width, height), (32, 32, 32))
+    draw = ImageDraw.Draw(img)
+    font = ImageFont.load_default(size=max(8, height - 6))
+    for x0, x1, text in spans:
+        box = draw.textbbox((0, 0), text, font=font)
+        x = x0 + max(2, (x1 - x0 - (box[2] - box[0])) // 2) if x1 - x0 > box[2] - box[0] else x0 + 2
+        draw.text((x, (height - (box[3] - box[1])) // 2 - box[1]), text, fill=(235, 235, 235), font=font)
+    return np.asarray(img)
+
+
+def strip_image(strip: list[tuple[np.ndarray, np.ndarray, dict]], title: str) -> np.ndarray:
+    """The strip PNG: a title bar, "shown", "truth", "difference (xN)" over the columns, and over
+    each row its refresh, time in the trace, image error and mean registration error."""
+    h, w = strip[0][0].shape[:2]
+    width = 3 * w
+    parts = [label_bar([(0, width, title)], width),
+             label_bar([(0, w, "shown"), (w, 2 * w, "truth"), (2 * w, 3 * w, f"difference (x{DIFF_GAIN})")], width)]
+    for a, b, rec in strip:
+        text = (f"refresh {rec['refresh']} at {rec['t_s']:.3f} s: image error {rec['mae_255']:.1f}/255, "
+                f"PSNR {rec['psnr_db']:.1f} dB; registration error {rec['registration_error_deg_mean']:.2f}° (mean)")
+        diff = np.clip(DIFF_GAIN * np.abs(a.astype(int) - b.astype(int)), 0, 255).astype(np.uint8)
+        parts += [label_bar([(0, width, text)], width), np.concatenate([a, b, diff], axis=1)]
+    return np.concatenate(parts, axis=0)
 
 
 def _even(x: float) -> int:
@@ -158,7 +200,7 @@ class _Run:
         self.eyes = [np.array([-EYE_OFFSET_M, 0.0, 0.0]), np.array([EYE_OFFSET_M, 0.0, 0.0])][: r.eyes]
         self.frames: dict[int, list] = {}      # frame id -> per eye: EyeTextures (warped) or colour array (no warp)
         self.records: list[dict] = []
-        self.strip: list[tuple[np.ndarray, np.ndarray]] = []
+        self.strip: list[tuple[np.ndarray, np.ndarray, dict]] = []
         self.strip_at: set[int] = set()
         self.video = None
         self.video_left = 0
@@ -255,9 +297,10 @@ class _Run:
                    "registration_error_deg_mean": round(float(np.degrees(c.error[i]).mean()), 5)}
             self.records.append(rec)
             if row in self.strip_at:
-                self.strip.append((shown_eyes[0][..., :3].copy(), truth_eyes[0][..., :3].copy()))
+                self.strip.append((shown_eyes[0][..., :3].copy(), truth_eyes[0][..., :3].copy(), rec))
             if self.video is not None and self.video_left > 0:
-                self._encode(np.concatenate([*shown_eyes, *truth_eyes], axis=1)[..., :3])
+                self._encode(np.concatenate([self._video_labels,
+                                             np.concatenate([*shown_eyes, *truth_eyes], axis=1)[..., :3]], axis=0))
 
     def _warped(self, c: Chunk, s, i: int, e_i: int, eye: np.ndarray, poses: dict) -> np.ndarray:
         cfg, log = self.cfg, self.r_log
@@ -310,7 +353,11 @@ class _Run:
         self._container = av.open(str(self.video_path), mode="w", format="mp4")
         rate = Fraction(self.cfg.display.refresh_hz).limit_denominator(1000)
         stream = self._container.add_stream("libx264", rate=rate)
-        stream.width, stream.height = 4 * d.width_px if len(self.eyes) == 2 else 2 * d.width_px, d.height_px
+        panels = ([f"shown, {e} eye" for e in ("left", "right")] + [f"truth, {e} eye" for e in ("left", "right")]
+                  if len(self.eyes) == 2 else ["shown", "truth"])
+        self._video_labels = label_bar([(i * d.width_px, (i + 1) * d.width_px, t) for i, t in enumerate(panels)],
+                                       len(panels) * d.width_px)
+        stream.width, stream.height = len(panels) * d.width_px, d.height_px + LABEL_PX
         stream.pix_fmt = "yuv420p"
         stream.options = {"crf": "18"}
         self.video = stream
@@ -402,13 +449,16 @@ class Renderer:
         mae = np.array([x["mae_255"] for x in run.records])
         psnr = np.array([x["psnr_db"] for x in run.records])
 
-        def s(x: np.ndarray) -> dict:
-            return {"p50": round(float(np.percentile(x, 50)), 4), "p95": round(float(np.percentile(x, 95)), 4), "mean": round(float(x.mean()), 4)}
-        return {"mae_255": s(mae), "psnr_db": s(psnr), "refreshes": len(run.records),
+        def s(x: np.ndarray, tail: int) -> dict:
+            """p50, the bad tail (``p95`` of an error, ``p5`` of PSNR, whose worst is its low end), mean."""
+            return {"p50": round(float(np.percentile(x, 50)), 4), f"p{tail}": round(float(np.percentile(x, tail)), 4),
+                    "mean": round(float(x.mean()), 4)}
+        return {"mae_255": s(mae, 95), "psnr_db": s(psnr, 5), "refreshes": len(run.records),
                 "size_px": [run.display.width_px, run.display.height_px], "eyes": len(run.eyes)}
 
-    def write(self, results: list[Result]) -> None:
-        """Write image-error.json and the PNG strips, and move the finished videos into place."""
+    def write(self, results: list[Result]) -> list[Path]:
+        """Write image-error.json and the PNG strips, and move the finished videos into place;
+        returns the files written."""
         from io import BytesIO
         from PIL import Image
 
@@ -421,16 +471,18 @@ class Renderer:
         for run in self.runs:
             if not run.strip:
                 continue
-            rows = [np.concatenate([a, b, np.clip(4 * np.abs(a.astype(int) - b.astype(int)), 0, 255).astype(np.uint8)], axis=1) for a, b in run.strip]
             png = BytesIO()
-            Image.fromarray(np.concatenate(rows, axis=0)).save(png, format="PNG")
+            Image.fromarray(strip_image(run.strip, f"{run.cfg.name}, left eye")).save(png, format="PNG")
             files.append((self.out / f"strip-{_safe(run.cfg.name)}.png", lambda f, data=png.getvalue(): f.write(data), True))
         atomic_write_many(files, error=LatencyError)
+        written: list[Path] = []
         for run in self.runs:
             if run.video_path is not None and run.video_path.exists():
                 os.replace(run.video_path, self.out / f"video-{_safe(run.cfg.name)}.mp4")
                 run.video_path = None
+                written.append(self.out / f"video-{_safe(run.cfg.name)}.mp4")
         self._written = True
+        return [path for path, _w, _b in files] + written
 
     def close(self) -> None:
         """Release GL resources; remove unfinished videos (nothing is left half-written)."""

@@ -66,9 +66,13 @@ def test_cli_render_writes_json_strip_and_video(cli, tmp_path: Path) -> None:
                           "--render", "--out", str(out), "--json")
     assert rc == 0, err
     o = json.loads(stdout)["pipelines"][0]["image_error"]
-    for k in ("mae_255", "psnr_db"):
-        assert list(o[k]) == ["p50", "p95", "mean"]
+    assert list(o["mae_255"]) == ["p50", "p95", "mean"]       # an error's bad tail is high
+    assert list(o["psnr_db"]) == ["p50", "p5", "mean"]        # PSNR's is low: the worst 5 %
+    assert o["psnr_db"]["p5"] <= o["psnr_db"]["p50"] and o["mae_255"]["p95"] >= o["mae_255"]["p50"]
     assert sorted(p.name for p in out.iterdir()) == ["image-error.json", "strip-timewarp.png", "video-timewarp.mp4"]
+    for name in ("image-error.json", "strip-timewarp.png", "video-timewarp.mp4"):
+        assert f"wrote {out / name}\n" in err                  # says where each file went
+    assert f"timewarp: image error {o['mae_255']['p50']:.2f}/255 p50" in err and f"{o['psnr_db']['p5']:.1f} p5" in err
     per = json.loads((out / "image-error.json").read_text())["pipelines"][0]["refreshes"]
     assert len(per) == json.loads(stdout)["pipelines"][0]["refreshes"]
     import av
@@ -94,3 +98,22 @@ def test_every_kind_of_pipeline_renders_in_the_order_of_its_analytic_error(rende
     image = [_mae(r) for r in got]
     assert analytic == sorted(analytic, reverse=True), analytic
     assert np.argsort(analytic).tolist() == np.argsort(image).tolist(), (analytic, image)
+
+
+def test_strip_and_video_labels_are_drawn_over_their_columns() -> None:
+    """Every label bar carries text over each of its spans (bright pixels on the dark bar), and
+    the strip is the title, the column names, then a caption over every row."""
+    from latency.registration_render import LABEL_PX, label_bar, strip_image
+
+    bar = label_bar([(0, 100, "shown"), (100, 200, "truth"), (200, 300, "")], 300)
+    lit = (bar.max(axis=2) > 128)
+    assert bar.shape == (LABEL_PX, 300, 3)
+    assert lit[:, :100].any() and lit[:, 100:200].any() and not lit[:, 200:].any()   # empty text: nothing drawn
+    a = np.full((20, 100, 3), 200, np.uint8)
+    rec = {"refresh": 3, "t_s": 1.25, "mae_255": 2.0, "psnr_db": 30.0, "registration_error_deg_mean": 0.1}
+    img = strip_image([(a, a, rec), (a, np.zeros_like(a), rec)], "timewarp, left eye")
+    assert img.shape == (2 * LABEL_PX + 2 * (LABEL_PX + 20), 300, 3)
+    rows = img[2 * LABEL_PX + LABEL_PX:][:20]
+    assert (rows[:, 200:] == 0).all()                                       # equal images: no difference
+    second = img[-20:]
+    assert (second[:, 200:] == 255).all()                                   # 4 x 200, clipped

@@ -100,6 +100,8 @@ BAD = [
     (lambda t: ["--trace", str(ROOT / "data" / "head" / "mmsys18-user1-euler.txt")], "not a Corbillon head-movement header"),
     (lambda t: ["--trace", str(TRACE), "--predict", "kalman"], "argument --predict: invalid choice: 'kalman'"),
     (lambda t: ["--trace", str(TRACE), "--render"], "error: --render: needs --out DIR"),
+    (lambda t: ["--trace", str(TRACE), "--seconds", "1", "--render", "--out", "/proc/nope"], "/proc/nope: --out: cannot make the folder"),
+    (lambda t: ["--trace", str(TRACE), "--stats", "p50,p42"], "error: --stats: unknown statistic 'p42'"),
     (lambda t: ["--trace", str(TRACE), "--seconds", "-1"], "error: --seconds: must be > 0 s"),
     (lambda t: ["--trace", str(TRACE), "--set", "sensor.noise_deg=-1"], "sensor.noise_deg: must be >= 0"),
 ]
