@@ -303,9 +303,13 @@ class Result:
 
     def to_json(self) -> dict:
         """The JSON object of ``vr-latency registration --json`` for this pipeline."""
+        from latency.report import scan_edges
+
+        first_edge, last_edge = scan_edges(self.cfg)
         out = {
             "pipeline": self.pipeline,
             "headset": self.cfg.headset,
+            "scan": {"direction": self.cfg.scanout.direction, "first_edge": first_edge, "last_edge": last_edge},
             "registration_error_deg": self.error_deg,
             "registration_error_px": self.error_px,
             "view_latency_ms": self.view_latency_ms,

@@ -19,7 +19,7 @@ from collections.abc import Callable
 
 from latency.errors import LatencyError
 from latency.registration import POSITIONS, Result, registration
-from latency.report import markdown, scan_edges, scan_order
+from latency.report import markdown, scan_order
 from latency.textable import output_width, render
 from latency.trace_input import PREDICTORS, load_input
 
@@ -122,16 +122,7 @@ def report_json(results: list[Result], sets: list[str]) -> dict:
     r = results[0]
     return {"trace": r.trace, "span_s": [round(r.start_s, 6), round(r.end_s, 6)], "predictor": r.predictor,
             "headset": r.cfg.headset, "overrides": list(sets), "positions": list(POSITIONS),
-            "pipelines": [_with_scan(x) for x in results]}
-
-
-def _with_scan(r: Result) -> dict:
-    """A pipeline's JSON object with ``scan``: its direction and the panel edges of the first
-    and last line (the ``first``/``middle``/``last`` keys are along the scan)."""
-    first_edge, last_edge = scan_edges(r.cfg)
-    out = r.to_json()
-    scan = {"direction": r.cfg.scanout.direction, "first_edge": first_edge, "last_edge": last_edge}
-    return {k: v for k, v in [*list(out.items())[:2], ("scan", scan), *list(out.items())[2:]]}
+            "pipelines": [x.to_json() for x in results]}
 
 
 def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:

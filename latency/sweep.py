@@ -329,9 +329,10 @@ def _trace(path: str):
 def registration_figures(obj: dict[str, Any]) -> dict[str, Any]:
     """A pipeline's object of ``vr-latency registration --json`` (``pipelines[i]``) as row
     columns: ``registration_error_deg.all.p99``, ...; its other figures under ``registration.``
-    (``registration.view_latency_ms.all.mean``: not the budget's own view latency)."""
+    (``registration.view_latency_ms.all.mean``: not the budget's own view latency); its ``scan``
+    is the budget's (``scan.direction``, ``scan.first_edge``...), not repeated."""
     out = {k if k.startswith("registration_") else f"registration.{k}": v
-           for k, v in obj.items() if k not in ("pipeline", "headset")}
+           for k, v in obj.items() if k not in ("pipeline", "headset", "scan")}
     return flatten(out)
 
 

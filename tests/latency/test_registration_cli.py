@@ -63,6 +63,7 @@ def test_json_has_the_issue_keys(cli) -> None:
             assert list(p[key]) == POS and all(list(p[key][q]) == STATS for q in POS)
         assert p["refreshes"] == pytest.approx(20 * 62.5, abs=5) and 0 < p["frames"] <= p["refreshes"] + 2
         assert p["registration_error_px"]["all"]["p99"] == pytest.approx(p["registration_error_deg"]["all"]["p99"] * p["px_per_deg"], rel=1e-3)
+        assert p["scan"] == {"direction": "top-to-bottom", "first_edge": "top", "last_edge": "bottom"}
     vs, tw = o["pipelines"]
     assert tw["registration_error_deg"]["all"]["p99"] < vs["registration_error_deg"]["all"]["p99"]
 
@@ -114,3 +115,27 @@ def test_bad_input_is_one_line_and_exit_2(cli, tmp_path: Path, args, what: str) 
     assert rc == 2 and out == ""
     assert err.startswith("error: ") and err.count("\n") == 1 and what in err, err
     assert not plot.exists()
+
+
+def test_dk2_json_and_table_say_where_the_first_line_is(cli, monkeypatch) -> None:
+    """DK2 scans right to left: ``first`` is the right edge's line, whose error is the smallest
+    under time warp (its pose is the freshest); the table at 80 columns names it, one line each."""
+    rc, out, err = cli("registration", "timewarp", "vsync", "--trace", str(TRACE), "--seconds", "5", "--headset", "dk2", "--json")
+    assert rc == 0, err
+    tw = json.loads(out)["pipelines"][0]
+    assert tw["scan"] == {"direction": "right-to-left", "first_edge": "right", "last_edge": "left"}
+    e = tw["registration_error_deg"]
+    assert e["first"]["p99"] < e["middle"]["p99"] < e["last"]["p99"]
+    monkeypatch.setenv("COLUMNS", "80")
+    rc, out, err = cli("registration", "--trace", str(TRACE), "--seconds", "5", "--headset", "dk2")
+    lines = out.splitlines()
+    assert rc == 0 and max(len(x) for x in lines) <= 80
+    assert "first (right)" in out and "last (left)" in out
+    for name in ARTICLE_ORDER:                                   # one line per strategy, the name whole
+        assert sum(line.startswith(name.split("/")[1] + " ") for line in lines) == 1
+    rc, wide, err = cli("registration", "timewarp", "--trace", str(TRACE), "--seconds", "5", "--headset", "dk2", "--wide")
+    assert rc == 0 and "error p50 °" in wide and "error max °" in wide
+    monkeypatch.delenv("COLUMNS")
+    rc, piped, err = cli("registration", "--trace", str(TRACE), "--seconds", "5", "--stats", "p50,p95,p99,max")
+    assert rc == 0 and max(len(x) for x in piped.splitlines()) > 100     # a pipe gets the whole row
+    assert all(line == line.rstrip() for line in piped.splitlines())     # no padding
