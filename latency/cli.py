@@ -54,7 +54,8 @@ ARTICLE_ORDER = (
 
 
 class _Progress:
-    """A progress bar on stderr that appears only once the command has run for a second."""
+    """A progress bar on stderr that appears only once the command has run for a second, and
+    only on a terminal."""
 
     def __init__(self, total: int, clock=time.perf_counter, console: Console | None = None, label: str = "simulating") -> None:
         self._label = label
@@ -72,8 +73,12 @@ class _Progress:
 
     def update(self, fraction: float) -> None:
         if self._bar is None and self._clock() - self._t0 > 1.0:
+            if self._console is None:
+                self._console = Console(stderr=True)
+            if not self._console.is_terminal:   # a bar in a file or pipe is only a stray blank line
+                return
             self._bar = Progress(TextColumn(self._label), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                                 TimeRemainingColumn(), console=self._console or Console(stderr=True), transient=True)
+                                 TimeRemainingColumn(), console=self._console, transient=True)
             self._bar.start()
             self._task = self._bar.add_task("sim", total=self._total)
         if self._bar is not None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import textwrap
 from collections.abc import Callable
@@ -65,6 +66,8 @@ def add_parser(sub, formatter: type, common: Callable[..., None], epilog: Callab
                    "(default p99: fits 80 columns)")
     r.add_argument("--wide", action="store_true", help="the same as --stats p50,p95,p99,max (about 150 columns)")
     r.add_argument("--plot", metavar="FILE.png", help="write heat maps of error by scanline and time, distributions, and head speed to a PNG")
+    r.add_argument("--vmax", type=float, metavar="DEG", help="with --plot: the top of the heat maps' colour scale, "
+                   "degrees (default: the run's largest, the same for every strategy)")
     r.add_argument("--render", action="store_true", help="put the real compositor in the loop: render, warp and compare images (needs --out)")
     r.add_argument("--out", metavar="DIR", help="with --render: folder for the per-refresh image error JSON, a PNG strip and an MP4")
     return r
@@ -134,6 +137,10 @@ def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
     if args.seed is not None and args.seed < 0:
         raise LatencyError("--seed", f"must be >= 0, got {args.seed}")
     stats = parse_stats(args.stats, args.wide)
+    if args.vmax is not None and not (args.vmax > 0 and math.isfinite(args.vmax)):
+        raise LatencyError("--vmax", f"must be > 0 degrees, got {args.vmax!r}")
+    if args.vmax is not None and not args.plot:
+        raise LatencyError("--vmax", "is for --plot's heat maps; add --plot FILE.png")
     if args.render:
         from latency.registration_render import check_out_dir
         check_out_dir(args.out)
@@ -175,7 +182,8 @@ def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
             renderer.close()
     if args.plot:
         from latency.registration_plot import write_plot
-        write_plot(results, args.plot, sets=list(args.sets))
+        write_plot(results, args.plot, sets=list(args.sets), vmax=args.vmax)
+        print(f"wrote the plot to {args.plot}", file=sys.stderr)
     if args.json:
         sys.stdout.write(json.dumps(report_json(results, list(args.sets)), indent=2) + "\n")
         return 0

@@ -75,6 +75,7 @@ def test_table_markdown_and_plot(cli, tmp_path: Path) -> None:
     for name in ARTICLE_ORDER:
         assert f"\n{name.split('/')[1]} " in out
     assert "Oculus Rift CV1" in out and plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert err == f"wrote the plot to {plot}\n"
     rc, out, err = cli("registration", "timewarp", "--trace", str(TRACE), "--seconds", "5", "--markdown", "--set", "warp.interpolate_scanlines=false")
     assert rc == 0, err
     assert out.count("\n| timewarp |") == 1 and "warp.interpolate_scanlines=false" in out
@@ -103,6 +104,7 @@ BAD = [
     (lambda t: ["--trace", str(TRACE), "--render"], "error: --render: needs --out DIR"),
     (lambda t: ["--trace", str(TRACE), "--seconds", "1", "--render", "--out", "/proc/nope"], "/proc/nope: --out: cannot make the folder"),
     (lambda t: ["--trace", str(TRACE), "--stats", "p50,p42"], "error: --stats: unknown statistic 'p42'"),
+    (lambda t: ["--trace", str(TRACE), "--vmax", "-1"], "error: --vmax: must be > 0 degrees, got -1.0"),
     (lambda t: ["--trace", str(TRACE), "--seconds", "-1"], "error: --seconds: must be > 0 s"),
     (lambda t: ["--trace", str(TRACE), "--set", "sensor.noise_deg=-1"], "sensor.noise_deg: must be >= 0"),
 ]
