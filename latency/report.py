@@ -182,7 +182,8 @@ def stage_table(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()
     """The one-pipeline table as text, fitted to ``width`` (None: as wide as it needs)."""
     f = _fig(b)
     header, rows = stage_rows(f)
-    return render(title(f, overrides), header, rows, notes=notes(f) + legend(), width=width)
+    return render(title(f, overrides), header, rows, notes=notes(f) + legend(), width=width,
+                  rule_after=(len(f.stages) - 1,))
 
 
 def summary_rows(budgets: list[Budget | Figures], check: bool = True) -> tuple[list[str], list[list[str]]]:
@@ -249,7 +250,7 @@ def compare_title(a: Budget | Figures, b: Budget | Figures, overrides: list[str]
 def compare_table(a: Budget | Figures, b: Budget | Figures, overrides: list[str] | tuple[str, ...] = (),
                   width: int | None = None) -> str:
     header, rows = compare_rows(a, b)
-    return render(compare_title(a, b, overrides), header, rows, notes=legend(), width=width)
+    return render(compare_title(a, b, overrides), header, rows, notes=legend(), width=width, rule_after=(4,))
 
 
 def markdown(header: list[str], rows: list[list[str]], title: str = "", notes_: list[str] | tuple[str, ...] = ()) -> str:

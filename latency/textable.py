@@ -38,7 +38,7 @@ def wrap(text: str, width: int | None, indent: str = "") -> list[str]:
     """``text`` wrapped at ``width`` between words (never inside a name or at a hyphen); one
     line when ``width`` is None."""
     if width is None:
-        return [indent + text]
+        return [(indent + text).rstrip()]
     return textwrap.wrap(text, width=max(20, width), initial_indent=indent, subsequent_indent=indent + "  ",
                          break_long_words=False, break_on_hyphens=False) or [""]
 
@@ -49,11 +49,12 @@ def _widths(header: list[list[str]], rows: list[list[str]]) -> list[int]:
 
 def render(title: str, header: Sequence[str], rows: Sequence[Sequence[str]], notes: Sequence[str] = (),
            width: int | None = None, text_columns: int = 1, optional: Sequence[int] = (),
-           what: dict[int, str] | None = None) -> str:
+           what: dict[int, str] | None = None, rule_after: Sequence[int] = ()) -> str:
     """The table as text. ``header`` cells may hold several lines (``\\n``, bottom-aligned);
     the first ``text_columns`` columns are left-aligned, the others right-aligned.
     ``width``: fit to it (see the module); ``optional``: indices of the columns that may be left
-    out, in the order they go; ``what``: how to name a left-out column (default its header)."""
+    out, in the order they go; ``what``: how to name a left-out column (default its header);
+    ``rule_after``: row indices followed by a rule (a total below its parts)."""
     heads = [h.split("\n") for h in header]
     body = [list(r) for r in rows]
     keep = list(range(len(heads)))
@@ -77,8 +78,12 @@ def render(title: str, header: Sequence[str], rows: Sequence[Sequence[str]], not
 
     out = wrap(title, width) if title else []
     out += [line([h[d] for h in heads]) for d in range(depth)]
-    out.append(GAP.join("-" * n for n in w))
-    out += [line(r) for r in body]
+    rule = GAP.join("-" * n for n in w)
+    out.append(rule)
+    for i, r in enumerate(body):
+        out.append(line(r))
+        if i in rule_after and i < len(body) - 1:
+            out.append(rule)
     extra = list(notes)
     if dropped:
         extra.insert(0, f"left out to fit {width} columns: {', '.join(dropped)} (a wider terminal or "
