@@ -32,11 +32,13 @@ def write_plot(budgets: list, path: str, gantt_frames: int = 3) -> None:
     rows = len(figs)
     fig, axes = plt.subplots(rows, 2, figsize=(13, 3.4 * rows), squeeze=False)
     for (ax_d, ax_g), f in zip(axes, figs):
-        ax_d.bxp(f.bands, showfliers=False)
         first, last = scan_edges(f.cfg)
-        ax_d.set_xticks(range(1, len(f.bands) + 1), [str(i + 1) for i in range(len(f.bands))])
-        ax_d.set_xlabel(f"group of sampled lines, image order (1 = {first if first in ('top', 'left') else last} edge; "
-                        f"scanned {f.cfg.scanout.direction.replace('-', ' ')})", fontsize=8)
+        # Figures.bands are in image order: drawn along the scan, group 1 the first scanned
+        along = f.bands[::-1] if f.cfg.scanout.direction in ("bottom-to-top", "right-to-left") else f.bands
+        ax_d.bxp(along, showfliers=False)
+        ax_d.set_xticks(range(1, len(along) + 1), [str(i + 1) for i in range(len(along))])
+        ax_d.set_xlabel(f"group of sampled lines along the scan (1 = first, at the {first} edge; {len(along)} = last, "
+                        f"at the {last})", fontsize=8)
         ax_d.set_ylabel("view latency (ms)")
         ax_d.set_title(f"{f.cfg.name}: view latency per group of lines, {f.refreshes} refreshes\n"
                        "(box: quartiles and median, whiskers p1–p99)", fontsize=9)
