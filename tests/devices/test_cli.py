@@ -155,6 +155,18 @@ def test_bad_rows_are_one_line_errors(tmp_path: Path, argv: list[str], capsys) -
     assert not list(tmp_path.glob("o.*"))
 
 
+def test_record_names_an_unknown_tracker_kind(tmp_path: Path, capsys) -> None:
+    """'bogus:thing' is a kind of tracker m2p does not know, not a missing file; a file whose
+    name has a colon is still a trace."""
+    assert main(["record", "bogus:thing", "--out", str(tmp_path / "o.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err == ("error: bogus:thing: unknown tracker kind 'bogus': a source is dk1, dk2, "
+                   "serial:URL?framing=teapot|hatire, or a trace file\n")
+    assert main(["record", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "o.csv")]) == 2
+    assert "no such file" in capsys.readouterr().err            # a plain missing file still says so
+    assert not list(tmp_path.glob("o.*"))
+
+
 XIO = "{data}/xio-excerpt.csv"
 
 
