@@ -346,4 +346,5 @@ def sweep_table(rows: list[dict[str, Any]], keys: tuple[str, ...] | list[str], n
     k = len(keys)
     return render(f"best {len(best)} of {len(rows)} points (lowest mean view latency, every line; ms)", header, body,
                   width=width, text_columns=2, optional=(k + 5, k + 4, k + 3, 1),
-                  what={k + 5: "content age", k + 4: "action latency", k + 3: "view p99", 1: "headset"})
+                  what={k + 5: "content age", k + 4: "action latency", k + 3: "view p99", 1: "headset"},
+                  hint="a wider terminal shows them; the Parquet file has every figure")

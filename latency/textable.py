@@ -49,12 +49,14 @@ def _widths(header: list[list[str]], rows: list[list[str]]) -> list[int]:
 
 def render(title: str, header: Sequence[str], rows: Sequence[Sequence[str]], notes: Sequence[str] = (),
            width: int | None = None, text_columns: int = 1, optional: Sequence[int] = (),
-           what: dict[int, str] | None = None, rule_after: Sequence[int] = ()) -> str:
+           what: dict[int, str] | None = None, rule_after: Sequence[int] = (),
+           hint: str = "a wider terminal or --markdown shows them") -> str:
     """The table as text. ``header`` cells may hold several lines (``\\n``, bottom-aligned);
     the first ``text_columns`` columns are left-aligned, the others right-aligned.
     ``width``: fit to it (see the module); ``optional``: indices of the columns that may be left
     out, in the order they go; ``what``: how to name a left-out column (default its header);
-    ``rule_after``: row indices followed by a rule (a total below its parts)."""
+    ``rule_after``: row indices followed by a rule (a total below its parts); ``hint``: where
+    the left-out columns can be seen."""
     heads = [h.split("\n") for h in header]
     body = [list(r) for r in rows]
     keep = list(range(len(heads)))
@@ -86,8 +88,7 @@ def render(title: str, header: Sequence[str], rows: Sequence[Sequence[str]], not
             out.append(rule)
     extra = list(notes)
     if dropped:
-        extra.insert(0, f"left out to fit {width} columns: {', '.join(dropped)} (a wider terminal or "
-                        "--markdown shows them)")
+        extra.insert(0, f"left out to fit {width} columns: {', '.join(dropped)} ({hint})")
     for n in extra:
         out += wrap(n, width)
     return "\n".join(out) + "\n"

@@ -78,3 +78,19 @@ def test_commands_fit_80_columns_and_a_pipe_gets_whole_lines(cli, monkeypatch, a
         assert "Late frame input sampled view bypass" in piped and "left out" not in piped
         for name in ("minimal-gpu-buffering", "late-input-view-bypass", "late-frame-scheduling"):
             assert any(line.startswith(name + " ") for line in out.splitlines())
+
+
+def test_sweep_best_points_keep_the_swept_keys_at_80_columns():
+    from latency.report import sweep_table
+
+    rows = [{"pipeline": "carmack/late-frame-scheduling", "headset": "cv1", "display.refresh_hz": 90 + i,
+             "gpu.draw_ms": 2.0 + i, "view_latency_ms.all.mean": 10.0 + i, "view_latency_ms.all.p99": 12.0,
+             "action_latency_ms.all.mean": 30.0, "content_age_ms.all.mean": 28.0} for i in range(6)]
+    text = sweep_table(rows, ["display.refresh_hz", "gpu.draw_ms"], width=80)
+    lines = text.splitlines()
+    assert max(len(x) for x in lines) <= 80
+    header = next(line for line in lines if line.startswith("pipeline"))
+    assert "display.refresh_hz" in header and "gpu.draw_ms" in header and "view" in header
+    assert "left out to fit 80 columns: content age, action latency, view p99" in text.replace("\n  ", " ")
+    assert "the Parquet file has every figure" in text.replace("\n  ", " ")
+    assert all(h in sweep_table(rows, ["display.refresh_hz", "gpu.draw_ms"]) for h in ("action", "age", "view p99"))
