@@ -1,4 +1,4 @@
-"""Reports of measured budgets: JSON objects, rich tables, markdown tables, comparisons, the
+"""Reports of measured budgets: JSON objects, text tables (latency/textable.py), markdown tables, comparisons, the
 per-refresh CSV, and the legend saying what each figure is.
 
 Reports read :class:`latency.metrics.Figures` (a :class:`~latency.metrics.Budget` is converted),
