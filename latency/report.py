@@ -1,5 +1,5 @@
-"""Reports of measured budgets: JSON objects, text tables (latency/textable.py), markdown tables, comparisons, the
-per-refresh CSV, and the legend saying what each figure is.
+"""Reports of measured budgets: JSON objects, text tables (latency/textable.py), markdown tables,
+comparisons, the per-refresh CSV, and the legend saying what each figure is.
 
 Reports read :class:`latency.metrics.Figures` (a :class:`~latency.metrics.Budget` is converted),
 so a run of a million refreshes reports like one of sixty. All figures are milliseconds, rounded
