@@ -113,7 +113,9 @@ def test_help_teaches_examples_names_units_and_where_the_keys_are(capsys, argv):
     text = capsys.readouterr().out
     assert exit_.value.code == 0
     prog = " ".join(("vr-latency", *argv))
-    examples = text.split("examples:\n", 1)[1].split("\n\n", 1)[0].splitlines()
+    lines = text.split("examples:\n", 1)[1].split("\n\n", 1)[0].splitlines()
+    # a long example goes on over lines ending in a backslash (every help fits 80 columns)
+    examples = [x for i, x in enumerate(lines) if i == 0 or not lines[i - 1].endswith("\\")]
     assert examples and all(line.startswith(f"  {prog}") or line.startswith("  vr-latency ") for line in examples)
     if argv:
         assert all(line.startswith(f"  {prog}") for line in examples)
