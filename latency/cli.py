@@ -148,6 +148,8 @@ def _parser() -> argparse.ArgumentParser:
                            vr-latency budget timewarp --headset cv1 --json --frames 900
                            vr-latency budget vsync --set gpu.draw_ms=9 --plot budget.png
                            vr-latency budget my-pipeline.toml --seed 7
+                           vr-latency budget timewarp --headset cv1 --camera-fps 240
+                           vr-latency budget vsync --camera-fps 120 --camera-line first --json
                        """))
     b.add_argument("pipelines", nargs="*", metavar="PIPELINE", help="pipeline name or TOML file (default: the article's twelve)")
     _common(b)
@@ -158,6 +160,13 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--csv", metavar="FILE", help="write one row per displayed refresh (PresentMon style: frame shown, "
                                                "stage starts and ends, photon times, latencies; docs/latency.md)")
     b.add_argument("--explain", action="store_true", help="say what view latency, action latency and content age are, and stop")
+    cam = b.add_argument_group("what a camera would have measured (docs/measure.md)")
+    cam.add_argument("--camera-fps", type=float, metavar="FPS",
+                     help="model a frame-counting camera at FPS frames/s: motions at random times, the wait "
+                          "for the pipeline's next sample, the camera's frames (JSON: camera)")
+    cam.add_argument("--camera-line", choices=("first", "middle", "last"), metavar="LINE",
+                     help="scan position the camera watches, along the scan: first, middle or last "
+                          "(default middle; needs --camera-fps)")
     t = sub.add_parser("timeline", help="ASCII diagram of a pipeline in the article's style", formatter_class=raw,
                        description=_wrap("Lanes CPU1, CPU2, GPU, WARP and VID; letters I (input), S (simulation), R (render), "
                                    "G (GPU), W (warp), V (scanout). One character is one millisecond, | is a vsync, "
@@ -257,7 +266,14 @@ def _budget(args: argparse.Namespace) -> int:
         _print("".join(f"{line}\n" for line in legend()))
         return 0
     names = list(args.pipelines) or list(ARTICLE_ORDER)
+    if args.camera_line is not None and args.camera_fps is None:
+        raise LatencyError("--camera-line", "needs --camera-fps FPS (the camera whose reading is modelled)")
+    from latency.measure_model import check_fps, measured_latency
+    check_fps(args.camera_fps)
     budgets = _run(_configs(names, args, args.frames), args.csv, plot=bool(args.plot))
+    cams = ([measured_latency(b.cfg, args.camera_line or "middle", args.camera_fps) for b in budgets]
+            if args.camera_fps is not None else [])
+    cam_notes = [f"{c.pipeline}: {c.note()}" if len(cams) > 1 else c.note() for c in cams]
     if args.csv:
         _wrote("one row per displayed refresh", args.csv)
     if args.plot:
@@ -265,7 +281,10 @@ def _budget(args: argparse.Namespace) -> int:
         write_plot(budgets, args.plot)
         _wrote("the plot", args.plot)
     if args.json:
-        _print(dumps([budget_json(b) for b in budgets]) + "\n")
+        objs = [budget_json(b) for b in budgets]
+        for o, c in zip(objs, cams):
+            o["camera"] = c.camera_json()
+        _print(dumps(objs) + "\n")
         return 0
     side_by_side = len(budgets) > 1
     check = not (args.headset or args.sets)     # the article's figures hold under its assumptions only
@@ -278,13 +297,15 @@ def _budget(args: argparse.Namespace) -> int:
     if args.markdown:
         if side_by_side:
             header, rows = summary_rows(budgets, check)
-            _print(markdown(header, rows, title=title_, notes_=[f"{b.cfg.name}: {n}" for b in budgets for n in notes(b)] + legend()))
+            _print(markdown(header, rows, title=title_, notes_=[f"{b.cfg.name}: {n}" for b in budgets for n in notes(b)]
+                            + cam_notes + legend()))
         else:
             header, rows = stage_rows(budgets[0])
-            _print(markdown(header, rows, title=title(budgets[0], args.sets), notes_=notes(budgets[0]) + legend()))
+            _print(markdown(header, rows, title=title(budgets[0], args.sets), notes_=notes(budgets[0]) + cam_notes + legend()))
         return 0
     console = Console()
-    console.print(summary_table(budgets, title_, check, console.width) if side_by_side else stage_table(budgets[0], args.sets))
+    console.print(summary_table(budgets, title_, check, console.width, extra=cam_notes) if side_by_side
+                  else stage_table(budgets[0], args.sets, extra=cam_notes))
     return 0
 
 

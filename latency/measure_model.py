@@ -81,7 +81,9 @@ class MeasuredLatency:
     model's mean view latency at the same line, for reference; ``wait_ms``: the mean wait from
     the motion's onset to the sample that sees it (measured mean = view + wait, up to repeated
     frames); ``camera_frame_ms``: one camera frame (None without a camera); ``scan_position``:
-    the line's position along the scan (0 = first scanned); ``refreshes``: refreshes modelled."""
+    the line's position along the scan (0 = first scanned); ``refreshes``: refreshes modelled;
+    ``without_camera_ms``: with a camera, the same distribution without it (the system's own
+    spread), else None."""
 
     pipeline: str
     headset: str | None
@@ -93,20 +95,34 @@ class MeasuredLatency:
     view_latency_ms: float
     wait_ms: float
     refreshes: int
+    without_camera_ms: dict[str, float] | None = None
+
+    def note(self) -> str:
+        """One line for a report: what the measurement would read, and its parts."""
+        d = self.measured_latency_ms
+        who = "a measurement" if self.camera_fps is None else f"a {self.camera_fps:g} fps camera"
+        out = (f"{who} at the {self.line} line (scan position {self.scan_position}) would read p50 {d['p50']:.2f}, "
+               f"mean {d['mean']:.2f} ± {d['std']:.2f} ({d['min']:.2f}–{d['max']:.2f}) ms: view latency "
+               f"{self.view_latency_ms:.2f} + wait for the sample {self.wait_ms:.2f}")
+        if self.without_camera_ms is not None:
+            out += (f"; the system alone spreads ± {self.without_camera_ms['std']:.2f}, the camera's "
+                    f"{self.camera_frame_ms:.2f} ms frames the rest")
+        return out
 
     def camera_json(self) -> dict[str, Any]:
         """``vr-latency budget --camera-fps``'s ``camera`` object: {fps, line, measured_latency_ms}
         (plus the reference figures: view_latency_ms, wait_ms, camera_frame_ms)."""
         return {"fps": self.camera_fps, "line": self.line, "measured_latency_ms": dict(self.measured_latency_ms),
                 "camera_frame_ms": self.camera_frame_ms, "view_latency_ms": self.view_latency_ms,
-                "wait_ms": self.wait_ms}
+                "wait_ms": self.wait_ms, "without_camera_ms": self.without_camera_ms}
 
     def to_json(self) -> dict[str, Any]:
         """Every field, JSON-ready."""
         return {"pipeline": self.pipeline, "headset": self.headset, "line": self.line,
                 "scan_position": self.scan_position, "camera_fps": self.camera_fps,
                 "camera_frame_ms": self.camera_frame_ms, "measured_latency_ms": dict(self.measured_latency_ms),
-                "view_latency_ms": self.view_latency_ms, "wait_ms": self.wait_ms, "refreshes": self.refreshes}
+                "view_latency_ms": self.view_latency_ms, "wait_ms": self.wait_ms, "refreshes": self.refreshes,
+                "without_camera_ms": self.without_camera_ms}
 
 
 def check_line(line: str, where: str = "--camera-line") -> str:
@@ -239,8 +255,10 @@ def measured_latency(pipeline: str | Path | PipelineConfig, line: str = "middle"
     m, p, position = line_arrays(cfg, line)
     fig = distribution(m, p, fps)
     view = float((p - m).mean())
-    meas = distribution(m, p, None)["mean"] if fps is not None else fig["mean"]
+    alone = distribution(m, p, None) if fps is not None else None
+    meas = (alone or fig)["mean"]
     return MeasuredLatency(
         pipeline=cfg.name, headset=cfg.headset or None, line=line, scan_position=position, camera_fps=fps,
         camera_frame_ms=None if fps is None else round(1e3 / fps, 4), measured_latency_ms=fig,
-        view_latency_ms=_round(view), wait_ms=round(meas - view / 1e6, 4), refreshes=int(m.size))
+        view_latency_ms=_round(view), wait_ms=round(meas - view / 1e6, 4), refreshes=int(m.size),
+        without_camera_ms=alone)

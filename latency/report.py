@@ -195,10 +195,11 @@ def _table(title_: str, header: list[str], rows: list[list[str]], total_from: in
     return t
 
 
-def stage_table(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()) -> Table:
+def stage_table(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = (), extra: list[str] | tuple[str, ...] = ()) -> Table:
+    """``extra``: more caption lines, before the legend (``--camera-fps``'s line)."""
     f = _fig(b)
     header, rows = stage_rows(f)
-    return _table(title(f, overrides), header, rows, total_from=len(f.stages), caption=notes(f) + legend())
+    return _table(title(f, overrides), header, rows, total_from=len(f.stages), caption=notes(f) + list(extra) + legend())
 
 
 def summary_rows(budgets: list[Budget | Figures], check: bool = True) -> tuple[list[str], list[list[str]]]:
@@ -226,15 +227,17 @@ def summary_rows(budgets: list[Budget | Figures], check: bool = True) -> tuple[l
 WIDE = 110
 
 
-def summary_table(budgets: list[Budget | Figures], title_: str, check: bool = True, width: int = 80) -> Table:
+def summary_table(budgets: list[Budget | Figures], title_: str, check: bool = True, width: int = 80,
+                  extra: list[str] | tuple[str, ...] = ()) -> Table:
     """The side-by-side table, fitted to ``width`` columns: from :data:`WIDE` on with the article's
-    diagram names, below without them (the ranges and the match stay)."""
+    diagram names, below without them (the ranges and the match stay). ``extra``: more caption
+    lines, before the legend."""
     header, rows = summary_rows(budgets, check)
     if width < WIDE:
         header, rows = header[:1] + header[2:], [r[:1] + r[2:] for r in rows]
     figs = [_fig(b) for b in budgets]
     caption = [n for f in figs for n in [f"{f.cfg.name}: {x}" for x in notes(f)]]
-    return _table(title_, header, rows, caption=caption + legend(), text_columns=1 if width < WIDE else 2,
+    return _table(title_, header, rows, caption=caption + list(extra) + legend(), text_columns=1 if width < WIDE else 2,
                   compact=True)
 
 
