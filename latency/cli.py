@@ -104,10 +104,10 @@ def _epilog(examples: str) -> str:
     return (f"examples:\n{textwrap.indent(textwrap.dedent(examples).strip(), '  ')}\n\n"
             f"pipelines (a name, or any pipeline TOML file):\n{_names('pipelines')}\n"
             f"headsets (a name, or any headset TOML file):\n{_names('headsets')}\n\n"
-            "--set KEY.PATH=VALUE overrides one config key, in the key's unit (ms, Hz, px), e.g.\n"
+            "--set KEY.PATH=VALUE overrides a config key in its unit (ms, Hz, px), e.g.\n"
             "  --set display.refresh_hz=90 --set gpu.draw_ms=5.5\n"
             "  --set 'gpu.draw_ms={dist=\"normal\",mean_ms=9,sd_ms=0.5}'\n"
-            "Every key, its unit, default and limits: docs/config.md. Times in reports are ms.")
+            "Every key, its unit, default and limits: docs/config.md. Report times: ms.")
 
 
 def _common(p: argparse.ArgumentParser, frames: bool = True) -> None:
@@ -143,7 +143,7 @@ def _parser() -> argparse.ArgumentParser:
                        description=_wrap("View latency, action latency and content age (ms) of each pipeline; with one "
                                    "pipeline, a row per stage adding up to the view latency."),
                        epilog=_epilog("""
-                           vr-latency budget                                   # the twelve, checked against the article
+                           vr-latency budget                    # the twelve, checked against the article
                            vr-latency budget timewarp continuous-warp --markdown
                            vr-latency budget timewarp --headset cv1 --json --frames 900
                            vr-latency budget vsync --set gpu.draw_ms=9 --plot budget.png
@@ -216,6 +216,8 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--debug", action="store_true", help="show tracebacks")
     from latency import registration_cli   # the closed loop's subcommand lives in its own module
     registration_cli.add_parser(sub, raw, _common, _epilog)
+    from latency import movement_cli       # movement onset and effective latency (docs/measure.md)
+    movement_cli.add_parser(sub, raw, _common, _epilog)
     return p
 
 
@@ -371,6 +373,9 @@ def _main(argv: list[str]) -> int:
     if args.command == "registration":
         from latency import registration_cli
         return registration_cli.run(args, list(args.pipelines) or list(ARTICLE_ORDER), _Progress)
+    if args.command == "movement":
+        from latency import movement_cli
+        return movement_cli.run(args, list(args.pipelines) or list(ARTICLE_ORDER), _Progress)
     return {"budget": _budget, "timeline": _timeline, "compare": _compare, "sweep": _sweep}[args.command](args)
 
 

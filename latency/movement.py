@@ -44,7 +44,7 @@ from latency.registration import Chunk, Loop, registration
 from latency.trace_input import TraceInput, load_input
 
 __all__ = ["OnsetRule", "Onsets", "find_onsets", "Movement", "movement", "onset_latencies", "effective_latencies",
-           "SINCE_MS", "LAG_RANGE_MS", "summary"]
+           "SINCE_MS", "LAG_RANGE_MS", "summary", "load_config"]
 
 MS = 1_000_000
 GRID_NS = MS                   # onsets are looked for on a 1 ms grid of the true orientation
@@ -206,12 +206,13 @@ def effective_latencies(ti: TraceInput, onsets: Onsets, photon_ns: np.ndarray, d
     return out
 
 
-def summary(x_ns: np.ndarray) -> dict[str, float]:
-    """{p50, mean, std, min, max} ms of the finite values (numpy's percentile and population std)."""
+def summary(x_ns: np.ndarray) -> dict[str, float | None]:
+    """{p50, mean, std, min, max} ms of the finite values (numpy's percentile and population std;
+    None when there are none)."""
     x = np.asarray(x_ns, dtype=np.float64)
     x = x[np.isfinite(x)] / 1e6
     if x.size == 0:
-        return {k: math.nan for k in ("p50", "mean", "std", "min", "max")}
+        return {k: None for k in ("p50", "mean", "std", "min", "max")}
     return {"p50": round(float(np.percentile(x, 50)), 4), "mean": round(float(x.mean()), 4),
             "std": round(float(x.std()), 4), "min": round(float(x.min()), 4), "max": round(float(x.max()), 4)}
 
@@ -251,21 +252,25 @@ class Movement:
         out = []
         for s, col in zip(self.since_ms, self.effective_ns.T):
             v = col[np.isfinite(col)] / 1e6
-            out.append({"since_onset_ms": float(s), "p50": round(float(np.percentile(v, 50)), 4) if v.size else math.nan,
-                        "mean": round(float(v.mean()), 4) if v.size else math.nan})
+            out.append({"since_onset_ms": float(s), "p50": round(float(np.percentile(v, 50)), 4) if v.size else None,
+                        "mean": round(float(v.mean()), 4) if v.size else None})
         return out
 
     def to_json(self) -> dict:
         """The JSON object of ``vr-latency movement --json`` for this strategy."""
         return {"pipeline": self.pipeline, "headset": self.cfg.headset or None, "predictor": self.predictor,
                 "line": "middle", "scan_position": self.scan_position, "onsets": int(self.onset_ns.size),
-                "onsets_found": self.found, "onset_latency_ms": summary(self.onset_latency_ns),
+                "onsets_found": self.found, "onsets_not_shown": int(np.isnan(self.onset_latency_ns).sum()),
+                "onset_latency_ms": summary(self.onset_latency_ns),
                 "effective_latency_ms": self.effective_json(), "view_latency_ms": self.view_latency_ms,
                 "model_measured_latency_ms": self.model_ms}
 
 
-def _load(pipeline: str | Path | PipelineConfig, headset: str | None, sets: Sequence[str], seed: int | None) -> PipelineConfig:
-    # the middle line is the same whatever report.lines (an odd count): measure three lines only
+def load_config(pipeline: str | Path | PipelineConfig, headset: str | None = None, sets: Sequence[str] = (),
+                seed: int | None = None) -> PipelineConfig:
+    """The config :func:`movement` runs: ``pipeline`` with ``headset`` and ``sets``, measuring
+    three lines (the middle line is the same whatever odd ``report.lines``); a loaded config as
+    it is."""
     if isinstance(pipeline, PipelineConfig):
         return pipeline
     return load_pipeline(str(pipeline), headset=headset, sets=[*sets, "report.lines=3"], seed=seed)
@@ -280,7 +285,7 @@ def movement(pipeline: str | Path | PipelineConfig, trace: str | Path | TraceInp
     Raises LatencyError (one line) on bad input, and when the trace has no movement onset
     (``where``: the trace)."""
     rule.check()
-    cfg = _load(pipeline, headset, sets, seed)
+    cfg = load_config(pipeline, headset, sets, seed)
     noise = float(cfg.values.get("sensor.noise_deg", 0.0) or 0.0)
     ti = trace if isinstance(trace, TraceInput) else load_input(trace, noise_deg=noise, seed=cfg.seed)
     position = line_position(cfg, "middle")
