@@ -184,14 +184,15 @@ def effective_latencies(ti: TraceInput, onsets: Onsets, photon_ns: np.ndarray, d
         if p.size == 0:
             continue
 
-        def sq(lags: np.ndarray) -> np.ndarray:
-            """(n, L) squared angle between each display and the truth ``lag`` before its photon."""
-            tt = np.rint(p[:, None] - lags[None, :]).astype(np.int64)
+        def sq(lags: np.ndarray, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+            """(n, L) squared angle between each display (of ``rows``) and the truth ``lag``
+            before its photon."""
+            tt = np.rint(p[rows, None] - lags[None, :]).astype(np.int64)
             truth = ti.truth(tt)
-            return Q.angle_between(np.broadcast_to(d[:, None, :], truth.shape), truth) ** 2
+            return Q.angle_between(np.broadcast_to(d[rows, None, :], truth.shape), truth) ** 2
 
-        def best(err: np.ndarray, lags: np.ndarray, centre: float) -> float:
-            inside = np.abs(p[:, None] - lags[None, :] - centre) <= half
+        def best(err: np.ndarray, lags: np.ndarray, centre: float, rows: np.ndarray | slice = slice(None)) -> float:
+            inside = np.abs(p[rows, None] - lags[None, :] - centre) <= half
             n = inside.sum(axis=0)
             cost = np.where(n > 0, (err * inside).sum(axis=0) / np.maximum(n, 1), np.inf)
             return float(lags[int(np.argmin(cost))]) if np.isfinite(cost).any() else math.nan
@@ -202,7 +203,9 @@ def effective_latencies(ti: TraceInput, onsets: Onsets, photon_ns: np.ndarray, d
             if math.isnan(l0):
                 continue
             fine = np.arange(l0 - COARSE_MS * MS, l0 + COARSE_MS * MS + 1, FINE_MS * MS)
-            out[j, s] = best(sq(fine), fine, c)
+            # only the displays any of the fine lags can bring into the window
+            rows = np.flatnonzero(np.abs(p - l0 - c) <= half + COARSE_MS * MS + 1)
+            out[j, s] = best(sq(fine, rows), fine, c, rows)
     return out
 
 

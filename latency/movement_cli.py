@@ -26,7 +26,7 @@ from latency.movement import SINCE_MS, Movement, OnsetRule, load_config, movemen
 from latency.report import markdown
 from latency.trace_input import PREDICTORS, load_input
 
-__all__ = ["add_parser", "run", "report_json", "summary_rows", "write_plot"]
+__all__ = ["add_parser", "run", "report_json", "summary_rows", "write_plot", "figure"]
 
 EXAMPLE_TRACE = "data/head/mmsys18-user1-quaternion.txt"
 #: columns of the table: effective latency at these times since onset (ms)
@@ -142,15 +142,12 @@ def report_json(results: list[Movement], sets: list[str]) -> dict:
             "pipelines": [r.to_json() for r in results]}
 
 
-def write_plot(results: list[Movement], path: str, sets: list[str] | tuple[str, ...] = ()) -> None:
-    """Effective latency (mean over onsets, solid; p50 dashed) against time since onset, one
-    colour per strategy, the view latency dotted, to a PNG written atomically."""
+def figure(results: list[Movement], sets: list[str] | tuple[str, ...] = ()):
+    """The matplotlib figure of :func:`write_plot` (the caller closes it)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from devices.atomic import atomic_write
 
     fig, ax = plt.subplots(figsize=(9, 5.5))
     for i, m in enumerate(results):
@@ -169,6 +166,17 @@ def write_plot(results: list[Movement], path: str, sets: list[str] | tuple[str, 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
+    return fig
+
+
+def write_plot(results: list[Movement], path: str, sets: list[str] | tuple[str, ...] = ()) -> None:
+    """Effective latency (mean over onsets, solid; p50 dashed) against time since onset, one
+    colour per strategy, the view latency dotted, to a PNG written atomically."""
+    import matplotlib.pyplot as plt
+
+    from devices.atomic import atomic_write
+
+    fig = figure(results, sets)
     try:
         atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True, error=LatencyError)
     finally:

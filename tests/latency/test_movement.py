@@ -215,6 +215,26 @@ def test_cli_table_fits_80_columns_and_plot(cli, trace_file, tmp_path):
     assert max(len(line) for line in out.splitlines()) <= 80
 
 
+def test_plot_has_a_title_axis_labels_with_units_and_a_line_per_strategy(synthetic):
+    import matplotlib.pyplot as plt
+
+    from latency.movement_cli import figure
+
+    ti, _ = synthetic
+    results = [movement("vsync", ti), movement("vsync", ti, predict="constant-velocity")]
+    fig = figure(results)
+    try:
+        ax = fig.axes[0]
+        assert "Effective latency" in ax.get_title()
+        assert ax.get_xlabel() == "time since movement onset (ms)" and ax.get_ylabel() == "effective latency (ms)"
+        labels = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert labels[0].startswith("vsync (") and labels[1].startswith("vsync + constant-velocity (")
+        means = ax.get_lines()[0].get_ydata()
+        np.testing.assert_allclose(means, 24.0, atol=1.0)       # the plotted line is the figure
+    finally:
+        plt.close(fig)
+
+
 def test_cli_a_recording_with_no_movement_is_one_line(cli, tmp_path):
     still, _ = moves(n=2, rate=0.0)
     path = tmp_path / "still.csv"
