@@ -229,17 +229,25 @@ def _configs(names: Sequence[str], args: argparse.Namespace, frames: int | None 
     return [load_pipeline(n, headset=args.headset, sets=args.sets, frames=frames, seed=args.seed) for n in names]
 
 
-def _run(cfgs: list[PipelineConfig], csv_file: str | None = None, plot: bool = False) -> list[Figures]:
+def _run(cfgs: list[PipelineConfig], csv_file: str | None = None, plot: bool = False,
+         taps: Sequence | None = None) -> list[Figures]:
     """Run and measure each config, streamed (bounded memory); with ``csv_file``, its per-refresh
-    rows are written as the run goes, to a temporary file renamed into place at the end."""
+    rows are written as the run goes, to a temporary file renamed into place at the end.
+    ``taps``: one object per config whose ``chunk`` also sees each chunk (--camera-fps)."""
     bar = _Progress(len(cfgs))
 
     def runs(writer: CsvWriter | None) -> list[Figures]:
         out = []
-        for cfg in cfgs:
+        for i, cfg in enumerate(cfgs):
             if writer is not None:
                 writer.pipeline_start()
-            out.append(run_budget(cfg, progress=bar.update, on_chunk=writer.chunk if writer else None, bands=plot))
+            hooks = [h for h in (writer.chunk if writer else None, taps[i].chunk if taps else None) if h is not None]
+
+            def on_chunk(b, base: int, first: int, hooks=hooks) -> None:
+                for h in hooks:
+                    h(b, base, first)
+
+            out.append(run_budget(cfg, progress=bar.update, on_chunk=on_chunk if hooks else None, bands=plot))
             bar.next()
         return out
 
@@ -270,11 +278,12 @@ def _budget(args: argparse.Namespace) -> int:
     names = list(args.pipelines) or list(ARTICLE_ORDER)
     if args.camera_line is not None and args.camera_fps is None:
         raise LatencyError("--camera-line", "needs --camera-fps FPS (the camera whose reading is modelled)")
-    from latency.measure_model import check_fps, measured_latency
+    from latency.measure_model import LineTap, check_fps
     check_fps(args.camera_fps)
-    budgets = _run(_configs(names, args, args.frames), args.csv, plot=bool(args.plot))
-    cams = ([measured_latency(b.cfg, args.camera_line or "middle", args.camera_fps) for b in budgets]
-            if args.camera_fps is not None else [])
+    cfgs = _configs(names, args, args.frames)
+    taps = [LineTap(c, args.camera_line or "middle") for c in cfgs] if args.camera_fps is not None else None
+    budgets = _run(cfgs, args.csv, plot=bool(args.plot), taps=taps)
+    cams = [t.result(args.camera_fps) for t in taps or []]      # the model of a camera, on the same run
     cam_notes = [f"{c.pipeline}: {c.note()}" if len(cams) > 1 else c.note() for c in cams]
     if args.csv:
         _wrote("one row per displayed refresh", args.csv)

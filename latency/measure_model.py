@@ -41,6 +41,7 @@ Public API (stable; other commands print it beside their figures)::
     measured_latency(pipeline, line="middle", camera_fps=None, *, headset=None, sets=(),
                      frames=None, seed=None) -> MeasuredLatency
     distribution(measured_ns, photon_ns, camera_fps=None) -> dict  # {p50, mean, std, min, max} ms
+    LineTap(cfg, line)  # .chunk as run_budget's on_chunk, then .result(camera_fps)
     LINES = ("first", "middle", "last")
 
 Times inside are int ns of the model's clock; figures out are ms.
@@ -58,11 +59,10 @@ import numpy as np
 
 from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
-from latency.pipeline import Model
-from latency.shown import Showing, scan_positions
+from latency.shown import scan_positions
 
-__all__ = ["LINES", "MeasuredLatency", "measured_latency", "distribution", "line_position", "MIN_CAMERA_FPS",
-           "MAX_CAMERA_FPS"]
+__all__ = ["LINES", "MeasuredLatency", "measured_latency", "distribution", "line_position", "LineTap",
+           "line_arrays", "check_fps", "check_line", "MIN_CAMERA_FPS", "MAX_CAMERA_FPS"]
 
 LINES = ("first", "middle", "last")
 """Scan positions a measurement can be modelled at, along the scan."""
@@ -222,13 +222,53 @@ def distribution(measured_ns: np.ndarray, photon_ns: np.ndarray, camera_fps: flo
             "min": _round(values[hit[0]]), "max": _round(values[hit[-1]])}
 
 
+class LineTap:
+    """Collects, from a budget run's chunks (:func:`latency.metrics.run_budget`'s ``on_chunk``),
+    each measured refresh's view-sample instant and photon time at one line, so the measurement
+    model reads the very run a budget reports (``vr-latency budget --camera-fps``)."""
+
+    def __init__(self, cfg: PipelineConfig, line: str) -> None:
+        self.cfg, self.line = cfg, line
+        self.position = line_position(cfg, line)
+        self._col = int(np.flatnonzero(scan_positions(cfg) == self.position)[0])
+        self._photon: list[np.ndarray] = []
+        self._measured: list[np.ndarray] = []
+
+    def chunk(self, b, _frame_base: int = 0, _first_refresh: int = 0) -> None:
+        p = np.array(b.photon[:, self._col], dtype=np.int64)
+        self._photon.append(p)
+        self._measured.append(p - np.asarray(b.view[:, self._col], dtype=np.int64))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(view-sample instants (N,), photon times (N,)) ns, model clock."""
+        return np.concatenate(self._measured), np.concatenate(self._photon)
+
+    def result(self, camera_fps: float | None = None) -> "MeasuredLatency":
+        """The :class:`MeasuredLatency` of what was collected."""
+        fps = check_fps(camera_fps, "camera_fps")
+        m, p = self.arrays()
+        fig = distribution(m, p, fps)
+        view = float((p - m).mean())
+        alone = distribution(m, p, None) if fps is not None else None
+        meas = (alone or fig)["mean"]
+        cfg = self.cfg
+        return MeasuredLatency(
+            pipeline=cfg.name, headset=cfg.headset or None, line=self.line, scan_position=self.position,
+            camera_fps=fps, camera_frame_ms=None if fps is None else round(1e3 / fps, 4), measured_latency_ms=fig,
+            view_latency_ms=_round(view), wait_ms=round(meas - view / 1e6, 4), refreshes=int(m.size),
+            without_camera_ms=alone)
+
+
 def line_arrays(cfg: PipelineConfig, line: str) -> tuple[np.ndarray, np.ndarray, int]:
-    """Run ``cfg`` and return (view-sample instants (N,), photon times (N,), scan position) at
-    ``line`` for its measured refreshes (ns, model clock)."""
-    position = line_position(cfg, line)
-    log = Model(cfg).run()
-    sh = Showing(cfg, log).refreshes(cfg.warmup_frames, cfg.frames, np.array([position], dtype=np.int64))
-    return sh.measured[:, 0].copy(), sh.photon[:, 0].copy(), position
+    """Run ``cfg`` as ``vr-latency budget`` does (:func:`latency.metrics.run_budget`, streamed,
+    memory bounded by a chunk) and return (view-sample instants (N,), photon times (N,), scan
+    position) at ``line`` for its measured refreshes (ns, model clock)."""
+    from latency.metrics import run_budget
+
+    tap = LineTap(cfg, line)
+    run_budget(cfg, on_chunk=tap.chunk)
+    m, p = tap.arrays()
+    return m, p, tap.position
 
 
 def measured_latency(pipeline: str | Path | PipelineConfig, line: str = "middle", camera_fps: float | None = None, *,
@@ -252,13 +292,8 @@ def measured_latency(pipeline: str | Path | PipelineConfig, line: str = "middle"
         cfg = pipeline if frames is None else replace(pipeline, frames=int(frames))
     else:
         cfg = load_pipeline(str(pipeline), headset=headset, sets=list(sets), frames=frames, seed=seed)
-    m, p, position = line_arrays(cfg, line)
-    fig = distribution(m, p, fps)
-    view = float((p - m).mean())
-    alone = distribution(m, p, None) if fps is not None else None
-    meas = (alone or fig)["mean"]
-    return MeasuredLatency(
-        pipeline=cfg.name, headset=cfg.headset or None, line=line, scan_position=position, camera_fps=fps,
-        camera_frame_ms=None if fps is None else round(1e3 / fps, 4), measured_latency_ms=fig,
-        view_latency_ms=_round(view), wait_ms=round(meas - view / 1e6, 4), refreshes=int(m.size),
-        without_camera_ms=alone)
+    from latency.metrics import run_budget
+
+    tap = LineTap(cfg, line)
+    run_budget(cfg, on_chunk=tap.chunk)
+    return tap.result(fps)

@@ -56,3 +56,15 @@ def test_camera_line_in_the_tables(cli):
 def test_bad_camera_arguments_are_one_line(cli, argv, where):
     rc, out, err = cli("budget", "vsync", "--frames", "30", *argv)
     assert rc == 2 and out == "" and err.startswith(f"error: ") and where in err and err.count("\n") == 1
+
+
+def test_budget_camera_is_the_api_on_the_same_run_and_works_beside_csv(cli, tmp_path):
+    from latency.measure_model import measured_latency
+
+    csv = tmp_path / "frames.csv"
+    rc, out, err = cli("budget", "timewarp", "--headset", "dk2", "--seed", "4", "--frames", "300",
+                       "--camera-fps", "240", "--camera-line", "last", "--csv", str(csv), "--json")
+    assert rc == 0, err
+    api = measured_latency("timewarp", "last", 240, headset="dk2", seed=4, frames=300)
+    assert json.loads(out)["camera"] == json.loads(json.dumps(api.camera_json()))
+    assert len(csv.read_text().splitlines()) == 301
