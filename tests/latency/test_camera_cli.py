@@ -29,15 +29,19 @@ def test_budget_json_has_the_camera_object_analytically(cli):
     assert abs(m["mean"] - view) > 7 and v["max"] - v["min"] == 0 and m["max"] - m["min"] >= 16
 
 
-@pytest.mark.parametrize("line, key", [("first", "bottom"), ("last", "top")])
-def test_camera_line_is_along_the_scan(cli, line, key):
-    # a bottom-to-top scan: the first line along the scan is the bottom of the image
+@pytest.mark.parametrize("line, view_ms", [("first", 16.0), ("middle", 16 + 16 * 539 / 1080),
+                                           ("last", 16 + 16 * 1079 / 1080)])
+def test_camera_line_is_along_the_scan(cli, line, view_ms):
+    # a bottom-to-top scan of 1080 lines in 16 ms, no blank: the first line along the scan is the
+    # bottom of the image, 16 ms of view latency; the last the top, one scan later; the middle is
+    # image row 540, the 540th line scanned (scan position 539)
     rc, out, err = cli("budget", "vsync", "--set", "scanout.direction=bottom-to-top", "--camera-fps", "240",
                        "--camera-line", line, "--json", "--frames", "120")
     assert rc == 0, err
-    o = json.loads(out)
-    assert o["camera"]["line"] == line
-    assert o["camera"]["view_latency_ms"] == pytest.approx(o["view_latency_ms"][key]["mean"], abs=2e-4)
+    cam = json.loads(out)["camera"]
+    assert cam["line"] == line
+    assert cam["view_latency_ms"] == pytest.approx(view_ms, abs=2e-4)
+    assert cam["measured_latency_ms"]["mean"] == pytest.approx(view_ms + 8, abs=2e-4)
 
 
 def test_camera_line_in_the_tables(cli):

@@ -11,8 +11,8 @@ import pytest
 from latency.config import load_pipeline
 from latency.errors import LatencyError
 from latency.measure_model import LINES, distribution, line_arrays, measured_latency
-from latency.metrics import run_budget
-from latency.report import scan_order
+from latency.metrics import measure
+from latency.pipeline import simulate
 
 MS = 1_000_000
 
@@ -108,21 +108,23 @@ def test_negative_control_brute_force_that_takes_the_sample_before_the_onset_dis
 
 @pytest.mark.parametrize("name", ["vsync", "timewarp", "continuous-warp"])
 def test_pipelines_reading_once_a_frame_measure_view_plus_half_a_frame(name):
-    """Independent truth: the budget's own mean view latency at the line (latency.metrics), plus
+    """Independent truth: the budget's own view latency at the line (latency.metrics' arrays), plus
     half a refresh; camera at 4 frames a refresh: the camera's spread added, the mean kept."""
     cfg = load_pipeline(name, frames=240)
-    fig = run_budget(cfg)
-    keys, _labels = scan_order(cfg)
+    b = measure(cfg, simulate(cfg))            # whole arrays, columns in image order (top to bottom)
+    k = b.view.shape[1]
+    views = {"first": b.view[:, 0].mean() / 1e6, "middle": b.view[:, k // 2].mean() / 1e6,
+             "last": b.view[:, k - 1].mean() / 1e6}
     frame_ms = cfg.display.period_ns / 1e6
-    for line, key in zip(LINES, keys):
+    for line in LINES:
         r = measured_latency(name, line, frames=240)
-        assert r.view_latency_ms == pytest.approx(fig.view[key]["mean"], abs=2e-4)
-        assert r.measured_latency_ms["mean"] == pytest.approx(fig.view[key]["mean"] + frame_ms / 2, abs=0.02)
+        assert r.view_latency_ms == pytest.approx(views[line], abs=2e-4)
+        assert r.measured_latency_ms["mean"] == pytest.approx(views[line] + frame_ms / 2, abs=0.02)
         assert r.wait_ms == pytest.approx(frame_ms / 2, abs=0.02)
     fps = 4 * float(cfg.display.refresh_hz)
     cam = measured_latency(name, "middle", fps, frames=240)
     t = 1e3 / fps
-    assert cam.measured_latency_ms["mean"] == pytest.approx(fig.view["middle"]["mean"] + frame_ms / 2, abs=0.02)
+    assert cam.measured_latency_ms["mean"] == pytest.approx(views["middle"] + frame_ms / 2, abs=0.02)
     assert cam.measured_latency_ms["std"] == pytest.approx(math.sqrt(frame_ms**2 / 12 + t**2 / 6), abs=0.05)
     assert cam.camera_frame_ms == pytest.approx(t, abs=1e-4)
 
