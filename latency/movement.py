@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from latency import quaternions as Q
+from devices.pose import angles_between_deg
 from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
 from latency.measure_model import distribution, line_position
@@ -117,18 +117,18 @@ def find_onsets(ti: TraceInput, rule: OnsetRule = OnsetRule(), start_ns: int | N
         return empty
     q = ti.truth(t)
     speed = np.full(t.size, np.inf)
-    speed[lag:] = np.degrees(Q.angle_between(q[lag:], q[:-lag])) / (SPEED_NS / 1e9)
+    speed[lag:] = angles_between_deg(q[lag:], q[:-lag]) / (SPEED_NS / 1e9)
     starts, ends = _runs(speed < rule.still_deg_s)
     need = int(math.ceil(rule.still_ms * MS / GRID_NS))
     within = int(rule.within_ms * MS // GRID_NS)
-    thr = math.radians(rule.onset_deg)
+    thr = rule.onset_deg
     t_on, t_rest, rests = [], [], []
     for s, e in zip(starts.tolist(), ends.tolist()):
         if e - s < need or e >= t.size:
             continue
         r = e - 1                               # the last still instant
         seg = q[r:min(t.size, r + within + 1)]
-        ang = Q.angle_between(seg, np.broadcast_to(q[r], seg.shape))
+        ang = angles_between_deg(seg, np.broadcast_to(q[r], seg.shape))
         hit = np.flatnonzero(ang >= thr)
         if hit.size == 0:
             continue
@@ -136,7 +136,7 @@ def find_onsets(ti: TraceInput, rule: OnsetRule = OnsetRule(), start_ns: int | N
         lo, hi = int(t[i - 1]), int(t[i])       # bisect the crossing to the nanosecond
         while hi - lo > 1:
             mid = (lo + hi) // 2
-            if Q.angle_between(ti.truth(np.array([mid]))[0], q[r]) >= thr:
+            if angles_between_deg(ti.truth(np.array([mid]))[0], q[r]) >= thr:
                 hi = mid
             else:
                 lo = mid
@@ -154,12 +154,12 @@ def onset_latencies(onsets: Onsets, photon_ns: np.ndarray, display: np.ndarray, 
     ``photon_ns`` (N,), trace clock, in order) after its rest that is ``onset_deg`` from the rest
     orientation (``display_deg``: another threshold for the display, only to show in the tests
     that unlike thresholds bias the figure); NaN where the display never gets there in the run."""
-    thr = math.radians(onset_deg if display_deg is None else display_deg)
+    thr = onset_deg if display_deg is None else display_deg
     out = np.full(len(onsets), np.nan)
     for j in range(len(onsets)):
         i0 = int(np.searchsorted(photon_ns, onsets.rest_ns[j], side="right"))
         d = display[i0:]
-        ang = Q.angle_between(d, np.broadcast_to(onsets.rest[j], d.shape))
+        ang = angles_between_deg(d, np.broadcast_to(onsets.rest[j], d.shape))
         hit = np.flatnonzero(ang >= thr)
         if hit.size:
             out[j] = float(photon_ns[i0 + hit[0]] - onsets.t_ns[j])
@@ -189,7 +189,7 @@ def effective_latencies(ti: TraceInput, onsets: Onsets, photon_ns: np.ndarray, d
             before its photon."""
             tt = np.rint(p[rows, None] - lags[None, :]).astype(np.int64)
             truth = ti.truth(tt)
-            return Q.angle_between(np.broadcast_to(d[rows, None, :], truth.shape), truth) ** 2
+            return angles_between_deg(np.broadcast_to(d[rows, None, :], truth.shape), truth) ** 2
 
         def best(err: np.ndarray, lags: np.ndarray, centre: float, rows: np.ndarray | slice = slice(None)) -> float:
             inside = np.abs(p[rows, None] - lags[None, :] - centre) <= half

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from devices.trace_format import Trace, empty_rows, write_trace
-from latency import quaternions as Q
+from devices.pose import angles_between_deg
 from latency.errors import LatencyError
 from latency.movement import OnsetRule, effective_latencies, find_onsets, movement, onset_latencies
 from latency.trace_input import TraceInput
@@ -65,7 +65,7 @@ def test_onsets_of_a_synthetic_trace_are_where_the_head_is_two_degrees_from_rest
     assert len(on) == len(starts)
     # 100 deg/s from the turn's start: 2 degrees 20 ms later (the rest within a 1 ms grid of it)
     np.testing.assert_allclose(on.t_ns / 1e9, np.array(starts) + 0.020, atol=1.1e-3)
-    ang = np.degrees(Q.angle_between(ti.truth(on.t_ns), on.rest))
+    ang = angles_between_deg(ti.truth(on.t_ns), on.rest)
     np.testing.assert_allclose(ang, 2.0, atol=1e-5)
 
 
