@@ -20,7 +20,8 @@ weighted by their widths: its mean, standard deviation, min, max and median are 
 
 At a line whose photon times are regular (``p_n = n P + C``, a fixed refresh), the mean is the
 mean view latency plus half a refresh whatever the sampling's pattern (repeats, jitter, polling:
-the sample offsets telescope out of the weighted sum); the spread is the pipeline's own (one
+the sample offsets telescope out of the weighted sum), as long as no refresh shows an older
+sample than the one before (else it is less, by the mean of ``R_n - m_n``); the spread is the pipeline's own (one
 refresh wide, ``P / sqrt(12)``, for a pipeline that reads the head once a refresh).
 
 A camera at F frames per second records both the motion and the display on the same frames, at
