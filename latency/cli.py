@@ -155,6 +155,8 @@ def _parser() -> argparse.ArgumentParser:
                            vr-latency budget timewarp --headset cv1 --json --frames 900
                            vr-latency budget vsync --set gpu.draw_ms=9 --plot budget.png
                            vr-latency budget my-pipeline.toml --seed 7
+                           vr-latency budget timewarp --headset cv1 --camera-fps 240
+                           vr-latency budget vsync --camera-fps 120 --camera-line first --json
                        """))
     b.add_argument("pipelines", nargs="*", metavar="PIPELINE", help="pipeline name or TOML file (default: the article's twelve)")
     _common(b)
@@ -165,6 +167,13 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--csv", metavar="FILE", help="write one row per displayed refresh (PresentMon style: frame shown, "
                                                "stage starts and ends, photon times, latencies; docs/latency.md)")
     b.add_argument("--explain", action="store_true", help="say what view latency, action latency and content age are, and stop")
+    cam = b.add_argument_group("what a camera would have measured (docs/measure.md)")
+    cam.add_argument("--camera-fps", type=float, metavar="FPS",
+                     help="model a frame-counting camera at FPS frames/s: motions at random times, the wait "
+                          "for the pipeline's next sample, the camera's frames (JSON: camera)")
+    cam.add_argument("--camera-line", choices=("first", "middle", "last"), metavar="LINE",
+                     help="scan position the camera watches, along the scan: first, middle or last "
+                          "(default middle; needs --camera-fps)")
     t = sub.add_parser("timeline", help="ASCII diagram of a pipeline in the article's style", formatter_class=raw,
                        description=_wrap("Lanes CPU1, CPU2, GPU, WARP and VID; letters I (input), S (simulation), R (render), "
                                    "G (GPU), W (warp), V (scanout). One character is one millisecond, | is a vsync, "
@@ -219,6 +228,8 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--debug", action="store_true", help="show tracebacks")
     from latency import registration_cli   # the closed loop's subcommand lives in its own module
     registration_cli.add_parser(sub, raw, _common, _epilog)
+    from latency import movement_cli       # movement onset and effective latency (docs/measure.md)
+    movement_cli.add_parser(sub, raw, _common, _epilog)
     return p
 
 
@@ -230,17 +241,25 @@ def _configs(names: Sequence[str], args: argparse.Namespace, frames: int | None 
     return [load_pipeline(n, headset=args.headset, sets=args.sets, frames=frames, seed=args.seed) for n in names]
 
 
-def _run(cfgs: list[PipelineConfig], csv_file: str | None = None, plot: bool = False) -> list[Figures]:
+def _run(cfgs: list[PipelineConfig], csv_file: str | None = None, plot: bool = False,
+         taps: Sequence | None = None) -> list[Figures]:
     """Run and measure each config, streamed (bounded memory); with ``csv_file``, its per-refresh
-    rows are written as the run goes, to a temporary file renamed into place at the end."""
+    rows are written as the run goes, to a temporary file renamed into place at the end.
+    ``taps``: one object per config whose ``chunk`` also sees each chunk (--camera-fps)."""
     bar = _Progress(len(cfgs))
 
     def runs(writer: CsvWriter | None) -> list[Figures]:
         out = []
-        for cfg in cfgs:
+        for i, cfg in enumerate(cfgs):
             if writer is not None:
                 writer.pipeline_start()
-            out.append(run_budget(cfg, progress=bar.update, on_chunk=writer.chunk if writer else None, bands=plot))
+            hooks = [h for h in (writer.chunk if writer else None, taps[i].chunk if taps else None) if h is not None]
+
+            def on_chunk(b, base: int, first: int, hooks=hooks) -> None:
+                for h in hooks:
+                    h(b, base, first)
+
+            out.append(run_budget(cfg, progress=bar.update, on_chunk=on_chunk if hooks else None, bands=plot))
             bar.next()
         return out
 
@@ -270,7 +289,15 @@ def _budget(args: argparse.Namespace) -> int:
         _print("".join(f"{line}\n" for text in legend() for line in wrap(text, width)))
         return 0
     names = list(args.pipelines) or list(ARTICLE_ORDER)
-    budgets = _run(_configs(names, args, args.frames), args.csv, plot=bool(args.plot))
+    if args.camera_line is not None and args.camera_fps is None:
+        raise LatencyError("--camera-line", "needs --camera-fps FPS (the camera whose reading is modelled)")
+    from latency.measure_model import LineTap, check_fps
+    check_fps(args.camera_fps)
+    cfgs = _configs(names, args, args.frames)
+    taps = [LineTap(c, args.camera_line or "middle") for c in cfgs] if args.camera_fps is not None else None
+    budgets = _run(cfgs, args.csv, plot=bool(args.plot), taps=taps)
+    cams = [t.result(args.camera_fps) for t in taps or []]      # the model of a camera, on the same run
+    cam_notes = [f"{c.pipeline}: {c.note()}" if len(cams) > 1 else c.note() for c in cams]
     if args.csv:
         _wrote("one row per displayed refresh", args.csv)
     if args.plot:
@@ -278,7 +305,10 @@ def _budget(args: argparse.Namespace) -> int:
         write_plot(budgets, args.plot)
         _wrote("the plot", args.plot)
     if args.json:
-        _print(dumps([budget_json(b) for b in budgets]) + "\n")
+        objs = [budget_json(b) for b in budgets]
+        for o, c in zip(objs, cams):
+            o["camera"] = c.camera_json()
+        _print(dumps(objs) + "\n")
         return 0
     side_by_side = len(budgets) > 1
     check = not (args.headset or args.sets)     # the article's figures hold under its assumptions only
@@ -291,13 +321,14 @@ def _budget(args: argparse.Namespace) -> int:
     if args.markdown:
         if side_by_side:
             header, rows = summary_rows(budgets, check)
-            _print(markdown(header, rows, title=title_, notes_=[f"{b.cfg.name}: {n}" for b in budgets for n in notes(b)] + legend()))
+            _print(markdown(header, rows, title=title_, notes_=[f"{b.cfg.name}: {n}" for b in budgets for n in notes(b)]
+                            + cam_notes + legend()))
         else:
             header, rows = stage_rows(budgets[0])
-            _print(markdown(header, rows, title=title(budgets[0], args.sets), notes_=notes(budgets[0]) + legend()))
+            _print(markdown(header, rows, title=title(budgets[0], args.sets), notes_=notes(budgets[0]) + cam_notes + legend()))
         return 0
     width = output_width()
-    _print(summary_table(budgets, title_, check, width) if side_by_side else stage_table(budgets[0], args.sets, width))
+    _print(summary_table(budgets, title_, check, width, extra=cam_notes) if side_by_side else stage_table(budgets[0], args.sets, width, extra=cam_notes))
     return 0
 
 
@@ -367,6 +398,9 @@ def _main(argv: list[str]) -> int:
     if args.command == "registration":
         from latency import registration_cli
         return registration_cli.run(args, list(args.pipelines) or list(ARTICLE_ORDER), _Progress)
+    if args.command == "movement":
+        from latency import movement_cli
+        return movement_cli.run(args, list(args.pipelines) or list(ARTICLE_ORDER), _Progress)
     return {"budget": _budget, "timeline": _timeline, "compare": _compare, "sweep": _sweep}[args.command](args)
 
 

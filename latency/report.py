@@ -178,11 +178,13 @@ def notes(b: Budget | Figures) -> list[str]:
     return out
 
 
-def stage_table(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = (), width: int | None = None) -> str:
-    """The one-pipeline table as text, fitted to ``width`` (None: as wide as it needs)."""
+def stage_table(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = (), width: int | None = None,
+                extra: list[str] | tuple[str, ...] = ()) -> str:
+    """The one-pipeline table as text, fitted to ``width`` (None: as wide as it needs);
+    ``extra``: more note lines, before the legend (``--camera-fps``'s line)."""
     f = _fig(b)
     header, rows = stage_rows(f)
-    return render(title(f, overrides), header, rows, notes=notes(f) + legend(), width=width,
+    return render(title(f, overrides), header, rows, notes=notes(f) + list(extra) + legend(), width=width,
                   rule_after=(len(f.stages) - 1,))
 
 
@@ -207,13 +209,15 @@ def summary_rows(budgets: list[Budget | Figures], check: bool = True) -> tuple[l
     return header, rows
 
 
-def summary_table(budgets: list[Budget | Figures], title_: str, check: bool = True, width: int | None = 80) -> str:
+def summary_table(budgets: list[Budget | Figures], title_: str, check: bool = True, width: int | None = 80,
+                  extra: list[str] | tuple[str, ...] = ()) -> str:
     """The side-by-side table as text, fitted to ``width`` columns (None: as wide as it needs):
-    the article's diagram names are left out first, and the line under the table says so."""
+    the article's diagram names are left out first, and the line under the table says so.
+    ``extra``: more note lines, before the legend."""
     header, rows = summary_rows(budgets, check)
     figs = [_fig(b) for b in budgets]
     caption = [n for f in figs for n in [f"{f.cfg.name}: {x}" for x in notes(f)]]
-    return render(title_, header, rows, notes=caption + legend(), width=width, text_columns=2, optional=(1,),
+    return render(title_, header, rows, notes=caption + list(extra) + legend(), width=width, text_columns=2, optional=(1,),
                   what={1: "the article's diagram names"})
 
 
