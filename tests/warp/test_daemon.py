@@ -175,17 +175,27 @@ def test_client_killed_mid_frame(tmp_path):
 
 def test_connect_disconnect_cycles_leak_nothing(tmp_path):
     d = ServeProcess(tmp_path).wait_ready()
+    def closed(baseline: int | None = None, timeout_s: float = 30.0) -> bool:
+        """Wait for the daemon to have closed the last client: a session closes its socket, then
+        unlinks its segments, so no segment left means its socket is closed too."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if leaked_segments(d.proc.pid) == [] and (baseline is None or fd_count(d.proc.pid) == baseline):
+                return True
+            time.sleep(0.01)
+        return False
+
     with WarpClient.connect(d.sock, depth=True, quad_size=(16, 8)) as c:  # first use: lazily created resources
         submit_frames(c, 2)
-    time.sleep(0.2)
+    assert closed()
     fds = fd_count(d.proc.pid)
     for cycle in range(10):
         with WarpClient.connect(d.sock, name=f"cycle {cycle}", depth=True, quad_size=(16, 8)) as c:
             assert len(leaked_segments(d.proc.pid)) == 3
             submit_frames(c, 2)
-    time.sleep(0.3)  # the daemon sees the last BYE on its next select
-    assert leaked_segments(d.proc.pid) == []
-    assert fd_count(d.proc.pid) == fds
+    # the daemon sees the last BYE on its next select: wait for that, not for a guessed time; a leaked
+    # descriptor or segment never comes back, so this fails (after 30 s) rather than flakes
+    assert closed(fds), (leaked_segments(d.proc.pid), fd_count(d.proc.pid), fds)
     assert d.stop() == 0
     assert d.stats()["clients_left"] == 11
 

@@ -2,6 +2,7 @@
 the sinks write what the display showed (PNG files, an MP4 read back with PyAV); the demo client
 with stalls is carried through by re-warps."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,18 @@ from warp.cli import main
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from daemon_helpers import SMALL, ServeProcess  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _serve_keeps_mesa_environment():
+    """``serve`` in this process sets LP_NUM_THREADS (for its own context): put it back so that
+    later GL tests in the pytest process render as they would alone (tests/conftest.py checks)."""
+    before = os.environ.get("LP_NUM_THREADS")
+    yield
+    if before is None:
+        os.environ.pop("LP_NUM_THREADS", None)
+    else:
+        os.environ["LP_NUM_THREADS"] = before
 
 
 @pytest.mark.parametrize("args, where", [
@@ -93,8 +106,6 @@ def test_demo_client_stalls_are_rewarped(tmp_path):
 def test_a_shared_socket_directory_is_refused_and_left_alone(tmp_path, capsys):
     """``--socket DIR/warpd.sock`` in an existing directory open to others (as /tmp is) is one
     line and exit 2, and the directory keeps its mode (the daemon once chmod-ed it to 0700)."""
-    import os
-
     shared = tmp_path / "shared"
     shared.mkdir()
     os.chmod(shared, 0o1777)
@@ -105,3 +116,10 @@ def test_a_shared_socket_directory_is_refused_and_left_alone(tmp_path, capsys):
     fresh = tmp_path / "fresh" / "run"                 # a directory the daemon creates is made private
     assert main(["serve", "--socket", str(fresh / "warpd.sock"), *SMALL, "--frames", "2"]) == 0
     assert (fresh.stat().st_mode & 0o777) == 0o700
+
+
+def test_serve_in_process_sets_lp_num_threads_and_the_fixture_restores_it(tmp_path):
+    """What the fixture above guards against happens: an in-process ``serve`` sets LP_NUM_THREADS."""
+    os.environ.pop("LP_NUM_THREADS", None)
+    assert main(["serve", "--socket", str(tmp_path / "run" / "warpd.sock"), *SMALL, "--frames", "2"]) == 0
+    assert os.environ.get("LP_NUM_THREADS") == "0"
