@@ -21,6 +21,13 @@ from hid_fake import FakeClock, FakeRiftBus, RawSample, encode_dk1, encode_dk2  
 MS = 1_000_000
 FAST = dict(keepalive_period_s=0.05, read_timeout_s=0.01, reopen_interval_s=0.01, anchor_reports=4)
 SLOTS = {"dk1": 3, "dk2": 2}
+SLEW = 500e-6   # the assembler's anchor slews by at most 500 ppm of device time (devices/rift/timing.py)
+
+
+def _spaced_1ms(t: list[int], per_report: int = 1) -> None:
+    """Samples 1 ms apart, to within the anchor's slew over one report (the host clock here is
+    the real one, so the anchor follows the reading thread's delays)."""
+    np.testing.assert_allclose(np.diff(t), MS, atol=SLEW * per_report * MS)
 
 
 def _raw(k: int) -> RawSample:
@@ -64,7 +71,7 @@ def test_samples_end_to_end(model, per_report, take):
         latency = src.transport_latency()
     assert len(samples) == n_reports * per_report
     t = np.array([s.t_ns for s in samples])
-    np.testing.assert_array_equal(np.diff(t), np.full(len(t) - 1, MS))
+    _spaced_1ms(t, per_report)
     accel = np.array([s.accel for s in samples])
     gyro = np.array([s.gyro for s in samples])
     expected = [_raw(k) for k in range(len(samples))]
@@ -195,7 +202,7 @@ def test_unplug_is_an_event_and_replug_resumes(model, take):
     assert kinds == ["unplugged", "reconnected"]
     assert len(first) == 10 and len(second) == 10
     assert second[0].t_ns > first[-1].t_ns
-    np.testing.assert_array_equal(np.diff([s.t_ns for s in second]), np.full(9, MS))
+    _spaced_1ms([s.t_ns for s in second])
     np.testing.assert_allclose(second[0].gyro, np.array(_raw(5000).gyro) * 1e-4)
     assert bus.opens == 2 and src.stats["reconnects"] == 1
     # The re-opened device is configured again and kept alive again.

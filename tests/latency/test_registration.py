@@ -113,3 +113,26 @@ def test_sensor_noise_is_seeded_per_sample_and_of_its_size() -> None:
     assert np.abs(noisy["error"] - other["error"]).mean() > 0.1 * sigma  # another seed, other noise
     shift = np.abs(noisy["error"] - clean["error"]).mean()
     assert 0.2 * sigma < shift < 3 * sigma, shift
+
+
+def test_continuous_warp_with_an_exact_predictor_is_exact_at_every_line() -> None:
+    """carmack/continuous-warp interpolates each band between its first and last line's poses
+    (as warpd serve --continuous does): a constant turn predicted at constant velocity is exact at
+    every line. One pose per band (the old default) leaves the closed-form saw-tooth below."""
+    r, got = _run("carmack/continuous-warp", turn(100.0), predict="constant-velocity")
+    assert r.cfg.warp.interpolate_scanlines and r.cfg.warp.bands == 16
+    assert got["error"].max() < 1e-6, got["error"].max()
+    # negative control, one pose per band aimed at its first line: every line lags by the turn since
+    # its band's first line, 100 deg/s x (i - first(i)) lines x 16 ms / 1080 (progressive, no vblank)
+    off, got_off = _run("carmack/continuous-warp", turn(100.0), predict="constant-velocity",
+                        sets=["warp.interpolate_scanlines=false"])
+    i = off.positions.astype(np.int64)
+    lines, bands, line_s = 1080, 16, (1 / 62.5) / 1080
+    first = -((-(i * bands // lines) * lines) // bands)      # ceil(band * 67.5): 0, 68, ..., 540, ..., 1013
+    want = 100.0 * (i - first) * line_s
+    np.testing.assert_allclose(got_off["error"], np.broadcast_to(want, got_off["error"].shape), atol=1e-6)
+    # the issue's figures: the first and middle lines start bands (exact), the last line is 66 lines in
+    cols = {"first": int(np.argmin(i)), "middle": int(np.argsort(i)[len(i) // 2]), "last": int(np.argmax(i))}
+    assert i[cols["middle"]] == 540 and got_off["error"][:, cols["middle"]].max() < 1e-6
+    assert got_off["error"][:, cols["first"]].max() < 1e-6
+    assert got_off["error"][:, cols["last"]].min() == pytest.approx(0.0978, abs=1e-4)
