@@ -239,15 +239,16 @@ class Model:
             yield from self._paced_late_warp()
             return
         env, clock, lead = self.env, self.clock, self.cfg.warp.lead_ns
-        warps = self.log.warps
+        warps, timeout, peek, draw, measured_at = self.log.warps, env.timeout, env.peek, self._warp.draw, self.sensor.measured_at
         n = 1
         while True:
             v = clock.time(n)
             t = late_warp_start_ns(v, lead)
-            if t > env.now:
-                yield env.timeout(t - env.now)
-            w = t + self._warp.draw()
-            warps.append(WarpRecord(n, 0, t, self.sensor.measured_at(t), t, w, v, self._latest, w <= v))
+            now = env.now
+            if t > now and peek() <= t:        # else nothing happens before t: see _continuous_warp
+                yield timeout(t - now)
+            w = t + draw()
+            warps.append(WarpRecord(n, 0, t, measured_at(t), t, w, v, self._latest, w <= v))
             n += 1
 
     def _calibrated_ns(self, draws_per_warp: int) -> int:
@@ -306,16 +307,21 @@ class Model:
             return
         env, clock, cfg = self.env, self.clock, self.cfg
         lead, bands, timing = cfg.warp.lead_ns, cfg.warp.bands, cfg.timing
-        warps = self.log.warps
+        warps, timeout, peek, draw, measured_at = self.log.warps, env.timeout, env.peek, self._warp.draw, self.sensor.measured_at
         n = 1
         while True:
             v = clock.time(n)
             for b, deadline in enumerate(timing.band_starts_ns(v, clock.time(n + 1), bands).tolist()):
                 t = late_warp_start_ns(deadline, lead)
-                if t > env.now:
-                    yield env.timeout(t - env.now)
-                w = t + self._warp.draw()
-                warps.append(WarpRecord(n, b, t, self.sensor.measured_at(t), t, w, deadline, self._latest, w <= deadline))
+                now = env.now
+                # No event due until after t: no process runs before then, so the state at t is the
+                # state now and the warp need not wait (one event a band saved; the log, the draws'
+                # order and the event order are the same: its next timeout is scheduled, relative to
+                # every other event, where it would have been). An event at t itself is waited for.
+                if t > now and peek() <= t:
+                    yield timeout(t - now)
+                w = t + draw()
+                warps.append(WarpRecord(n, b, t, measured_at(t), t, w, deadline, self._latest, w <= deadline))
             n += 1
 
     # -- running ----------------------------------------------------------------------------

@@ -12,7 +12,7 @@ less any filter and OS delay.)
 
 from __future__ import annotations
 
-import bisect
+from bisect import bisect_right
 
 import numpy as np
 
@@ -53,28 +53,28 @@ class Sensor:
             del steps
             self._starts = self._times[::self.BLOCK].tolist()      # first sample time of each block
 
-    def _sample_before(self, t: int) -> int | None:
-        """The newest jittered sample time <= t, or None before the first."""
-        b = bisect.bisect_right(self._starts, t) - 1
-        if b < 0:
-            return None
-        if b != self._block_at:         # two blocks kept: reads near a block's edge go back and forth
-            assert self._times is not None
-            prev, self._block_at = (self._block_at, self._block), b
-            self._block = prev[1] if prev[0] == b else self._times[b * self.BLOCK:(b + 1) * self.BLOCK].tolist()
-            self._prev = prev
-        return self._block[bisect.bisect_right(self._block, t) - 1]
-
     def measured_at(self, read_ns: int) -> int:
         """The instant (ns) the newest sample visible to a read at ``read_ns`` was measured."""
         t = read_ns - self._os.draw()
-        if self._poll is not None:
-            t = self._poll_phase + (t - self._poll_phase) // self._poll * self._poll
+        poll = self._poll
+        if poll is not None:
+            t -= (t - self._poll_phase) % poll
         t -= self._filter
-        if self._period is None:
+        period = self._period
+        if period is None:
             return t
         if self._times is not None:
-            sample = self._sample_before(t)
-            if sample is not None:
-                return sample
-        return self._phase + (t - self._phase) // self._period * self._period
+            # the newest jittered sample time <= t (inline: the pipeline's hottest call, 2 a frame, 1 a band)
+            b = bisect_right(self._starts, t) - 1
+            if b >= 0:
+                block = self._block if b == self._block_at else self._load_block(b)
+                return block[bisect_right(block, t) - 1]
+        return t - (t - self._phase) % period
+
+    def _load_block(self, b: int) -> list[int]:
+        """Make block ``b`` the current one (two kept: reads near a block's edge go back and forth)."""
+        assert self._times is not None
+        prev, self._block_at = (self._block_at, self._block), b
+        self._block = prev[1] if prev[0] == b else self._times[b * self.BLOCK:(b + 1) * self.BLOCK].tolist()
+        self._prev = prev
+        return self._block
