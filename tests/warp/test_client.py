@@ -45,6 +45,22 @@ def _shown(name: str, w2: int, h: int, after_seq: int = 0, timeout_s: float = 20
     raise AssertionError("no image in the shm sink")
 
 
+def _shown_unfaded(c: WarpClient, name: str, w: int, h: int, seq: int, img: np.ndarray, views_for=None,
+                   attempts: int = 20) -> tuple[int, np.ndarray]:
+    """Submit ``img`` to both eyes and return a refresh after the last frame that shows it unfaded.
+
+    Under load the refresh two after the last frame can come past the warp-age limit (40 ms), and
+    the daemon fades the image towards black (warp.limits): such a refresh (its brightest pixel
+    dimmer than the image's) says nothing about the warp, so the frames are sent again."""
+    for _ in range(attempts):
+        _submit(c, (img, img), views_for)
+        seq, shown = _shown(name, 2 * w, h, seq)
+        seq, shown = _shown(name, 2 * w, h, seq + 2)      # a refresh after the last frame
+        if int(shown[..., :3].max()) >= int(img[..., :3].max()) - 2:
+            return seq, shown
+    raise AssertionError(f"every one of {attempts} refreshes after the frames was faded")
+
+
 def _submit(c: WarpClient, eyes, views_for=None, count=5, **end_kw):
     for _ in range(count):
         state = c.wait_frame()
@@ -70,9 +86,7 @@ def test_identity_warp_shows_the_clients_image_and_a_yaw_shifts_it(tmp_path):
         with WarpClient.connect(d.sock) as c:
             w, h = c.width, c.height
             img = _stripes(h, w)
-            _submit(c, (img, img))
-            seq, shown = _shown(name, 2 * w, h)
-            seq, shown = _shown(name, 2 * w, h, seq + 2)      # a refresh after the last frame
+            seq, shown = _shown_unfaded(c, name, w, h, 0, img)
             for e in range(2):
                 np.testing.assert_allclose(shown[:, e * w:(e + 1) * w, :3].astype(int), img[..., :3].astype(int), atol=2)
             # the client says it rendered with the head turned 5 degrees left (+Y): what was straight
@@ -84,9 +98,7 @@ def test_identity_warp_shows_the_clients_image_and_a_yaw_shifts_it(tmp_path):
                 q = (0.0, math.sin(yaw / 2), 0.0, math.cos(yaw / 2))
                 return tuple(View(Pose(q, v.pose.position), v.fov) for v in eye_views(head, c.fov))
 
-            _submit(c, (img, img), turned)
-            seq, shown = _shown(name, 2 * w, h, seq)
-            seq, shown = _shown(name, 2 * w, h, seq + 2)
+            seq, shown = _shown_unfaded(c, name, w, h, seq, img, turned)
             fov = c.fov[0]
             focal_px = w / (math.tan(fov.right) - math.tan(fov.left))
             centre = (-math.tan(fov.left)) * focal_px - 0.5   # the optical axis, in pixel indices

@@ -88,11 +88,13 @@ def test_png_and_video_sinks_show_what_was_displayed(tmp_path):
 
 
 def test_demo_client_stalls_are_rewarped(tmp_path):
-    d = ServeProcess(tmp_path, frames=240).wait_ready()
+    # the daemon runs until the client is done (a fixed --frames ran out under load before the
+    # client had started: 0 new frames), then is stopped
+    d = ServeProcess(tmp_path).wait_ready()
     client = subprocess.run([sys.executable, "-m", "warp", "demo-client", "--socket", str(d.sock), "--stall-every", "10",
-                             "--stall-ms", "60", "--frames", "60"], capture_output=True, text=True, timeout=120)
-    assert client.returncode in (0, 2), client.stderr     # 2: the daemon stopped first
-    assert d.wait() == 0, d.stderr
+                             "--stall-ms", "60", "--frames", "60"], capture_output=True, text=True, timeout=300)
+    assert client.returncode == 0, client.stderr
+    assert d.stop() == 0, d.stderr
     s = d.stats()
     r = d.records()
     assert s["new_frames"] > 10 and s["rewarped"] > 10 and s["clients_dropped"] == 0
