@@ -11,9 +11,9 @@ Processes (one concept each):
   swap-chain back-pressure; vsync'd (in order) or immediate presentation;
 * the warp (late: once per refresh; continuous: once per band), woken a fixed lead before its
   deadline or, with ``warp.pacer = "adaptive"``, by the compositor daemon's own pacer
-  (:mod:`warp.pacing`, built as ``warpd serve`` builds it and told what happened in the daemon's
-  call order: calibration ``observe_work``, then per refresh ``predict`` and ``info``; per band
-  ``deadline`` and ``info``), on simpy's clock instead of the monotonic one.
+  (:mod:`warp.pacing`, built as ``warpd serve`` builds it, calibrated with ``observe_work``, then
+  driven by the daemon's own refresh loop, :class:`warp.refresh.RefreshLoop`), on simpy's clock
+  instead of the monotonic one.
 
 A stage computes its own end time from its drawn duration and yields one timeout to get there;
 the sensor and the vsync clock are computed, not simulated (see :mod:`latency.sensor`,
@@ -29,7 +29,8 @@ import numpy as np
 import simpy
 
 from latency.channel import Channel
-from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_pacer, calibrated_work_ns, frame_pacer, late_warp_start_ns, band_calibration_ns, band_refresh
+from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_pacer, calibrated_work_ns, frame_pacer, late_warp_start_ns, band_calibration_ns
+from warp.refresh import RefreshLoop
 from latency.config import PipelineConfig
 from latency.records import EventLog, FrameRecord, WarpRecord, no_cyclic_gc
 from latency.sensor import Sensor
@@ -257,48 +258,42 @@ class Model:
         self.calibration_ns = calibrated_work_ns([sum(self._warp.draw() for _ in range(draws_per_warp)) for _ in range(CALIBRATION_WARPS)])
         return self.calibration_ns
 
-    def _paced_late_warp(self) -> Proc:
-        """One warp per refresh, woken by the daemon's pacer: predict at the end of the previous
-        warp (the daemon's one loop thread), wake, warp for the drawn duration, info."""
-        env, clock, timing = self.env, self.clock, self.cfg.timing
-        warps = self.log.warps
-        pacer = frame_pacer(clock.period_ns, timing.delay_ns)
-        pacer.observe_work(self._calibrated_ns(1))
+    def _paced(self, loop: RefreshLoop) -> Proc:
+        """Run the daemon's own refresh loop (:class:`warp.refresh.RefreshLoop`) on simpy's clock:
+        each time it asks to wait until, a timeout to it."""
+        env = self.env
         while True:
-            pred = pacer.predict(env.now, clock)
-            v = pred.desired_present_ns
-            if pred.wake_up_ns > env.now:
-                yield env.timeout(pred.wake_up_ns - env.now)
-            t = env.now
-            w = t + self._warp.draw()
-            warps.append(WarpRecord(clock.index_at_or_after(v), 0, t, self.sensor.measured_at(t), t, w, v, self._latest, w <= v))
-            pacer.info(pred.frame_id, v, w, w - t)
-            yield env.timeout(w - t)
+            steps = loop.refresh()
+            try:
+                t = next(steps)
+                while True:
+                    if t > env.now:
+                        yield env.timeout(t - env.now)
+                    t = steps.send(None)
+            except StopIteration:
+                pass
+
+    def _paced_late_warp(self) -> Proc:
+        """One warp per refresh, woken by the daemon's pacer in the daemon's own loop: predict at
+        the end of the previous warp, wake, warp for the drawn duration, info (an idle refresh,
+        before the first frame, does not train the pacer)."""
+        pacer = frame_pacer(self.clock.period_ns, self.cfg.timing.delay_ns)
+        pacer.observe_work(self._calibrated_ns(1))
+        yield from self._paced(RefreshLoop(pacer, self.clock, lambda: self.env.now, _ModelShow(self)))
 
     def _paced_continuous_warp(self) -> Proc:
-        """Band by band, woken by the daemon's band pacer: it picks the refresh
-        (:func:`~warp.pacing.band_refresh`), wakes each band before its scanout and is told how
-        each went; every warp runs on the one loop thread, in turn."""
-        env, clock, cfg = self.env, self.clock, self.cfg
+        """Band by band, woken by the daemon's band pacer in the daemon's own loop: it picks the
+        refresh (:func:`~warp.pacing.band_refresh`), wakes each band before its scanout and is told
+        how each went; every warp runs on the one loop thread, in turn."""
+        clock, cfg = self.clock, self.cfg
         bands, timing = cfg.warp.bands, cfg.timing
-        warps = self.log.warps
+        pacer = frame_pacer(clock.period_ns, timing.delay_ns)
         bpacer = band_pacer(clock.period_ns, bands, timing.delay_ns)
         bpacer.observe_work(band_calibration_ns(self._calibrated_ns(bands), bands))
-        while True:
-            pred = band_refresh(bpacer, env.now, clock, timing.vblank_ns)
-            v = pred.desired_present_ns
-            n = clock.index_at_or_after(v)
-            if pred.wake_up_ns > env.now:
-                yield env.timeout(pred.wake_up_ns - env.now)
-            for b, deadline in enumerate(timing.band_starts_ns(v, clock.time(n + 1), bands).tolist()):
-                wake = bpacer.deadline(deadline)
-                if wake > env.now:
-                    yield env.timeout(wake - env.now)
-                t = env.now
-                w = t + self._warp.draw()
-                warps.append(WarpRecord(n, b, t, self.sensor.measured_at(t), t, w, deadline, self._latest, w <= deadline))
-                bpacer.info(pred.frame_id, deadline, w, w - t)
-                yield env.timeout(w - t)
+        loop = RefreshLoop(pacer, clock, lambda: self.env.now, _ModelShow(self), band_pacer=bpacer,
+                           band_deadlines=lambda v, v_next: timing.band_starts_ns(v, v_next, bands).tolist(),
+                           first_band_ns=timing.vblank_ns)
+        yield from self._paced(loop)
 
     def _continuous_warp(self) -> Proc:
         if self.cfg.warp.pacer == "adaptive":
@@ -344,6 +339,30 @@ class Model:
                     progress(i / steps)
         self.log.end_ns = end
         return self.log
+
+
+class _ModelShow:
+    """The model's side of the refresh loop: the newest finished frame (None before the first), a
+    drawn warp time, a WarpRecord per warp."""
+
+    def __init__(self, model: Model) -> None:
+        self.m = model
+
+    def take(self) -> int | None:
+        return self.m._latest if self.m._latest >= 0 else None
+
+    def _warp(self, n: int, band: int, deadline: int) -> int:
+        m = self.m
+        t = m.env.now
+        w = t + m._warp.draw()
+        m.log.warps.append(WarpRecord(n, band, t, m.sensor.measured_at(t), t, w, deadline, m._latest, w <= deadline))
+        return w
+
+    def warp(self, frame, n: int, vsync_ns: int, next_vsync_ns: int) -> int:
+        return self._warp(n, 0, vsync_ns)
+
+    def warp_band(self, frame, band: int, deadline_ns: int, n: int, vsync_ns: int, next_vsync_ns: int) -> int:
+        return self._warp(n, band, deadline_ns)
 
 
 def simulate(cfg: PipelineConfig, progress: Callable[[float], None] | None = None) -> EventLog:

@@ -18,7 +18,8 @@ import numpy as np
 
 __all__ = ["VsyncClock", "band_edges", "band_of", "photon_delay_ns", "DisplayTiming", "late_warp_start_ns",
            "CompositorPacer", "PacerPrediction", "PacerInfo", "client_frame", "frame_pacer", "band_pacer",
-           "CALIBRATION_WARPS", "calibrated_work_ns", "BAND_CALIBRATION_HEADROOM", "band_calibration_ns", "band_refresh"]
+           "CALIBRATION_WARPS", "calibrated_work_ns", "BAND_CALIBRATION_HEADROOM", "band_calibration_ns", "band_refresh",
+           "Feasibility", "feasibility"]
 
 
 class VsyncClock:
@@ -61,7 +62,10 @@ class VsyncClock:
 
 def band_edges(lines: int, bands: int) -> np.ndarray:
     """(bands + 1,) int64: the scan position where band b starts, ``ceil(b * lines / bands)``,
-    and ``lines`` last. The one band geometry of m2p (model and compositor)."""
+    and ``lines`` last. The one band geometry of m2p (model and compositor). A band count means
+    one thing everywhere (the model's ``warp.bands``, ``warpd serve --continuous``): band warps a
+    refresh, the *panel's* scanlines (both eyes' on a panel that scans them one after the other)
+    split into that many bands."""
     if not 1 <= bands <= lines:
         raise ValueError(f"need 1 <= bands <= {lines} scanlines, got {bands}")
     b = np.arange(bands + 1, dtype=np.int64)
@@ -153,14 +157,18 @@ class CompositorPacer:
     ``u_pacing_compositor`` habit: predict, then info; defaults from its published ones).
 
     The compositor wakes ``comp_time + margin`` before the vsync it targets. ``comp_time`` starts
-    at ``comp_fraction`` (10 %) of the period and stays within [that, ``max_fraction`` (30 %)];
-    after a miss it grows by ``miss_fraction`` (4 %) of the period. m2p adds two rules: it never
-    falls below ``work_headroom`` x the longest compositor time of the last ``history`` frames
-    (so a known cost is covered before it misses), and when frames are comfortably early it
-    shrinks by ``relax_fraction`` of the period a frame back toward that need.
-    ``present_to_display_ns`` (default 4 ms) turns a present time into a display time where the
-    caller has no better figure (the daemon passes its panel's own photon delay).
-    Pure: time is passed in; nothing reads a clock.
+    at ``comp_fraction`` (10 %) of the period; after a miss it grows by ``miss_fraction`` (4 %) of
+    the period, that growth bounded by ``max_fraction`` (30 %). m2p adds: it never falls below
+    ``work_headroom`` x the longest compositor time of the last ``history`` *learned* frames (so a
+    known cost is covered before it misses), and that need may take it past 30 %, up to the period
+    less the margin (a warp that is known not to fit in 30 % would otherwise miss every refresh:
+    the budget follows what warps measure; :func:`feasibility` says when even that cannot fit);
+    when frames are comfortably early it shrinks by ``relax_fraction`` of the period a frame back
+    toward that need. ``info(..., learn_work=False)`` (an idle refresh: a clear, no client frame)
+    applies the miss rule but leaves the work history alone, so idling does not erase what client
+    frames cost. ``present_to_display_ns`` (default 4 ms) turns a present time into a display time
+    where the caller has no better figure (the daemon passes its panel's own photon delay).
+    Pure: time is passed in; nothing reads a clock. docs/warpd.md sets the rules beside Monado's.
     """
 
     def __init__(self, period_ns: float, *, present_to_display_ns: int = 4_000_000, margin_ns: int = 1_000_000,
@@ -177,6 +185,7 @@ class CompositorPacer:
         self.margin_ns = int(margin_ns)
         self.min_comp_ns = int(round(comp_fraction * period_ns))
         self.max_comp_ns = int(round(max_fraction * period_ns))
+        self.need_cap_ns = max(self.max_comp_ns, int(period_ns) - self.margin_ns)
         self.miss_step_ns = int(round(miss_fraction * period_ns))
         self.relax_step_ns = int(round(relax_fraction * period_ns))
         self.work_headroom = float(work_headroom)
@@ -199,14 +208,19 @@ class CompositorPacer:
         return self._comp_ns + self.margin_ns
 
     def _need_ns(self) -> int:
-        return int(round(max(self._work) * self.work_headroom)) if self._work else 0
+        return min(self.need_cap_ns, int(round(max(self._work) * self.work_headroom))) if self._work else 0
+
+    @property
+    def work_ns(self) -> tuple[int, ...]:
+        """The learned compositor times (ns) of the last ``history`` frames, oldest first."""
+        return tuple(self._work)
 
     def observe_work(self, work_ns: int) -> None:
         """Learn a compositor time (ns) without a frame (e.g. a calibration warp before the first
         refresh); comp_time rises to cover it, within the bounds."""
         self._work.append(int(work_ns))
         del self._work[:-self._history]
-        self._comp_ns = min(self.max_comp_ns, max(self._comp_ns, self._need_ns()))
+        self._comp_ns = max(self._comp_ns, self._need_ns())
 
     def predict(self, now_ns: int, clock: VsyncClock) -> PacerPrediction:
         """The next frame: the first vsync whose wake-up (vsync - lead) is at or after ``now_ns``
@@ -226,22 +240,24 @@ class CompositorPacer:
         """When to wake for a deadline that is not a vsync (a band start): deadline - lead (ns)."""
         return late_warp_start_ns(deadline_ns, self.lead_ns)
 
-    def info(self, frame_id: int, desired_present_ns: int, actual_present_ns: int, work_ns: int) -> PacerInfo:
-        """Feed back what happened to frame ``frame_id`` and adapt comp_time (see the class)."""
+    def info(self, frame_id: int, desired_present_ns: int, actual_present_ns: int, work_ns: int,
+             learn_work: bool = True) -> PacerInfo:
+        """Feed back what happened to frame ``frame_id`` and adapt comp_time (see the class);
+        ``learn_work`` False: the work is not a client frame's (an idle clear) and is not learned."""
         margin = int(desired_present_ns) - int(actual_present_ns)
         missed = margin < 0
         self.frames += 1
-        self._work.append(int(work_ns))
-        del self._work[:-self._history]
+        if learn_work:
+            self._work.append(int(work_ns))
+            del self._work[:-self._history]
         need = self._need_ns()
         comp = self._comp_ns
         if missed:
             self.missed += 1
-            comp += self.miss_step_ns
+            comp = max(comp, min(comp + self.miss_step_ns, self.max_comp_ns))
         elif margin > self.margin_ns + self.relax_step_ns and comp > need:
             comp -= self.relax_step_ns
-        comp = max(comp, need, self.min_comp_ns)
-        self._comp_ns = min(comp, self.max_comp_ns)
+        self._comp_ns = max(comp, need, self.min_comp_ns)
         return PacerInfo(frame_id, int(desired_present_ns), int(actual_present_ns), margin, int(work_ns), missed, self._comp_ns)
 
 
@@ -308,3 +324,33 @@ def client_frame(now_ns: int, clock: VsyncClock, compositor_lead_ns: int, app_ti
     before = compositor_lead_ns + app_time_ns + margin_ns
     n = max(clock.index_at_or_after(now_ns + before), last_index + 1)
     return n, max(now_ns, clock.time(n) - before)
+
+
+# -- feasibility: can the warp fit at all ---------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class Feasibility:
+    """Whether a warp fits its slot: ``work_p99_ns`` (p99 of the recent warps, ns) + ``margin_ns``
+    <= ``slot_ns`` (the period, or a band's slot in continuous mode). ``fit_scale``: the factor the
+    pixel count would need to shrink by for it to fit (warp time taken as proportional to pixels;
+    1.0 when it fits)."""
+
+    feasible: bool
+    work_p99_ns: int
+    margin_ns: int
+    slot_ns: int
+
+    @property
+    def fit_scale(self) -> float:
+        room = self.slot_ns - self.margin_ns
+        if self.feasible or self.work_p99_ns <= 0:
+            return 1.0
+        return max(room, 0) / self.work_p99_ns
+
+
+def feasibility(work_ns, margin_ns: int, slot_ns: float) -> Feasibility:
+    """:class:`Feasibility` of warps that took ``work_ns`` (ns, the recent ones) in slots of
+    ``slot_ns`` with ``margin_ns`` to spare."""
+    w = np.asarray(list(work_ns), dtype=np.float64)
+    p99 = int(np.percentile(w, 99)) if w.size else 0
+    return Feasibility(p99 + int(margin_ns) <= slot_ns, p99, int(margin_ns), int(slot_ns))

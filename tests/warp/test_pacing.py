@@ -53,8 +53,43 @@ def test_measured_work_is_covered_before_it_misses():
     p, clock = _pacer()
     p.observe_work(int(0.2 * PERIOD))
     assert p.comp_time_ns == pytest.approx(0.2 * PERIOD * 1.2, abs=2)
-    p.observe_work(int(0.9 * PERIOD))           # more than the bound: clamped to 30 %
-    assert p.comp_time_ns == round(0.30 * PERIOD)
+    p.observe_work(int(0.3 * PERIOD))           # past Monado's 30 %: the measured need is followed
+    assert p.comp_time_ns == pytest.approx(0.3 * PERIOD * 1.2, abs=2)
+    p.observe_work(int(0.9 * PERIOD))           # more than fits: the period less the margin
+    assert p.comp_time_ns == int(PERIOD) - 1_000_000
+
+
+def test_idle_refreshes_do_not_erase_what_client_warps_cost():
+    """A client's 3 ms warps, then 300 idle refreshes (0.35 ms clears, not learned): the budget
+    still covers 1.2 x 3 ms when the next client frame comes. Learning the clears (the old way,
+    negative control) relaxes it to the 10 % floor, under the 3 ms the next frame needs."""
+    def run(learn_idle: bool) -> int:
+        p, clock = _pacer()
+        now = 0
+        for k in range(360):
+            idle = k >= 60
+            pred = p.predict(now, clock)
+            work = 350_000 if idle else 3_000_000
+            p.info(pred.frame_id, pred.desired_present_ns, pred.wake_up_ns + work, work, learn_work=learn_idle or not idle)
+            now = pred.desired_present_ns
+        return p.comp_time_ns
+
+    assert run(False) == pytest.approx(1.2 * 3_000_000, abs=2)
+    assert run(True) == round(0.10 * PERIOD) < 3_000_000
+
+
+def test_feasibility_says_when_the_warp_cannot_fit():
+    from warp.pacing import feasibility
+
+    ok = feasibility([2_000_000] * 100, 1_000_000, PERIOD)
+    assert ok.feasible and ok.fit_scale == 1.0
+    # the README's 960 x 1080 on llvmpipe: 38.51 ms a refresh's warp at 75 Hz
+    bad = feasibility([38_510_000] * 99 + [40_000_000], 1_000_000, PERIOD)
+    assert not bad.feasible and bad.work_p99_ns >= 38_510_000
+    assert bad.fit_scale == pytest.approx((PERIOD - 1_000_000) / bad.work_p99_ns)
+    # a p99 is a p99: one slow warp in a hundred does not make it infeasible, two do
+    assert feasibility([2_000_000] * 99 + [20_000_000], 1_000_000, PERIOD).feasible
+    assert not feasibility([2_000_000] * 97 + [20_000_000] * 3, 1_000_000, PERIOD).feasible
 
 
 def test_relaxes_back_when_early():
