@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -15,6 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from warp.client import WarpClient, eye_views
+
+# the client's first eye_views imports scipy's Rotation: seconds on a loaded machine, during which
+# a short daemon run would end before the first frame; import it with the tests instead
+from scipy.spatial.transform import Rotation  # noqa: E402,F401
 
 SMALL = ["--set", "display.width_px=64", "--set", "display.height_px=72"]
 
@@ -68,10 +71,9 @@ class ServeProcess:
         return json.loads(self.stats_path.read_text())
 
     def records(self) -> dict[str, np.ndarray]:
-        with open(self.stats_path.with_suffix(".csv")) as f:
-            rows = list(csv.reader(f))
-        head, body = rows[0], np.array(rows[1:], dtype=np.int64).reshape(-1, len(rows[0]))
-        return {k: body[:, i] for i, k in enumerate(head)}
+        from warp.daemon.records import read_csv
+
+        return read_csv(self.stats_path.with_suffix(".csv"))
 
 
 def fd_count(pid: int) -> int:

@@ -53,9 +53,13 @@ def test_frames_stats_and_records(tmp_path):
     period = 1e9 / 75
     last = r["vsync"] + 500_000 + (127 * (period - 500_000)) // 128 + 1_050_000
     np.testing.assert_allclose(r["photon_last"], last, atol=1)
-    # the records' pose-to-photon agree with the summary
-    shown = r["warp_end"] - r["warp_start"]
-    assert s["warp_ms"]["max"] == pytest.approx(shown.max() / 1e6, abs=1e-3)
+    # the records agree with the summary: warp times are those of the warps that drew a client
+    # frame (idle clears are not warp times), and every vsync is one of the five kinds
+    drew = r["warped"] >= 0
+    assert s["warp_ms"]["max"] == pytest.approx((r["warp_end"] - r["warp_start"])[drew].max() / 1e6, abs=1e-3)
+    assert set(r["shown"]) <= {"new", "rewarp", "repeat", "black", "none"}
+    assert sum(s["shown"].values()) == 150 and s["missed"] == sum(s["miss_causes"].values()) == (r["shown"] == "repeat").sum()
+    assert (r["p2p_mean"] >= 0).all() and (r["photon_first"][r["frame"] >= 0] > r["pose_sample"][r["frame"] >= 0]).all()
     assert not d.sock.exists(), "the socket is removed on exit"
     assert leaked_segments(d.proc.pid) == []
 

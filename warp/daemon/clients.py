@@ -65,8 +65,6 @@ class ClientService:
                 continue
             self.sessions[sid] = session
             self._sel.register(s, selectors.EVENT_READ, sid)
-            if self.metrics is not None:
-                self.metrics.client_connected()
 
     def _drop(self, session: Session, err: M2PError | None, counted: bool = True) -> None:
         """Send ``err`` (if any) and close the client; its shared memory is unlinked."""
@@ -162,14 +160,30 @@ class ClientService:
         c, t = self.clock, self.display.timing
         return int(t.photon_ns(c.time(n), c.time(n + 1), t.lines // 2))
 
+    def _client_lead_ns(self) -> int:
+        """How long before a refresh's vsync a client frame must be complete (ns): the frame
+        pacer's lead (comp_time + margin); with ``--continuous`` the first band's warp starts the
+        band pacer's lead before the first band's scanout, which follows the vertical blank."""
+        if self.opt.bands:
+            return self.band_pacer.lead_ns - self.display.timing.vblank_ns
+        return self.pacer.lead_ns
+
+    def _client_woke(self, grant: FrameGrant) -> int:
+        """When the client's wait for ``grant`` returned (ns): the answer, or the ``wakeTime`` it
+        was told to sleep until when that is later (the client library sleeps until it, as
+        xrWaitFrame does). A client's work is timed from here to its END_FRAME (Monado's
+        ``u_pacing_app`` times it from the wake-up too), not from the answer: the sleep it was
+        asked for is not its work."""
+        return max(grant.issued_ns, grant.wake_ns)
+
     def _wait_frame(self, s: Session) -> P.FrameTiming:
         now = self.now()
         c = self.clock
-        n, wake = client_frame(now, c, self.pacer.lead_ns, int(s.app_time_ns), self.opt.margin_ns, s.last_vsync_index)
+        n, wake = client_frame(now, c, self._client_lead_ns(), int(s.app_time_ns), self.opt.margin_ns, s.last_vsync_index)
         s.last_vsync_index = n
         fid = s.next_frame_id
         s.next_frame_id += 1
-        grant = FrameGrant(fid, n, self._display_time(n), now)
+        grant = FrameGrant(fid, n, self._display_time(n), now, wake)
         s.grants[fid] = grant
         if len(s.grants) > 8:  # a client that never ends its frames keeps only the newest grants
             for k in sorted(s.grants)[:-8]:
@@ -250,7 +264,7 @@ class ClientService:
             s.consumed(P.SWAPCHAIN_QUAD, q.imageIndex)
         frame.grant, frame.session_id = grant, s.id
         now = self.now()
-        took = now - grant.issued_ns
+        took = max(0, now - self._client_woke(grant))
         s.app_time_ns = took if s.frames_ended == 0 else 0.9 * s.app_time_ns + 0.1 * took
         s.frames_ended += 1
         self._recycle(self.pending)

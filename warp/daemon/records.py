@@ -1,17 +1,32 @@
-"""The daemon's per-refresh record (ILLIXR's motion-to-photon record, SteamVR's frame timing),
-kept in a fixed-size ring, and the summary ``--stats-out`` and ``warpd stats`` report.
+"""What the panel showed at every vsync (ILLIXR's motion-to-photon record, SteamVR's frame
+timing), kept in a fixed-size ring, and the summary ``--stats-out`` and ``warpd stats`` report.
 
-One row per refresh, every time int64 ns on the monotonic clock (-1: did not happen):
-``refresh`` index, ``vsync``, ``wake_target`` (when the pacer said to wake), ``wake`` (when the
-loop woke), ``pose_sample`` (the instant the pose sample the warp used describes; the newest
-band's in continuous mode), ``warp_start``, ``warp_end`` (GPU done), ``photon_first`` and
-``photon_last`` (first and last scanline of the panel), ``content_age`` (first-line photon time -
-when the shown frame's client started it), ``frame`` (client frame id, -1 none), ``new`` (1 a new
-client frame, 0 re-warped), ``missed`` (the warp ended after its deadline), ``faded`` (a fade
-was applied), ``comp_time`` (the pacer's budget), ``p2p_mean`` (mean pose-to-photon over the
-sampled lines), ``warp_work`` (time spent warping: warp_end - warp_start, or in continuous mode
-the sum of the bands' own times, without the waits between them). The ring also keeps pose-to-photon of :data:`SAMPLED_LINES` evenly spaced scan
-positions per refresh, over which the summary's ``pose_to_photon_ms`` is computed.
+One row per vsync of the virtual display, every time int64 ns on the monotonic clock (-1: did
+not happen). ``shown`` says what was on screen during that refresh:
+
+* ``new``: a new client frame, warped for this refresh, done by its deadline;
+* ``rewarp``: the previous client frame warped again for this refresh;
+* ``repeat``: no image warped for this refresh was ready at scanout (the warp ended after the
+  vsync, a band after its scanout began, or no refresh was attempted for this vsync): the panel
+  scanned out the newest image that was complete, the previous refresh's (continuous: the lines
+  of a late band show the previous image);
+* ``black``: a client frame warped past the age limit (faded, warp.limits);
+* ``none``: no client frame yet (a clear).
+
+``frame`` is the client frame on screen (-1 none), ``pose_sample`` the instant of the pose sample
+that image was warped for (the first scanline's), ``photon_first``/``photon_last`` this
+refresh's photon times of the panel's first and last scanline, ``p2p_mean`` the mean over
+:data:`SAMPLED_LINES` evenly spaced scan positions of this refresh's photon time minus the pose
+sample of the image those lines showed: a repeat's is the repeated image's sample to *this*
+refresh's photons, so no figure is ever negative. ``warp_start``, ``warp_end`` (GPU done),
+``warp_work`` (warp time told to the pacer: continuous, the bands' own times summed),
+``comp_time`` (the waking pacer's budget), ``miss_cause`` (for a repeat, see :func:`miss_cause`,
+else empty), ``predict_at`` (when the pacer was asked), ``wake_target``, ``wake``, ``warped``
+(the client frame this refresh's warp drew, -1: an idle clear or no warp), ``pose_read`` (time
+spent reading the tracker during the warp), ``served_until`` (when the loop last finished serving
+a client before this refresh's warp), ``budget`` (the compositor time the refresh was woken with),
+``content_age`` (first-line photon - when the shown frame's client was answered), and ``new``,
+``missed``, ``faded`` (1 where ``shown`` is new, repeat, black).
 """
 
 from __future__ import annotations
@@ -19,19 +34,109 @@ from __future__ import annotations
 import csv
 import io
 import json
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RECORD_DTYPE", "SAMPLED_LINES", "RecordRing", "summary", "percentiles_ms", "CSV_FIELDS"]
+__all__ = ["RECORD_DTYPE", "SAMPLED_LINES", "RecordRing", "summary", "percentiles_ms", "CSV_FIELDS", "SHOWN",
+           "MISS_CAUSES", "Image", "Panel", "miss_cause", "read_csv"]
 
 SAMPLED_LINES = 33
+SHOWN = ("new", "rewarp", "repeat", "black", "none")
+"""What the panel can show at a vsync (the ``shown`` column; its code is the index)."""
+NEW, REWARP, REPEAT, BLACK, NONE = range(5)
+MISS_CAUSES = ("late_wakeup", "warp_overran", "client_slack", "tracker", "other")
+"""Why a refresh was missed (the ``miss_cause`` column; its code is the index, -1: not missed)."""
+LATE_WAKEUP, WARP_OVERRAN, CLIENT_SLACK, TRACKER, OTHER = range(5)
+_NAMED = {"shown": SHOWN, "miss_cause": MISS_CAUSES}
+
 RECORD_DTYPE = np.dtype([
-    ("refresh", "<i8"), ("vsync", "<i8"), ("wake_target", "<i8"), ("wake", "<i8"), ("pose_sample", "<i8"),
-    ("warp_start", "<i8"), ("warp_end", "<i8"), ("photon_first", "<i8"), ("photon_last", "<i8"),
-    ("content_age", "<i8"), ("frame", "<i8"), ("new", "<i1"), ("missed", "<i1"), ("faded", "<i1"),
-    ("comp_time", "<i8"), ("p2p_mean", "<i8"), ("warp_work", "<i8"),
+    ("refresh", "<i8"), ("vsync", "<i8"), ("shown", "<i1"), ("frame", "<i8"), ("pose_sample", "<i8"),
+    ("photon_first", "<i8"), ("photon_last", "<i8"), ("p2p_mean", "<i8"), ("warp_start", "<i8"), ("warp_end", "<i8"),
+    ("comp_time", "<i8"), ("miss_cause", "<i1"), ("predict_at", "<i8"), ("wake_target", "<i8"), ("wake", "<i8"),
+    ("warped", "<i8"), ("warp_work", "<i8"), ("pose_read", "<i8"), ("served_until", "<i8"), ("budget", "<i8"),
+    ("content_age", "<i8"), ("new", "<i1"), ("missed", "<i1"), ("faded", "<i1"),
 ])
 CSV_FIELDS = RECORD_DTYPE.names
+
+
+def miss_cause(wake_target: int, wake: int, served_until: int, work: int, budget: int, pose_read: int) -> int:
+    """Why a refresh missed, from its own timestamps (ns): the largest of its overruns:
+
+    * the wake-up, ``wake - wake_target`` (allowed 0): ``client_slack`` when the loop was still
+      serving a client past the wake target (``served_until > wake_target``), else ``late_wakeup``
+      (the OS woke the loop late);
+    * ``warp_overran``: the warp's own time (``work - pose_read``) over the ``budget`` it was
+      woken with;
+    * ``tracker``: the time the warp spent reading the pose (``pose_read``, allowed 0);
+
+    ``other`` when none of them overran (a miss made elsewhere: a sink, a collection)."""
+    late = wake - wake_target if wake >= 0 and wake_target >= 0 else 0
+    parts = [(late, CLIENT_SLACK if served_until > wake_target >= 0 else LATE_WAKEUP),
+             (work - max(pose_read, 0) - budget, WARP_OVERRAN), (pose_read, TRACKER)]
+    amount, cause = max(parts, key=lambda p: p[0])
+    return cause if amount > 0 else OTHER
+
+
+@dataclass(slots=True)
+class Image:
+    """An image the warp produced: what it shows (``kind``: NEW, REWARP, BLACK or NONE), the
+    client ``frame`` (-1 none), the pose sample of each sampled line (``samples``, ns), when it
+    was complete (``done``, ns) and when its client was answered (``issued``, -1 none)."""
+
+    kind: int
+    frame: int
+    samples: np.ndarray
+    done: int
+    issued: int = -1
+
+
+class Panel:
+    """What the panel shows at each vsync: the newest image complete by then. Feed it each
+    refresh (:meth:`refresh`); it returns the rows of every vsync up to and including that
+    refresh's (skipped vsyncs are repeats)."""
+
+    def __init__(self) -> None:
+        self.front: Image | None = None      # the image on screen
+        self.late: Image | None = None       # complete after its vsync: on screen from the next one
+        self.last_n: int | None = None
+        self._skip_cause = OTHER
+
+    def _advance(self, t_ns: int) -> None:
+        if self.late is not None and self.late.done <= t_ns:
+            self.front, self.late = self.late, None
+
+    def refresh(self, n: int, clock, image: Image, late_lines: np.ndarray | None, cause: int) -> list[tuple[int, int, Image, np.ndarray, int]]:
+        """Refresh ``n`` of ``clock`` produced ``image``; ``late_lines`` (bool per sampled line, or
+        None) are the lines its warp did not have ready at their scanout (all of them: the warp
+        missed the vsync), ``cause`` the miss's cause. Returns (n, shown code, image on screen,
+        the pose sample per sampled line, miss cause or -1) per vsync."""
+        out = []
+        if self.last_n is not None:
+            for k in range(self.last_n + 1, n):
+                self._advance(clock.time(k))
+                out.append(self._repeat(k, self._skip_cause))
+        self._advance(clock.time(n))
+        if late_lines is None or not late_lines.any():
+            self.front, self.late = image, None
+            out.append((n, image.kind, image, image.samples, -1))
+            self._skip_cause = OTHER
+        else:
+            before = self._repeat(n, cause)
+            samples = np.where(late_lines, before[3], image.samples) if not late_lines.all() else before[3]
+            shown = image if not late_lines.all() else before[2]
+            out.append((n, REPEAT, shown, samples, cause))
+            self.late = image
+            self._skip_cause = cause
+        self.last_n = n
+        return out
+
+    def _repeat(self, n: int, cause: int) -> tuple[int, int, Image, np.ndarray, int]:
+        f = self.front
+        if f is None:   # nothing complete yet: the panel is dark, no pose drew it
+            f = Image(NONE, -1, np.full(SAMPLED_LINES, -1, np.int64), -1)
+        return (n, REPEAT, f, f.samples, cause)
 
 
 def percentiles_ms(x_ns: np.ndarray) -> dict[str, float | None]:
@@ -83,32 +188,63 @@ class RecordRing:
         w = csv.writer(out, lineterminator="\n")
         w.writerow(CSV_FIELDS)
         for r in self.rows():
-            w.writerow([int(r[k]) for k in CSV_FIELDS])
+            w.writerow([_cell(k, int(r[k])) for k in CSV_FIELDS])
         return out.getvalue()
+
+
+def _cell(k: str, v: int) -> str | int:
+    names = _NAMED.get(k)
+    if names is None:
+        return v
+    return names[v] if 0 <= v < len(names) else ""
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """A daemon run's per-refresh CSV as columns: int64 arrays, ``shown`` and ``miss_cause`` as
+    arrays of their names (``""``: not missed)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    head, body = rows[0], rows[1:]
+    out = {}
+    for i, k in enumerate(head):
+        col = [r[i] for r in body]
+        out[k] = np.array(col, dtype=str) if k in _NAMED else np.array(col, dtype=np.int64)
+    return out
 
 
 def summary(rows: np.ndarray, lines: np.ndarray, counters: dict) -> dict:
     """The stats of ``rows`` (with their sampled lines) plus the daemon's counters.
 
-    Keys: refreshes, missed, new_frames, rewarped, faded, clients_dropped (from counters),
-    wake_jitter_ms (wake - wake_target), warp_ms (warp_end - warp_start) and pose_to_photon_ms
-    (photon time of every sampled line - the pose sample that drew it), each with p50, p99, max,
-    mean (warp_ms is the warp_work column: in continuous mode the bands' own times, summed),
-    mean; and the counters given (tracker events, clients, ...)."""
-    shown = rows[rows["frame"] >= 0]
+    Keys: refreshes; ``shown`` (count of each of :data:`SHOWN`); missed (the repeats: every vsync
+    whose image was not warped for it), ``miss_causes`` (cause -> count, summing to missed);
+    new_frames, rewarped, faded, no_frame (the counts of new, rewarp, black, none);
+    clients_dropped; wake_jitter_ms (wake - wake_target, refreshes that woke), warp_ms (warp_work
+    of the warps that drew a client frame: idle clears are not warp times), pose_to_photon_ms
+    (photon time of every sampled line showing a client frame - the pose sample of the image it
+    showed), ``pose_to_photon_ms_by_shown`` (the same for new, rewarp and repeat rows apart),
+    pose_to_first_photon_ms, content_age_ms, each p50, p99, max, mean; then the counters given."""
+    codes = rows["shown"]
+    counts = {name: int((codes == i).sum()) for i, name in enumerate(SHOWN)}
+    causes = {name: int((rows["miss_cause"] == i).sum()) for i, name in enumerate(MISS_CAUSES)}
+    with_frame = rows["frame"] >= 0
+    woke = rows["wake"] >= 0
+    by = {name: percentiles_ms(lines[with_frame & (codes == i)].ravel()) for i, name in ((NEW, "new"), (REWARP, "rewarp"), (REPEAT, "repeat"))}
     out = {
         "refreshes": int(len(rows)),
-        "missed": int(rows["missed"].sum()),
-        "new_frames": int(rows["new"].sum()),
-        "rewarped": int(((rows["new"] == 0) & (rows["frame"] >= 0)).sum()),
-        "faded": int(rows["faded"].sum()),
+        "shown": counts,
+        "missed": counts["repeat"],
+        "miss_causes": causes,
+        "new_frames": counts["new"],
+        "rewarped": counts["rewarp"],
+        "faded": counts["black"],
+        "no_frame": counts["none"],
         "clients_dropped": int(counters.get("clients_dropped", 0)),
-        "wake_jitter_ms": percentiles_ms(rows["wake"] - rows["wake_target"]),
-        "warp_ms": percentiles_ms(rows["warp_work"]),
-        "pose_to_photon_ms": percentiles_ms(lines.ravel()),
-        "pose_to_first_photon_ms": percentiles_ms(rows["photon_first"] - rows["pose_sample"]),
-        "content_age_ms": percentiles_ms(shown["content_age"]),
-        "no_frame": int((rows["frame"] < 0).sum()),
+        "wake_jitter_ms": percentiles_ms((rows["wake"] - rows["wake_target"])[woke]),
+        "warp_ms": percentiles_ms(rows["warp_work"][rows["warped"] >= 0]),
+        "pose_to_photon_ms": percentiles_ms(lines[with_frame].ravel()),
+        "pose_to_photon_ms_by_shown": by,
+        "pose_to_first_photon_ms": percentiles_ms((rows["photon_first"] - rows["pose_sample"])[with_frame]),
+        "content_age_ms": percentiles_ms(rows["content_age"][with_frame & (rows["content_age"] >= 0)]),
     }
     for k, v in counters.items():
         out.setdefault(k, v)

@@ -37,14 +37,15 @@ from devices.pose import IDENTITY, Pose
 from warp.compositor import Compositor
 from warp.continuous import BandView
 from warp.daemon.headset import VirtualDisplay
-from warp.daemon.records import SAMPLED_LINES, RecordRing, summary
+from warp.daemon.records import BLACK, NEW, NONE, REPEAT, REWARP, SAMPLED_LINES, Image, Panel, RecordRing, miss_cause, summary
 from warp.daemon.clients import ClientFrame, ClientService
 from warp.daemon.session import Session
 from warp.daemon.wire import listen
 from warp.errors import WarpError
 from warp.eye import EyeBuffer
 from warp.gpu import DisplayTarget
-from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_pacer, calibrated_work_ns, frame_pacer, band_calibration_ns, band_refresh
+from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_calibration_ns, band_of, band_pacer, calibrated_work_ns, feasibility, frame_pacer
+from warp.refresh import RefreshLoop, drive_blocking
 from warp.scan import bands as scan_bands
 
 __all__ = ["Daemon", "ServeOptions", "IPD_M", "eye_pose"]
@@ -123,6 +124,13 @@ class ServeOptions:
     realtime: bool = False             # --realtime: the loop under SCHED_FIFO (when permitted)
 
 
+class _DaemonShow:
+    """The daemon's side of the one refresh loop (warp.refresh.Show)."""
+
+    def __init__(self, d: "Daemon") -> None:
+        self.take, self.warp, self.warp_band = d._take, d._warp_refresh, d._warp_band
+
+
 class Daemon(ClientService):
     """The compositor daemon: ``run()`` serves until ``--frames`` refreshes or a signal."""
 
@@ -133,15 +141,34 @@ class Daemon(ClientService):
         self.spec = d.spec
         self.comps = [Compositor(ctx, d.spec, mode=options.mode) for _ in range(2)]
         self.targets = [DisplayTarget(ctx, d.spec.width_px, d.spec.height_px) for _ in range(2)]
-        if options.bands and not 1 <= options.bands <= d.eye_lines:
-            raise WarpError("--continuous", f"need 1..{d.eye_lines} bands (the scanlines of one eye), got {options.bands}")
+        sequential = d.eyes == "sequential"
+        if options.bands and not 1 <= options.bands <= d.timing.lines:
+            raise WarpError("--continuous", f"need 1..{d.timing.lines} bands (the panel's scanlines), got {options.bands}")
+        if options.bands and sequential and options.bands % 2:
+            raise WarpError("--continuous", f"this panel scans one eye after the other: BANDS (band warps a refresh across the panel) must be even, half in each eye, got {options.bands}")
         self.pacer = frame_pacer(d.period_ns, d.timing.delay_ns, options.margin_ns)
+        self.band_pacer = None
+        self._positions = np.rint(np.linspace(0, d.timing.lines - 1, SAMPLED_LINES)).astype(np.int64)
         if options.bands:
-            self.band_pacer = band_pacer(d.period_ns, self._band_warps(), d.timing.delay_ns, options.margin_ns)
+            self.band_pacer = band_pacer(d.period_ns, options.bands, d.timing.delay_ns, options.margin_ns)
+            self._bands = self._band_geometry()
+            self._line_band = band_of(self._positions, d.timing.lines, options.bands)
+        self.loop = RefreshLoop(self.pacer, lambda: self.clock, lambda: self.now(), _DaemonShow(self), band_pacer=self.band_pacer,
+                                band_deadlines=(lambda v, v_next: d.timing.band_starts_ns(v, v_next, options.bands).tolist()) if options.bands else None,
+                                first_band_ns=d.timing.vblank_ns)
+        self.panel = Panel()
+        self._feasible = None
+        self._new = self._faded = False
+        self._samples = np.zeros(SAMPLED_LINES, np.int64)
+        self._served_until = -1
+        self._pose_read_ns = 0
+        self._stale_seen = False
+        self._polled = True
+        self.calibration_ns = 0
         self.ring = RecordRing(options.ring)
         self.counters = {"connections": 0, "clients_connected": 0, "clients_dropped": 0, "clients_left": 0, "tracker_errors": 0,
                          "tracker_error": None, "tracker_ended": False, "tracker_stale_refreshes": 0,
-                         "tracker_events": {}, "errors": [], "stopped_by": None}
+                         "tracker_events": {}, "errors": [], "stopped_by": None, "feasible": True}
         self.sessions: dict[int, Session] = {}
         self._next_session = 1
         self.current: ClientFrame | None = None
@@ -154,7 +181,6 @@ class Daemon(ClientService):
         self._held_pose: tuple[int, Pose] | None = None
         self._snap = None                  # the tracker snapshot the current refresh's pose came from
         self._tracker_samples = 0
-        self._positions = np.rint(np.linspace(0, d.timing.lines - 1, SAMPLED_LINES)).astype(np.int64)
 
     # -- lifecycle -------------------------------------------------------------------------------
     def _log(self, text: str) -> None:
@@ -179,26 +205,32 @@ class Daemon(ClientService):
         for e in range(2):
             frame.textures[e].update(EyeBuffer(color, IDENTITY, self.spec.fov, depth))
         times = []
+        still = lambda times: ([IDENTITY] * len(times), 0)  # noqa: E731
+        v, v_next = self.clock.time(1), self.clock.time(2)
         for _ in range(CALIBRATION_WARPS):
             t0 = self.now()
-            self._warp_all(frame, lambda times: ([IDENTITY] * len(times), 0), 0, self.clock.time(1), self.clock.time(2), measure_only=True)
+            self._begin_image(frame)
+            if self.opt.bands:
+                for b in range(self.opt.bands):
+                    self._draw_band(frame, b, v, v_next, still)
+            else:
+                self._warp_all(frame, still, v, v_next)
             self.ctx.finish()
             times.append(self.now() - t0)
         self._spare.append(frame)
-        work = calibrated_work_ns(times)
+        work = self.calibration_ns = calibrated_work_ns(times)
         if self.opt.bands:
-            self.band_pacer.observe_work(band_calibration_ns(work, self._band_warps()))
+            self.band_pacer.observe_work(band_calibration_ns(work, self.opt.bands))
         else:
             self.pacer.observe_work(work)
-        self._log(f"warpd: calibrated: a refresh's warp takes {work / 1e6:.2f} ms ({100 * work / self.display.period_ns:.0f}% of the period); compositor time {self.pacer.comp_time_ns / 1e6:.2f} ms")
+        p = self._pacer()
+        self._log(f"warpd: calibrated: a refresh's warp takes {work / 1e6:.2f} ms ({100 * work / self.display.period_ns:.0f}% of the period); "
+                  f"compositor time {p.comp_time_ns / 1e6:.2f} ms" + (f" a band ({self.opt.bands} band warps a refresh)" if self.opt.bands else ""))
+        self._feasibility_check()
 
     def _pacer(self):
         """The pacer that wakes the loop: the band pacer with ``--continuous``, else the frame's."""
         return self.band_pacer if self.opt.bands else self.pacer
-
-    def _band_warps(self) -> int:
-        """Band warps a refresh with ``--continuous``: BANDS per eye, both eyes' on a sequential panel."""
-        return self.opt.bands * (2 if self.display.eyes == "sequential" else 1)
 
     def close(self) -> None:
         for s in list(self.sessions.values()):
@@ -230,8 +262,11 @@ class Daemon(ClientService):
     # -- statistics --------------------------------------------------------------------------------
     def stats(self, last: int | None = None) -> dict:
         c = dict(self.counters)
-        c["clients"] = len(self.sessions)
+        c["clients"] = self._clients_now()
         c["comp_time_ms"] = round(self._pacer().comp_time_ns / 1e6, 4)
+        c["calibrated_warp_ms"] = round(self.calibration_ns / 1e6, 4)
+        c["clock_phase_ns"] = self.clock.phase_ns if self.clock is not None else None
+        c["margin_ms"] = round(self._pacer().margin_ns / 1e6, 4)
         c["period_ms"] = round(self.display.period_ns / 1e6, 4)
         c["mode"] = self.opt.mode
         c["bands"] = self.opt.bands
@@ -264,7 +299,7 @@ class Daemon(ClientService):
             if st.samples > 0:
                 self._held_pose = (st.t_ns, st.pose)
             if st.stale:
-                self.counters["tracker_stale_refreshes"] += 1
+                self._stale_seen = True     # counted once per refresh (see _refresh)
         except M2PError as err:
             self._tracker_failed(err)
         except Exception as err:  # noqa: BLE001 - a driver's own error type: the display goes on
@@ -300,31 +335,45 @@ class Daemon(ClientService):
         return [Pose(tuple(q[i].tolist()), tuple(p[i].tolist())) for i in range(len(times))]
 
     def _poses_for(self, times: list[int]) -> tuple[list[Pose], int]:
-        """(head poses at ``times``, the time of the pose sample they come from)."""
+        """(head poses at ``times``, the time of the pose sample they come from); the time the
+        tracker read took is added to the refresh's ``pose_read``."""
+        t0 = self.now()
         sample = self._pose_sample()
-        return self._predicted_many(sample, times), sample[0]
+        self._pose_read_ns += self.now() - t0
+        return (self._predicted_many(sample, times) if times else []), sample[0]
 
     # -- the refresh ---------------------------------------------------------------------------------
+    def _wait_for(self, t_ns: int) -> bool:
+        """The loop's wait (warp.refresh.drive_blocking): False when the daemon is stopping."""
+        self._wait_until(t_ns)
+        return self._stop is None
+
     def _wait_until(self, t_ns: int) -> None:
         """Serve clients until ``spin_ns`` before ``t_ns`` (select in whole milliseconds, then a
-        short sleep), then spin to it."""
+        short sleep), then spin to it. Clients are polled at least once a refresh: a budget that
+        fills the period must not starve them (their service then makes the wake-up late, a miss
+        counted as ``client_slack``)."""
         spin = self.opt.spin_ns
+        polled = self._polled
+        self._polled = True
         while self._stop is None:
             left = t_ns - self.now()
-            if left <= spin:
+            if left <= spin and polled:
                 break
-            if left < spin + 1_000_000:
+            if left < spin + 1_000_000 and polled:
                 # epoll's timeout is whole milliseconds, rounded up by Python: the last stretch is
                 # a nanosleep (microsecond resolution; no timer slack under SCHED_FIFO)
                 time.sleep((left - spin) * 1e-9)
                 continue
-            for key, _ in self._sel.select(timeout=((left - spin) // 1_000_000) * 1e-3):
+            polled = True
+            for key, _ in self._sel.select(timeout=max(0, (left - spin) // 1_000_000) * 1e-3):
                 if key.data is None:
                     self._accept()
                 else:
                     s = self.sessions.get(key.data)
                     if s is not None:
                         self._serve(s)
+                self._served_until = self.now()
         while self.now() < t_ns:
             pass
 
@@ -341,114 +390,181 @@ class Daemon(ClientService):
     def _layers_for(self, frame: ClientFrame, eye: int) -> list:
         return [q for vis, q in frame.quads if vis in (0, eye + 1)]
 
-    def _warp_all(self, frame: ClientFrame, poses_for, n: int, v: int, v_next: int, measure_only: bool = False) -> dict:
-        """Warp both eyes of ``frame`` for the refresh at ``v``; ``poses_for(times)`` gives (head
-        poses, pose sample time) for photon times. Returns what was used per sampled line."""
-        limits = self.comps[0].limits
-        faded = False
-        sample_of_line = np.zeros(SAMPLED_LINES, np.int64)
-        for e in range(2):
-            self.comps[e].layers = self._layers_for(frame, e)
-        if not self.opt.bands:
-            photons = [int(self._photon(v, v_next, pos)) for e in range(2) for pos in self._eye_positions(e)]
-            heads, first_sample = poses_for(photons)   # one pose sample for the whole refresh
-            for e in range(2):
-                pa, pb = photons[2 * e], photons[2 * e + 1]
-                head_a, head_b = heads[2 * e], heads[2 * e + 1]
-                age_a, age_b = self._age(frame, pa), self._age(frame, pb)
-                faded |= max(age_a, age_b) > limits.max_age_ns
-                self.comps[e].composite(frame.textures[e], eye_pose(head_a, e), eye_pose(head_b, e), self.targets[e],
-                                        age_ns=age_a if frame.grant else None, age_end_ns=age_b if frame.grant else None)
-            sample_of_line[:] = first_sample
-            return {"faded": faded, "samples": sample_of_line, "first_sample": first_sample, "missed_bands": 0}
-        # continuous: bands in scan order across the panel, each drawing its eye(s) just in time
-        for t in self.targets:
-            t.clear()
-        eyes_in_band = [(0, 1)] if self.display.eyes != "sequential" else [((0,) if self.display.eye_offset(0) == 0 else (1,)), ((1,) if self.display.eye_offset(0) == 0 else (0,))]
-        bands = scan_bands(self.spec.width_px, self.spec.height_px, self.spec.scan_direction, self.opt.bands)
-        missed_bands = work = 0
-        first_sample = None
-        for group in eyes_in_band:
-            off = self.display.eye_offset(group[0])
-            for band in bands:
-                deadline = int(self.display.timing.scan_ns(v, v_next, off + band.first_line))
-                if not measure_only:
-                    self._wait_until(self.band_pacer.deadline(deadline))
-                t0 = self.now()
-                pa = int(self._photon(v, v_next, off + band.first_line))
-                pb = int(self._photon(v, v_next, off + band.last_line))
-                (head_a, head_b), ts = poses_for([pa, pb])
-                first_sample = ts if first_sample is None else first_sample
-                age_a, age_b = self._age(frame, pa), self._age(frame, pb)
-                faded |= max(age_a, age_b) > limits.max_age_ns
-                for e in group:
-                    view = BandView(band, eye_pose(head_a, e), eye_pose(head_b, e), age_a if frame.grant else None, age_b if frame.grant else None)
-                    self.comps[e].composite_band(frame.textures[e], view, self.targets[e])
-                in_band = (self._positions >= off + band.first_line) & (self._positions <= off + band.last_line)
-                sample_of_line[in_band] = ts
-                if not measure_only:
-                    self.ctx.finish()
-                    end = self.now()
-                    info = self.band_pacer.info(n, deadline, end, end - t0)
-                    missed_bands += int(info.missed)
-                    work += end - t0
-        return {"faded": faded, "samples": sample_of_line, "first_sample": first_sample, "missed_bands": missed_bands, "work": work}
-
-    def _refresh(self) -> None:
-        c = self.clock
-        if self.opt.bands:
-            pred = band_refresh(self.band_pacer, self.now(), c, self.display.timing.vblank_ns)
-        else:
-            pred = self.pacer.predict(self.now(), c)
-        v = pred.desired_present_ns
-        n = c.index_at_or_after(v)
-        v_next = c.time(n + 1)
-        self._wait_until(pred.wake_up_ns)
-        if self._stop is not None:
-            return
-        wake = self.now()
-        new = False
-        if self.pending is not None:
+    # -- the warp (the refresh loop's Show: warp.refresh.RefreshLoop calls these) ------------------
+    def _take(self) -> ClientFrame | None:
+        """What this refresh shows, the one place it is decided: the newest complete client frame
+        (a new one when END_FRAME brought one since the last refresh), else the last one again
+        (re-warp), None before any client frame (an idle clear)."""
+        self._new = self.pending is not None
+        if self._new:
             self._recycle(self.current)
             self.current, self.pending = self.pending, None
-            new = True
-        frame = self.current
+        return self.current
 
-        warp_start = self.now()
+    def _begin_image(self, frame: ClientFrame | None) -> None:
+        self._faded = False
+        self._samples = np.zeros(SAMPLED_LINES, np.int64)
+        if frame is not None:
+            for e in range(2):
+                self.comps[e].layers = self._layers_for(frame, e)
+
+    def _warp_refresh(self, frame: ClientFrame | None, n: int, v: int, v_next: int) -> int:
+        """One warp for the whole refresh at ``v`` (or a clear without a client frame); returns
+        when the GPU was done (ns)."""
+        self._begin_image(frame)
         if frame is None:
             for t in self.targets:
                 t.clear()
-            sample = self._pose_sample()
-            used = {"faded": False, "samples": np.full(SAMPLED_LINES, sample[0], np.int64), "first_sample": sample[0], "missed_bands": 0}
+            self._samples[:] = self._poses_for([])[1]
         else:
-            used = self._warp_all(frame, self._poses_for, n, v, v_next)
+            self._warp_all(frame, self._poses_for, v, v_next)
         self.ctx.finish()
-        warp_end = self.now()
-        if self.opt.bands:                       # continuous: the band pacer was told of each band
-            missed = used["missed_bands"] > 0
+        return self.now()
+
+    def _warp_band(self, frame: ClientFrame | None, b: int, deadline: int, n: int, v: int, v_next: int) -> int:
+        """Band ``b`` (scan order across the panel) of the refresh at ``v``; returns when the GPU
+        was done (ns)."""
+        if b == 0:
+            self._begin_image(frame)
+            for t in self.targets:
+                t.clear()
+        if frame is None:
+            if b == 0:
+                self._samples[:] = self._poses_for([])[1]
+            return self.now()
+        self._draw_band(frame, b, v, v_next, self._poses_for)
+        self.ctx.finish()
+        return self.now()
+
+    def _warp_all(self, frame: ClientFrame, poses_for, v: int, v_next: int) -> None:
+        """Warp both eyes of ``frame`` for the refresh at ``v`` in one go (the pose predicted to
+        each eye's first and last line's photon time from one sample); ``poses_for(times)`` gives
+        (head poses, pose sample time)."""
+        limits = self.comps[0].limits
+        photons = [int(self._photon(v, v_next, pos)) for e in range(2) for pos in self._eye_positions(e)]
+        heads, first_sample = poses_for(photons)   # one pose sample for the whole refresh
+        for e in range(2):
+            pa, pb = photons[2 * e], photons[2 * e + 1]
+            age_a, age_b = self._age(frame, pa), self._age(frame, pb)
+            self._faded |= max(age_a, age_b) > limits.max_age_ns
+            self.comps[e].composite(frame.textures[e], eye_pose(heads[2 * e], e), eye_pose(heads[2 * e + 1], e), self.targets[e],
+                                    age_ns=age_a if frame.grant else None, age_end_ns=age_b if frame.grant else None)
+        self._samples[:] = first_sample
+
+    def _band_geometry(self) -> list[tuple[tuple[int, ...], int, object]]:
+        """(eyes drawn, scan offset of the eye, band in eye scanlines) of each band warp, in scan
+        order across the panel: ``--continuous BANDS`` is BANDS band warps a refresh, the panel's
+        scanlines split in BANDS (both eyes in each band on a simultaneous panel; half the bands in
+        each eye, one eye after the other, on a sequential one)."""
+        w, h, d = self.spec.width_px, self.spec.height_px, self.spec.scan_direction
+        if self.display.eyes != "sequential":
+            return [((0, 1), 0, band) for band in scan_bands(w, h, d, self.opt.bands)]
+        first = 0 if self.display.eye_offset(0) == 0 else 1
+        per_eye = scan_bands(w, h, d, self.opt.bands // 2)
+        return [((e,), self.display.eye_offset(e), band) for e in (first, 1 - first) for band in per_eye]
+
+    def _draw_band(self, frame: ClientFrame, b: int, v: int, v_next: int, poses_for) -> None:
+        group, off, band = self._bands[b]
+        limits = self.comps[0].limits
+        pa = int(self._photon(v, v_next, off + band.first_line))
+        pb = int(self._photon(v, v_next, off + band.last_line))
+        (head_a, head_b), ts = poses_for([pa, pb])
+        age_a, age_b = self._age(frame, pa), self._age(frame, pb)
+        self._faded |= max(age_a, age_b) > limits.max_age_ns
+        for e in group:
+            view = BandView(band, eye_pose(head_a, e), eye_pose(head_b, e), age_a if frame.grant else None, age_b if frame.grant else None)
+            self.comps[e].composite_band(frame.textures[e], view, self.targets[e])
+        self._samples[self._line_band == b] = ts
+
+    # -- the refresh -------------------------------------------------------------------------------
+    def _refresh(self) -> None:
+        """One refresh of the one refresh loop (warp.refresh), then what the panel showed at every
+        vsync up to it, recorded."""
+        self._served_until = -1
+        self._pose_read_ns = 0
+        self._stale_seen = False
+        self._polled = False           # the first wait of a refresh polls the clients at least once
+        r = drive_blocking(self.loop.refresh(), self._wait_for)
+        if r is None:                  # stopping
+            return
+        if self._stale_seen:
+            self.counters["tracker_stale_refreshes"] += 1
+        frame = r.frame
+        if frame is None:
+            kind = NONE
         else:
-            info = self.pacer.info(pred.frame_id, v, warp_end, warp_end - warp_start)
-            missed = info.missed
+            kind = BLACK if self._faded else (NEW if self._new else REWARP)
+        grant = frame.grant if frame is not None else None
+        fid = grant.frame_id if grant is not None else -1
+        image = Image(kind, fid, self._samples.copy(), r.warp_end, grant.issued_ns if grant is not None else -1)
+        if r.band_late:
+            late = np.asarray(r.band_late, bool)[self._line_band]
+        else:
+            late = np.full(SAMPLED_LINES, r.missed)
+        cause = miss_cause(r.pred.wake_up_ns, r.wake, self._served_until, r.work, r.budget, self._pose_read_ns) if r.missed else -1
+        own = {"predict_at": r.predict_at, "wake_target": r.pred.wake_up_ns, "wake": r.wake, "warp_start": r.warp_start,
+               "warp_end": r.warp_end, "warp_work": r.work, "warped": fid, "pose_read": self._pose_read_ns,
+               "served_until": self._served_until, "budget": r.budget}
+        for n, shown, img, samples, why in self.panel.refresh(r.n, self.clock, image, late, cause):
+            if self.opt.frames is not None and self.ring.count >= self.opt.frames:
+                break          # --frames N: N vsyncs accounted for
+            self._record(n, shown, img, samples, why, own if n == r.n else None, r.comp_time)
+        self._feasibility_check()
+        if self.metrics is not None:
+            self.metrics.publish(r.comp_time, self._clients_now(), self.display.period_ns, self._feasible.feasible, self.counters)
+        if self.sink is not None and self.sink.needs_pixels:
+            self.sink.write(self.ring.count - 1, r.vsync, np.concatenate([t.read() for t in self.targets], axis=1))
+        self._poll_tracker_events()
+
+    def _record(self, n: int, shown: int, img: Image, samples: np.ndarray, why: int, own: dict | None, comp_time: int) -> None:
+        """The row of vsync ``n``: what the panel showed (``img`` drawn from pose ``samples`` per
+        sampled line), and this refresh's own timestamps when the vsync is the one it targeted."""
+        c = self.clock
+        v, v_next = c.time(n), c.time(n + 1)
         photon_lines = self._photon(v, v_next, self._positions)
-        p2p = photon_lines - used["samples"]
+        p2p = np.where(samples >= 0, photon_lines - samples, 0)
         pf = int(self._photon(v, v_next, 0))
         pl = int(self._photon(v, v_next, self.display.timing.lines - 1))
         row = {
-            "refresh": self.ring.count, "vsync": v, "wake_target": pred.wake_up_ns, "wake": wake,
-            "pose_sample": used["first_sample"], "warp_start": warp_start, "warp_end": warp_end,
-            "photon_first": pf, "photon_last": pl,
-            "content_age": pf - frame.grant.issued_ns if frame is not None and frame.grant else -1,
-            "frame": frame.grant.frame_id if frame is not None and frame.grant else -1,
-            "new": int(new), "missed": int(missed), "faded": int(used["faded"]),
-            "comp_time": self._pacer().comp_time_ns, "p2p_mean": int(p2p.mean()),
-            "warp_work": used.get("work") or warp_end - warp_start,
+            "refresh": self.ring.count, "vsync": v, "shown": shown, "frame": img.frame, "pose_sample": int(samples[0]),
+            "photon_first": pf, "photon_last": pl, "p2p_mean": int(p2p.mean()), "comp_time": comp_time, "miss_cause": why,
+            "content_age": pf - img.issued if img.issued >= 0 else -1,
+            "new": int(shown == NEW), "missed": int(shown == REPEAT), "faded": int(shown == BLACK),
+            "warp_start": -1, "warp_end": -1, "warp_work": -1, "warped": -1, "wake": -1, "wake_target": -1,
         }
+        if own is not None:
+            row.update(own)
         self.ring.add(row, p2p)
         if self.metrics is not None:
             self.metrics.refresh(row, p2p)
-        if self.sink is not None and self.sink.needs_pixels:
-            self.sink.write(row["refresh"], v, np.concatenate([t.read() for t in self.targets], axis=1))
-        self._poll_tracker_events()
+
+    def _feasibility_check(self) -> None:
+        """Whether the warp fits (its recent p99 + the margin within the period, or the band slot
+        with --continuous); said on one line at start-up and whenever it changes."""
+        p = self._pacer()
+        f = feasibility(p.work_ns, p.margin_ns, p.period_ns)
+        prev = self._feasible
+        self._feasible = f
+        if prev is not None and prev.feasible == f.feasible:
+            return
+        self.counters["feasible"] = f.feasible
+        self._log(self._feasibility_line(f))
+
+    def _feasibility_line(self, f) -> str:
+        what = "a band's warp" if self.opt.bands else "a refresh's warp"
+        slot = f"the {f.slot_ns / 1e6:.2f} ms band slot (period / {self.opt.bands})" if self.opt.bands else f"the {f.slot_ns / 1e6:.2f} ms period"
+        if f.feasible:
+            return f"warpd: feasible: {what} takes {f.work_p99_ns / 1e6:.2f} ms (p99) + {f.margin_ns / 1e6:.2f} ms margin, within {slot}"
+        w, h = self.spec.width_px, self.spec.height_px
+        k = f.fit_scale ** 0.5
+        size = f"{max(8, int(w * k) // 8 * 8)}x{max(8, int(h * k) // 8 * 8)} per eye"
+        fits = f"fewer bands, {size}" if self.opt.bands else size
+        return (f"warpd: infeasible: {what} takes {f.work_p99_ns / 1e6:.2f} ms (p99) + {f.margin_ns / 1e6:.2f} ms margin, "
+                f"more than {slot} at {w}x{h}; every refresh will repeat; would fit: about {fits}, or a GPU")
+
+    def _clients_now(self) -> int:
+        """Client sessions connected now (HELLO said: a stats query is not a client)."""
+        return sum(1 for s in self.sessions.values() if s.hello is not None)
 
     def _collect_in_slack(self) -> None:
         """Collect garbage now if the next wake-up is far enough away (see :meth:`run`)."""

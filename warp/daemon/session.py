@@ -22,12 +22,14 @@ IMAGE_COUNT = 3
 @dataclass
 class FrameGrant:
     """A frame the daemon told the client about (FRAME_TIMING): its id, target vsync index,
-    predicted display time and when the answer was given (the frame's start, for content age)."""
+    predicted display time, when the answer was given (the frame's start, for content age) and
+    the ``wakeTime`` it gave (ns; the client's work is timed from there)."""
 
     frame_id: int
     vsync_index: int
     display_ns: int
     issued_ns: int
+    wake_ns: int = -1
 
 
 @dataclass
@@ -45,7 +47,7 @@ class Session:
     grants: dict = field(default_factory=dict)        # frame id -> FrameGrant (not yet ended)
     next_frame_id: int = 1
     last_vsync_index: int = -1
-    app_time_ns: float = 0.0                          # EWMA: FRAME_TIMING answer -> END_FRAME
+    app_time_ns: float = 0.0                          # EWMA: wait returned (max(answer, wakeTime)) -> END_FRAME
     frames_ended: int = 0
 
     @property
