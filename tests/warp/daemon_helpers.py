@@ -99,3 +99,108 @@ def submit_frames(client: WarpClient, count: int, *, fill: int = 128) -> int:
 def max_vsync_gap_ms(records: dict[str, np.ndarray]) -> float:
     v = records["vsync"]
     return float(np.diff(v).max() / 1e6) if len(v) > 1 else 0.0
+
+
+class InProcessDaemon:
+    """A real :class:`warp.daemon.Daemon` on a thread of this process (its own EGL context, the
+    synthetic tracker, a real socket), so a test can reach into it: ``prepare(daemon)`` runs before
+    ``run()`` (to patch it), ``metrics=True`` serves /metrics on a free port."""
+
+    def __init__(self, tmp: Path, *, frames: int, sets: list[str] | None = None, metrics: bool = False, prepare=None, **options) -> None:
+        import threading
+
+        from warp.daemon import ServeOptions, load_display
+
+        self.sock = Path(tmp) / "run" / "warpd.sock"
+        self.stats_path = Path(tmp) / "stats.json"
+        self.display = load_display("dk2", sets if sets is not None else ["display.width_px=64", "display.height_px=72"])
+        self.options = ServeOptions(self.sock, frames=frames, stats_out=self.stats_path, **options)
+        self.metrics = None
+        if metrics:
+            from warp.daemon.metrics import MetricsServer
+
+            self.metrics = MetricsServer("127.0.0.1", 0, period_ms=self.display.period_ns / 1e6)
+        self.prepare, self.daemon, self.result, self.error = prepare, None, None, None
+        self.lines: list[str] = []
+        self.options.log = self.lines.append
+        self._thread = threading.Thread(target=self._serve, name="test-daemon")
+
+    def _serve(self) -> None:
+        from warp.context import create_context
+        from warp.daemon import Daemon
+        from warp.daemon.trackers import open_tracker_source, start_tracker
+
+        ctx = create_context()
+        tracker = None
+        try:
+            source, _ = open_tracker_source("synthetic")
+            tracker = start_tracker(source)
+            self.daemon = Daemon(ctx, self.display, tracker, self.options, metrics=self.metrics)
+            if self.prepare is not None:
+                self.prepare(self.daemon)
+            self.result = self.daemon.run()
+        except BaseException as err:  # noqa: BLE001 - reported by join()
+            self.error = err
+        finally:
+            if tracker is not None:
+                tracker.stop()
+            ctx.release()
+
+    def start(self, timeout_s: float = 60.0) -> "InProcessDaemon":
+        self._thread.start()
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and not any(line.startswith("warpd: serving") for line in self.lines):
+            if self.error is not None or not self._thread.is_alive():
+                raise AssertionError(f"the daemon did not start: {self.error!r}")
+            time.sleep(0.02)
+        return self
+
+    def join(self, timeout_s: float = 120.0) -> dict:
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            self.daemon.request_stop("test timeout")
+            self._thread.join(30)
+            raise AssertionError("the daemon did not finish its refreshes")
+        if self.error is not None:
+            raise self.error
+        return self.result
+
+    def records(self) -> dict[str, np.ndarray]:
+        from warp.daemon.records import read_csv
+
+        return read_csv(self.stats_path.with_suffix(".csv"))
+
+    def close(self) -> None:
+        if self.metrics is not None:
+            self.metrics.close()
+
+
+CLIENT_SCRIPT = r"""
+import json, sys, time
+from warp.client import WarpClient, eye_views
+sock, frames, work_ms = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+out = []
+with WarpClient.connect(sock, name="paced") as c:
+    fov = c.fov
+    for k in range(frames):
+        state = c.wait_frame()
+        woke = time.monotonic_ns()
+        head = c.locate(state.predictedDisplayTime)
+        i = c.acquire()
+        end = woke + int(work_ms * 1e6)          # known work: the frame's time from waking
+        while time.monotonic_ns() < end:
+            time.sleep(max(0.0, (end - time.monotonic_ns()) * 1e-9))
+        c.release(i)
+        c.end_frame(state, i, eye_views(head, fov))
+        out.append((state.predictedDisplayTime - state.wakeTime, woke - state.wakeTime))
+print(json.dumps(out))
+"""
+
+
+def run_client(sock: Path, frames: int, work_ms: float, timeout_s: float = 120.0) -> list[tuple[int, int]]:
+    """A client process through warp/client.py whose frames each take ``work_ms`` from its wake-up;
+    returns (predictedDisplayTime - wakeTime, woke - wakeTime) per frame, ns."""
+    p = subprocess.run([sys.executable, "-c", CLIENT_SCRIPT, str(sock), str(frames), str(work_ms)], capture_output=True, text=True, timeout=timeout_s)
+    if p.returncode != 0:
+        raise AssertionError(f"client failed: {p.stderr[-2000:]}")
+    return [tuple(x) for x in json.loads(p.stdout)]

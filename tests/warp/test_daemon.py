@@ -29,24 +29,25 @@ STATS_KEYS = {"refreshes", "missed", "new_frames", "rewarped", "faded", "clients
 
 
 def test_frames_stats_and_records(tmp_path):
-    d = ServeProcess(tmp_path, frames=150).wait_ready()
+    d = ServeProcess(tmp_path, frames=400).wait_ready()   # 5 s: a loaded machine's client starts slowly
     with WarpClient.connect(d.sock, name="t") as c:
         assert (c.width, c.height) == (64, 72) and float(c.refresh_hz) == 75.0
         ended = 0
         try:
-            ended = submit_frames(c, 40)
-        except ClientError:
+            for _ in range(40):
+                ended += submit_frames(c, 1)
+        except ClientError:      # the daemon ended its 150 refreshes first (a loaded machine)
             pass
     assert d.wait() == 0, d.stderr
     s = d.stats()
     assert STATS_KEYS <= set(s)
     for k in ("wake_jitter_ms", "warp_ms", "pose_to_photon_ms"):
         assert set(s[k]) == {"p50", "p99", "max", "mean"}
-    assert s["refreshes"] == 150 and s["stopped_by"] == "frames"
+    assert s["refreshes"] == 400 and s["stopped_by"] == "frames"
     assert 0 < s["new_frames"] <= ended
     assert s["clients_dropped"] == 0 and s["clients_connected"] == 1
     r = d.records()
-    assert len(r["refresh"]) == 150 and np.all(np.diff(r["vsync"]) > 0)
+    assert len(r["refresh"]) == 400 and np.all(np.diff(r["vsync"]) > 0)
     # independent check of the photon timing: DK2 panel, 0.5 ms vblank, 1.05 ms photon delay
     # (half of 0.1 ms switching + half of the 2 ms low-persistence window), both eyes in sequence
     np.testing.assert_array_equal(r["photon_first"] - r["vsync"], 500_000 + 1_050_000)
@@ -58,7 +59,7 @@ def test_frames_stats_and_records(tmp_path):
     drew = r["warped"] >= 0
     assert s["warp_ms"]["max"] == pytest.approx((r["warp_end"] - r["warp_start"])[drew].max() / 1e6, abs=1e-3)
     assert set(r["shown"]) <= {"new", "rewarp", "repeat", "black", "none"}
-    assert sum(s["shown"].values()) == 150 and s["missed"] == sum(s["miss_causes"].values()) == (r["shown"] == "repeat").sum()
+    assert sum(s["shown"].values()) == 400 and s["missed"] == sum(s["miss_causes"].values()) == (r["shown"] == "repeat").sum()
     assert (r["p2p_mean"] >= 0).all() and (r["photon_first"][r["frame"] >= 0] > r["pose_sample"][r["frame"] >= 0]).all()
     assert not d.sock.exists(), "the socket is removed on exit"
     assert leaked_segments(d.proc.pid) == []

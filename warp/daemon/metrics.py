@@ -2,8 +2,8 @@
 
 * ``/metrics``: Prometheus text format (prometheus-client's exposition): counters of refreshes,
   missed (and ``warpd_miss_causes_total{cause}``), what the panel showed
-  (``warpd_shown_total{shown}``; ``warpd_new_frames``, ``warpd_rewarped``, ``warpd_faded``,
-  ``warpd_no_frame`` are its new, rewarp, black, none), clients connected (sessions that said
+  (``warpd_shown_total{shown}``; ``warpd_new_frames``, ``warpd_rewarped``, ``warpd_no_frame``
+  are its new, rewarp, none; ``warpd_faded``: vsyncs showing a faded image), clients connected (sessions that said
   HELLO: a ``warpd stats`` query is not a client) and dropped, tracker-stale refreshes; gauges of
   the compositor budget, the period, the clients connected now and whether the warp fits;
   histograms of warp time, wake-up jitter and pose-to-photon (seconds, Prometheus' base unit);
@@ -44,7 +44,7 @@ _COUNTERS = {  # snapshot key -> (name, help)
     "missed": ("warpd_missed", "Vsyncs that repeated an image (no image warped for them was ready)"),
     "new": ("warpd_new_frames", "Vsyncs that showed a new client frame"),
     "rewarp": ("warpd_rewarped", "Vsyncs that showed the previous client frame re-warped"),
-    "black": ("warpd_faded", "Vsyncs that showed a client frame faded past the warp age limit"),
+    "faded": ("warpd_faded", "Vsyncs that showed a client frame faded (partly or wholly) past the warp age limit"),
     "none": ("warpd_no_frame", "Vsyncs with no client frame yet (a clear)"),
     "clients_connected": ("warpd_clients_connected", "Client sessions opened (HELLO; stats queries are not clients)"),
     "clients_dropped": ("warpd_clients_dropped", "Clients dropped for a protocol error"),
@@ -161,6 +161,8 @@ class MetricsServer:
         c["refreshes"] += 1
         shown = SHOWN[row["shown"]]
         c[shown] += 1
+        if row["faded"]:
+            c["faded"] += 1
         if shown == "repeat":
             c["missed"] += 1
             self._causes[MISS_CAUSES[row["miss_cause"]]] += 1

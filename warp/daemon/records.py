@@ -4,13 +4,15 @@ timing), kept in a fixed-size ring, and the summary ``--stats-out`` and ``warpd 
 One row per vsync of the virtual display, every time int64 ns on the monotonic clock (-1: did
 not happen). ``shown`` says what was on screen during that refresh:
 
-* ``new``: a new client frame, warped for this refresh, done by its deadline;
-* ``rewarp``: the previous client frame warped again for this refresh;
+* ``new``: a client frame the panel did not show before, warped for this refresh, done by its
+  deadline;
+* ``rewarp``: the client frame on screen warped again for this refresh;
 * ``repeat``: no image warped for this refresh was ready at scanout (the warp ended after the
   vsync, a band after its scanout began, or no refresh was attempted for this vsync): the panel
   scanned out the newest image that was complete, the previous refresh's (continuous: the lines
   of a late band show the previous image);
-* ``black``: a client frame warped past the age limit (faded, warp.limits);
+* ``black``: a client frame so far past the warp age limit that every line was faded out
+  (warp.limits; a partly faded frame is new or rewarp with ``faded`` 1);
 * ``none``: no client frame yet (a clear).
 
 ``frame`` is the client frame on screen (-1 none), ``pose_sample`` the instant of the pose sample
@@ -25,8 +27,9 @@ else empty), ``predict_at`` (when the pacer was asked), ``wake_target``, ``wake`
 (the client frame this refresh's warp drew, -1: an idle clear or no warp), ``pose_read`` (time
 spent reading the tracker during the warp), ``served_until`` (when the loop last finished serving
 a client before this refresh's warp), ``budget`` (the compositor time the refresh was woken with),
-``content_age`` (first-line photon - when the shown frame's client was answered), and ``new``,
-``missed``, ``faded`` (1 where ``shown`` is new, repeat, black).
+``content_age`` (first-line photon - when the shown frame's client was answered), ``new`` and
+``missed`` (1 where ``shown`` is new, repeat) and ``faded`` (1: the image shown was faded, partly
+or wholly).
 """
 
 from __future__ import annotations
@@ -90,6 +93,7 @@ class Image:
     samples: np.ndarray
     done: int
     issued: int = -1
+    faded: bool = False
 
 
 class Panel:
@@ -118,6 +122,8 @@ class Panel:
                 self._advance(clock.time(k))
                 out.append(self._repeat(k, self._skip_cause))
         self._advance(clock.time(n))
+        if image.kind in (NEW, REWARP):   # new: a client frame the panel did not show before
+            image.kind = NEW if self.front is None or self.front.frame != image.frame else REWARP
         if late_lines is None or not late_lines.any():
             self.front, self.late = image, None
             out.append((n, image.kind, image, image.samples, -1))
@@ -217,7 +223,8 @@ def summary(rows: np.ndarray, lines: np.ndarray, counters: dict) -> dict:
 
     Keys: refreshes; ``shown`` (count of each of :data:`SHOWN`); missed (the repeats: every vsync
     whose image was not warped for it), ``miss_causes`` (cause -> count, summing to missed);
-    new_frames, rewarped, faded, no_frame (the counts of new, rewarp, black, none);
+    new_frames, rewarped, no_frame (the counts of new, rewarp, none), faded (vsyncs showing a faded
+    image, partly or wholly: black is the wholly faded ones);
     clients_dropped; wake_jitter_ms (wake - wake_target, refreshes that woke), warp_ms (warp_work
     of the warps that drew a client frame: idle clears are not warp times), pose_to_photon_ms
     (photon time of every sampled line showing a client frame - the pose sample of the image it
@@ -236,7 +243,7 @@ def summary(rows: np.ndarray, lines: np.ndarray, counters: dict) -> dict:
         "miss_causes": causes,
         "new_frames": counts["new"],
         "rewarped": counts["rewarp"],
-        "faded": counts["black"],
+        "faded": int(rows["faded"].sum()),
         "no_frame": counts["none"],
         "clients_dropped": int(counters.get("clients_dropped", 0)),
         "wake_jitter_ms": percentiles_ms((rows["wake"] - rows["wake_target"])[woke]),

@@ -44,6 +44,7 @@ from warp.daemon.wire import listen
 from warp.errors import WarpError
 from warp.eye import EyeBuffer
 from warp.gpu import DisplayTarget
+from warp.limits import fade_gain
 from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_calibration_ns, band_of, band_pacer, calibrated_work_ns, feasibility, frame_pacer
 from warp.refresh import RefreshLoop, drive_blocking
 from warp.scan import bands as scan_bands
@@ -265,6 +266,7 @@ class Daemon(ClientService):
         c["clients"] = self._clients_now()
         c["comp_time_ms"] = round(self._pacer().comp_time_ns / 1e6, 4)
         c["calibrated_warp_ms"] = round(self.calibration_ns / 1e6, 4)
+        c["calibration_ns"] = self.calibration_ns
         c["clock_phase_ns"] = self.clock.phase_ns if self.clock is not None else None
         c["margin_ms"] = round(self._pacer().margin_ns / 1e6, 4)
         c["period_ms"] = round(self.display.period_ns / 1e6, 4)
@@ -402,7 +404,8 @@ class Daemon(ClientService):
         return self.current
 
     def _begin_image(self, frame: ClientFrame | None) -> None:
-        self._faded = False
+        self._faded = False            # a fade was applied to some line
+        self._black = frame is not None  # ... and every line was faded out (cleared by any lit line)
         self._samples = np.zeros(SAMPLED_LINES, np.int64)
         if frame is not None:
             for e in range(2):
@@ -446,10 +449,15 @@ class Daemon(ClientService):
         for e in range(2):
             pa, pb = photons[2 * e], photons[2 * e + 1]
             age_a, age_b = self._age(frame, pa), self._age(frame, pb)
-            self._faded |= max(age_a, age_b) > limits.max_age_ns
+            self._fade(age_a, age_b, limits)
             self.comps[e].composite(frame.textures[e], eye_pose(heads[2 * e], e), eye_pose(heads[2 * e + 1], e), self.targets[e],
                                     age_ns=age_a if frame.grant else None, age_end_ns=age_b if frame.grant else None)
         self._samples[:] = first_sample
+
+    def _fade(self, age_a: int, age_b: int, limits) -> None:
+        """Note the fade of lines aged ``age_a`` .. ``age_b`` (warp.limits.fade_gain)."""
+        self._faded |= fade_gain(max(age_a, age_b), limits) < 1.0
+        self._black &= fade_gain(min(age_a, age_b), limits) == 0.0
 
     def _band_geometry(self) -> list[tuple[tuple[int, ...], int, object]]:
         """(eyes drawn, scan offset of the eye, band in eye scanlines) of each band warp, in scan
@@ -470,7 +478,7 @@ class Daemon(ClientService):
         pb = int(self._photon(v, v_next, off + band.last_line))
         (head_a, head_b), ts = poses_for([pa, pb])
         age_a, age_b = self._age(frame, pa), self._age(frame, pb)
-        self._faded |= max(age_a, age_b) > limits.max_age_ns
+        self._fade(age_a, age_b, limits)
         for e in group:
             view = BandView(band, eye_pose(head_a, e), eye_pose(head_b, e), age_a if frame.grant else None, age_b if frame.grant else None)
             self.comps[e].composite_band(frame.textures[e], view, self.targets[e])
@@ -493,10 +501,10 @@ class Daemon(ClientService):
         if frame is None:
             kind = NONE
         else:
-            kind = BLACK if self._faded else (NEW if self._new else REWARP)
+            kind = BLACK if self._black else (NEW if self._new else REWARP)
         grant = frame.grant if frame is not None else None
         fid = grant.frame_id if grant is not None else -1
-        image = Image(kind, fid, self._samples.copy(), r.warp_end, grant.issued_ns if grant is not None else -1)
+        image = Image(kind, fid, self._samples.copy(), r.warp_end, grant.issued_ns if grant is not None else -1, self._faded)
         if r.band_late:
             late = np.asarray(r.band_late, bool)[self._line_band]
         else:
@@ -529,7 +537,7 @@ class Daemon(ClientService):
             "refresh": self.ring.count, "vsync": v, "shown": shown, "frame": img.frame, "pose_sample": int(samples[0]),
             "photon_first": pf, "photon_last": pl, "p2p_mean": int(p2p.mean()), "comp_time": comp_time, "miss_cause": why,
             "content_age": pf - img.issued if img.issued >= 0 else -1,
-            "new": int(shown == NEW), "missed": int(shown == REPEAT), "faded": int(shown == BLACK),
+            "new": int(shown == NEW), "missed": int(shown == REPEAT), "faded": int(img.faded),
             "warp_start": -1, "warp_end": -1, "warp_work": -1, "warped": -1, "wake": -1, "wake_target": -1,
         }
         if own is not None:
