@@ -209,7 +209,14 @@ def _flatten(table: dict[str, Any], where: str, allowed_sections: tuple[str, ...
 
 def parse_set(item: str) -> tuple[str, Any]:
     """Parse one ``--set key.path=value``: the value is read as TOML, or else taken as a bare string
-    (:func:`configs.schema.parse_override` against the pipeline schema)."""
+    (:func:`configs.schema.parse_override` against the pipeline schema). ``--set DURATION.csv=FILE``
+    (e.g. ``warp.duration_ms.csv=RUN.csv``) sets a duration to the empirical distribution of FILE."""
+    key, sep, raw = item.partition("=")
+    base = key.strip().removesuffix(".csv")
+    if sep and key.strip().endswith(".csv") and SCHEMA.get(base) is not None and SCHEMA[base].kind == "dist":
+        # --set warp.duration_ms.csv=RUN.csv: the empirical distribution of that CSV (a warpd run's
+        # per-refresh records give their client-frame warp times, latency.distributions)
+        return base, {"dist": "empirical", "csv": raw.strip()}
     try:
         return parse_override(item, SCHEMA)
     except configs.ConfigError as err:

@@ -7,7 +7,10 @@ A config value is either a number (a fixed duration) or a table with ``dist``:
 * ``{ dist = "normal", mean_ms = 9.0, sd_ms = 0.5 }`` (truncated at zero: negative draws are redrawn)
 * ``{ dist = "lognormal", median_ms = 9.0, sigma = 0.1 }`` (sigma of the natural log)
 * ``{ dist = "empirical", csv = "frame-times.csv", column = "frame_ms" }``: measured values drawn
-  with replacement; the path is relative to the config file.
+  with replacement; the path is relative to the config file. Without ``column``, a ``warpd serve``
+  run's per-refresh CSV (``--stats-out RUN.json`` writes ``RUN.csv``) gives its warp times: the
+  ``warp_work`` (ns) of the refreshes whose warp drew a client frame (``warped`` >= 0; idle
+  clear-only refreshes are not warp times); any other CSV its ``frame_ms`` column.
 
 :class:`DistSpec` is the parsed, validated form; :meth:`DistSpec.bind` ties it to the run's one
 generator. Draws come in blocks (one generator call per block), in the order the simulation asks,
@@ -231,10 +234,46 @@ def _parse(value: Any, where: str, positive: bool, base: Path | None,
                                      f"beyond the {MAX_DURATION_MS} ms limit), got {sigma:g}")
         return DistSpec("lognormal", median * NS_PER_MS, sigma)
     name = value["csv"]
-    column = value.get("column", "frame_ms")
-    if not isinstance(name, str) or not isinstance(column, str):
+    column = value.get("column")
+    if not isinstance(name, str) or not isinstance(column, (str, type(None))):
         raise LatencyConfigError(where, "csv and column must be strings")
     path = Path(name)
     if not path.is_absolute() and base is not None:
         path = base / path
+    if column is None:
+        warpd = _read_warpd_run(path, where, positive)
+        if warpd is not None:
+            return DistSpec("empirical", values_ns=warpd)
+        column = "frame_ms"
     return DistSpec("empirical", values_ns=_read_csv(path, column, where, positive))
+
+
+WARPD_RUN_COLUMNS = ("warp_work", "warped")
+"""The columns that make a CSV a ``warpd serve`` run's per-refresh records (warp.daemon.records)."""
+
+
+def _read_warpd_run(path: Path, where: str, positive: bool) -> tuple[int, ...] | None:
+    """The warp times (ns) of a ``warpd serve`` run's per-refresh CSV: ``warp_work`` of the rows
+    whose warp drew a client frame (``warped`` >= 0); None when the CSV is not one."""
+    if (problem := file_problem(path, "CSV file")):
+        raise LatencyConfigError(where, f"empirical csv {str(path)!r}: {problem}")
+    reader = csv.DictReader(io.StringIO(_read_text(path), newline=""))
+    try:
+        if reader.fieldnames is None or not set(WARPD_RUN_COLUMNS) <= set(reader.fieldnames):
+            return None
+        values = []
+        for row in reader:
+            try:
+                work, warped = int(row["warp_work"]), int(row["warped"])
+            except (TypeError, ValueError):
+                raise LatencyConfigError(f"{path}:{reader.line_num}", f"warp_work, warped: not integers: {row['warp_work']!r}, {row['warped']!r}") from None
+            if warped < 0:
+                continue                   # an idle clear, or a vsync without a warp
+            if work < 0 or (positive and work == 0) or work > MAX_DURATION_NS:
+                raise LatencyConfigError(f"{path}:{reader.line_num}", f"warp_work: must be within 0..{MAX_DURATION_MS} ms, got {work} ns")
+            values.append(work)
+    except csv.Error as err:
+        raise LatencyConfigError(f"{path}:{reader.line_num}", f"not a CSV file: {err}") from None
+    if not values:
+        raise LatencyConfigError(where, f"{path}: no refresh of this warpd run warped a client frame (all idle)")
+    return tuple(values)

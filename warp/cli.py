@@ -214,7 +214,9 @@ def _add_daemon_parsers(sub, fmt) -> None:
     s.add_argument("--socket", metavar="PATH", help="Unix socket (default $XDG_RUNTIME_DIR/m2p/warpd.sock)")
     s.add_argument("--tracker", default=None, metavar="SPEC", help="dk1 | dk2 | serial:URL?framing=... | replay:TRACE | synthetic[:yaw_deg=20,hz=0.5,rate_hz=1000] (default synthetic)")
     s.add_argument("--mode", choices=("rotation", "forward-depth", "reverse-depth"), default=None, help="warp: rotation (default) or a depth-aware one (clients must send depth)")
-    s.add_argument("--continuous", type=int, default=None, metavar="BANDS", help="race the beam: warp each eye in BANDS bands, each just before scanout reaches it")
+    s.add_argument("--continuous", type=int, default=None, metavar="BANDS", help="race the beam: BANDS band warps a refresh, the panel's scanlines split in BANDS "
+                   "(the model's warp.bands; even on a panel scanning one eye after the other: half "
+                   "per eye), each just before scanout reaches it, e.g. --continuous 8")
     s.add_argument("--predict", choices=("velocity", "none"), default=None, help="pose prediction to each scanline's photon time: velocity (default) or none (newest pose held)")
     s.add_argument("--sink", default=None, metavar="SPEC", help="null (default) | png:DIR | video:FILE.mp4 | shm:NAME: where the displayed images go")
     s.add_argument("--metrics", default=None, metavar="HOST:PORT", help="serve /metrics (Prometheus) and a live frame-timing page at http://HOST:PORT/ (default off; HOST 127.0.0.1)")

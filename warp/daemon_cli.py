@@ -107,9 +107,10 @@ def serve(a: argparse.Namespace) -> int:
         daemon = Daemon(ctx, display, tracker, opts, sink=sink, head=head, metrics=metrics)
         sink = None  # the daemon closes it
         stats = daemon.run()
-        _log(f"warpd: {stats['refreshes']} refreshes, {stats['missed']} missed, {stats['new_frames']} new frames, "
-             f"{stats['rewarped']} re-warped, {stats['faded']} faded, {stats['clients_dropped']} clients dropped"
-             + (f"; stats in {stats_out}" if stats_out else ""))
+        causes = ", ".join(f"{k} {v}" for k, v in stats["miss_causes"].items() if v)
+        _log(f"warpd: {stats['refreshes']} refreshes, {stats['missed']} missed{f' ({causes})' if causes else ''}, "
+             f"{stats['new_frames']} new frames, {stats['rewarped']} re-warped, {stats['faded']} faded, "
+             f"{stats['clients_dropped']} clients dropped" + (f"; stats in {stats_out}" if stats_out else ""))
     finally:
         if sink is not None:
             sink.close()
@@ -174,8 +175,14 @@ def _table(s: dict) -> str:
     def ms(d: dict) -> str:
         return "-" if d.get("mean") is None else f"{d['p50']:.3f} / {d['p99']:.3f} / {d['max']:.3f}"
 
+    causes = s.get("miss_causes") or {}
+    why = ", ".join(f"{k} {v}" for k, v in causes.items() if v) or "-"
+    shown = s.get("shown") or {}
     rows = [("refreshes", s["refreshes"]), ("new frames", s["new_frames"]), ("re-warped", s["rewarped"]),
-            ("missed", s["missed"]), ("faded", s["faded"]), ("clients", s.get("clients", "-")),
+            ("missed (repeats)", s["missed"]), ("  by cause", why), ("faded", s["faded"]),
+            ("black / no frame", f"{shown.get('black', 0)} / {shown.get('none', s.get('no_frame', 0))}"),
+            ("feasible", {True: "yes", False: "no: the warp cannot fit (see the serve log)"}.get(s.get("feasible"), "-")),
+            ("compositor budget ms", s.get("comp_time_ms", "-")), ("clients", s.get("clients", "-")),
             ("clients dropped (total)", s["clients_dropped"]),
             ("warp ms p50 / p99 / max", ms(s["warp_ms"])), ("wake jitter ms p50 / p99 / max", ms(s["wake_jitter_ms"])),
             ("pose-to-photon ms p50 / p99 / max", ms(s["pose_to_photon_ms"]))]

@@ -3,6 +3,7 @@ diagrams: frame 3 starts at vsync 3 = 48 ms), the hand-off queue, and driver buf
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import simpy
 
@@ -174,3 +175,46 @@ def test_fixed_pacer_is_the_default_and_keeps_the_lead():
     cfg = load_pipeline("timewarp", frames=10)
     assert cfg.warp.pacer == "fixed"
     assert {w.deadline - w.start for w in simulate(cfg).warps} == {cfg.warp.lead_ns}
+
+
+# -- the model fed by any daemon run (warp.duration_ms.csv=RUN.csv) -------------------------------
+
+def _warpd_run_csv(path, idle: int, client_ms: list[float]) -> None:
+    """A warpd run's per-refresh CSV, written by the daemon's own record ring: ``idle`` clear-only
+    refreshes (0.35 ms, no client frame), then client-frame warps of ``client_ms``."""
+    from warp.daemon.records import RecordRing
+
+    ring = RecordRing(1024)
+    for k in range(idle):
+        ring.add({"refresh": k, "shown": 4, "warped": -1, "frame": -1, "warp_work": 350_000, "miss_cause": -1}, np.zeros(33, np.int64))
+    for k, ms in enumerate(client_ms):
+        ring.add({"refresh": idle + k, "shown": 0, "warped": k + 1, "frame": k + 1, "warp_work": int(ms * MS), "miss_cause": -1}, np.zeros(33, np.int64))
+    path.write_text(ring.csv_text())
+
+
+def test_a_daemon_runs_csv_gives_the_models_warp_times(tmp_path, cli):
+    """``--set warp.duration_ms.csv=RUN.csv`` takes the warp_work of the refreshes that warped a
+    client frame; the idle clears are left out (with them, negative control, the shortest warp
+    time would be the 0.35 ms clear)."""
+    run = tmp_path / "run.csv"
+    _warpd_run_csv(run, 72, [2.0, 3.0, 4.0] * 10)
+    cfg = load_pipeline("warpd", sets=[f"warp.duration_ms.csv={run}"])
+    assert sorted(set(cfg.warp.duration.values_ns)) == [2 * MS, 3 * MS, 4 * MS] and len(cfg.warp.duration.values_ns) == 30
+    from warp.daemon.records import read_csv
+
+    raw = read_csv(run)["warp_work"]                                    # what the file holds: the clears too
+    assert len(raw) == 102 and raw.min() == 350_000
+    rc, out, err = cli("budget", "configs/pipelines/warpd.toml", "--frames", "200", "--set", f"warp.duration_ms.csv={run}")
+    assert rc == 0, err
+    idle_only = tmp_path / "idle.csv"
+    _warpd_run_csv(idle_only, 10, [])
+    rc, out, err = cli("budget", "configs/pipelines/warpd.toml", "--set", f"warp.duration_ms.csv={idle_only}")
+    assert rc == 2 and err.startswith("error: ") and "all idle" in err and "Traceback" not in err
+
+
+def test_the_shipped_warp_times_have_no_idle_clears():
+    from pathlib import Path
+
+    rows = (Path(__file__).resolve().parents[2] / "configs" / "pipelines" / "warpd-warp-times.csv").read_text().split()[1:]
+    ms = np.array([float(x) for x in rows])
+    assert len(ms) == 2928 and ms.min() > 1.0        # the run's clears took 0.24-0.6 ms

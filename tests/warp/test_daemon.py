@@ -250,7 +250,7 @@ def test_serial_garbage_and_silence(tmp_path):
     s = d.stats()
     assert s["refreshes"] == 200
     assert s["tracker_samples"] > 50                  # the frames among the garbage were read
-    assert s["tracker_stale_refreshes"] > 0                 # then the silence was noticed,
+    assert 0 < s["tracker_stale_refreshes"] <= s["refreshes"]   # then the silence was noticed (once a refresh),
     assert "no complete teapot frame" in s["tracker_error"]  # and the driver's timeout said why
 
 
@@ -332,7 +332,10 @@ def test_stats_command(tmp_path):
     d.stop()
     s = json.loads(out.stdout)
     assert 0 < s["refreshes"] <= 76 and STATS_KEYS <= set(s)
-    assert "re-warped" in table.stdout and "pose-to-photon" in table.stdout
+    assert "re-warped" in table.stdout and "pose-to-photon" in table.stdout and "by cause" in table.stdout
+    assert set(s["miss_causes"]) == {"late_wakeup", "warp_overran", "client_slack", "tracker", "other"}
+    assert s["clients"] == 0 and s["clients_connected"] == 0        # the queries themselves are not clients
+    assert max(len(line) for line in table.stdout.splitlines()) <= 80
     missing = subprocess.run([sys.executable, "-m", "warp", "stats", "--socket", str(tmp_path / "none.sock")], capture_output=True, text=True, timeout=30)
     assert missing.returncode == 2 and missing.stderr.startswith("error: ") and "Traceback" not in missing.stderr
 
