@@ -94,6 +94,7 @@ class Image:
     done: int
     issued: int = -1
     faded: bool = False
+    pixels: np.ndarray | None = None     # what it looks like, when a sink needs it
 
 
 class Panel:

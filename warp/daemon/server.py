@@ -513,6 +513,8 @@ class Daemon(ClientService):
         own = {"predict_at": r.predict_at, "wake_target": r.pred.wake_up_ns, "wake": r.wake, "warp_start": r.warp_start,
                "warp_end": r.warp_end, "warp_work": r.work, "warped": fid, "pose_read": self._pose_read_ns,
                "served_until": self._served_until, "budget": r.budget}
+        if self.sink is not None and self.sink.needs_pixels:
+            image.pixels = np.concatenate([t.read() for t in self.targets], axis=1)
         for n, shown, img, samples, why in self.panel.refresh(r.n, self.clock, image, late, cause):
             if self.opt.frames is not None and self.ring.count >= self.opt.frames:
                 break          # --frames N: N vsyncs accounted for
@@ -520,8 +522,6 @@ class Daemon(ClientService):
         self._feasibility_check()
         if self.metrics is not None:
             self.metrics.publish(r.comp_time, self._clients_now(), self.display.period_ns, self._feasible.feasible, self.counters)
-        if self.sink is not None and self.sink.needs_pixels:
-            self.sink.write(self.ring.count - 1, r.vsync, np.concatenate([t.read() for t in self.targets], axis=1))
         self._poll_tracker_events()
 
     def _record(self, n: int, shown: int, img: Image, samples: np.ndarray, why: int, own: dict | None, comp_time: int) -> None:
@@ -542,6 +542,9 @@ class Daemon(ClientService):
         }
         if own is not None:
             row.update(own)
+        if self.sink is not None and self.sink.needs_pixels:   # what the panel showed at this vsync
+            pixels = img.pixels if img.pixels is not None else np.zeros((self.spec.height_px, 2 * self.spec.width_px, 4), np.uint8)
+            self.sink.write(self.ring.count, v, pixels)
         self.ring.add(row, p2p)
         if self.metrics is not None:
             self.metrics.refresh(row, p2p)
