@@ -39,12 +39,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _records(stats_path: Path) -> dict[str, np.ndarray]:
-    import csv
+    from warp.daemon.records import read_csv     # int columns, and shown / miss_cause by name
 
-    with open(stats_path.with_suffix(".csv")) as f:
-        rows = list(csv.reader(f))
-    body = np.array(rows[1:], dtype=np.int64).reshape(-1, len(rows[0]))
-    return {k: body[:, i] for i, k in enumerate(rows[0])}
+    return read_csv(stats_path.with_suffix(".csv"))
 
 
 def _serve_argv(pose_read: str) -> list[str]:

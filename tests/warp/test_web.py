@@ -78,7 +78,7 @@ def test_metrics_are_prometheus_text(daemon_with_metrics):
         assert families[name].type == "histogram"
     refreshes = next(s.value for s in families["warpd_refreshes"].samples if s.name == "warpd_refreshes_total")
     count = next(s.value for s in families["warpd_warp_seconds"].samples if s.name == "warpd_warp_seconds_count")
-    assert refreshes > 50 and count == pytest.approx(refreshes, abs=3)
+    assert refreshes > 50 and 0 < count <= refreshes      # warps that drew a client frame (idle clears are not warp times)
     with urllib.request.urlopen(url + "/frames.json", timeout=10) as r:
         assert b'"frames"' in r.read()
 

@@ -83,15 +83,20 @@ everything else, and children inherit the policy unless it is reset on fork (it 
 
 def _realtime() -> str:
     """Put the calling thread under SCHED_FIFO when allowed, and the process's other threads (the
-    tracker's, the metrics server's) one step below it: they share the interpreter lock with the
+    tracker's; not the metrics server's, whose request threads must not be created under a raised
+    priority) one step below it: they share the interpreter lock with the
     loop, and one of them preempted by an ordinary process while it holds the lock would hold
     the loop up (priority inversion). Returns what the loop runs under."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(REALTIME_PRIORITY))
     except (OSError, AttributeError) as err:
         return f"SCHED_OTHER ({getattr(err, 'strerror', None) or 'no real-time scheduling'})"
+    from warp.daemon.metrics import METRICS_THREAD_NAME
+
     me = threading.get_native_id()
     for t in threading.enumerate():
+        if t.name == METRICS_THREAD_NAME:
+            continue   # HTTP requests stay ordinary: they read a published snapshot (metrics.py)
         if t.native_id is not None and t.native_id != me:
             try:
                 os.sched_setscheduler(t.native_id, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(REALTIME_PRIORITY - 1))
