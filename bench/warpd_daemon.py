@@ -90,7 +90,7 @@ def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, clie
 
 def first_photon_check(s: dict, margin_ms: float, fixed_ms: float) -> dict:
     r = s["records"]
-    shown = r["frame"] >= 0
+    shown = np.isin(r["shown"], ("new", "rewarp"))     # warped for their own vsync, in time
     p2f = (r["photon_first"] - r["pose_sample"])[shown] / 1e6
     warp = (r["warp_end"] - r["warp_start"])[shown] / 1e6
     bound = warp + margin_ms + 1.0
@@ -132,7 +132,7 @@ def model(sets: list[str], refreshes: int) -> dict:
 def write_warp_times(s: dict, path: Path) -> Path:
     """The warp time of each refresh of a daemon run (``warp_work``, what its pacer was told), ms,
     as an empirical-distribution CSV (column ``warp_ms``) the model can draw from."""
-    ms = s["records"]["warp_work"] / 1e6
+    ms = s["records"]["warp_work"][s["records"]["warped"] >= 0] / 1e6     # client-frame warps: idle clears are not warp times
     path.write_text("warp_ms\n" + "".join(f"{v:.4f}\n" for v in ms))
     return path
 
@@ -197,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
             "warp_fraction_of_period (p99)": round(s["warp_ms"]["p99"] / period_ms, 4),
             "wake_jitter_ms": s["wake_jitter_ms"], "warp_ms": s["warp_ms"], "pose_to_photon_ms": s["pose_to_photon_ms"],
             "comp_time_ms_final": s["comp_time_ms"], "scheduling": s.get("scheduling"),
+            "miss_causes": s.get("miss_causes"), "pose_to_photon_ms_by_shown": s.get("pose_to_photon_ms_by_shown"),
+            "feasible": s.get("feasible"),
             "slow_warps_over_3ms": int((s["records"]["warp_work"] > 3_000_000).sum()),
             **first_photon_check(s, 1.0, fixed_ms),
         }
