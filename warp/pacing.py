@@ -320,7 +320,10 @@ def client_frame(now_ns: int, clock: VsyncClock, compositor_lead_ns: int, app_ti
     to xrWaitFrame): the first vsync n after ``last_index`` with ``time(n) - compositor_lead -
     app_time - margin >= now``; returns ``(n, wake_ns)`` with ``wake_ns`` = that start time
     (``now`` if it has already come). ``app_time_ns``: the client's own frame time (the daemon
-    measures it: FRAME_TIMING answer to END_FRAME, smoothed)."""
+    measures it from when the client's wait returned, the later of the answer and the wakeTime it
+    was given, to its END_FRAME, smoothed: Monado's ``u_pacing_app`` times from the wake-up too).
+    A client that keeps to it gets ``display - wake`` = (display - vsync) + compositor lead +
+    app_time + margin."""
     before = compositor_lead_ns + app_time_ns + margin_ns
     n = max(clock.index_at_or_after(now_ns + before), last_index + 1)
     return n, max(now_ns, clock.time(n) - before)
