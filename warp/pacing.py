@@ -19,7 +19,7 @@ import numpy as np
 __all__ = ["VsyncClock", "band_edges", "band_of", "photon_delay_ns", "DisplayTiming", "late_warp_start_ns",
            "CompositorPacer", "PacerPrediction", "PacerInfo", "client_frame", "frame_pacer", "band_pacer",
            "CALIBRATION_WARPS", "calibrated_work_ns", "BAND_CALIBRATION_HEADROOM", "band_calibration_ns", "band_refresh",
-           "Feasibility", "feasibility"]
+           "Feasibility", "feasibility", "client_woke_ns", "CLIENT_TIME_SMOOTHING"]
 
 
 class VsyncClock:
@@ -357,3 +357,15 @@ def feasibility(work_ns, margin_ns: int, slot_ns: float) -> Feasibility:
     w = np.asarray(list(work_ns), dtype=np.float64)
     p99 = int(np.percentile(w, 99)) if w.size else 0
     return Feasibility(p99 + int(margin_ns) <= slot_ns, p99, int(margin_ns), int(slot_ns))
+
+
+CLIENT_TIME_SMOOTHING = 0.1
+"""Weight of a client's newest frame time in its smoothed frame time (an exponential average)."""
+
+
+def client_woke_ns(answered_ns: int, wake_ns: int) -> int:
+    """When a client's wait for a frame returned (ns): the later of when the daemon answered its
+    WAIT_FRAME and the ``wakeTime`` it was told to sleep until (xrWaitFrame sleeps until then). A
+    client's frame time is timed from here to its END_FRAME, as Monado's ``u_pacing_app`` times an
+    application from its wake-up: the sleep it was asked for is not its work."""
+    return max(int(answered_ns), int(wake_ns))

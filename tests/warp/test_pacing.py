@@ -3,6 +3,7 @@ adaptation after misses and to measured work, bounds, never the same vsync twice
 
 from fractions import Fraction
 
+import numpy as np
 import pytest
 
 from warp.pacing import CompositorPacer, VsyncClock, client_frame
@@ -193,3 +194,33 @@ def test_band_refresh_never_skips_a_refresh():
     assert banded == list(range(banded[0], banded[0] + 60))
     by_vsync = run(lambda bp, refresh, now: refresh.predict(now, clock))
     assert by_vsync[-1] - by_vsync[0] >= 2 * 59 - 1
+
+
+@pytest.mark.parametrize("work_ms", [2.0, 4.0, 8.0])
+def test_a_client_is_paced_from_its_wake_up_on_a_fake_clock(work_ms):
+    """A client of known work (it wakes at wakeTime, ends its frame ``work_ms`` later, asks for the
+    next at once) under the daemon's rules on a fake clock: its wake-to-display settles within
+    0.1 ms of work + compositor lead (budget + margin) + its margin + vsync-to-display. Timing it
+    from the answer instead (the old estimate, negative control) counts the sleep as work: it
+    settles a refresh or more early."""
+    from warp.pacing import CLIENT_TIME_SMOOTHING, client_woke_ns
+
+    clock = VsyncClock(HZ, phase_ns=0)
+    lead, margin, to_display = round(0.10 * PERIOD) + 1_000_000, 1_000_000, 7_000_000
+    work = int(work_ms * 1e6)
+
+    def run(woke_rule) -> float:
+        now, app, last, out = 0, 0.0, -1, []
+        for k in range(300):
+            n, wake = client_frame(now, clock, lead, int(app), margin, last)
+            last = n
+            end = max(now, wake) + work                    # it sleeps until wake, then works
+            took = end - woke_rule(now, wake)
+            app = took if k == 0 else (1 - CLIENT_TIME_SMOOTHING) * app + CLIENT_TIME_SMOOTHING * took
+            out.append(clock.time(n) + to_display - wake)
+            now = end
+        return float(np.median(out[-50:])) / 1e6
+
+    want = work_ms + lead / 1e6 + margin / 1e6 + to_display / 1e6
+    assert run(client_woke_ns) == pytest.approx(want, abs=0.1)
+    assert run(lambda answered, wake: answered) - want > 5.0

@@ -23,7 +23,7 @@ from warp.daemon.session import IMAGE_COUNT, FrameGrant, Session
 from warp.daemon.wire import Connection, peer_credentials
 from warp.eye import EyeBuffer, Fov, linear_depth_from_window
 from warp.gpu import EyeTextures
-from warp.pacing import client_frame
+from warp.pacing import CLIENT_TIME_SMOOTHING, client_frame, client_woke_ns
 
 __all__ = ["ClientService", "ClientFrame"]
 
@@ -174,7 +174,7 @@ class ClientService:
         xrWaitFrame does). A client's work is timed from here to its END_FRAME (Monado's
         ``u_pacing_app`` times it from the wake-up too), not from the answer: the sleep it was
         asked for is not its work."""
-        return max(grant.issued_ns, grant.wake_ns)
+        return client_woke_ns(grant.issued_ns, grant.wake_ns)
 
     def _wait_frame(self, s: Session) -> P.FrameTiming:
         now = self.now()
@@ -265,7 +265,8 @@ class ClientService:
         frame.grant, frame.session_id = grant, s.id
         now = self.now()
         took = max(0, now - self._client_woke(grant))
-        s.app_time_ns = took if s.frames_ended == 0 else 0.9 * s.app_time_ns + 0.1 * took
+        k = CLIENT_TIME_SMOOTHING
+        s.app_time_ns = took if s.frames_ended == 0 else (1 - k) * s.app_time_ns + k * took
         s.frames_ended += 1
         self._recycle(self.pending)
         self.pending = frame
