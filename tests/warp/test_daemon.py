@@ -362,3 +362,13 @@ def test_continuous_bands_sample_the_pose_as_the_beam_goes(tmp_path):
     # before the vsync skipped every other refresh while a client's frames were warped
     gaps = np.round(np.diff(r["vsync"][shown]) / (1e9 / 75)).astype(int)
     assert (gaps - 1).sum() < 0.3 * len(gaps), gaps
+
+
+def test_a_band_count_means_band_warps_a_refresh(tmp_path):
+    """--continuous BANDS is band warps a refresh across the panel (the model's warp.bands): on the
+    DK2, which scans one eye after the other, an odd count would split a band across the eyes and
+    is one line, exit 2."""
+    p = subprocess.run([sys.executable, "-m", "warp", "serve", "--socket", str(tmp_path / "r" / "w.sock"), "--continuous", "3",
+                        "--frames", "1", "--set", "display.width_px=32", "--set", "display.height_px=36"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stderr.startswith("error: --continuous") and "even" in p.stderr and "Traceback" not in p.stderr
