@@ -210,6 +210,14 @@ def _wake_to_display(tmp_path, work_ms: float, old_estimate: bool = False) -> tu
     finally:
         d.daemon.request_stop("test")
         d.join()
+    import os
+
+    period_ms = d.display.period_ns / 1e6
+    # the premise: the loop has slack to answer the client's requests at once. A budget that fills
+    # the period (the warp itself too slow: this machine overloaded) leaves it one poll a refresh,
+    # and each of the client's four requests then waits a refresh: its measured work is not its work
+    assert comp_ms + 1.0 < period_ms / 2, (f"the compositor budget ({comp_ms} ms) leaves no slack in the {period_ms:.1f} ms "
+                                           f"period: the machine is overloaded (load {os.getloadavg()[0]:.1f}), nothing to measure")
     timing, c = d.display.timing, d.daemon.clock
     to_display_ms = (timing.photon_ns(c.time(1), c.time(2), timing.lines // 2) - c.time(1)) / 1e6
     w2d = float(np.median([g[0] for g in got[-40:]])) / 1e6
