@@ -106,7 +106,8 @@ class InProcessDaemon:
     synthetic tracker, a real socket), so a test can reach into it: ``prepare(daemon)`` runs before
     ``run()`` (to patch it), ``metrics=True`` serves /metrics on a free port."""
 
-    def __init__(self, tmp: Path, *, frames: int, sets: list[str] | None = None, metrics: bool = False, prepare=None, **options) -> None:
+    def __init__(self, tmp: Path, *, frames: int, sets: list[str] | None = None, metrics: bool = False, prepare=None,
+                 tracker: str = "synthetic", **options) -> None:
         import threading
 
         from warp.daemon import ServeOptions, load_display
@@ -120,6 +121,7 @@ class InProcessDaemon:
             from warp.daemon.metrics import MetricsServer
 
             self.metrics = MetricsServer("127.0.0.1", 0, period_ms=self.display.period_ns / 1e6)
+        self.tracker_spec = tracker
         self.prepare, self.daemon, self.result, self.error = prepare, None, None, None
         self.lines: list[str] = []
         self.options.log = self.lines.append
@@ -133,7 +135,7 @@ class InProcessDaemon:
         ctx = create_context()
         tracker = None
         try:
-            source, _ = open_tracker_source("synthetic")
+            source, _ = open_tracker_source(self.tracker_spec)
             tracker = start_tracker(source)
             self.daemon = Daemon(ctx, self.display, tracker, self.options, metrics=self.metrics)
             if self.prepare is not None:
