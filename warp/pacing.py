@@ -160,9 +160,10 @@ class CompositorPacer:
     at ``comp_fraction`` (10 %) of the period; after a miss it grows by ``miss_fraction`` (4 %) of
     the period, that growth bounded by ``max_fraction`` (30 %). m2p adds: it never falls below
     ``work_headroom`` x the longest compositor time of the last ``history`` *learned* frames (so a
-    known cost is covered before it misses), and that need may take it past 30 %, up to the period
-    less the margin (a warp that is known not to fit in 30 % would otherwise miss every refresh:
-    the budget follows what warps measure; :func:`feasibility` says when even that cannot fit);
+    known cost is covered before it misses), and that need may take it past 30 % when the
+    *median* learned warp needs it, up to the period less the margin (a warp that typically does
+    not fit in 30 % would otherwise miss every refresh: the budget follows what warps measure;
+    :func:`feasibility` says when even that cannot fit);
     when frames are comfortably early it shrinks by ``relax_fraction`` of the period a frame back
     toward that need. ``info(..., learn_work=False)`` (an idle refresh: a clear, no client frame)
     applies the miss rule but leaves the work history alone, so idling does not erase what client
@@ -208,7 +209,16 @@ class CompositorPacer:
         return self._comp_ns + self.margin_ns
 
     def _need_ns(self) -> int:
-        return min(self.need_cap_ns, int(round(max(self._work) * self.work_headroom))) if self._work else 0
+        """The compositor time the learned warps need: ``work_headroom`` x the longest of them; past
+        ``max_fraction`` (30 %) ``work_headroom`` x their median instead (a warp that typically does
+        not fit 30 % is followed; one slow warp, on a shared CPU usually a preemption, does not
+        take the budget past 30 %), at most the period less the margin."""
+        if not self._work:
+            return 0
+        need = int(round(max(self._work) * self.work_headroom))
+        if need > self.max_comp_ns:
+            need = max(self.max_comp_ns, int(round(float(np.median(self._work)) * self.work_headroom)))
+        return min(self.need_cap_ns, need)
 
     @property
     def work_ns(self) -> tuple[int, ...]:

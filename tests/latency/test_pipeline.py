@@ -133,7 +133,10 @@ def test_adaptive_late_warp_follows_the_pacers_rules():
     for i in range(1, len(ws)):
         if ws[i].start > ws[i - 1].end:                       # woken, not started late at once
             hist = [d for d, l in zip(dur[max(0, i - 200):i], learned[max(0, i - 200):i]) if l][-60:]
-            need = min(cap, round(1.2 * max(hist))) if hist else 0
+            need = round(1.2 * max(hist)) if hist else 0
+            if need > round(0.30 * period):                   # past 30 %: the median's need
+                need = max(round(0.30 * period), round(1.2 * float(np.median(hist))))
+            need = min(cap, need)
             assert lead[i] - MS >= need - 1, i
             if not ws[i - 1].on_time:
                 assert lead[i] >= min(lead[i - 1] + round(0.04 * period), max(lead[i - 1], 0.30 * period + MS)) - 1, i

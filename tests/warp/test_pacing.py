@@ -54,10 +54,27 @@ def test_measured_work_is_covered_before_it_misses():
     p, clock = _pacer()
     p.observe_work(int(0.2 * PERIOD))
     assert p.comp_time_ns == pytest.approx(0.2 * PERIOD * 1.2, abs=2)
-    p.observe_work(int(0.3 * PERIOD))           # past Monado's 30 %: the measured need is followed
-    assert p.comp_time_ns == pytest.approx(0.3 * PERIOD * 1.2, abs=2)
-    p.observe_work(int(0.9 * PERIOD))           # more than fits: the period less the margin
-    assert p.comp_time_ns == int(PERIOD) - 1_000_000
+    q, _ = _pacer()
+    q.observe_work(int(0.3 * PERIOD))           # past Monado's 30 %: the measured need is followed
+    assert q.comp_time_ns == pytest.approx(0.3 * PERIOD * 1.2, abs=2)
+    q.observe_work(int(0.9 * PERIOD))
+    q.observe_work(int(0.9 * PERIOD))           # typically more than fits: the period less the margin
+    assert q.comp_time_ns == int(PERIOD) - 1_000_000
+
+
+
+def test_past_thirty_percent_the_budget_follows_the_median_not_one_slow_warp():
+    """Warps of 2 ms with one of 12 ms (a preemption on a shared CPU): the budget stays at
+    Monado's 30 %, 1.2 x 12 ms would be 14.4 ms, the whole period. Warps of 5 ms typically
+    (38 % of the period) take it to 1.2 x 5 ms."""
+    p, _ = _pacer()
+    for w in [2_000_000] * 59 + [12_000_000]:
+        p.observe_work(w)
+    assert p.comp_time_ns == round(0.30 * PERIOD)
+    q, _ = _pacer()
+    for w in [5_000_000] * 59 + [12_000_000]:
+        q.observe_work(w)
+    assert q.comp_time_ns == pytest.approx(1.2 * 5_000_000, abs=2)
 
 
 def test_idle_refreshes_do_not_erase_what_client_warps_cost():
