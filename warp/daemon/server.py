@@ -57,6 +57,8 @@ IPD_M = 0.064
 
 SPIN_NS = 500_000
 """The loop sleeps in select() until this long before a wake-up, then spins (busy-waits)."""
+FINE_POLL_NS = 200_000
+"""In the last millisecond before a wake-up the loop polls its clients this often (ns)."""
 SWITCH_INTERVAL_S = 0.0005
 """Python's thread switch interval while serving (default 5 ms): how long the tracker's thread may
 keep the interpreter lock when the refresh loop wants it back."""
@@ -369,20 +371,29 @@ class Daemon(ClientService):
                 break
             if left < spin + 1_000_000 and polled:
                 # epoll's timeout is whole milliseconds, rounded up by Python: the last stretch is
-                # a nanosleep (microsecond resolution; no timer slack under SCHED_FIFO)
-                time.sleep((left - spin) * 1e-9)
+                # nanosleeps (microsecond resolution; no timer slack under SCHED_FIFO) of at most
+                # FINE_POLL_NS, polling the clients between them: a client frame that ends just
+                # before the wake-up (its margin) is still taken for this refresh
+                self._serve_ready(0)
+                left = t_ns - self.now()
+                if left > spin:
+                    time.sleep(min(left - spin, FINE_POLL_NS) * 1e-9)
                 continue
             polled = True
-            for key, _ in self._sel.select(timeout=max(0, (left - spin) // 1_000_000) * 1e-3):
-                if key.data is None:
-                    self._accept()
-                else:
-                    s = self.sessions.get(key.data)
-                    if s is not None:
-                        self._serve(s)
-                self._served_until = self.now()
+            self._serve_ready(max(0, (left - spin) // 1_000_000) * 1e-3)
         while self.now() < t_ns:
             pass
+
+    def _serve_ready(self, timeout_s: float) -> None:
+        """Serve every client (and connection) ready within ``timeout_s``."""
+        for key, _ in self._sel.select(timeout=timeout_s):
+            if key.data is None:
+                self._accept()
+            else:
+                s = self.sessions.get(key.data)
+                if s is not None:
+                    self._serve(s)
+            self._served_until = self.now()
 
     def _photon(self, v: int, v_next: int, positions):
         return self.display.timing.photon_ns(v, v_next, positions)
