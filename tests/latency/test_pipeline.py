@@ -3,6 +3,7 @@ diagrams: frame 3 starts at vsync 3 = 48 ms), the hand-off queue, and driver buf
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import simpy
 
@@ -103,7 +104,9 @@ _PERIOD_75 = 1e9 / 75
     (0.5, 0.10 * _PERIOD_75 / MS + 1),     # cheaper than the 10 % floor: comp_time = 10 % of the period
     (2.0, 1.2 * 2.0 + 1),                  # m2p's rule: 1.2 x the longest recent warp, + the 1 ms margin
     (3.0, 1.2 * 3.0 + 1),
-    (3.5, 0.30 * _PERIOD_75 / MS + 1),     # 4.2 ms needed, bounded by Monado's 30 % (4 ms)
+    (3.5, 1.2 * 3.5 + 1),                  # 4.2 ms needed: past Monado's 30 % (4 ms), which bounds only
+                                           # the growth after misses; a measured need is followed
+                                           # up to the period less the margin (docs/warpd.md)
 ])
 def test_adaptive_lead_is_the_pacers_closed_form(warp_ms, lead_ms):
     """With a fixed warp time W at 75 Hz every warp wakes max(10 %, min(30 %, 1.2 W)) of the
@@ -114,41 +117,31 @@ def test_adaptive_lead_is_the_pacers_closed_form(warp_ms, lead_ms):
     assert all(w.on_time for w in log.warps)
 
 
-def _replay(model: Model) -> list[tuple[int, int]]:
-    """The daemon's call sequence, by hand, on the durations the model's log shows: calibration
-    observe_work, then per refresh predict(at the previous warp's end), wake, info. Returns
-    (wake, deadline) per warp, to set beside the log's (start, deadline)."""
-    cfg = model.cfg
-    pacer = frame_pacer(model.clock.period_ns, cfg.timing.delay_ns)
-    pacer.observe_work(model.calibration_ns)
-    now, out = 0, []
-    for w in model.log.warps:
-        pred = pacer.predict(now, model.clock)
-        out.append((max(pred.wake_up_ns, now), pred.desired_present_ns))
-        pacer.info(pred.frame_id, pred.desired_present_ns, w.end, w.end - w.start)
-        now = w.end
-    return out
-
-
-def test_adaptive_late_warp_asks_the_daemons_pacer_in_the_daemons_order():
-    """Warp times from 0.3 to 7 ms (some miss their vsync, the pacer grows after each): the log's
-    wake-ups and deadlines are exactly what the pacer answers when driven by hand."""
+def test_adaptive_late_warp_follows_the_pacers_rules():
+    """Warp times from 0.3 to 7 ms (some miss their vsync): each warp's lead (its deadline - its
+    start, the model running the daemon's own loop, warp.refresh.RefreshLoop) covers 1.2 x the
+    longest of the previous 60 warps + the 1 ms margin, and a miss raises the next lead by
+    Monado's 4 % of the period (within its 30 %) unless the need already covers it."""
     cfg = load_pipeline("warpd", sets=[*_ADAPTIVE, 'warp.duration_ms={dist = "lognormal", median_ms = 1.0, sigma = 0.8}'], frames=600)
     model = Model(cfg)
-    model.run()
-    got = [(w.start, w.deadline) for w in model.log.warps]
-    assert got == _replay(model)
-    assert any(not w.on_time for w in model.log.warps)          # the case covers misses
-    assert len({w.deadline - w.start for w in model.log.warps}) > 10   # and a lead that moves
-
-
-def test_replay_check_can_fail():
-    """Negative control: a fixed-lead run's log is not what the pacer would have done."""
-    cfg = load_pipeline("warpd", sets=['warp.pacer="fixed"', 'warp.duration_ms={dist = "lognormal", median_ms = 1.0, sigma = 0.8}'], frames=200)
-    model = Model(cfg)
-    model.run()
-    model.calibration_ns = 1_000_000
-    assert [(w.start, w.deadline) for w in model.log.warps] != _replay(model)
+    ws = model.run().warps
+    period = model.clock.period_ns
+    cap = period - MS                                          # the need's cap: the period less the margin
+    dur = [w.end - w.start for w in ws]
+    lead = [w.deadline - w.start for w in ws]
+    learned = [w.frame >= 0 for w in ws]
+    for i in range(1, len(ws)):
+        if ws[i].start > ws[i - 1].end:                       # woken, not started late at once
+            hist = [d for d, l in zip(dur[max(0, i - 200):i], learned[max(0, i - 200):i]) if l][-60:]
+            need = round(1.2 * max(hist)) if hist else 0
+            if need > round(0.30 * period):                   # past 30 %: the median's need
+                need = max(round(0.30 * period), round(1.2 * float(np.median(hist))))
+            need = min(cap, need)
+            assert lead[i] - MS >= need - 1, i
+            if not ws[i - 1].on_time:
+                assert lead[i] >= min(lead[i - 1] + round(0.04 * period), max(lead[i - 1], 0.30 * period + MS)) - 1, i
+    assert any(not w.on_time for w in ws)                      # the case covers misses
+    assert len(set(lead)) > 10                                 # and a lead that moves
 
 
 def test_adaptive_continuous_warp_paces_each_band_on_one_thread():
@@ -185,3 +178,46 @@ def test_fixed_pacer_is_the_default_and_keeps_the_lead():
     cfg = load_pipeline("timewarp", frames=10)
     assert cfg.warp.pacer == "fixed"
     assert {w.deadline - w.start for w in simulate(cfg).warps} == {cfg.warp.lead_ns}
+
+
+# -- the model fed by any daemon run (warp.duration_ms.csv=RUN.csv) -------------------------------
+
+def _warpd_run_csv(path, idle: int, client_ms: list[float]) -> None:
+    """A warpd run's per-refresh CSV, written by the daemon's own record ring: ``idle`` clear-only
+    refreshes (0.35 ms, no client frame), then client-frame warps of ``client_ms``."""
+    from warp.daemon.records import RecordRing
+
+    ring = RecordRing(1024)
+    for k in range(idle):
+        ring.add({"refresh": k, "shown": 4, "warped": -1, "frame": -1, "warp_work": 350_000, "miss_cause": -1}, np.zeros(33, np.int64))
+    for k, ms in enumerate(client_ms):
+        ring.add({"refresh": idle + k, "shown": 0, "warped": k + 1, "frame": k + 1, "warp_work": int(ms * MS), "miss_cause": -1}, np.zeros(33, np.int64))
+    path.write_text(ring.csv_text())
+
+
+def test_a_daemon_runs_csv_gives_the_models_warp_times(tmp_path, cli):
+    """``--set warp.duration_ms.csv=RUN.csv`` takes the warp_work of the refreshes that warped a
+    client frame; the idle clears are left out (with them, negative control, the shortest warp
+    time would be the 0.35 ms clear)."""
+    run = tmp_path / "run.csv"
+    _warpd_run_csv(run, 72, [2.0, 3.0, 4.0] * 10)
+    cfg = load_pipeline("warpd", sets=[f"warp.duration_ms.csv={run}"])
+    assert sorted(set(cfg.warp.duration.values_ns)) == [2 * MS, 3 * MS, 4 * MS] and len(cfg.warp.duration.values_ns) == 30
+    from warp.daemon.records import read_csv
+
+    raw = read_csv(run)["warp_work"]                                    # what the file holds: the clears too
+    assert len(raw) == 102 and raw.min() == 350_000
+    rc, out, err = cli("budget", "configs/pipelines/warpd.toml", "--frames", "200", "--set", f"warp.duration_ms.csv={run}")
+    assert rc == 0, err
+    idle_only = tmp_path / "idle.csv"
+    _warpd_run_csv(idle_only, 10, [])
+    rc, out, err = cli("budget", "configs/pipelines/warpd.toml", "--set", f"warp.duration_ms.csv={idle_only}")
+    assert rc == 2 and err.startswith("error: ") and "all idle" in err and "Traceback" not in err
+
+
+def test_the_shipped_warp_times_have_no_idle_clears():
+    from pathlib import Path
+
+    rows = (Path(__file__).resolve().parents[2] / "configs" / "pipelines" / "warpd-warp-times.csv").read_text().split()[1:]
+    ms = np.array([float(x) for x in rows])
+    assert len(ms) == 2928 and ms.min() > 1.0        # the run's clears took 0.24-0.6 ms

@@ -29,33 +29,38 @@ STATS_KEYS = {"refreshes", "missed", "new_frames", "rewarped", "faded", "clients
 
 
 def test_frames_stats_and_records(tmp_path):
-    d = ServeProcess(tmp_path, frames=150).wait_ready()
+    d = ServeProcess(tmp_path, frames=400).wait_ready()   # 5 s: a loaded machine's client starts slowly
     with WarpClient.connect(d.sock, name="t") as c:
         assert (c.width, c.height) == (64, 72) and float(c.refresh_hz) == 75.0
         ended = 0
         try:
-            ended = submit_frames(c, 40)
-        except ClientError:
+            for _ in range(40):
+                ended += submit_frames(c, 1)
+        except ClientError:      # the daemon ended its 150 refreshes first (a loaded machine)
             pass
     assert d.wait() == 0, d.stderr
     s = d.stats()
     assert STATS_KEYS <= set(s)
     for k in ("wake_jitter_ms", "warp_ms", "pose_to_photon_ms"):
         assert set(s[k]) == {"p50", "p99", "max", "mean"}
-    assert s["refreshes"] == 150 and s["stopped_by"] == "frames"
+    assert s["refreshes"] == 400 and s["stopped_by"] == "frames"
     assert 0 < s["new_frames"] <= ended
     assert s["clients_dropped"] == 0 and s["clients_connected"] == 1
     r = d.records()
-    assert len(r["refresh"]) == 150 and np.all(np.diff(r["vsync"]) > 0)
+    assert len(r["refresh"]) == 400 and np.all(np.diff(r["vsync"]) > 0)
     # independent check of the photon timing: DK2 panel, 0.5 ms vblank, 1.05 ms photon delay
     # (half of 0.1 ms switching + half of the 2 ms low-persistence window), both eyes in sequence
     np.testing.assert_array_equal(r["photon_first"] - r["vsync"], 500_000 + 1_050_000)
     period = 1e9 / 75
     last = r["vsync"] + 500_000 + (127 * (period - 500_000)) // 128 + 1_050_000
     np.testing.assert_allclose(r["photon_last"], last, atol=1)
-    # the records' pose-to-photon agree with the summary
-    shown = r["warp_end"] - r["warp_start"]
-    assert s["warp_ms"]["max"] == pytest.approx(shown.max() / 1e6, abs=1e-3)
+    # the records agree with the summary: warp times are those of the warps that drew a client
+    # frame (idle clears are not warp times), and every vsync is one of the five kinds
+    drew = r["warped"] >= 0
+    assert s["warp_ms"]["max"] == pytest.approx((r["warp_end"] - r["warp_start"])[drew].max() / 1e6, abs=1e-3)
+    assert set(r["shown"]) <= {"new", "rewarp", "repeat", "black", "none"}
+    assert sum(s["shown"].values()) == 400 and s["missed"] == sum(s["miss_causes"].values()) == (r["shown"] == "repeat").sum()
+    assert (r["p2p_mean"] >= 0).all() and (r["photon_first"][r["frame"] >= 0] > r["pose_sample"][r["frame"] >= 0]).all()
     assert not d.sock.exists(), "the socket is removed on exit"
     assert leaked_segments(d.proc.pid) == []
 
@@ -255,7 +260,7 @@ def test_serial_garbage_and_silence(tmp_path):
     s = d.stats()
     assert s["refreshes"] == 200
     assert s["tracker_samples"] > 50                  # the frames among the garbage were read
-    assert s["tracker_stale_refreshes"] > 0                 # then the silence was noticed,
+    assert 0 < s["tracker_stale_refreshes"] <= s["refreshes"]   # then the silence was noticed (once a refresh),
     assert "no complete teapot frame" in s["tracker_error"]  # and the driver's timeout said why
 
 
@@ -337,7 +342,10 @@ def test_stats_command(tmp_path):
     d.stop()
     s = json.loads(out.stdout)
     assert 0 < s["refreshes"] <= 76 and STATS_KEYS <= set(s)
-    assert "re-warped" in table.stdout and "pose-to-photon" in table.stdout
+    assert "re-warped" in table.stdout and "pose-to-photon" in table.stdout and "by cause" in table.stdout
+    assert set(s["miss_causes"]) == {"late_wakeup", "warp_overran", "client_slack", "tracker", "other"}
+    assert s["clients"] == 0 and s["clients_connected"] == 0        # the queries themselves are not clients
+    assert max(len(line) for line in table.stdout.splitlines()) <= 80
     missing = subprocess.run([sys.executable, "-m", "warp", "stats", "--socket", str(tmp_path / "none.sock")], capture_output=True, text=True, timeout=30)
     assert missing.returncode == 2 and missing.stderr.startswith("error: ") and "Traceback" not in missing.stderr
 
@@ -364,3 +372,13 @@ def test_continuous_bands_sample_the_pose_as_the_beam_goes(tmp_path):
     # before the vsync skipped every other refresh while a client's frames were warped
     gaps = np.round(np.diff(r["vsync"][shown]) / (1e9 / 75)).astype(int)
     assert (gaps - 1).sum() < 0.3 * len(gaps), gaps
+
+
+def test_a_band_count_means_band_warps_a_refresh(tmp_path):
+    """--continuous BANDS is band warps a refresh across the panel (the model's warp.bands): on the
+    DK2, which scans one eye after the other, an odd count would split a band across the eyes and
+    is one line, exit 2."""
+    p = subprocess.run([sys.executable, "-m", "warp", "serve", "--socket", str(tmp_path / "r" / "w.sock"), "--continuous", "3",
+                        "--frames", "1", "--set", "display.width_px=32", "--set", "display.height_px=36"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stderr.startswith("error: --continuous") and "even" in p.stderr and "Traceback" not in p.stderr

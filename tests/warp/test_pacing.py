@@ -3,6 +3,7 @@ adaptation after misses and to measured work, bounds, never the same vsync twice
 
 from fractions import Fraction
 
+import numpy as np
 import pytest
 
 from warp.pacing import CompositorPacer, VsyncClock, client_frame
@@ -53,8 +54,60 @@ def test_measured_work_is_covered_before_it_misses():
     p, clock = _pacer()
     p.observe_work(int(0.2 * PERIOD))
     assert p.comp_time_ns == pytest.approx(0.2 * PERIOD * 1.2, abs=2)
-    p.observe_work(int(0.9 * PERIOD))           # more than the bound: clamped to 30 %
+    q, _ = _pacer()
+    q.observe_work(int(0.3 * PERIOD))           # past Monado's 30 %: the measured need is followed
+    assert q.comp_time_ns == pytest.approx(0.3 * PERIOD * 1.2, abs=2)
+    q.observe_work(int(0.9 * PERIOD))
+    q.observe_work(int(0.9 * PERIOD))           # typically more than fits: the period less the margin
+    assert q.comp_time_ns == int(PERIOD) - 1_000_000
+
+
+
+def test_past_thirty_percent_the_budget_follows_the_median_not_one_slow_warp():
+    """Warps of 2 ms with one of 12 ms (a preemption on a shared CPU): the budget stays at
+    Monado's 30 %, 1.2 x 12 ms would be 14.4 ms, the whole period. Warps of 5 ms typically
+    (38 % of the period) take it to 1.2 x 5 ms."""
+    p, _ = _pacer()
+    for w in [2_000_000] * 59 + [12_000_000]:
+        p.observe_work(w)
     assert p.comp_time_ns == round(0.30 * PERIOD)
+    q, _ = _pacer()
+    for w in [5_000_000] * 59 + [12_000_000]:
+        q.observe_work(w)
+    assert q.comp_time_ns == pytest.approx(1.2 * 5_000_000, abs=2)
+
+
+def test_idle_refreshes_do_not_erase_what_client_warps_cost():
+    """A client's 3 ms warps, then 300 idle refreshes (0.35 ms clears, not learned): the budget
+    still covers 1.2 x 3 ms when the next client frame comes. Learning the clears (the old way,
+    negative control) relaxes it to the 10 % floor, under the 3 ms the next frame needs."""
+    def run(learn_idle: bool) -> int:
+        p, clock = _pacer()
+        now = 0
+        for k in range(360):
+            idle = k >= 60
+            pred = p.predict(now, clock)
+            work = 350_000 if idle else 3_000_000
+            p.info(pred.frame_id, pred.desired_present_ns, pred.wake_up_ns + work, work, learn_work=learn_idle or not idle)
+            now = pred.desired_present_ns
+        return p.comp_time_ns
+
+    assert run(False) == pytest.approx(1.2 * 3_000_000, abs=2)
+    assert run(True) == round(0.10 * PERIOD) < 3_000_000
+
+
+def test_feasibility_says_when_the_warp_cannot_fit():
+    from warp.pacing import feasibility
+
+    ok = feasibility([2_000_000] * 100, 1_000_000, PERIOD)
+    assert ok.feasible and ok.fit_scale == 1.0
+    # the README's 960 x 1080 on llvmpipe: 38.51 ms a refresh's warp at 75 Hz
+    bad = feasibility([38_510_000] * 99 + [40_000_000], 1_000_000, PERIOD)
+    assert not bad.feasible and bad.work_p99_ns >= 38_510_000
+    assert bad.fit_scale == pytest.approx((PERIOD - 1_000_000) / bad.work_p99_ns)
+    # a p99 is a p99: one slow warp in a hundred does not make it infeasible, two do
+    assert feasibility([2_000_000] * 99 + [20_000_000], 1_000_000, PERIOD).feasible
+    assert not feasibility([2_000_000] * 97 + [20_000_000] * 3, 1_000_000, PERIOD).feasible
 
 
 def test_relaxes_back_when_early():
@@ -158,3 +211,33 @@ def test_band_refresh_never_skips_a_refresh():
     assert banded == list(range(banded[0], banded[0] + 60))
     by_vsync = run(lambda bp, refresh, now: refresh.predict(now, clock))
     assert by_vsync[-1] - by_vsync[0] >= 2 * 59 - 1
+
+
+@pytest.mark.parametrize("work_ms", [2.0, 4.0, 8.0])
+def test_a_client_is_paced_from_its_wake_up_on_a_fake_clock(work_ms):
+    """A client of known work (it wakes at wakeTime, ends its frame ``work_ms`` later, asks for the
+    next at once) under the daemon's rules on a fake clock: its wake-to-display settles within
+    0.1 ms of work + compositor lead (budget + margin) + its margin + vsync-to-display. Timing it
+    from the answer instead (the old estimate, negative control) counts the sleep as work: it
+    settles a refresh or more early."""
+    from warp.pacing import CLIENT_TIME_SMOOTHING, client_woke_ns
+
+    clock = VsyncClock(HZ, phase_ns=0)
+    lead, margin, to_display = round(0.10 * PERIOD) + 1_000_000, 1_000_000, 7_000_000
+    work = int(work_ms * 1e6)
+
+    def run(woke_rule) -> float:
+        now, app, last, out = 0, 0.0, -1, []
+        for k in range(300):
+            n, wake = client_frame(now, clock, lead, int(app), margin, last)
+            last = n
+            end = max(now, wake) + work                    # it sleeps until wake, then works
+            took = end - woke_rule(now, wake)
+            app = took if k == 0 else (1 - CLIENT_TIME_SMOOTHING) * app + CLIENT_TIME_SMOOTHING * took
+            out.append(clock.time(n) + to_display - wake)
+            now = end
+        return float(np.median(out[-50:])) / 1e6
+
+    want = work_ms + lead / 1e6 + margin / 1e6 + to_display / 1e6
+    assert run(client_woke_ns) == pytest.approx(want, abs=0.1)
+    assert run(lambda answered, wake: answered) - want > 5.0
