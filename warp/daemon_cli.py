@@ -64,9 +64,9 @@ def _options(a: argparse.Namespace) -> dict:
 def serve(a: argparse.Namespace) -> int:
     from warp.context import create_context
     from warp.daemon import Daemon, ServeOptions, default_socket_path, load_display
-    from warp.daemon.trackers import open_tracker_source, start_tracker
+    from warp.daemon.trackers import check_tracker_spec
     from warp.gl_limits import check_image_size
-    from warp.sinks import open_sink
+    from warp.sinks import check_output_file, check_sink, open_sink
 
     o = _options(a)
     if o["frames"] is not None and not (isinstance(o["frames"], int) and o["frames"] >= 1):
@@ -83,20 +83,27 @@ def serve(a: argparse.Namespace) -> int:
     stats_out = Path(o["stats_out"]) if o["stats_out"] else None
     if stats_out is not None and stats_out.suffix != ".json":
         raise WarpError("--stats-out", f"must name a .json file (the CSV goes beside it), got {o['stats_out']!r}")
-    if stats_out is not None and not stats_out.resolve().parent.is_dir():
-        raise WarpError("--stats-out", f"the folder of {o['stats_out']!r} does not exist")
+    # every path is checked before the GL context, the tracker or the first refresh (item 9)
+    for path in ([stats_out, stats_out.with_suffix(".csv")] if stats_out is not None else []):
+        if (problem := check_output_file(path)):
+            raise WarpError(f"--stats-out {o['stats_out']}", f"{path}: {problem}" if path != stats_out else problem)
+    check_sink(o["sink"])
+    check_tracker_spec(o["tracker"])
     socket_path = Path(o["socket"]) if o["socket"] else default_socket_path()
+    if len(os.fsencode(socket_path)) > 107:
+        raise WarpError(f"--socket {socket_path}", "longer than 107 bytes (the sun_path limit)")
+    if os.path.lexists(socket_path) and not socket_path.is_socket():
+        raise WarpError(f"--socket {socket_path}", "exists and is not a socket; remove it or choose another --socket")
     # llvmpipe (no GPU): rasterise on the refresh loop's own thread. Its worker threads would run at
     # ordinary priority and wake late under load; at the sizes a CPU renderer keeps up with they buy
     # nothing (bench/warpd_daemon.py). Set LP_NUM_THREADS yourself to override.
     os.environ.setdefault("LP_NUM_THREADS", "0")
     ctx = create_context()
-    source = tracker = sink = metrics = daemon = None
+    tracker = sink = metrics = daemon = None
     try:
         check_image_size(ctx, display.spec.width_px, display.spec.height_px, "display size")
         sink = open_sink(o["sink"], 2 * display.spec.width_px, display.spec.height_px, display.refresh_hz)
-        source, head = open_tracker_source(o["tracker"])
-        tracker = start_tracker(source)
+        tracker, head = _start_tracker(o["tracker"], bool(getattr(a, "realtime", False)))
         if metrics_addr is not None:
             from warp.daemon.metrics import MetricsServer
 
@@ -120,10 +127,27 @@ def serve(a: argparse.Namespace) -> int:
                 tracker.stop()
             except Exception:  # noqa: BLE001 - its error was reported in the stats already
                 pass
-        elif source is not None:
-            source.close()
         ctx.release()
     return 0
+
+
+def _start_tracker(spec: str, realtime: bool):
+    """(running tracker, SyntheticHead or None): in a process of its own publishing into a pose
+    ring (warp.daemon.tracker_process), or on a thread with warp.daemon.trackers.IN_PROCESS."""
+    from warp.daemon import trackers
+    from warp.daemon.server import REALTIME_PRIORITY
+
+    if trackers.IN_PROCESS:
+        source, head = trackers.open_tracker_source(spec)
+        try:
+            return trackers.start_tracker(source), head
+        except BaseException:
+            source.close()
+            raise
+    from warp.daemon.tracker_process import TrackerProcess
+
+    head = trackers.check_tracker_spec(spec)
+    return TrackerProcess(spec, realtime=realtime, priority=REALTIME_PRIORITY - 1).start(), head
 
 
 def demo_client(a: argparse.Namespace) -> int:

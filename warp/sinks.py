@@ -10,7 +10,9 @@ side, left eye on the left, RGBA8 sRGB, row 0 = top scanline):
   sequence is written after the pixels, so a reader that sees it change reads a whole image.
 
 :func:`open_sink` parses the spec; every sink has ``needs_pixels``, ``write(refresh, vsync_ns,
-image)`` and ``close()``.
+image)`` and ``close()``. :func:`check_sink` checks a spec's path without creating anything, so
+``warpd serve`` refuses a sink it could not write before its first refresh (one line, exit 2),
+and :func:`check_output_file` does the same for any file a command will write.
 """
 
 from __future__ import annotations
@@ -26,9 +28,69 @@ import numpy as np
 
 from warp.errors import WarpError
 
-__all__ = ["open_sink", "NullSink", "PngSink", "VideoSink", "ShmSink", "SHM_SINK_HEADER"]
+__all__ = ["open_sink", "check_sink", "check_output_file", "NullSink", "PngSink", "VideoSink", "ShmSink", "SHM_SINK_HEADER"]
 
 SHM_SINK_HEADER = struct.Struct("<4sIIQq36x")  # 64 bytes
+
+
+SHM_NAME = re.compile(r"[A-Za-z0-9._-]{1,200}")
+
+
+def _folder_problem(folder: Path) -> str | None:
+    """Why files cannot be created in ``folder`` (None when they can)."""
+    if not folder.exists():
+        return f"the folder {str(folder)!r} does not exist"
+    if not folder.is_dir():
+        return f"{str(folder)!r} is not a folder"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return f"the folder {str(folder)!r} is not writable"
+    return None
+
+
+def check_output_file(path: str | os.PathLike[str]) -> str | None:
+    """Why ``path`` cannot be written as a file (atomically: a temporary name in its folder, then
+    renamed), or None. Creates nothing."""
+    p = Path(path)
+    if p.is_dir():
+        return "is a directory, not a file"
+    if p.exists() and not p.is_file():
+        return "exists and is not a regular file"
+    return _folder_problem(p.resolve().parent)
+
+
+def check_sink(spec: str) -> None:
+    """Raise WarpError (``--sink SPEC: what``) when ``spec`` names a sink that could not be
+    written: an unknown kind, a video file in a missing or read-only folder, a PNG folder that is
+    a file, a bad shared-memory name. Creates nothing."""
+    kind, sep, arg = spec.partition(":")
+    where = f"--sink {spec}"
+    if spec == "null":
+        return
+    if not (sep and arg and kind in ("png", "video", "shm")):
+        raise WarpError(where, "must be null, png:DIR, video:FILE.mp4 or shm:NAME")
+    if kind == "video":
+        if not arg.endswith(".mp4"):
+            raise WarpError(where, "the file name must end in .mp4")
+        for path in (Path(arg), Path(arg + ".partial")):
+            if (problem := check_output_file(path)):
+                raise WarpError(where, problem)
+    elif kind == "png":
+        folder = Path(arg)
+        if folder.exists():
+            if (problem := _folder_problem(folder)):
+                raise WarpError(where, problem)
+        else:
+            # created with its parents: the nearest folder that exists must be writable
+            up = folder.resolve().parent
+            while not up.exists():
+                up = up.parent
+            if (problem := _folder_problem(up)):
+                raise WarpError(where, problem)
+    else:
+        if not SHM_NAME.fullmatch(arg) or arg.startswith("."):
+            raise WarpError(where, "the name must be letters, digits, '.', '_' or '-'")
+        if (problem := _folder_problem(Path("/dev/shm"))):
+            raise WarpError(where, problem)
 
 
 class NullSink:
@@ -89,8 +151,11 @@ class VideoSink:
             self._stream.width, self._stream.height = w - w % 2, h - h % 2
             self._sized = True
         frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(image[: h - h % 2, : w - w % 2, :3]), format="rgb24")
-        for packet in self._stream.encode(frame):
-            self._out.mux(packet)
+        try:
+            for packet in self._stream.encode(frame):
+                self._out.mux(packet)
+        except (OSError, self._av.error.FFmpegError) as err:
+            raise WarpError(f"--sink video:{self.path}", str(err)) from None
 
     def close(self) -> None:
         if self._out is None:
@@ -104,6 +169,8 @@ class VideoSink:
                 os.replace(self.partial, self.path)
             else:
                 self.partial.unlink(missing_ok=True)
+        except (OSError, self._av.error.FFmpegError) as err:
+            raise WarpError(f"--sink video:{self.path}", str(err)) from None
         finally:
             self._out = None
 
@@ -112,7 +179,7 @@ class ShmSink:
     needs_pixels = True
 
     def __init__(self, name: str, width: int, height: int) -> None:
-        if not re.fullmatch(r"[A-Za-z0-9._-]{1,200}", name) or name.startswith("."):
+        if not SHM_NAME.fullmatch(name) or name.startswith("."):
             raise WarpError(f"--sink shm:{name}", "the name must be letters, digits, '.', '_' or '-'")
         self.path = Path("/dev/shm") / name
         self.width, self.height = width, height
@@ -144,13 +211,12 @@ class ShmSink:
 def open_sink(spec: str, width: int, height: int, refresh_hz: Fraction):
     """The sink ``spec`` names (see the module docstring); ``width`` x ``height`` is the image
     (both eyes side by side)."""
-    kind, sep, arg = spec.partition(":")
+    check_sink(spec)
+    kind, _, arg = spec.partition(":")
     if spec == "null":
         return NullSink()
-    if sep and arg and kind == "png":
+    if kind == "png":
         return PngSink(arg)
-    if sep and arg and kind == "video":
+    if kind == "video":
         return VideoSink(arg, refresh_hz)
-    if sep and arg and kind == "shm":
-        return ShmSink(arg, width, height)
-    raise WarpError(f"--sink {spec}", "must be null, png:DIR, video:FILE.mp4 or shm:NAME")
+    return ShmSink(arg, width, height)

@@ -40,6 +40,7 @@ from warp.daemon.headset import VirtualDisplay
 from warp.daemon.records import SAMPLED_LINES, RecordRing, summary
 from warp.daemon.clients import ClientFrame, ClientService
 from warp.daemon.session import Session
+from warp.daemon.trackers import PoseAgeLog
 from warp.daemon.wire import listen
 from warp.errors import WarpError
 from warp.eye import EyeBuffer
@@ -154,6 +155,7 @@ class Daemon(ClientService):
         self._held_pose: tuple[int, Pose] | None = None
         self._snap = None                  # the tracker snapshot the current refresh's pose came from
         self._tracker_samples = 0
+        self.pose_ages = PoseAgeLog(options.ring)   # now - pose sample at each read (pose_age_ms)
         self._positions = np.rint(np.linspace(0, d.timing.lines - 1, SAMPLED_LINES)).astype(np.int64)
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -238,6 +240,7 @@ class Daemon(ClientService):
         c["headset"] = self.display.name
         c["tracker_samples"] = self._tracker_samples
         c["size"] = [self.spec.width_px, self.spec.height_px]
+        c["pose_age_ms"] = self.pose_ages.summary(last)
         return summary(self.ring.rows(last), self.ring.lines(last), c)
 
     def write_stats(self) -> None:
@@ -263,6 +266,7 @@ class Daemon(ClientService):
             self._tracker_samples = st.samples
             if st.samples > 0:
                 self._held_pose = (st.t_ns, st.pose)
+                self.pose_ages.add(self.now() - st.t_ns)
             if st.stale:
                 self.counters["tracker_stale_refreshes"] += 1
         except M2PError as err:

@@ -13,19 +13,27 @@
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+
+import numpy as np
 
 from devices.pose import Pose
 from devices.samples import PoseSample
 from devices.source import SourceBase
 from devices.sources import open_source
 from devices.tracker import Tracker
+from warp.daemon.records import percentiles_ms
 from warp.errors import WarpError
 
-__all__ = ["SyntheticHead", "SyntheticSource", "parse_synthetic", "open_tracker_source", "start_tracker"]
+__all__ = ["SyntheticHead", "SyntheticSource", "parse_synthetic", "open_tracker_source", "check_tracker_spec", "start_tracker",
+           "PoseAgeLog", "IN_PROCESS"]
+
+IN_PROCESS = False
+"""``warpd serve`` runs its tracker in a process of its own (warp.daemon.tracker_process) unless
+this is True: then on a thread of the daemon, the way before the pose ring (kept so
+bench/warpd_daemon.py can compare the two)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,30 +87,38 @@ def parse_synthetic(spec: str) -> SyntheticHead:
 
 
 class SyntheticSource(SourceBase):
-    """Pose samples of a :class:`SyntheticHead` on the monotonic clock, ``rate_hz`` a second,
-    stamped with the instant they describe (sleeps between samples; no spinning)."""
+    """Pose samples of a :class:`SyntheticHead` on the monotonic clock, ``rate_hz`` a second, at
+    instants ``period`` apart, each stamped with the instant it describes and delivered at that
+    instant (like a sensor that measures at t: the pose is computed before the wait, so what the
+    sample costs to build does not age it). Sleeps between samples (at most 10 ms at a time, so close() is
+    seen soon), no spinning; when it wakes
+    more than a period late it skips to the newest instant due (the skipped samples are lost, as
+    a late driver would lose them)."""
 
     def __init__(self, head: SyntheticHead, clock=time.monotonic_ns) -> None:
         super().__init__()
         self.head, self._clock = head, clock
-        self._wake = threading.Event()
 
-    def _close(self) -> None:
-        self._wake.set()
+    def sample_at(self, t_ns: int) -> PoseSample:
+        p = self.head.pose_at(t_ns)
+        return PoseSample(t_ns, p.orientation, None, self.head.angular_velocity(t_ns))
 
     def __iter__(self) -> Iterator[PoseSample]:
         period = int(1e9 / self.head.rate_hz)
         next_t = self._clock()
+        sample = self.sample_at(next_t)
         while not self.closed:
             now = self._clock()
             if now < next_t:
-                self._wake.wait((next_t - now) * 1e-9)
+                # nanosleep: wakes tens of microseconds sooner than an Event's timed wait
+                time.sleep(min(next_t - now, 10_000_000) * 1e-9)
                 continue
-            p = self.head.pose_at(now)
-            yield PoseSample(now, p.orientation, None, self.head.angular_velocity(now))
+            if now >= next_t + period:           # woke a period or more late: the newest instant due
+                next_t += (now - next_t) // period * period
+                sample = self.sample_at(next_t)
+            yield sample
             next_t += period
-            if next_t < now - 10 * period:  # fell far behind (suspended): do not burst
-                next_t = now + period
+            sample = self.sample_at(next_t)
 
 
 def open_tracker_source(spec: str):
@@ -120,6 +136,46 @@ def open_tracker_source(spec: str):
     raise WarpError(f"--tracker {spec}", "must be synthetic[:SPEC], replay:TRACE, serial:URL?framing=..., dk1 or dk2")
 
 
+def check_tracker_spec(spec: str) -> SyntheticHead | None:
+    """Check ``spec`` without opening its device (the tracker's process opens it): a WarpError
+    naming what is wrong; the SyntheticHead for ``synthetic:``, else None."""
+    if spec == "synthetic" or spec.startswith("synthetic:"):
+        return parse_synthetic(spec)
+    if spec.startswith("replay:"):
+        from devices.files import file_problem
+
+        trace = spec[len("replay:"):].split("?", 1)[0]
+        if not trace:
+            raise WarpError(f"--tracker {spec}", "name a trace file after replay:")
+        if (problem := file_problem(trace, "trace file")):
+            raise WarpError(f"--tracker {spec}", problem)
+        return None
+    if spec in ("dk1", "dk2") or spec.startswith("serial:"):
+        return None
+    raise WarpError(f"--tracker {spec}", "must be synthetic[:SPEC], replay:TRACE, serial:URL?framing=..., dk1 or dk2")
+
+
 def start_tracker(source, stale_after_ns: int = 100_000_000) -> Tracker:
-    """A running Tracker over ``source``."""
+    """A running Tracker over ``source`` (on a thread of this process)."""
     return Tracker(source, stale_after_ns=stale_after_ns).start()
+
+
+class PoseAgeLog:
+    """How old the pose sample was when the refresh loop read it (host now - the instant the
+    sample describes, ns), one entry per read (per refresh; per band with ``--continuous``), the
+    last ``capacity`` kept. :meth:`summary` gives ``pose_age_ms`` {p50, p99, mean, max}."""
+
+    def __init__(self, capacity: int = 65536) -> None:
+        self._ages = np.zeros(int(capacity), np.int64)
+        self.count = 0
+
+    def add(self, age_ns: int) -> None:
+        self._ages[self.count % len(self._ages)] = age_ns
+        self.count += 1
+
+    def summary(self, last: int | None = None) -> dict:
+        n = min(self.count, len(self._ages))
+        idx = (self.count - n + np.arange(n)) % len(self._ages)
+        if last is not None:
+            idx = idx[-last:] if last > 0 else idx[:0]
+        return percentiles_ms(self._ages[idx])
