@@ -224,15 +224,27 @@ def _add_daemon_parsers(sub, fmt) -> None:
                    "wake-up jitter p99 ~0.2 ms instead of ~1-2 ms on a loaded machine; its children do not inherit it")
 
     d = sub.add_parser("demo-client", help="an application stand-in: renders the test scene at the predicted display pose",
-                       description="Connect to 'warpd serve' and render warp/scene.py for each frame at the display pose the daemon\n"
-                                   "predicts, optionally stalling, so you can watch time warp keep the display alive.",
-                       epilog="example:\n  warpd demo-client --render-ms 4 --stall-every 100 --stall-ms 50 --frames 600\n", formatter_class=fmt)
+                       description="Connect to 'warpd serve' and render warp/scene.py for each frame at the\n"
+                                   "display pose the daemon predicts, optionally stalling, so you can watch\n"
+                                   "time warp keep the display alive.",
+                       epilog="examples:\n  warpd demo-client --render-ms 4 --stall-every 100 --stall-ms 50 --frames 600\n"
+                              "  # frames that cost 4 ms of time and no CPU, a summary of their timing as JSON:\n"
+                              "  warpd demo-client --scene none --render-ms 4 --frames 600 --json\n", formatter_class=fmt)
     d.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
     d.add_argument("--socket", metavar="PATH", help="the daemon's socket (default $XDG_RUNTIME_DIR/m2p/warpd.sock)")
     d.add_argument("--render-ms", type=float, default=0.0, metavar="MS", help="extra time each frame takes, ms (on top of the real rendering)")
     d.add_argument("--stall-every", type=int, default=0, metavar="N", help="stall every N-th frame (0: never)")
     d.add_argument("--stall-ms", type=float, default=0.0, metavar="MS", help="how long a stall lasts, ms")
     d.add_argument("--frames", type=int, default=None, metavar="N", help="end after N frames (default: until the daemon stops)")
+    d.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="llvmpipe rasteriser threads (LP_NUM_THREADS; default 1, or LP_NUM_THREADS "
+                        "if set), e.g. --threads 2")
+    d.add_argument("--scene", choices=("test", "none"), default="test",
+                   help="test: render warp/scene.py (default); none: a cleared image, no GL, "
+                        "e.g. --scene none --render-ms 4")
+    d.add_argument("--json", action="store_true",
+                   help="print a summary of the frames as JSON on stdout at the end: "
+                        "wake_to_display_ms, work_ms, e.g. --frames 600 --json")
 
     st = sub.add_parser("stats", help="the daemon's last second: refreshes, new vs re-warped frames, missed, timings",
                         description="Ask a running 'warpd serve' for its last second of refreshes.", formatter_class=fmt)

@@ -150,10 +150,14 @@ def _start_tracker(spec: str, realtime: bool):
     return TrackerProcess(spec, realtime=realtime, priority=REALTIME_PRIORITY - 1).start(), head
 
 
+DEMO_THREADS = 1
+"""llvmpipe rasteriser threads the demo client uses unless told (``--threads``, or
+LP_NUM_THREADS already set): one, so on a small machine the client does not take every core from
+the daemon it is meant to exercise."""
+
+
 def demo_client(a: argparse.Namespace) -> int:
     from warp.client import WarpClient, eye_views
-    from warp.context import create_context
-    from warp.scene import Scene
 
     for name, v in (("--render-ms", a.render_ms), ("--stall-ms", a.stall_ms)):
         if not 0 <= v <= 10_000:
@@ -162,21 +166,40 @@ def demo_client(a: argparse.Namespace) -> int:
         raise WarpError("--stall-every", f"must be >= 0, got {a.stall_every}")
     if a.frames is not None and a.frames < 1:
         raise WarpError("--frames", f"must be >= 1, got {a.frames}")
-    ctx = create_context()
+    threads = getattr(a, "threads", None)
+    if threads is not None and not 0 <= threads <= 256:
+        raise WarpError("--threads", f"must be within 0..256, got {threads}")
+    scene_name = getattr(a, "scene", "test")
+    if threads is not None or "LP_NUM_THREADS" not in os.environ:
+        os.environ["LP_NUM_THREADS"] = str(DEMO_THREADS if threads is None else threads)
+    ctx = scene = None
+    if scene_name != "none":                 # --scene none: no GL at all, the frame costs only time
+        from warp.context import create_context
+        from warp.scene import Scene
+
+        ctx = create_context()
+    woke_to_display: list[int] = []
+    work: list[int] = []
     try:
-        scene = Scene(ctx)
+        scene = Scene(ctx) if ctx is not None else None
         frames = stalls = 0
         with WarpClient.connect(a.socket, name="demo-client") as c:
-            _log(f"warpd demo-client: {c.width}x{c.height} per eye at {float(c.refresh_hz):g} Hz")
+            _log(f"warpd demo-client: {c.width}x{c.height} per eye at {float(c.refresh_hz):g} Hz, scene {scene_name}, "
+                 f"LP_NUM_THREADS={os.environ['LP_NUM_THREADS']}")
             try:
                 while a.frames is None or frames < a.frames:
                     state = c.wait_frame()
+                    woke = time.monotonic_ns()
                     head = c.locate(state.predictedDisplayTime)
                     views = eye_views(head, c.fov)
                     i = c.acquire()
                     img = c.color(i)
-                    for e, v in enumerate(views):
-                        img[e] = scene.render(v.pose, v.fov, c.width, c.height).color
+                    if scene is not None:
+                        for e, v in enumerate(views):
+                            img[e] = scene.render(v.pose, v.fov, c.width, c.height).color
+                    else:
+                        img[...] = 32                 # a cleared image: dark grey, opaque
+                        img[..., 3] = 255
                     if a.render_ms:
                         time.sleep(a.render_ms / 1e3)
                     frames += 1
@@ -185,13 +208,30 @@ def demo_client(a: argparse.Namespace) -> int:
                         stalls += 1
                     c.release(i)
                     c.end_frame(state, i, views)
+                    # Monado's app pacer's view: from the wait's return to the frame delivered
+                    work.append(time.monotonic_ns() - woke)
+                    woke_to_display.append(state.predictedDisplayTime - woke)
             except KeyboardInterrupt:
                 pass
         _log(f"warpd demo-client: {frames} frames, {stalls} stalls")
-        scene.release()
+        if getattr(a, "json", False):
+            print(json.dumps(demo_summary(frames, stalls, woke_to_display, work, scene_name, os.environ["LP_NUM_THREADS"])), flush=True)
     finally:
-        ctx.release()
+        if scene is not None:
+            scene.release()
+        if ctx is not None:
+            ctx.release()
     return 0
+
+
+def demo_summary(frames: int, stalls: int, wake_to_display_ns: list[int], work_ns: list[int], scene: str, threads: str) -> dict:
+    """``warpd demo-client --json``: its frames, and per frame ``wake_to_display_ms`` (wake-up to
+    the predicted display time it was given) and ``work_ms`` (wake-up to the frame delivered:
+    end_frame answered), each {p50, p99, max, mean}."""
+    from warp.daemon.records import percentiles_ms
+
+    return {"frames": frames, "stalls": stalls, "scene": scene, "lp_num_threads": threads,
+            "wake_to_display_ms": percentiles_ms(wake_to_display_ns), "work_ms": percentiles_ms(work_ns)}
 
 
 def _table(s: dict) -> str:
