@@ -62,3 +62,34 @@ def test_unplug_and_replug_while_displaying(tmp_path):
     assert s["tracker_events"].get("unplugged") == 1 and s["tracker_events"].get("reconnected") == 1
     assert s["tracker_stale_refreshes"] > 0      # while it was away the pose was held, flagged stale
     assert s["tracker_error"] is None and s["tracker_samples"] > 300
+
+
+def test_serve_reads_its_poses_from_the_tracker_process(tmp_path):
+    """`warpd serve` (its own process) with the default synthetic 1 kHz tracker, which runs in a
+    child process: every pose the loop used is a sample of that source (on its 1 ms grid), the
+    stats say how old it was when read, and no process or shared memory is left behind."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from daemon_helpers import ServeProcess
+
+    d = ServeProcess(tmp_path, frames=150)
+    assert d.wait(180) == 0, d.stderr
+    s, r = d.stats(), d.records()
+    age = s["pose_age_ms"]
+    assert 0 <= age["p50"] <= age["p99"] <= age["max"] and age["mean"] > 0, age
+    used = r["pose_sample"]
+    assert ((used - used[0]) % 1_000_000 == 0).all() and used[-1] > used[0]
+    # read after warp start: the age at the read is at least the age at warp start
+    assert age["max"] >= float((r["warp_start"] - used).max()) / 1e6 - 1e-3
+    assert s["tracker_samples"] > 5 * s["refreshes"] and s["tracker_error"] is None
+    assert not list(Path("/dev/shm").glob(f"m2p-poses-{d.proc.pid}-*"))
+
+
+def test_pose_age_log_keeps_the_last_entries():
+    from warp.daemon.trackers import PoseAgeLog
+
+    log = PoseAgeLog(capacity=4)
+    for age_ns in (9_000_000, 1_000_000, 2_000_000, 3_000_000, 4_000_000):   # the 9 ms one is dropped
+        log.add(age_ns)
+    assert log.summary()["max"] == 4.0 and log.summary()["mean"] == 2.5
+    assert log.summary(last=2) == {"p50": 3.5, "p99": 3.99, "max": 4.0, "mean": 3.5}
+    assert log.summary(last=0)["mean"] is None and PoseAgeLog().summary()["p99"] is None

@@ -244,10 +244,15 @@ class _Publishing:
         self.inner.close()
 
 
+ORPHAN_SIGNAL = signal.SIGUSR1
+"""What the child is sent when the thread that started it ends (PR_SET_PDEATHSIG): apart from
+the SIGTERM of a clean stop, so it knows to remove the ring its parent can no longer remove."""
+
+
 def _die_with_parent() -> None:
-    """Linux: SIGTERM this process when the thread that started it ends (PR_SET_PDEATHSIG)."""
+    """Linux: :data:`ORPHAN_SIGNAL` to this process when the thread that started it ends."""
     try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)
+        ctypes.CDLL(None, use_errno=True).prctl(1, ORPHAN_SIGNAL, 0, 0, 0)
     except (OSError, AttributeError):
         pass
 
@@ -269,11 +274,12 @@ def child_main(argv: list[str]) -> int:
     from warp.daemon.trackers import open_tracker_source
 
     name, spec, parent = argv[0], argv[1], int(argv[2])
+    stop, orphan = threading.Event(), threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(ORPHAN_SIGNAL, lambda *_: (orphan.set(), stop.set()))
     _die_with_parent()
     ring = PoseRing.attach(name)
     ring.set_pid(os.getpid())
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, signal.SIG_IGN)       # Ctrl-C goes to the daemon, which stops us
     prio = int(argv[argv.index("--realtime") + 1]) if "--realtime" in argv else None
     tracker = None
@@ -284,7 +290,7 @@ def child_main(argv: list[str]) -> int:
         tracker.start()
         if prio is not None:
             _realtime(prio)
-        while not stop.is_set() and tracker.running and os.getppid() == parent:
+        while not stop.is_set() and tracker.running and os.getppid() == parent:  # (a parent gone before the prctl)
             events = getattr(source, "events", None)
             if callable(events):
                 for ev in events():
@@ -305,7 +311,10 @@ def child_main(argv: list[str]) -> int:
                 tracker.source.close()
             except Exception:  # noqa: BLE001
                 pass
+        orphaned = orphan.is_set() or os.getppid() != parent
         ring.close()
+        if orphaned:                                     # the parent cannot remove it any more
+            ring.path.unlink(missing_ok=True)
 
 
 if __name__ == "__main__":
