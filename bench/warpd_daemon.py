@@ -1,225 +1,213 @@
-"""Benchmark of the warpd daemon against the Goals of issue 8, counts and ratios from one run each:
+"""Benchmark of ``warpd serve`` against the Goals of issue 13, run as a user runs it: each run is
+``warpd serve --headset dk2 --set display.width_px=W --set display.height_px=H --realtime
+--frames N --stats-out ...`` and ``warpd demo-client ... --json`` in another process.
 
-1. a client rendering at full rate (the demo client): missed refreshes in N;
-2. a client that stalls 50 ms every 100 frames: missed refreshes in N (re-warps instead);
-3. wake-up jitter p99 (goal <= 0.5 ms);
-4. pose sample -> first-scanline photon against warp time + margin + 1 ms (per refresh), reported
-   with and without the panel's own fixed delay (vertical blank + photon delay), which no
-   compositor can shorten;
-5. the simulator's ``warpd`` model (configs/pipelines/warpd.toml, run through latency's public
-   API) against the daemon's measured pose-to-photon mean (goal: within 1 ms);
-6. the size: the daemon's calibrated warp time as a fraction of the period (goal: under 30 %);
-7. how the loop reads the pose (``--pose-read``): the tracker's lock-free snapshot against the
-   pose history under its lock, interleaved in one run.
+Runs (``--runs``, default all, in this order):
 
-    .venv/bin/python bench/warpd_daemon.py --size 120x135 --json   # 10,000 refreshes per run, 4 runs
-    .venv/bin/python bench/warpd_daemon.py --refreshes 600         # a quick look
-    .venv/bin/python bench/warpd_daemon.py --clients full_rate --pose-read snapshot,history,snapshot,history
+* ``full_rate``: 120 x 135, the demo client rendering at full rate (goal: 0 missed in 10,000);
+* ``stalling``: 120 x 135, the demo client stalling 50 ms every 100 frames (goal: 0 missed);
+* ``render4``: 120 x 135, ``--scene none --render-ms 4``: frames whose only cost is time
+  (goal: 0 missed);
+* ``readme``: the README's 240 x 270 with the demo client (goal: at most 0.5 % missed, each
+  with its cause, where the daemon reports ``miss_causes``).
 
-The daemon and the client are separate processes on this machine's CPU renderer, so the figures
-include whatever else the machine runs; the record of every refresh is in the CSV beside each
-run's stats.
+For each: missed, wake-up jitter p99 (goal <= 0.5 ms), the pose's age at the warp p99 (goal <=
+1.2 ms: one period of the 1 kHz synthetic tracker + 0.2 ms), pose-to-first-photon mean against
+the compositor budget's mean + margin + the panel's fixed delay (goal: within 1 ms), the demo
+client's own ``wake_to_display_ms`` and ``work_ms``, and the load average before and after (this
+machine is shared: say so). ``--pose-source thread`` runs the tracker on a thread of the daemon
+instead of its own process (warp.daemon.trackers.IN_PROCESS), for a before/after in one sitting.
+The full-rate run's warp times also feed the simulator's ``warpd`` model (configs/pipelines/
+warpd.toml, latency's public API), printed beside the daemon's pose-to-photon mean.
+
+    .venv/bin/python bench/warpd_daemon.py --json                         # 10,000 refreshes a run
+    .venv/bin/python bench/warpd_daemon.py --refreshes 600 --runs full_rate   # a quick look
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
-import re
+import os
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+MARGIN_MS = 1.0            # warpd serve's default pacer margin (ServeOptions.margin_ns)
+RUNS = {
+    "full_rate": ((120, 135), []),
+    "stalling": ((120, 135), ["--stall-every", "100", "--stall-ms", "50"]),
+    "render4": ((120, 135), ["--scene", "none", "--render-ms", "4"]),
+    "readme": ((240, 270), []),
+}
 
 
 def _records(stats_path: Path) -> dict[str, np.ndarray]:
-    import csv
-
     with open(stats_path.with_suffix(".csv")) as f:
         rows = list(csv.reader(f))
-    body = np.array(rows[1:], dtype=np.int64).reshape(-1, len(rows[0]))
-    return {k: body[:, i] for i, k in enumerate(rows[0])}
+    head = rows[0]
+    numeric = [i for i, k in enumerate(head) if k not in ("shown", "miss_cause")]
+    body = np.array([[r[i] for i in numeric] for r in rows[1:]], dtype=np.int64).reshape(-1, len(numeric))
+    return {head[i]: body[:, j] for j, i in enumerate(numeric)}
 
 
-def _serve_argv(pose_read: str) -> list[str]:
-    """The daemon's command: ``python -m warp serve``, or (``pose_read="history"``) the same with
-    the loop reading poses the way it did before the tracker's lock-free snapshot (under the pose
-    history's lock; ``warp.daemon.server.POSE_READ``), for a before/after comparison in one run."""
-    if pose_read == "snapshot":
+def _serve_argv(pose_source: str) -> list[str]:
+    if pose_source == "process":
         return [sys.executable, "-m", "warp", "serve"]
-    code = ("import sys, warp.daemon.server as s; s.POSE_READ = 'history'; "
+    code = ("import sys, warp.daemon.trackers as t; t.IN_PROCESS = True; "
             "from warp.cli import main; sys.exit(main(['serve', *sys.argv[1:]]))")
     return [sys.executable, "-c", code]
 
 
-def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, client_args: list[str], pose_read: str = "snapshot",
-               serve_args: list[str] = ()) -> dict:
+def _load() -> list[float]:
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, client_args: list[str],
+               pose_source: str = "process", tracker: str | None = None) -> dict:
     sock = tmp / name / "warpd.sock"
     stats = tmp / f"{name}.json"
-    serve = [*_serve_argv(pose_read), "--socket", str(sock), "--stats-out", str(stats),
-             "--set", f"display.width_px={size[0]}", "--set", f"display.height_px={size[1]}", "--frames", str(refreshes), "--realtime", *serve_args]
+    serve = [*_serve_argv(pose_source), "--headset", "dk2", "--set", f"display.width_px={size[0]}",
+             "--set", f"display.height_px={size[1]}", "--realtime", "--frames", str(refreshes),
+             "--socket", str(sock), "--stats-out", str(stats), *(["--tracker", tracker] if tracker else [])]
+    load_before = _load()
     d = subprocess.Popen(serve, stderr=subprocess.PIPE, text=True)
-    calib = ""
-    while True:
-        line = d.stderr.readline()
-        if not line:
-            raise RuntimeError(f"warpd serve ended early: {d.stderr.read()}")
-        if "calibrated" in line:
-            calib = line
-        if "serving" in line:
-            break
-    client = subprocess.Popen([sys.executable, "-m", "warp", "demo-client", "--socket", str(sock), *client_args],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(d.stderr), daemon=True)
+    reader.start()
+    while not sock.exists():               # the client connects while the daemon calibrates
+        if d.poll() is not None:
+            reader.join(5)
+            raise RuntimeError(f"warpd serve ended early: {''.join(lines)}")
+        time.sleep(0.02)
+    client = subprocess.Popen([sys.executable, "-m", "warp", "demo-client", "--socket", str(sock), "--json", *client_args],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     d.wait()
-    err = d.stderr.read()
+    reader.join(10)
     try:
-        client.wait(timeout=30)
+        out, err = client.communicate(timeout=60)
     except subprocess.TimeoutExpired:
         client.kill()
+        out, err = client.communicate()
     s = json.loads(stats.read_text())
-    r = _records(stats)
-    m = re.search(r"takes ([\d.]+) ms \((\d+)% of the period\)", calib)
-    s["calibrated_warp_ms"] = float(m.group(1)) if m else None
-    s["records"] = r
-    s["stderr"] = err.strip().splitlines()[-1:] if err.strip() else []
+    s["records"] = _records(stats)
+    s["serve_lines"] = [x.strip() for x in lines]
+    s["client"] = json.loads(out) if out.strip() else {"error": err.strip().splitlines()[-1:]}
+    s["load_before"], s["load_after"] = load_before, _load()
+    s["command"] = " ".join(["warpd", "serve", *serve[serve.index("--headset"):]])
     return s
-
-
-def first_photon_check(s: dict, margin_ms: float, fixed_ms: float) -> dict:
-    r = s["records"]
-    shown = r["frame"] >= 0
-    p2f = (r["photon_first"] - r["pose_sample"])[shown] / 1e6
-    warp = (r["warp_end"] - r["warp_start"])[shown] / 1e6
-    bound = warp + margin_ms + 1.0
-    return {
-        "pose_to_first_photon_ms_mean": round(float(p2f.mean()), 4),
-        "pose_to_first_scanout_ms_mean": round(float((p2f - fixed_ms).mean()), 4),
-        "bound_ms_mean (warp + margin + 1 ms)": round(float(bound.mean()), 4),
-        "fraction_within_bound_photon": round(float((p2f <= bound).mean()), 4),
-        "fraction_within_bound_without_panel_delay": round(float((p2f - fixed_ms <= bound).mean()), 4),
-        "lead_ms_mean (vsync - wake target)": round(float(((r["vsync"] - r["wake_target"])[shown]).mean() / 1e6), 4),
-        # sample -> first photon = (lead - warp - margin) + warp + margin + (wake - sample) + (vblank + photon delay):
-        # the parts over the bound's warp + margin + 1 ms, means over the refreshes showing a client frame
-        "parts_ms_mean": {
-            "pacer_headroom (lead - this warp - margin)": round(float(((r["vsync"] - r["wake_target"])[shown] / 1e6 - warp - margin_ms).mean()), 4),
-            "sample_age (wake - pose sample)": round(float(((r["wake"] - r["pose_sample"]) / 1e6)[shown].mean()), 4),
-            "wake_late (wake - wake target)": round(float(((r["wake"] - r["wake_target"]) / 1e6)[shown].mean()), 4),
-            "panel (vblank + photon delay)": fixed_ms,
-        },
-    }
 
 
 def model(sets: list[str], refreshes: int) -> dict:
     """The simulator's ``warpd`` model (configs/pipelines/warpd.toml plus ``sets``) through
-    latency's public API: its view latency mean and the mean lead its warps woke with (ms)."""
+    latency's public API: its view latency mean (ms)."""
     from latency.config import load_pipeline
     from latency.metrics import measure
     from latency.pipeline import simulate
 
     cfg = load_pipeline("warpd", sets=sets, frames=min(refreshes, 20_000))
-    log = simulate(cfg)
-    b = measure(cfg, log)
-    first = cfg.warmup_frames
-    lead = [w.deadline - w.start for w in log.warps if w.refresh >= first and w.band == 0]
-    missed = sum(not w.on_time for w in log.warps if w.refresh >= first)
-    return {"view_mean_ms": round(float(b.view.mean() / 1e6), 4), "lead_ms_mean": round(float(np.mean(lead)) / 1e6, 4),
-            "missed": int(missed), "sets": sets}
+    b = measure(cfg, simulate(cfg))
+    return {"view_mean_ms": round(float(b.view.mean() / 1e6), 4), "sets": sets}
 
 
 def write_warp_times(s: dict, path: Path) -> Path:
-    """The warp time of each refresh of a daemon run (``warp_work``, what its pacer was told), ms,
-    as an empirical-distribution CSV (column ``warp_ms``) the model can draw from."""
+    """The warp time of each refresh of a daemon run (``warp_work``), ms, column ``warp_ms``."""
     ms = s["records"]["warp_work"] / 1e6
     path.write_text("warp_ms\n" + "".join(f"{v:.4f}\n" for v in ms))
     return path
 
 
+def figures(s: dict, fixed_ms: float) -> dict:
+    r = s["records"]
+    budget_mean = float(r["comp_time"].mean() / 1e6)
+    expected = budget_mean + MARGIN_MS + fixed_ms
+    p2f = s["pose_to_first_photon_ms"]["mean"]
+    n = s["refreshes"]
+    return {
+        "command": s["command"], "load_before": s["load_before"], "load_after": s["load_after"],
+        "scheduling": s.get("scheduling"), "refreshes": n, "missed": s["missed"],
+        "missed_fraction": round(s["missed"] / n, 5) if n else None,
+        "miss_causes": s.get("miss_causes", "not in this daemon's stats"),
+        "new_frames": s["new_frames"], "rewarped": s["rewarped"], "faded": s["faded"], "no_frame": s.get("no_frame"),
+        "calibration": next((x for x in s["serve_lines"] if "calibrated" in x), None),
+        "warp_ms": s["warp_ms"], "wake_jitter_ms": s["wake_jitter_ms"], "pose_age_ms": s.get("pose_age_ms"),
+        "pose_to_first_photon_ms_mean": p2f,
+        "expected_ms (budget mean + margin + panel fixed delay)": round(expected, 4),
+        "pose_to_first_photon_minus_expected_ms": round(p2f - expected, 4),
+        "pose_to_photon_ms": s["pose_to_photon_ms"], "tracker_samples": s.get("tracker_samples"),
+        "client": s["client"],
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--refreshes", type=int, default=10_000, help="refreshes per run (default 10,000)")
-    ap.add_argument("--size", default="240x270", help="per-eye size WxH (default 240x270: a DK2 eye at 1/4 scale)")
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--pose-read", default="history,snapshot", metavar="LIST",
-                    help="how the loop reads the newest pose, a comma list run in this order for each client, interleaved: "
-                         "snapshot (the tracker's lock-free snapshot), history (under the pose history's lock); "
-                         "default history,snapshot")
-    ap.add_argument("--clients", default="full_rate,stalling", metavar="LIST", help="which clients: full_rate, stalling (default both)")
-    ap.add_argument("--tracker", default=None, metavar="SPEC", help="warpd serve's --tracker (default: its synthetic 1 kHz head)")
-    ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="copy each run's stats JSON and CSV here")
+    ap.add_argument("--refreshes", type=int, default=10_000, help="refreshes per run (default 10,000), e.g. --refreshes 600")
+    ap.add_argument("--runs", default=",".join(RUNS), metavar="LIST", help=f"which runs, e.g. --runs full_rate,readme (default {','.join(RUNS)})")
+    ap.add_argument("--pose-source", default="process", choices=("process", "thread"),
+                    help="the tracker in its own process (default) or on a daemon thread, e.g. --pose-source thread")
+    ap.add_argument("--tracker", default=None, metavar="SPEC", help="warpd serve's --tracker, e.g. --tracker synthetic:rate_hz=1000")
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="copy each run's stats JSON and CSV here, e.g. --keep runs/")
     ap.add_argument("--warp-times-out", type=Path, default=None, metavar="FILE.csv",
-                    help="write the full-rate run's per-refresh warp times here (the empirical input of configs/pipelines/warpd.toml)")
+                    help="write the full-rate run's per-refresh warp times here (the empirical input of "
+                         "configs/pipelines/warpd.toml), e.g. --warp-times-out data/warpd/warp-times.csv")
+    ap.add_argument("--json", action="store_true", help="print the results as one JSON object")
     a = ap.parse_args(argv)
-    w, h = (int(v) for v in a.size.lower().split("x"))
+    names = a.runs.split(",")
+    if not names or not set(names) <= set(RUNS) or a.refreshes < 1:
+        ap.error(f"--runs takes a comma list of {', '.join(RUNS)}; --refreshes a positive count")
     from warp.daemon.headset import load_display
 
-    display = load_display("dk2", [f"display.width_px={w}", f"display.height_px={h}"])
-    period_ms = display.period_ns / 1e6
-    fixed_ms = (display.timing.vblank_ns + display.timing.delay_ns) / 1e6
-    out: dict = {"size": [w, h], "refreshes": a.refreshes, "period_ms": round(period_ms, 4), "panel_fixed_delay_ms": fixed_ms}
-    reads = a.pose_read.split(",")
-    every = {"full_rate": [], "stalling": ["--stall-every", "100", "--stall-ms", "50"]}
-    if not reads or not set(reads) <= {"history", "snapshot"} or not set(a.clients.split(",")) <= set(every):
-        ap.error("--pose-read takes history and/or snapshot, --clients full_rate and/or stalling")
-    clients = {c: every[c] for c in a.clients.split(",")}
-    if "full_rate" not in clients:
-        ap.error("--clients must include full_rate (the model is compared with that run)")
+    out: dict = {"refreshes": a.refreshes, "pose_source": a.pose_source, "machine": f"{os.cpu_count()} cores, shared"}
+    runs = {}
     with tempfile.TemporaryDirectory(prefix="m2p-bench-warpd-") as tmp:
         tmp = Path(tmp)
-        runs = {}
-        for client, client_args in clients.items():
-            for i, read in enumerate(reads):
-                name = client if len(reads) == 1 else f"{client}_{read}"
-                if reads.count(read) > 1:
-                    name += f"_{reads[:i + 1].count(read)}"          # a repeated variant: full_rate_snapshot_2
-                runs[name] = run_daemon(tmp, name, (w, h), a.refreshes, client_args, read,
-                                        ["--tracker", a.tracker] if a.tracker else [])
-                if a.keep is not None:
-                    a.keep.mkdir(parents=True, exist_ok=True)
-                    for suffix in (".json", ".csv"):
-                        shutil.copy(tmp / f"{name}{suffix}", a.keep / f"{name}{suffix}")
-        full_name = next(n for n in runs if n.startswith("full_rate") and "history" not in n) if any(
-            n.startswith("full_rate") and "history" not in n for n in runs) else next(n for n in runs if n.startswith("full_rate"))
-        if a.warp_times_out is not None:
-            write_warp_times(runs[full_name], a.warp_times_out)
-        this_run = write_warp_times(runs[full_name], tmp / "warp-times.csv")
-        size_sets = [f"display.width_px={w}", f"display.height_px={h}"]
-        shipped = model(size_sets, a.refreshes)
-        fed = model([*size_sets, f'warp.duration_ms={{dist = "empirical", csv = "{this_run}", column = "warp_ms"}}'], a.refreshes)
-    for name, s in runs.items():
-        calibrated = s["calibrated_warp_ms"]
-        out[name] = {
-            "missed": s["missed"], "refreshes": s["refreshes"], "new_frames": s["new_frames"], "rewarped": s["rewarped"],
-            "faded": s["faded"], "no_frame": s["no_frame"], "clients_dropped": s["clients_dropped"],
-            "warp_fraction_of_period (calibrated)": None if calibrated is None else round(calibrated / period_ms, 4),
-            "warp_fraction_of_period (p99)": round(s["warp_ms"]["p99"] / period_ms, 4),
-            "wake_jitter_ms": s["wake_jitter_ms"], "warp_ms": s["warp_ms"], "pose_to_photon_ms": s["pose_to_photon_ms"],
-            "comp_time_ms_final": s["comp_time_ms"], "scheduling": s.get("scheduling"),
-            "slow_warps_over_3ms": int((s["records"]["warp_work"] > 3_000_000).sum()),
-            **first_photon_check(s, 1.0, fixed_ms),
-        }
-    full = out[full_name]
-    measured = full["pose_to_photon_ms"]["mean"]
-    out["model"] = {
-        "daemon_run": full_name, "daemon_pose_to_photon_mean_ms": measured,
-        "daemon_lead_ms_mean": full["lead_ms_mean (vsync - wake target)"],
-        "shipped_warpd_toml": shipped, "difference_ms": round(measured - shipped["view_mean_ms"], 4),
-        "fed_this_runs_warp_times": fed, "difference_fed_ms": round(measured - fed["view_mean_ms"], 4),
-    }
-    stall_name = full_name.replace("full_rate", "stalling")
-    goals = {
-        "0 missed, full-rate client": full["missed"] == 0,
-        "0 missed, stalling client": out[stall_name]["missed"] == 0 if stall_name in out else None,
-        "wake jitter p99 <= 0.5 ms": full["wake_jitter_ms"]["p99"] <= 0.5,
-        "model within 1 ms of the daemon (shipped warpd.toml)": abs(out["model"]["difference_ms"]) <= 1.0,
-        "warp under 30 % of the period (p99)": full["warp_fraction_of_period (p99)"] < 0.30,
-    }
-    out["goals"] = {k: ("not run" if v is None else "met" if v else "MISSED") for k, v in goals.items()}
+        for name in names:
+            size, client_args = RUNS[name]
+            display = load_display("dk2", [f"display.width_px={size[0]}", f"display.height_px={size[1]}"])
+            fixed_ms = (display.timing.vblank_ns + display.timing.delay_ns) / 1e6
+            print(f"bench: {name} {size[0]}x{size[1]}, {a.refreshes} refreshes, load {_load()}", file=sys.stderr, flush=True)
+            t0 = time.monotonic()
+            runs[name] = s = run_daemon(tmp, name, size, a.refreshes, client_args, a.pose_source, a.tracker)
+            out[name] = figures(s, fixed_ms)
+            out[name]["period_ms"] = round(display.period_ns / 1e6, 4)
+            out[name]["panel_fixed_delay_ms"] = fixed_ms
+            out[name]["wall_s"] = round(time.monotonic() - t0, 1)
+            if a.keep is not None:
+                a.keep.mkdir(parents=True, exist_ok=True)
+                for suffix in (".json", ".csv"):
+                    shutil.copy(tmp / f"{name}{suffix}", a.keep / f"{name}{suffix}")
+        if "full_rate" in runs:
+            times = write_warp_times(runs["full_rate"], tmp / "warp-times.csv")
+            if a.warp_times_out is not None:
+                shutil.copy(times, a.warp_times_out)
+            sets = ["display.width_px=120", "display.height_px=135"]
+            fed = model([*sets, f'warp.duration_ms={{dist = "empirical", csv = "{times}", column = "warp_ms"}}'], a.refreshes)
+            measured = runs["full_rate"]["pose_to_photon_ms"]["mean"]
+            out["model"] = {"daemon_pose_to_photon_mean_ms": measured, "fed_full_rate_warp_times": fed,
+                            "difference_ms": round(measured - fed["view_mean_ms"], 4)}
+    goals = {}
+    for name in ("full_rate", "stalling", "render4"):
+        if name in out:
+            goals[f"0 missed, {name} (120x135)"] = out[name]["missed"] == 0
+    if "readme" in out:
+        goals["<= 0.5 % missed, readme (240x270)"] = out["readme"]["missed_fraction"] <= 0.005
+    ran = [out[n] for n in names]
+    goals["wake jitter p99 <= 0.5 ms (every run)"] = all(r["wake_jitter_ms"]["p99"] <= 0.5 for r in ran)
+    goals["pose age at warp p99 <= 1.2 ms (every run)"] = all((r["pose_age_ms"] or {}).get("p99") is not None
+                                                              and r["pose_age_ms"]["p99"] <= 1.2 for r in ran)
+    goals["pose-to-first-photon mean within 1 ms of budget + margin + panel delay (every run)"] = all(
+        abs(r["pose_to_first_photon_minus_expected_ms"]) <= 1.0 for r in ran)
+    if "model" in out:
+        goals["model within 1 ms of the daemon (120x135, its own warp times)"] = abs(out["model"]["difference_ms"]) <= 1.0
+    out["goals"] = {k: "met" if v else "MISSED" for k, v in goals.items()}
     if a.json:
         print(json.dumps(out, indent=2))
     else:

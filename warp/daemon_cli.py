@@ -147,7 +147,9 @@ def _start_tracker(spec: str, realtime: bool):
     from warp.daemon.tracker_process import TrackerProcess
 
     head = trackers.check_tracker_spec(spec)
-    return TrackerProcess(spec, realtime=realtime, priority=REALTIME_PRIORITY - 1).start(), head
+    # one step above the loop: a separate process shares no interpreter lock with it, and a sample
+    # costs it tens of microseconds, so it may preempt the loop rather than wait behind it
+    return TrackerProcess(spec, realtime=realtime, priority=REALTIME_PRIORITY + 1).start(), head
 
 
 DEMO_THREADS = 1
@@ -157,7 +159,7 @@ the daemon it is meant to exercise."""
 
 
 def demo_client(a: argparse.Namespace) -> int:
-    from warp.client import WarpClient, eye_views
+    from warp.client import ClientError, WarpClient, eye_views
 
     for name, v in (("--render-ms", a.render_ms), ("--stall-ms", a.stall_ms)):
         if not 0 <= v <= 10_000:
@@ -213,6 +215,10 @@ def demo_client(a: argparse.Namespace) -> int:
                     woke_to_display.append(state.predictedDisplayTime - woke)
             except KeyboardInterrupt:
                 pass
+            except ClientError as err:
+                if "the daemon closed the connection" not in err.what or frames == 0:
+                    raise
+                _log("warpd demo-client: the daemon stopped")   # the end when no --frames was given
         _log(f"warpd demo-client: {frames} frames, {stalls} stalls")
         if getattr(a, "json", False):
             print(json.dumps(demo_summary(frames, stalls, woke_to_display, work, scene_name, os.environ["LP_NUM_THREADS"])), flush=True)
