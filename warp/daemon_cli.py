@@ -147,9 +147,9 @@ def _start_tracker(spec: str, realtime: bool):
     from warp.daemon.tracker_process import TrackerProcess
 
     head = trackers.check_tracker_spec(spec)
-    # one step above the loop: a separate process shares no interpreter lock with it, and a sample
-    # costs it tens of microseconds, so it may preempt the loop rather than wait behind it
-    return TrackerProcess(spec, realtime=realtime, priority=REALTIME_PRIORITY + 1).start(), head
+    # one step below the loop, as its thread was (one step above measured no fresher poses here:
+    # bench/RESULTS-warpd.md, and it would take the CPU from a warp in progress)
+    return TrackerProcess(spec, realtime=realtime, priority=REALTIME_PRIORITY - 1).start(), head
 
 
 DEMO_THREADS = 1
