@@ -105,7 +105,8 @@ def test_tracker_process_publishes_the_synthetic_heads_poses():
     with TrackerProcess("synthetic:yaw_deg=30,hz=2") as tp:
         path, pid = tp.ring.path, tp.pid
         assert path.exists() and tp.running
-        first = tp.snapshot()
+        while (first := tp.snapshot()) is None:
+            time.sleep(0.005)
         time.sleep(0.5)
         seen = []
         for _ in range(20):

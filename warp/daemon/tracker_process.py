@@ -37,7 +37,7 @@ from warp.errors import WarpError
 __all__ = ["TrackerProcess", "TrackerProcessError", "START_TIMEOUT_S", "child_main"]
 
 START_TIMEOUT_S = 60.0
-"""How long :meth:`TrackerProcess.start` waits for the child's first sample (or its error)."""
+"""How long :meth:`TrackerProcess.start` waits for the child to open its source (or fail)."""
 EVENT_POLL_S = 0.01
 """How often the child passes its source's events (unplugged, reconnected ...) to the ring."""
 
@@ -90,8 +90,10 @@ class TrackerProcess:
         self._proc: subprocess.Popen | None = None
 
     def start(self, timeout_s: float = START_TIMEOUT_S) -> "TrackerProcess":
-        """Start the child and wait for its first sample; a source that cannot be opened raises
-        :class:`TrackerProcessError` with the child's own line."""
+        """Start the child and wait until it has opened its source (not for a sample: a device
+        may be silent or unplugged at first, and the display runs meanwhile, holding the
+        identity pose); a source that cannot be opened raises :class:`TrackerProcessError` with
+        the child's own line."""
         if self._proc is not None:
             return self
         cmd = [sys.executable, "-m", "warp.daemon.tracker_process", self.ring.name, self.spec, str(os.getpid())]
@@ -100,11 +102,11 @@ class TrackerProcess:
         self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                       text=True, start_new_session=False)
         end = time.monotonic() + timeout_s
-        while self.ring.count == 0 and self.ring.status not in (ENDED, FAILED):
+        while self.ring.status == STARTING:
             if self._proc.poll() is not None or time.monotonic() > end:
                 break
             time.sleep(0.005)
-        if self.ring.count == 0:
+        if self.ring.status in (STARTING, FAILED) or (self.ring.status == ENDED and self.ring.count == 0):
             why = self._failure()
             self.stop()
             raise TrackerProcessError(f"--tracker {self.spec}", why)
@@ -125,7 +127,7 @@ class TrackerProcess:
             return f"the tracker process exited ({self._proc.returncode}){': ' + tail[-1] if tail else ''}"
         if self.ring.status == ENDED:
             return "the source ended before its first sample"
-        return f"no sample within {START_TIMEOUT_S:g} s"
+        return f"the source did not open within {START_TIMEOUT_S:g} s"
 
     @property
     def pid(self) -> int | None:
@@ -137,7 +139,7 @@ class TrackerProcess:
 
     def _check(self) -> None:
         if self.ring.status == FAILED:
-            raise TrackerProcessError("tracker", self.ring.error or "failed")
+            raise TrackerProcessError(None, self.ring.error or "the tracker failed")  # the source's own line
         if self._proc is not None and self._proc.poll() is not None and self.ring.status != ENDED:
             raise TrackerProcessError("tracker", f"the tracker process died (exit status {self._proc.returncode})")
 
@@ -236,8 +238,6 @@ class _Publishing:
             self._emit(snap.newest, snap.arrival_ns, snap.samples, snap.rejected)
 
     def _emit(self, newest: NewestPoses, arrival_ns: int, samples: int, rejected: int) -> None:
-        if self.ring.count == 0:
-            self.ring.set_status(RUNNING)
         self.ring.publish(newest, arrival_ns, samples, rejected)
 
     def close(self) -> None:
@@ -285,6 +285,7 @@ def child_main(argv: list[str]) -> int:
     tracker = None
     try:
         source, _head = open_tracker_source(spec)
+        ring.set_status(RUNNING)                          # opened: the parent may go on
         pub = _Publishing(source, ring)
         tracker = pub.tracker = Tracker(pub)
         tracker.start()
