@@ -4,11 +4,11 @@
 :class:`TrackerProcess` is what ``warpd serve`` hands its daemon: it offers the calls the daemon
 makes of a :class:`devices.tracker.Tracker` (``snapshot``, ``state_of``, ``state``, ``running``,
 ``source.events()``, ``history.get_many`` past the newest sample, ``stop``), answered from the
-ring. The child (``python -m warp.daemon.tracker_process NAME SPEC``) opens the source ``SPEC``
-names (:func:`warp.daemon.trackers.open_tracker_source`), runs the ordinary Tracker on it
-(fusion, pose history) and publishes the tracker's snapshot after every sample, the moment the
-tracker asks its source for the next one. With ``--realtime`` the child runs under SCHED_FIFO
-one step below the refresh loop, so a loaded machine delays neither.
+ring. The child (``python -m warp.daemon.tracker_process NAME SPEC PID``) opens the source
+``SPEC`` names (:func:`warp.daemon.trackers.open_tracker_source`) and publishes every pose sample
+the moment it arrives; IMU samples go through the ordinary Tracker there (fusion) and are
+published as soon as it has fused them. With ``--realtime`` the child runs under SCHED_FIFO one
+step below the refresh loop, so a loaded machine delays neither.
 """
 
 from __future__ import annotations
@@ -199,9 +199,10 @@ def history_row(s: PoseSample) -> list[float] | None:
 
 class _Publishing:
     """A source wrapper between the source and the tracker of the child. A pose sample is
-    published the moment it arrives, before the tracker stores it (the newest two samples are
-    all the ring carries); an IMU sample is published when the tracker asks for the next one
-    (fusion has turned it into a pose by then)."""
+    published the moment it arrives and goes no further (the newest two samples are all the ring
+    carries, and the tracker's history would cost the CPU a real-time process must not take); an
+    IMU sample goes to the tracker for fusion and is published when the tracker asks for the
+    next one (fusion has turned it into a pose by then)."""
 
     def __init__(self, source, ring: PoseRing, clock=time.monotonic_ns) -> None:
         self.inner, self.ring, self.tracker, self._clock = source, ring, None, clock
@@ -212,7 +213,6 @@ class _Publishing:
         for s in self.inner:
             if isinstance(s, PoseSample):
                 self._publish_pose(s)
-                yield s
             else:
                 yield s
                 self._publish_tracker()

@@ -50,12 +50,16 @@ class SyntheticHead:
         t = t_ns * 1e-9
         return math.radians(self.yaw_deg) * math.sin(2 * math.pi * self.hz * t), math.radians(self.pitch_deg)
 
-    def pose_at(self, t_ns: int) -> Pose:
-        """The true head pose at ``t_ns`` (world from head, x,y,z,w)."""
+    def orientation_at(self, t_ns: int) -> tuple[float, float, float, float]:
+        """The true head orientation at ``t_ns`` (world from head, x,y,z,w; unit length)."""
         yaw, pitch = self.angles_rad(t_ns)
         cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pitch / 2), math.sin(pitch / 2)
         # q = q_yaw(Y) * q_pitch(X)
-        return Pose((cy * sp, sy * cp, -sy * sp, cy * cp))
+        return (cy * sp, sy * cp, -sy * sp, cy * cp)
+
+    def pose_at(self, t_ns: int) -> Pose:
+        """The true head pose at ``t_ns`` (world from head, x,y,z,w)."""
+        return Pose(self.orientation_at(t_ns))
 
     def angular_velocity(self, t_ns: int) -> tuple[float, float, float]:
         """World-frame angular velocity (rad/s): the yaw rate about +Y (pitch is constant)."""
@@ -100,8 +104,8 @@ class SyntheticSource(SourceBase):
         self.head, self._clock = head, clock
 
     def sample_at(self, t_ns: int) -> PoseSample:
-        p = self.head.pose_at(t_ns)
-        return PoseSample(t_ns, p.orientation, None, self.head.angular_velocity(t_ns))
+        # plain floats, no Pose (whose checks cost a tenth of a millisecond on a loaded machine)
+        return PoseSample(t_ns, self.head.orientation_at(t_ns), None, self.head.angular_velocity(t_ns))
 
     def __iter__(self) -> Iterator[PoseSample]:
         period = int(1e9 / self.head.rate_hz)
