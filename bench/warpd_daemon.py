@@ -147,8 +147,20 @@ def figures(s: dict, fixed_ms: float) -> dict:
     }
 
 
+class _Formatter(argparse.HelpFormatter):
+    """Wraps the description, keeps the epilog's example lines as written."""
+
+    def _fill_text(self, text, width, indent):
+        if text.startswith("examples:"):
+            return text
+        return super()._fill_text(text, width, indent)
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=" ".join(__doc__.split("\n\n")[0].split()) + " Runs: " + ", ".join(RUNS) + " (see the module docstring).",
+        epilog="examples:\n  python bench/warpd_daemon.py --json\n  python bench/warpd_daemon.py --refreshes 600 --runs full_rate\n",
+        formatter_class=_Formatter)
     ap.add_argument("--refreshes", type=int, default=10_000, help="refreshes per run (default 10,000), e.g. --refreshes 600")
     ap.add_argument("--runs", default=",".join(RUNS), metavar="LIST", help=f"which runs, e.g. --runs full_rate,readme (default {','.join(RUNS)})")
     ap.add_argument("--pose-source", default="process", choices=("process", "thread"),
