@@ -3,6 +3,7 @@
 work_ms measured from when its wait returned."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,8 +13,10 @@ from daemon_helpers import ServeProcess  # noqa: E402
 
 
 def _client(sock: Path, *args: str) -> dict:
+    # without LP_NUM_THREADS in its environment (an in-process `warpd serve` of another test sets it)
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
     out = subprocess.run([sys.executable, "-m", "warp", "demo-client", "--socket", str(sock), *args],
-                         capture_output=True, text=True, timeout=240)
+                         capture_output=True, text=True, timeout=240, env=env)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout)
 
