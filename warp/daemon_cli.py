@@ -64,9 +64,9 @@ def _options(a: argparse.Namespace) -> dict:
 def serve(a: argparse.Namespace) -> int:
     from warp.context import create_context
     from warp.daemon import Daemon, ServeOptions, default_socket_path, load_display
-    from warp.daemon.trackers import open_tracker_source, start_tracker
+    from warp.daemon.trackers import check_tracker_spec
     from warp.gl_limits import check_image_size
-    from warp.sinks import open_sink
+    from warp.sinks import check_output_file, check_sink, open_sink
 
     o = _options(a)
     if o["frames"] is not None and not (isinstance(o["frames"], int) and o["frames"] >= 1):
@@ -83,20 +83,27 @@ def serve(a: argparse.Namespace) -> int:
     stats_out = Path(o["stats_out"]) if o["stats_out"] else None
     if stats_out is not None and stats_out.suffix != ".json":
         raise WarpError("--stats-out", f"must name a .json file (the CSV goes beside it), got {o['stats_out']!r}")
-    if stats_out is not None and not stats_out.resolve().parent.is_dir():
-        raise WarpError("--stats-out", f"the folder of {o['stats_out']!r} does not exist")
+    # every path is checked before the GL context, the tracker or the first refresh (item 9)
+    for path in ([stats_out, stats_out.with_suffix(".csv")] if stats_out is not None else []):
+        if (problem := check_output_file(path)):
+            raise WarpError(f"--stats-out {o['stats_out']}", f"{path}: {problem}" if path != stats_out else problem)
+    check_sink(o["sink"])
+    check_tracker_spec(o["tracker"])
     socket_path = Path(o["socket"]) if o["socket"] else default_socket_path()
+    if len(os.fsencode(socket_path)) > 107:
+        raise WarpError(f"--socket {socket_path}", "longer than 107 bytes (the sun_path limit)")
+    if os.path.lexists(socket_path) and not socket_path.is_socket():
+        raise WarpError(f"--socket {socket_path}", "exists and is not a socket; remove it or choose another --socket")
     # llvmpipe (no GPU): rasterise on the refresh loop's own thread. Its worker threads would run at
     # ordinary priority and wake late under load; at the sizes a CPU renderer keeps up with they buy
     # nothing (bench/warpd_daemon.py). Set LP_NUM_THREADS yourself to override.
     os.environ.setdefault("LP_NUM_THREADS", "0")
     ctx = create_context()
-    source = tracker = sink = metrics = daemon = None
+    tracker = sink = metrics = daemon = None
     try:
         check_image_size(ctx, display.spec.width_px, display.spec.height_px, "display size")
         sink = open_sink(o["sink"], 2 * display.spec.width_px, display.spec.height_px, display.refresh_hz)
-        source, head = open_tracker_source(o["tracker"])
-        tracker = start_tracker(source)
+        tracker, head = _start_tracker(o["tracker"], bool(getattr(a, "realtime", False)))
         if metrics_addr is not None:
             from warp.daemon.metrics import MetricsServer
 
@@ -121,16 +128,39 @@ def serve(a: argparse.Namespace) -> int:
                 tracker.stop()
             except Exception:  # noqa: BLE001 - its error was reported in the stats already
                 pass
-        elif source is not None:
-            source.close()
         ctx.release()
     return 0
 
 
+def _start_tracker(spec: str, realtime: bool):
+    """(running tracker, SyntheticHead or None): in a process of its own publishing into a pose
+    ring (warp.daemon.tracker_process), or on a thread with warp.daemon.trackers.IN_PROCESS."""
+    from warp.daemon import trackers
+    from warp.daemon.server import REALTIME_PRIORITY
+
+    if trackers.IN_PROCESS:
+        source, head = trackers.open_tracker_source(spec)
+        try:
+            return trackers.start_tracker(source), head
+        except BaseException:
+            source.close()
+            raise
+    from warp.daemon.tracker_process import TrackerProcess
+
+    head = trackers.check_tracker_spec(spec)
+    # one step below the loop, as its thread was (one step above measured no fresher poses here:
+    # bench/RESULTS-warpd.md, and it would take the CPU from a warp in progress)
+    return TrackerProcess(spec, realtime=realtime, priority=REALTIME_PRIORITY - 1).start(), head
+
+
+DEMO_THREADS = 1
+"""llvmpipe rasteriser threads the demo client uses unless told (``--threads``, or
+LP_NUM_THREADS already set): one, so on a small machine the client does not take every core from
+the daemon it is meant to exercise."""
+
+
 def demo_client(a: argparse.Namespace) -> int:
-    from warp.client import WarpClient, eye_views
-    from warp.context import create_context
-    from warp.scene import Scene
+    from warp.client import ClientError, WarpClient, eye_views
 
     for name, v in (("--render-ms", a.render_ms), ("--stall-ms", a.stall_ms)):
         if not 0 <= v <= 10_000:
@@ -139,21 +169,40 @@ def demo_client(a: argparse.Namespace) -> int:
         raise WarpError("--stall-every", f"must be >= 0, got {a.stall_every}")
     if a.frames is not None and a.frames < 1:
         raise WarpError("--frames", f"must be >= 1, got {a.frames}")
-    ctx = create_context()
+    threads = getattr(a, "threads", None)
+    if threads is not None and not 0 <= threads <= 256:
+        raise WarpError("--threads", f"must be within 0..256, got {threads}")
+    scene_name = getattr(a, "scene", "test")
+    if threads is not None or "LP_NUM_THREADS" not in os.environ:
+        os.environ["LP_NUM_THREADS"] = str(DEMO_THREADS if threads is None else threads)
+    ctx = scene = None
+    if scene_name != "none":                 # --scene none: no GL at all, the frame costs only time
+        from warp.context import create_context
+        from warp.scene import Scene
+
+        ctx = create_context()
+    woke_to_display: list[int] = []
+    work: list[int] = []
     try:
-        scene = Scene(ctx)
+        scene = Scene(ctx) if ctx is not None else None
         frames = stalls = 0
         with WarpClient.connect(a.socket, name="demo-client") as c:
-            _log(f"warpd demo-client: {c.width}x{c.height} per eye at {float(c.refresh_hz):g} Hz")
+            _log(f"warpd demo-client: {c.width}x{c.height} per eye at {float(c.refresh_hz):g} Hz, scene {scene_name}, "
+                 f"LP_NUM_THREADS={os.environ['LP_NUM_THREADS']}")
             try:
                 while a.frames is None or frames < a.frames:
                     state = c.wait_frame()
+                    woke = time.monotonic_ns()
                     head = c.locate(state.predictedDisplayTime)
                     views = eye_views(head, c.fov)
                     i = c.acquire()
                     img = c.color(i)
-                    for e, v in enumerate(views):
-                        img[e] = scene.render(v.pose, v.fov, c.width, c.height).color
+                    if scene is not None:
+                        for e, v in enumerate(views):
+                            img[e] = scene.render(v.pose, v.fov, c.width, c.height).color
+                    else:
+                        img[...] = 32                 # a cleared image: dark grey, opaque
+                        img[..., 3] = 255
                     if a.render_ms:
                         time.sleep(a.render_ms / 1e3)
                     frames += 1
@@ -162,13 +211,34 @@ def demo_client(a: argparse.Namespace) -> int:
                         stalls += 1
                     c.release(i)
                     c.end_frame(state, i, views)
+                    # Monado's app pacer's view: from the wait's return to the frame delivered
+                    work.append(time.monotonic_ns() - woke)
+                    woke_to_display.append(state.predictedDisplayTime - woke)
             except KeyboardInterrupt:
                 pass
+            except ClientError as err:
+                if "the daemon closed the connection" not in err.what or frames == 0:
+                    raise
+                _log("warpd demo-client: the daemon stopped")   # the end when no --frames was given
         _log(f"warpd demo-client: {frames} frames, {stalls} stalls")
-        scene.release()
+        if getattr(a, "json", False):
+            print(json.dumps(demo_summary(frames, stalls, woke_to_display, work, scene_name, os.environ["LP_NUM_THREADS"])), flush=True)
     finally:
-        ctx.release()
+        if scene is not None:
+            scene.release()
+        if ctx is not None:
+            ctx.release()
     return 0
+
+
+def demo_summary(frames: int, stalls: int, wake_to_display_ns: list[int], work_ns: list[int], scene: str, threads: str) -> dict:
+    """``warpd demo-client --json``: its frames, and per frame ``wake_to_display_ms`` (wake-up to
+    the predicted display time it was given) and ``work_ms`` (wake-up to the frame delivered:
+    end_frame answered), each {p50, p99, max, mean}."""
+    from warp.daemon.records import percentiles_ms
+
+    return {"frames": frames, "stalls": stalls, "scene": scene, "lp_num_threads": threads,
+            "wake_to_display_ms": percentiles_ms(wake_to_display_ns), "work_ms": percentiles_ms(work_ns)}
 
 
 def _table(s: dict) -> str:
