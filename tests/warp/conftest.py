@@ -1,6 +1,7 @@
 """Shared helpers of the compositor tests, and the GL fixtures ``ctx`` and ``gl_session``
 (tests/gl_context.py: only the tests that render load GL)."""
 
+import os
 import sys
 from pathlib import Path
 
@@ -41,3 +42,15 @@ def pattern():
         return img
 
     return make
+
+
+@pytest.fixture
+def serve_keeps_mesa_environment():
+    """``serve`` in this process sets LP_NUM_THREADS (for its own context): put it back so that
+    later GL tests in the pytest process render as they would alone (tests/conftest.py checks)."""
+    before = os.environ.get("LP_NUM_THREADS")
+    yield
+    if before is None:
+        os.environ.pop("LP_NUM_THREADS", None)
+    else:
+        os.environ["LP_NUM_THREADS"] = before

@@ -130,13 +130,12 @@ class InProcessDaemon:
     def _serve(self) -> None:
         from warp.context import create_context
         from warp.daemon import Daemon
-        from warp.daemon.trackers import open_tracker_source, start_tracker
+        from warp.daemon_cli import _start_tracker
 
         ctx = create_context()
         tracker = None
         try:
-            source, _ = open_tracker_source(self.tracker_spec)
-            tracker = start_tracker(source)
+            tracker, _ = _start_tracker(self.tracker_spec, realtime=False)   # as `warpd serve` does
             self.daemon = Daemon(ctx, self.display, tracker, self.options, metrics=self.metrics)
             if self.prepare is not None:
                 self.prepare(self.daemon)
@@ -194,14 +193,16 @@ with WarpClient.connect(sock, name="paced") as c:
             time.sleep(max(0.0, (end - time.monotonic_ns()) * 1e-9))
         c.release(i)
         c.end_frame(state, i, eye_views(head, fov))
-        out.append((state.predictedDisplayTime - state.wakeTime, woke - state.wakeTime))
+        done = time.monotonic_ns()                # its frame delivered: END_FRAME sent
+        out.append((state.predictedDisplayTime - state.wakeTime, woke - state.wakeTime, done - woke))
 print(json.dumps(out))
 """
 
 
 def run_client(sock: Path, frames: int, work_ms: float, timeout_s: float = 120.0) -> list[tuple[int, int]]:
     """A client process through warp/client.py whose frames each take ``work_ms`` from its wake-up;
-    returns (predictedDisplayTime - wakeTime, woke - wakeTime) per frame, ns."""
+    returns (predictedDisplayTime - wakeTime, woke - wakeTime, its frame time: woke to END_FRAME
+    sent, on its own clock, including its calls to the daemon) per frame, ns."""
     p = subprocess.run([sys.executable, "-c", CLIENT_SCRIPT, str(sock), str(frames), str(work_ms)], capture_output=True, text=True, timeout=timeout_s)
     if p.returncode != 0:
         raise AssertionError(f"client failed: {p.stderr[-2000:]}")

@@ -189,7 +189,9 @@ def test_a_daemon_run_replays_through_the_pacer_exactly(tmp_path, broken):
         stop.set()
         t.join(30)
     r = d.records()
-    assert len(set(r["comp_time"])) >= 2 and (r["warped"] >= 0).sum() > 20     # the budget moved, client frames were warped
+    assert (r["warped"] >= 0).sum() > 20                      # client frames were warped
+    if not broken:      # the budget moved (a pacer told nothing happened may keep it still)
+        assert len(set(r["comp_time"])) >= 2
     bad = _replay(r, s, d.display.period_ns, d.display.timing.delay_ns)
     if broken:
         assert len(bad) > 10
@@ -198,8 +200,9 @@ def test_a_daemon_run_replays_through_the_pacer_exactly(tmp_path, broken):
 
 
 def _wake_to_display(tmp_path, work_ms: float, old_estimate: bool = False) -> tuple[float, float]:
-    """(median wake-to-display of a client with ``work_ms`` of work, its prediction: work +
-    the compositor's budget + its margin + the client margin + vsync-to-display), ms."""
+    """(median wake-to-display of a client with ``work_ms`` of work, its prediction: the client's
+    own frame time (the work and its calls to the daemon) + the compositor's budget + its margin +
+    the client margin + vsync-to-display), ms."""
     def prepare(d):
         if old_estimate:
             d._client_woke = lambda grant: grant.issued_ns
@@ -221,7 +224,11 @@ def _wake_to_display(tmp_path, work_ms: float, old_estimate: bool = False) -> tu
     timing, c = d.display.timing, d.daemon.clock
     to_display_ms = (timing.photon_ns(c.time(1), c.time(2), timing.lines // 2) - c.time(1)) / 1e6
     w2d = float(np.median([g[0] for g in got[-40:]])) / 1e6
-    return w2d, work_ms + comp_ms + 1.0 + 1.0 + to_display_ms
+    # the client's frame time as the client itself measures it (its work plus its four calls to
+    # the daemon: locate, acquire, release, end frame), not as the daemon does
+    frame_ms = float(np.median([g[2] for g in got[-40:]])) / 1e6
+    assert frame_ms >= work_ms
+    return w2d, frame_ms + comp_ms + 1.0 + 1.0 + to_display_ms
 
 
 @pytest.mark.parametrize("work_ms", [2.0, 4.0, 8.0])

@@ -17,15 +17,8 @@ from daemon_helpers import SMALL, ServeProcess  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
-def _serve_keeps_mesa_environment():
-    """``serve`` in this process sets LP_NUM_THREADS (for its own context): put it back so that
-    later GL tests in the pytest process render as they would alone (tests/conftest.py checks)."""
-    before = os.environ.get("LP_NUM_THREADS")
-    yield
-    if before is None:
-        os.environ.pop("LP_NUM_THREADS", None)
-    else:
-        os.environ["LP_NUM_THREADS"] = before
+def _in_process_serve(serve_keeps_mesa_environment):
+    """Every test here may run ``serve`` in this process."""
 
 
 @pytest.mark.parametrize("args, where", [

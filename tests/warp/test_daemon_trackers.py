@@ -78,8 +78,11 @@ def test_serve_reads_its_poses_from_the_tracker_process(tmp_path):
     assert 0 <= age["p50"] <= age["p99"] <= age["max"] and age["mean"] > 0, age
     used = r["pose_sample"]
     assert ((used - used[0]) % 1_000_000 == 0).all() and used[-1] > used[0]
-    # read after warp start: the age at the read is at least the age at warp start
-    assert age["max"] >= float((r["warp_start"] - used).max()) / 1e6 - 1e-3
+    # read after warp start: the age at the read is at least the age at warp start (of the
+    # refreshes that showed their own warp; a repeat's pose sample is the repeated image's)
+    own = r["shown"] != "repeat"
+    assert own.sum() > 100
+    assert age["max"] >= float((r["warp_start"] - used)[own].max()) / 1e6 - 1e-3
     assert s["tracker_samples"] > 5 * s["refreshes"] and s["tracker_error"] is None
     assert not list(Path("/dev/shm").glob(f"m2p-poses-{d.proc.pid}-*"))
 

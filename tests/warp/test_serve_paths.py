@@ -51,7 +51,7 @@ def test_bad_paths_are_one_line_before_anything_runs(tmp_path, capsys):
     assert not list(tmp_path.glob("**/*.partial"))
 
 
-def test_the_same_paths_done_right_run(tmp_path, capsys):
+def test_the_same_paths_done_right_run(tmp_path, capsys, serve_keeps_mesa_environment):
     """The control: the checks pass good paths (a video into an existing folder, a PNG folder to
     be created, stats beside them), and the run writes them."""
     sock = tmp_path / "run" / "warpd.sock"
