@@ -28,14 +28,10 @@ import numpy as np
 from devices.pose import Pose
 from warp import protocol as P
 from warp.errors import WarpError
-from warp.eye import Fov
+from warp.eye import IPD_M, Fov, eye_pose
 from warp.shm import SharedImages
 
 __all__ = ["WarpClient", "ClientError", "FrameState", "View", "IPD_M", "eye_views", "window_depth"]
-
-IPD_M = 0.064
-"""Eye separation, metres (the daemon's figure: warp.daemon.server.IPD_M)."""
-
 
 class ClientError(WarpError):
     """The daemon refused or dropped this client, or the socket failed."""
@@ -64,11 +60,7 @@ class View:
 def eye_views(head: Pose, fov: Fov | tuple[Fov, Fov]) -> tuple[View, View]:
     """The two eye views of a world-from-head pose (eyes -/+ IPD/2 along the head's +X)."""
     fovs = fov if isinstance(fov, tuple) else (fov, fov)
-    out = []
-    for e, dx in enumerate((-0.5 * IPD_M, 0.5 * IPD_M)):
-        p = np.asarray(head.position) + head.rotation.apply((dx, 0.0, 0.0))
-        out.append(View(Pose(head.orientation, tuple(p)), fovs[e]))
-    return tuple(out)  # type: ignore[return-value]
+    return View(eye_pose(head, 0), fovs[0]), View(eye_pose(head, 1), fovs[1])
 
 
 def window_depth(linear_m: np.ndarray, near_m: float, far_m: float) -> np.ndarray:

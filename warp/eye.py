@@ -13,11 +13,25 @@ from fractions import Fraction
 import numpy as np
 
 from configs.headsets import SCAN_DIRECTIONS, load_headset
-from devices.pose import Pose
+from devices.pose import Pose, rotate_vector
 from warp.errors import WarpError
 from warp.pacing import VsyncClock
 
-__all__ = ["Fov", "EyeBuffer", "DisplaySpec", "SCAN_DIRECTIONS", "linear_depth_from_window", "check_depth_range"]
+__all__ = ["Fov", "EyeBuffer", "DisplaySpec", "SCAN_DIRECTIONS", "linear_depth_from_window", "check_depth_range",
+           "IPD_M", "eye_pose"]
+
+IPD_M = 0.064
+"""Default interpupillary distance, metres: the daemon's, the client library's and the view
+generators' eye separation."""
+
+
+def eye_pose(head: Pose, eye: int, ipd_m: float = IPD_M) -> Pose:
+    """World-from-eye pose of eye ``eye`` (0 left, 1 right) of a world-from-head pose: the head's
+    orientation, moved -/+ ``ipd_m``/2 (metres) along the head's +X."""
+    dx = (-0.5 if eye == 0 else 0.5) * ipd_m
+    ox, oy, oz = rotate_vector(head.orientation, (dx, 0.0, 0.0))
+    px, py, pz = head.position
+    return Pose(head.orientation, (px + ox, py + oy, pz + oz))
 
 
 @dataclass(frozen=True, slots=True)

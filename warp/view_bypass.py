@@ -31,6 +31,7 @@ import numpy as np
 from devices.pose import Pose
 from devices.samples import PoseSample, Vec3
 from warp.errors import WarpError
+from warp.eye import IPD_M, eye_pose
 
 __all__ = [
     "ViewParams",
@@ -87,13 +88,6 @@ def _compose(a: Pose, b: Pose) -> Pose:
     return Pose(tuple(r.as_quat()), tuple(p))
 
 
-def _eyes_from_head(head: Pose, ipd_m: float) -> tuple[Pose, Pose]:
-    half = np.array([ipd_m / 2.0, 0.0, 0.0])
-    c = np.asarray(head.position)
-    off = head.rotation.apply(half)
-    return Pose(head.orientation, tuple(c - off)), Pose(head.orientation, tuple(c + off))
-
-
 def _freeze(attached: Mapping[str, Pose]) -> Mapping[str, Pose]:
     for name, pose in attached.items():
         if not isinstance(pose, Pose):
@@ -112,7 +106,7 @@ class HeadNeckModel:
     ``attached``: models fixed to the head, head-from-model poses.
     """
 
-    ipd_m: float = 0.064
+    ipd_m: float = IPD_M
     neck_to_eyes_m: Vec3 = (0.0, 0.075, -0.08)
     neck_position_m: Vec3 = (0.0, -0.075, 0.08)  # so that the identity pose puts the eyes at the origin
     attached: Mapping[str, Pose] = field(default_factory=dict)
@@ -134,7 +128,7 @@ class HeadNeckModel:
         else:
             centre = np.asarray(tracked.position) + tracked.rotation.apply(np.asarray(self.neck_to_eyes_m))
             head = Pose(tracked.orientation, tuple(centre))
-        left, right = _eyes_from_head(head, self.ipd_m)
+        left, right = eye_pose(head, 0, self.ipd_m), eye_pose(head, 1, self.ipd_m)
         attached = {name: _compose(head, rel) for name, rel in self.attached.items()}
         return ViewParams(left, right, head, t_ns, MappingProxyType(attached))
 
@@ -144,7 +138,7 @@ class FixedView:
     """Ignores the sensor: the same view whatever the head does (cut scene, dead player)."""
 
     head: Pose
-    ipd_m: float = 0.064
+    ipd_m: float = IPD_M
 
     @classmethod
     def from_view(cls, view: ViewParams) -> "FixedView":
@@ -153,7 +147,7 @@ class FixedView:
 
     def __call__(self, sensor: SensorPose, /) -> ViewParams:
         _, t_ns, _ = as_pose(sensor)
-        left, right = _eyes_from_head(self.head, self.ipd_m)
+        left, right = eye_pose(self.head, 0, self.ipd_m), eye_pose(self.head, 1, self.ipd_m)
         return ViewParams(left, right, self.head, t_ns)
 
 

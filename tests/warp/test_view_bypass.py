@@ -151,3 +151,24 @@ def test_generated_eye_poses_render_a_stereo_pair(ctx):
     disparity_px = near_cube_columns(left) - near_cube_columns(right)
     # 64 mm at about 1.1 m, 48 px per unit tangent: roughly 2.8 px.
     assert 1.5 < disparity_px < 4.5
+
+
+def test_eye_pose_is_the_head_moved_half_the_ipd_along_its_own_x():
+    """warp.eye.eye_pose against scipy's Rotation.apply; the daemon, the client library and the
+    view generators share its one IPD_M."""
+    from scipy.spatial.transform import Rotation
+
+    import warp.client
+    import warp.daemon.server
+    from warp.eye import IPD_M, eye_pose
+
+    rng = np.random.default_rng(3)
+    for q in Rotation.random(20, random_state=rng).as_quat():
+        head = Pose(tuple(q), tuple(rng.normal(size=3)))
+        for eye, sign in ((0, -1.0), (1, 1.0)):
+            want = np.asarray(head.position) + Rotation.from_quat(q).apply((sign * IPD_M / 2, 0.0, 0.0))
+            np.testing.assert_allclose(eye_pose(head, eye).position, want, atol=1e-12)
+        # negative control: the two eyes are IPD_M apart, so swapping them is caught
+        assert np.linalg.norm(np.subtract(eye_pose(head, 0).position, eye_pose(head, 1).position)) == pytest.approx(IPD_M)
+    assert warp.client.IPD_M is IPD_M and warp.daemon.server.IPD_M is IPD_M
+    assert HeadNeckModel().ipd_m == IPD_M

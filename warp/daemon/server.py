@@ -42,16 +42,12 @@ from warp.daemon.clients import ClientFrame, ClientService
 from warp.daemon.session import Session
 from warp.daemon.wire import listen
 from warp.errors import WarpError
-from warp.eye import EyeBuffer
+from warp.eye import IPD_M, EyeBuffer, eye_pose
 from warp.gpu import DisplayTarget
 from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_pacer, calibrated_work_ns, frame_pacer, band_calibration_ns, band_refresh
 from warp.scan import bands as scan_bands
 
 __all__ = ["Daemon", "ServeOptions", "IPD_M", "eye_pose"]
-
-IPD_M = 0.064
-"""Distance between the eyes, metres: eye poses are the head pose moved -IPD/2 (left) and
-+IPD/2 (right) along the head's +X (the client library uses the same figure)."""
 
 SPIN_NS = 500_000
 """The loop sleeps in select() until this long before a wake-up, then spins (busy-waits)."""
@@ -96,16 +92,6 @@ def _realtime() -> str:
             except OSError:
                 pass
     return f"SCHED_FIFO {REALTIME_PRIORITY}"
-
-
-def eye_pose(head: Pose, eye: int) -> Pose:
-    """World-from-eye pose of eye ``eye`` (0 left, 1 right) for a world-from-head pose."""
-    dx = (-0.5 if eye == 0 else 0.5) * IPD_M
-    x, y, z, w = head.orientation
-    # R(q) (dx, 0, 0): the first column of the rotation matrix, times dx
-    ox, oy, oz = dx * (1 - 2 * (y * y + z * z)), dx * 2 * (x * y + z * w), dx * 2 * (x * z - y * w)
-    px, py, pz = head.position
-    return Pose(head.orientation, (px + ox, py + oy, pz + oz))
 
 
 @dataclass
