@@ -24,7 +24,7 @@ from latency.metrics import POSITIONS, Budget, Figures
 __all__ = [
     "budget_json", "dumps", "article_check", "stage_rows", "stage_table", "summary_rows",
     "summary_table", "compare_rows", "compare_table", "compare_json", "markdown", "TOLERANCE_MS",
-    "LEGEND", "legend", "scan_order", "title", "notes", "CSV_FIELDS", "CsvWriter", "sweep_table",
+    "LEGEND", "legend", "scan_order", "title", "notes", "CSV_FIELDS", "CsvWriter", "sweep_table", "best_rows",
 ]
 
 TOLERANCE_MS = 0.5
@@ -348,10 +348,14 @@ class CsvWriter:
                               f"{b.age[i, first_col] / 1e6:.6f}", f"{b.age[i, last_col] / 1e6:.6f}"])
 
 
+def best_rows(rows: list[dict[str, Any]], by: str = "view_latency_ms.all.mean", n: int = 5) -> list[dict[str, Any]]:
+    """The ``n`` sweep rows with the lowest ``by`` (ties in point order)."""
+    have = [r for r in rows if isinstance(r.get(by), (int, float))]
+    return sorted(have, key=lambda r: r[by])[:n]
+
+
 def sweep_table(rows: list[dict[str, Any]], keys: tuple[str, ...] | list[str], n: int = 5) -> Table:
     """The best points of a sweep (lowest mean view latency over every line), with their inputs."""
-    from latency.sweep import best_rows
-
     best = best_rows(rows, n=n)
     t = Table(title=f"best {len(best)} of {len(rows)} points (lowest mean view latency, every line; ms)",
               title_justify="left")

@@ -51,6 +51,7 @@ from devices.files import file_problem
 from latency.config import load_pipeline
 from latency.errors import LatencyConfigError, LatencyError
 from configs.schema import unknown_key
+from latency.report import best_rows  # re-exported: the sweep's rows, ranked (report imports nothing of sweep)
 from latency.schema import SCHEMA
 
 __all__ = ["Spec", "Point", "Registration", "registration_figures", "REGISTRATION_INPUTS", "load_spec", "run_point", "point_row", "run_sweep", "read_results",
@@ -525,11 +526,3 @@ def _execute(points: list[Point], scheduler: str | None, workers: int | None,
     finally:
         if cluster is not None:
             cluster.close()
-
-
-def best_rows(rows: list[dict[str, Any]], by: str = "view_latency_ms.all.mean", n: int = 5) -> list[dict[str, Any]]:
-    """The ``n`` rows with the lowest ``by`` (ties in point order)."""
-    have = [r for r in rows if isinstance(r.get(by), (int, float))]
-    return sorted(have, key=lambda r: r[by])[:n]
-
-
