@@ -17,10 +17,9 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
-
 from devices.errors import DeviceError
-from devices.pose import Pose, slerp_quaternions
+from devices.pose import Pose, angular_velocity, slerp_quaternions
+from devices.predict import MAX_EXTRAPOLATION_NS, predict_orientations
 from devices.samples import Quat, Vec3
 
 __all__ = ["PoseHistory", "HistoryError", "HistoryResult", "LookupKind", "NewestPoses"]
@@ -90,9 +89,9 @@ class NewestPoses:
         dt_ns = np.minimum(dt_ns, self.max_extrapolation_ns)
         omega, velocity = _rates(self.last, self.prev, int(self.t_ns - self.prev_t_ns))
         dt = dt_ns * 1e-9
-        r = Rotation.from_rotvec(np.outer(dt, omega)) * Rotation.from_quat(self.last[1:5])
+        q = predict_orientations(self.last[1:5], omega, dt)
         kinds = np.where(clamp, "clamped", "extrapolated").astype(object)
-        return r.as_quat(), self.last[5:8] + np.outer(dt, velocity), kinds, self.t_ns + dt_ns
+        return q, self.last[5:8] + np.outer(dt, velocity), kinds, self.t_ns + dt_ns
 
 
 class PoseHistory:
@@ -102,7 +101,7 @@ class PoseHistory:
     lookup may extrapolate (by the stored angular velocity, or the last two samples').
     """
 
-    def __init__(self, capacity: int = 1024, max_extrapolation_ns: int = 50_000_000) -> None:
+    def __init__(self, capacity: int = 1024, max_extrapolation_ns: int = MAX_EXTRAPOLATION_NS) -> None:
         if capacity < 2:
             raise HistoryError(None, f"capacity must be at least 2, not {capacity}")
         self._buf = np.zeros((capacity, _ROW), dtype=np.float64)
@@ -267,5 +266,5 @@ def _rates(last: np.ndarray, prev: np.ndarray, span_ns: int) -> tuple[np.ndarray
     velocity = (last[5:8] - prev[5:8]) / span
     w = last[8:11]
     if not np.isfinite(w).all():
-        w = (Rotation.from_quat(last[1:5]) * Rotation.from_quat(prev[1:5]).inv()).as_rotvec() / span
+        w = angular_velocity(prev[1:5], last[1:5], span)
     return w, velocity

@@ -1,7 +1,19 @@
-"""A rigid head (or eye) pose, world from local, and the few operations every layer needs.
+"""A rigid head (or eye) pose, world from local, and the orientation maths of every layer.
 
 Orientation is a unit quaternion scalar last ``(x, y, z, w)``; position in metres; OpenXR axes.
-Vectorised work over many poses uses scipy's ``Rotation``/``Slerp`` directly on arrays.
+Angles are radians unless the name ends in ``_deg``; rotation vectors are axis x angle (rad);
+angular velocity rad/s, world frame.
+
+Each operation is written once here, vectorised over rows (``(..., 4)`` quaternions, ``(..., 3)``
+vectors, broadcast): the closed loop (latency.registration) works on hundreds of thousands of
+orientations at a time, where scipy's ``Rotation`` is 5 to 15 times slower because it builds
+objects and checks its inputs. They are checked against scipy and closed forms in
+tests/devices/test_pose.py. The operations: :func:`multiply`, :func:`conjugate`,
+:func:`from_rotvec`, :func:`to_rotvec`, :func:`align`, :func:`rotate_vectors` (and
+:func:`rotate_vector`, its one-vector case in plain floats), :func:`angles_between` (and the
+degree forms), :func:`angular_velocity` (from successive orientations), :func:`slerp_quaternions`
+(and :class:`OrientationTrack`, the slerp of a time-ordered sequence). Prediction (rotating on
+by a rate) is :func:`devices.predict.predict_orientations`.
 """
 
 from __future__ import annotations
@@ -16,8 +28,9 @@ from devices.samples import Quat, Vec3
 if TYPE_CHECKING:
     from scipy.spatial.transform import Rotation
 
-__all__ = ["Pose", "IDENTITY", "slerp", "slerp_quaternions", "angle_between_deg", "angles_between_deg", "rotate_vector",
-           "unit_quaternion"]
+__all__ = ["Pose", "IDENTITY", "slerp", "slerp_quaternions", "OrientationTrack", "angle_between_deg",
+           "angles_between_deg", "angles_between", "rotate_vector", "rotate_vectors", "unit_quaternion",
+           "multiply", "conjugate", "from_rotvec", "to_rotvec", "align", "angular_velocity", "SLERP_MIN_ARC"]
 
 
 def _shown(q: object) -> object:
@@ -82,48 +95,90 @@ class Pose:
 IDENTITY = Pose()
 
 
-def slerp_quaternions(qa: np.ndarray, qb: np.ndarray, t: np.ndarray | float) -> np.ndarray:
-    """Row-wise slerp of unit quaternions (N, 4) x,y,z,w from qa to qb at fractions t (N,) or one
-    fraction: the one slerp (:func:`slerp` of two poses, the pose history's interpolation).
-
-    The short arc: qb is taken on qa's hemisphere. Below 1e-9 rad apart it is a normalised lerp.
-    Plain numpy, so that one row costs a few array operations.
-    """
-    qa = np.atleast_2d(np.asarray(qa, dtype=float))
-    qb = np.atleast_2d(np.asarray(qb, dtype=float))
-    f = np.broadcast_to(np.asarray(t, dtype=float), (max(len(qa), len(qb)),))
-    d = np.einsum("ij,ij->i", qa, qb)
-    qb = np.where(d[:, None] < 0.0, -qb, qb)
-    theta = np.arccos(np.minimum(np.abs(d), 1.0))
-    small = theta < 1e-9
-    s = np.where(small, 1.0, np.sin(theta))
-    wa = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / s)
-    wb = np.where(small, f, np.sin(f * theta) / s)
-    q = wa[:, None] * qa + wb[:, None] * qb
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean norm along the last axis (einsum: faster than numpy.linalg.norm on many rows)."""
+    return np.sqrt(np.einsum("...i,...i->...", v, v))
 
 
-def slerp(a: Pose, b: Pose, t: float) -> Pose:
-    """Interpolate a → b at fraction t (0 gives a): slerp of orientation on the short arc, lerp of position."""
-    q = slerp_quaternions(np.asarray(a.orientation), np.asarray(b.orientation), t)[0]
-    p = (1 - t) * np.asarray(a.position) + t * np.asarray(b.position)
-    return Pose(tuple(q), tuple(p))
+def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b (the rotation b, then a), rows broadcast."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
 
 
-def angles_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise rotation angle from orientation a to orientation b, degrees in [0, 180]: the one
-    angle-between-orientations function (scalar callers use :func:`angle_between_deg`).
+def conjugate(q: np.ndarray) -> np.ndarray:
+    """The inverse rotation of unit quaternions."""
+    out = np.array(q, dtype=np.float64, copy=True)
+    out[..., :3] *= -1.0
+    return out
 
-    a, b: (N, 4) or (4,) quaternions (x, y, z, w), any non-zero length (each row is divided by
-    its largest component, then normalised). With unit rows at 4-D angle phi (cos phi = |a.b|,
-    b taken on a's hemisphere), |a - b| = 2 sin(phi/2) and |a + b| = 2 cos(phi/2), so the rotation
-    angle 2 phi = 4 atan2(|a - b|, |a + b|): accurate near 0 and 180 degrees, where
-    2 acos(|a.b|) loses half its digits.
-    """
-    ua, ub = _unit_rows(a), _unit_rows(b)
-    sign = np.where(np.einsum("...i,...i->...", ua, ub) < 0.0, -1.0, 1.0)[..., None]
-    ub = ub * sign
-    return np.degrees(4.0 * np.arctan2(np.linalg.norm(ua - ub, axis=-1), np.linalg.norm(ua + ub, axis=-1)))
+
+def from_rotvec(v: np.ndarray) -> np.ndarray:
+    """Unit quaternions of rotation vectors (axis × angle, rad)."""
+    v = np.asarray(v, dtype=np.float64)
+    angle = _norm(v)
+    half = 0.5 * angle
+    # sin(half) / angle, with its series near 0 (exact to double precision below 1e-4 rad)
+    k = np.where(angle > 1e-4, np.sin(half) / np.where(angle > 1e-4, angle, 1.0), 0.5 - angle * angle / 48.0)
+    return np.concatenate([v * k[..., None], np.cos(half)[..., None]], axis=-1)
+
+
+def to_rotvec(q: np.ndarray) -> np.ndarray:
+    """Rotation vectors (rad) of unit quaternions, the short way round (angle in [0, π])."""
+    q = np.asarray(q, dtype=np.float64)
+    q = np.where(q[..., 3:4] < 0, -q, q)
+    s = _norm(q[..., :3])
+    angle = 2.0 * np.arctan2(s, q[..., 3])
+    k = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
+    return q[..., :3] * k[..., None]
+
+
+def align(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``q`` with each row's sign flipped onto the hemisphere of ``ref`` (same rotation)."""
+    d = np.einsum("...i,...i->...", q, ref)
+    return np.where(d[..., None] < 0, -q, q)
+
+
+def rotate_vectors(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q) v for unit quaternions q (..., 4) and vectors v (..., 3), rows broadcast: body
+    vectors into the world for world-from-body q. Uses t = 2 q_vec × v, v' = v + w t + q_vec × t
+    (:func:`rotate_vector` is the same formula on one vector in plain floats)."""
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    u, w = q[..., :3], q[..., 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def rotate_vector(q: Quat, v: Vec3) -> Vec3:
+    """R(q) v for one unit quaternion q (x, y, z, w) and one vector, as plain floats: the
+    one-vector case of :func:`rotate_vectors`, for a 1 kHz driver thread (about 20x faster than
+    ``Rotation.from_quat(q).apply(v)``, and than numpy on one row)."""
+    x, y, z, w = q
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
+
+
+def angles_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation angle (rad, in [0, π]) from each unit quaternion a to each b, rows broadcast:
+    the one angle-between-orientations formula (:func:`angles_between_deg` normalises first).
+
+    With unit rows at 4-D angle phi (b on a's hemisphere), |a - b| = 2 sin(phi/2) and
+    |a + b| = 2 cos(phi/2), so the rotation angle 2 phi = 4 atan2(|a - b|, |a + b|): accurate
+    near 0 and π, where 2 acos(|a.b|) loses half its digits. Of the two sums the shorter is the
+    aligned difference (|a ± b|² = 2 ± 2 a·b), so no sign flip of b is made."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    d, s = a - b, a + b
+    dd, ss = np.einsum("...i,...i->...", d, d), np.einsum("...i,...i->...", s, s)
+    return 4.0 * np.arctan2(np.sqrt(np.minimum(dd, ss)), np.sqrt(np.maximum(dd, ss)))
 
 
 def _unit_rows(q: np.ndarray) -> np.ndarray:
@@ -133,6 +188,12 @@ def _unit_rows(q: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
+def angles_between_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`angles_between` in degrees ([0, 180]) of quaternions (N, 4) or (4,) of any non-zero
+    length (each row is divided by its largest component, then normalised)."""
+    return np.degrees(angles_between(_unit_rows(a), _unit_rows(b)))
+
+
 def angle_between_deg(a: Quat, b: Quat) -> float:
     """The rotation angle from orientation a to orientation b, degrees, in [0, 180]
     (:func:`angles_between_deg` of one pair; ValueError for a quaternion that is not 4 finite,
@@ -140,16 +201,101 @@ def angle_between_deg(a: Quat, b: Quat) -> float:
     return float(angles_between_deg(unit_quaternion(a), unit_quaternion(b)))
 
 
-def rotate_vector(q: Quat, v: Vec3) -> Vec3:
-    """R(q) v for one unit quaternion q (x, y, z, w) and one vector, as plain floats.
+def angular_velocity(q_from: np.ndarray, q_to: np.ndarray, dt_s: np.ndarray | float) -> np.ndarray:
+    """World-frame angular velocity (..., 3), rad/s, that turns each ``q_from`` into ``q_to`` in
+    ``dt_s`` seconds: the rotation vector of q_to ⊗ q_from⁻¹ (the short way round) over dt."""
+    dt = np.asarray(dt_s, dtype=np.float64)
+    return to_rotvec(multiply(q_to, conjugate(q_from))) / dt[..., None]
 
-    For a single vector per call (a 1 kHz driver thread) this is about 20x faster than
-    ``Rotation.from_quat(q).apply(v)``; arrays of vectors should use ``Rotation`` directly.
-    Uses t = 2 q_vec x v, v' = v + w t + q_vec x t.
-    """
-    x, y, z, w = q
-    vx, vy, vz = v
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
+
+SLERP_MIN_ARC = 1e-6
+"""Arcs (half rotation angles, rad) below this are slerped as if this long: there
+sin(k h) / sin(h) is k to 1e-13, so one formula serves every pair, however close."""
+
+
+def _slerp_rows(a: np.ndarray, b: np.ndarray, half: np.ndarray, inv_sin: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """a sin((1 - f) h) / sin h + b sin(f h) / sin h, rows (N, 4): the one slerp formula (b on
+    a's hemisphere; h (N,) the arc between them, clamped to :data:`SLERP_MIN_ARC`; ``inv_sin``
+    = 1 / sin h). ``f`` (N,) float64 is used as scratch space (overwritten)."""
+    kb = np.sin(f * half)
+    kb *= inv_sin
+    f -= 1.0
+    f *= -half
+    ka = np.sin(f, out=f)                                           # sin((1 - f) h)
+    ka *= inv_sin
+    q = a * ka[:, None]
+    q += b * kb[:, None]
+    return q
+
+
+def _arcs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Arc (half the rotation angle, rad) between unit rows a and b on a's hemisphere, clamped
+    to :data:`SLERP_MIN_ARC`."""
+    half = 2.0 * np.arctan2(_norm(a - b), _norm(a + b))
+    return np.maximum(half, SLERP_MIN_ARC)
+
+
+def slerp_quaternions(qa: np.ndarray, qb: np.ndarray, t: np.ndarray | float) -> np.ndarray:
+    """Slerp of unit quaternions qa → qb (x, y, z, w) at fractions t (0 gives qa), rows
+    broadcast ((..., 4) with t (...), or one fraction): the short arc (qb is taken on qa's
+    hemisphere); t may lie outside [0, 1] (the geodesic extended). Normalised to unit length.
+    :func:`slerp` of two poses, the pose history's interpolation and the closed loop's
+    per-line warp poses use it; :class:`OrientationTrack` is the same formula along a trace."""
+    a = np.asarray(qa, dtype=np.float64)
+    b = np.asarray(qb, dtype=np.float64)
+    f = np.asarray(t, dtype=np.float64)
+    shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1], f.shape)
+    a = np.broadcast_to(a, shape + (4,)).reshape(-1, 4)
+    b = align(np.broadcast_to(b, shape + (4,)).reshape(-1, 4), a)
+    f = np.array(np.broadcast_to(f, shape).reshape(-1), dtype=np.float64)   # a copy: scratch space
+    half = _arcs(a, b)
+    q = _slerp_rows(a, b, half, 1.0 / np.sin(half), f)
+    q /= _norm(q)[:, None]
+    return q.reshape(shape + (4,))
+
+
+class OrientationTrack:
+    """A time-ordered sequence of orientations (N >= 2) and the slerp between its samples at any
+    instant (held at the first and last sample outside it): :func:`slerp_quaternions`'s formula
+    with each segment's arc prepared once, for many instants at a time (the closed loop's ground
+    truth, the prediction error's truth). Results are unit length to about 1e-13 (not
+    renormalised). ``t_ns``: int64 ns, increasing; ``q``: (N, 4) unit, x, y, z, w."""
+
+    def __init__(self, t_ns: np.ndarray, q: np.ndarray) -> None:
+        self.t_ns = np.ascontiguousarray(t_ns, dtype=np.int64)
+        q = np.asarray(q, dtype=np.float64)
+        if len(self.t_ns) < 2 or q.shape != (len(self.t_ns), 4):
+            raise ValueError(f"a track needs N >= 2 times and (N, 4) orientations, got {self.t_ns.shape} and {q.shape}")
+        if np.any(np.diff(self.t_ns) <= 0):
+            raise ValueError("a track's times must increase")
+        a, b = q[:-1], align(q[1:], q[:-1])
+        self._half = _arcs(a, b)
+        self._inv_sin = 1.0 / np.sin(self._half)
+        self._ends = np.ascontiguousarray(np.concatenate([a, b], axis=1))     # (n - 1, 8): both ends, one gather
+        self._inv_dt = 1.0 / np.diff(self.t_ns).astype(np.float64)
+
+    def segment(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(index i of the segment [t_i, t_i+1] holding each instant (N,), its fraction, clamped
+        to [0, 1]) for instants ``t_ns`` (N,) int64 ns."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        i = np.searchsorted(self.t_ns, t, side="right")
+        i -= 1
+        np.clip(i, 0, len(self.t_ns) - 2, out=i)
+        f = (t - self.t_ns[i]) * self._inv_dt[i]
+        np.clip(f, 0.0, 1.0, out=f)
+        return i, f
+
+    def at(self, t_ns: np.ndarray) -> np.ndarray:
+        """Orientations (..., 4) at instants (...) int64 ns."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        i, f = self.segment(t.reshape(-1))
+        ends = self._ends[i]
+        q = _slerp_rows(ends[:, :4], ends[:, 4:], self._half[i], self._inv_sin[i], f)
+        return q.reshape(t.shape + (4,))
+
+
+def slerp(a: Pose, b: Pose, t: float) -> Pose:
+    """Interpolate a → b at fraction t (0 gives a): slerp of orientation on the short arc, lerp of position."""
+    q = slerp_quaternions(np.asarray(a.orientation), np.asarray(b.orientation), t)
+    p = (1 - t) * np.asarray(a.position) + t * np.asarray(b.position)
+    return Pose(tuple(q), tuple(p))

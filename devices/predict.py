@@ -3,7 +3,11 @@ acceleration, streaming and vectorised, and the prediction-error measurement beh
 ``vr-trace predict-error``.
 
 Angular velocity and acceleration are world frame (rad/s, rad/s²). A prediction over a
-horizon h applies the world rotation exp(ω h + ½ α h²) to the current orientation.
+horizon h applies the world rotation exp((ω + α lag) h + ½ α h²) to the current orientation:
+:func:`predict_orientations`, the one "rotate on by a rate" of the project (the streaming
+:class:`Predictor`, ``vr-trace predict-error``, the closed loop's predictors and the pose
+history's extrapolation, which the compositor daemon reads, all call it). It extrapolates as
+far as it is asked; where a bound applies, see :data:`MAX_EXTRAPOLATION_NS`.
 Smoothing is an exponential moving average with time constant ``time_constant_s`` that takes
 irregular sample spacing into account (weight 1 - exp(-dt / τ)).
 """
@@ -15,17 +19,17 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
-
 from devices.errors import DeviceError
 from devices.fusion import FusionSettings, fuse_arrays
-from devices.pose import angles_between_deg
+from devices.pose import (OrientationTrack, angles_between_deg, from_rotvec, multiply, rotate_vectors,
+                          unit_quaternion)
+from devices.pose import angular_velocity as _velocity_between
 from devices.readers import hemisphere_align
 from devices.samples import Quat, Vec3
 from devices.trace_format import Trace
 
 __all__ = ["Method", "Predictor", "PredictError", "ema", "angular_velocity_from_poses",
-           "check_horizon_ms", "check_time_constant_s", "MAX_HORIZON_MS",
+           "check_horizon_ms", "check_time_constant_s", "MAX_HORIZON_MS", "MAX_EXTRAPOLATION_NS",
            "predict_orientations", "trace_motion", "prediction_error", "angles_between_deg"]
 
 Method = Literal["velocity", "acceleration"]
@@ -34,6 +38,14 @@ Method = Literal["velocity", "acceleration"]
 class PredictError(DeviceError):
     """A horizon or trace the prediction cannot work with."""
 
+
+MAX_EXTRAPOLATION_NS = 50_000_000
+"""How far past its newest sample a pose *lookup* extrapolates (ns; 50 ms), the one bound:
+:class:`devices.history.PoseHistory` (and so the compositor daemon, which reads it) answers any
+instant it is asked, also while a tracker stalls, so past this it answers for the bound itself
+and says "clamped". A *prediction* to a horizon the caller chose (``vr-trace predict-error``, the
+closed loop's ``--predict`` models, :class:`Predictor`) is not bounded: its horizon is the
+pipeline's own, checked where a user gives it (:func:`check_horizon_ms`)."""
 
 MAX_HORIZON_MS = 60_000.0
 """Longest prediction horizon, ms (a minute: far beyond any display pipeline)."""
@@ -74,19 +86,24 @@ def angular_velocity_from_poses(t_ns: np.ndarray, q: np.ndarray) -> np.ndarray:
     differences; the first row copies the second)."""
     if len(q) < 2:
         return np.zeros((len(q), 3))
-    r = Rotation.from_quat(q)
     dt = np.maximum(np.diff(t_ns) * 1e-9, 1e-9)
-    w = (r[1:] * r[:-1].inv()).as_rotvec() / dt[:, None]
+    w = _velocity_between(q[:-1], q[1:], dt)
     return np.vstack([w[:1], w])
 
 
-def predict_orientations(q: np.ndarray, omega: np.ndarray, horizon_s: float,
-                         alpha: np.ndarray | None = None) -> np.ndarray:
-    """(N, 4) orientations rotated on by exp(ω h + ½ α h²) (world frame)."""
-    step = omega * horizon_s
-    if alpha is not None:
-        step = step + 0.5 * alpha * horizon_s * horizon_s
-    return (Rotation.from_rotvec(step) * Rotation.from_quat(q)).as_quat()
+def predict_orientations(q: np.ndarray, omega: np.ndarray, horizon_s: np.ndarray | float,
+                         alpha: np.ndarray | None = None, lag_s: float = 0.0) -> np.ndarray:
+    """Orientations (N, 4) rotated on, in the world frame, by exp((ω + α lag) h + ½ α h²):
+    constant angular velocity ω (N, 3) rad/s over horizons h (N,) or one, s; with ``alpha``
+    (N, 3) rad/s² constant acceleration too, which also undoes ``lag_s``, the lag of the
+    velocity estimate (s). No bound on h: the caller's horizon is used as it is."""
+    h = np.asarray(horizon_s, dtype=np.float64)
+    h = h[..., None] if h.ndim else h
+    if alpha is None:
+        step = omega * h
+    else:
+        step = (omega + alpha * lag_s) * h + 0.5 * alpha * h * h
+    return multiply(from_rotvec(step), q)
 
 
 def trace_motion(trace: Trace, time_constant_s: float = 0.02,
@@ -99,7 +116,7 @@ def trace_motion(trace: Trace, time_constant_s: float = 0.02,
     dt = np.maximum(np.diff(t) * 1e-9, 1e-9)
     if trace.kind == "imu":
         q, w_body = fuse_arrays(trace, fusion)
-        w = Rotation.from_quat(q).apply(w_body)
+        w = rotate_vectors(q, w_body)
         lag = np.full(len(t), max(time_constant_s, 0.0))
     else:
         q = hemisphere_align(trace.quaternions())
@@ -128,7 +145,7 @@ def prediction_error(trace: Trace, horizon_ms: float, method: Method = "velocity
     q, w, a, lag = trace_motion(trace, time_constant_s, fusion)
     if method == "acceleration":
         w = w + a * lag[:, None]  # the constant-acceleration model also undoes the estimate's lag
-    truth = Slerp(t.astype(np.float64), Rotation.from_quat(q))(t[usable].astype(np.float64) + h_ns).as_quat()
+    truth = OrientationTrack(t, q).at(t[usable] + h_ns)
     hold = angles_between_deg(q[usable], truth)
     pred = predict_orientations(q[usable], w[usable], h_ns * 1e-9,
                                 a[usable] if method == "acceleration" else None)
@@ -145,7 +162,7 @@ def prediction_error(trace: Trace, horizon_ms: float, method: Method = "velocity
 @dataclass
 class _State:
     t_ns: int
-    q: Rotation
+    q: np.ndarray
     omega: np.ndarray
     alpha: np.ndarray
     lag_s: float
@@ -168,7 +185,7 @@ class Predictor:
         self._s: _State | None = None
 
     def update(self, t_ns: int, orientation: Quat, angular_velocity: Vec3 | None = None) -> None:
-        q = Rotation.from_quat(orientation)
+        q = unit_quaternion(orientation)
         s = self._s
         if s is None:
             w = np.asarray(angular_velocity if angular_velocity is not None else (0.0, 0.0, 0.0), float)
@@ -178,7 +195,7 @@ class Predictor:
         if dt <= 0:
             raise PredictError(None, f"time must increase ({t_ns} ns after {s.t_ns} ns)")
         w_raw = (np.asarray(angular_velocity, float) if angular_velocity is not None
-                 else (q * s.q.inv()).as_rotvec() / dt)
+                 else _velocity_between(s.q, q, dt))
         k = 1.0 - math.exp(-dt / self.time_constant_s) if self.time_constant_s > 0 else 1.0
         w = s.omega + k * (w_raw - s.omega)
         alpha = s.alpha + k * ((w - s.omega) / dt - s.alpha)
@@ -189,9 +206,7 @@ class Predictor:
         """Orientation (x, y, z, w) horizon_ns after the newest sample."""
         if self._s is None:
             raise PredictError(None, "no sample yet")
-        h = horizon_ns * 1e-9
-        step = self._s.omega * h
-        if self.method == "acceleration":
-            step = step + self._s.alpha * (self._s.lag_s * h + 0.5 * h * h)
-        x, y, z, w = (Rotation.from_rotvec(step) * self._s.q).as_quat()
-        return (float(x), float(y), float(z), float(w))
+        s = self._s
+        alpha = s.alpha if self.method == "acceleration" else None
+        x, y, z, w = predict_orientations(s.q, s.omega, horizon_ns * 1e-9, alpha, s.lag_s).tolist()
+        return (x, y, z, w)

@@ -43,9 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from devices.pose import Pose
+from devices.pose import Pose, angles_between, slerp_quaternions
 from devices.trace_format import Trace
-from latency import quaternions as Q
 from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
 from latency.pipeline import Model
@@ -224,7 +223,7 @@ class Loop:
         truth = ti.truth(o + s.photon)
         if cfg.warp.mode == "none":
             display = frame_pose[inv_f]
-            err = Q.angle_between(display, truth)
+            err = angles_between(display, truth)
             return Chunk(s, uf, frame_pose, o + target, display, truth, err)
         uw, _, inv_w = _unique(s.warp)
         inv_w = inv_w.reshape(s.warp.shape)
@@ -246,10 +245,10 @@ class Loop:
         if interp:
             span = np.maximum(p1 - p0, 1)[inv_w]
             frac = (self.positions[None, :] - p0[inv_w]) / span
-            display = Q.slerp(first_pose[inv_w], last_pose[inv_w], frac)
+            display = slerp_quaternions(first_pose[inv_w], last_pose[inv_w], frac)
         else:
             display = first_pose[inv_w]
-        err = Q.angle_between(display, truth)
+        err = angles_between(display, truth)
         return Chunk(s, uf, frame_pose, o + target, display, truth, err, uw, first_pose, last_pose,
                      o + ph0, o + ph1, a0, a1, p0, p1, raw_first, raw_last)
 

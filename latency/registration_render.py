@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from devices.atomic import atomic_write_many
-from devices.pose import Pose
+from devices.pose import Pose, from_rotvec, multiply
 from latency.config import PipelineConfig
 from latency.errors import LatencyError
 from latency.registration import ASSUMED_FOV_DEG, Chunk, Loop, Result
@@ -126,8 +126,7 @@ def image_error(shown: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
 
 def _yaw(q: np.ndarray, deg: float) -> np.ndarray:
     """``q`` turned by ``deg`` about the world's +Y (the negative control's wrong warp pose)."""
-    from latency import quaternions as Q
-    return Q.multiply(Q.from_rotvec(np.array([0.0, math.radians(deg), 0.0])), q)
+    return multiply(from_rotvec(np.array([0.0, math.radians(deg), 0.0])), q)
 
 
 class _Run:

@@ -18,7 +18,8 @@ fused gyro in the world frame at the sample, as :func:`devices.predict.trace_mot
 
 :func:`predict` rotates a sensed orientation on to a photon time with the models of
 :mod:`devices.predict` (constant velocity, or constant acceleration that also undoes the
-differencing lag), written out for arrays (see :mod:`latency.quaternions`).
+differencing lag), with :func:`devices.predict.predict_orientations` (the orientation maths is
+:mod:`devices.pose`'s, vectorised).
 
 Times are int ns on the trace's clock; angular velocity rad/s and acceleration rad/s², world
 frame.
@@ -32,9 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from devices.fusion import FusionSettings, fuse_arrays
+from devices.pose import OrientationTrack, angles_between, angular_velocity, from_rotvec, multiply, rotate_vectors
+from devices.predict import predict_orientations
 from devices.readers import hemisphere_align, load_trace
 from devices.trace_format import Trace
-from latency import quaternions as Q
 from latency.errors import LatencyError
 
 __all__ = ["TraceInput", "Sensed", "predict", "PREDICTORS", "IDEAL_DIFF_NS", "load_input"]
@@ -102,7 +104,7 @@ class TraceInput:
         if trace.kind == "imu":
             q, w_body = fuse_arrays(trace, fusion)
             self.q = hemisphere_align(q)
-            self.omega: np.ndarray | None = _rotate(self.q, w_body)
+            self.omega: np.ndarray | None = rotate_vectors(self.q, w_body)
         else:
             q = trace.quaternions()
             bad = ~np.isfinite(q).all(axis=1)
@@ -110,14 +112,7 @@ class TraceInput:
                 raise LatencyError(trace.where(int(np.argmax(bad))), "the trace has no orientation there (the closed loop needs one per sample)")
             self.q = hemisphere_align(q / np.linalg.norm(q, axis=1, keepdims=True))
             self.omega = None
-        # each segment's slerp, prepared once: half the rotation angle between its ends, and its sine
-        a, b = self.q[:-1], Q.align(self.q[1:], self.q[:-1])
-        half = 2.0 * np.arctan2(np.sqrt(np.einsum("ij,ij->i", a - b, a - b)), np.sqrt(np.einsum("ij,ij->i", a + b, a + b)))
-        # below 1e-6 rad sin(k h) / sin(h) is k to 1e-13: one formula serves every segment
-        self._half = np.maximum(half, 1e-6)
-        self._inv_sin = 1.0 / np.sin(self._half)
-        self._ends = np.ascontiguousarray(np.concatenate([a, b], axis=1))     # (n - 1, 8): both ends, one gather
-        self._inv_dt = 1.0 / np.diff(self.t_ns).astype(np.float64)
+        self.track = OrientationTrack(self.t_ns, self.q)   # each segment's slerp, prepared once
         self.noise_rad = float(np.radians(noise_deg))
         self.seed = int(seed)
 
@@ -133,49 +128,27 @@ class TraceInput:
     def duration_s(self) -> float:
         return (self.last_ns - self.first_ns) / 1e9
 
-    def _segment(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Index i of the segment [t_i, t_i+1] holding each instant, and its fraction (clamped)."""
-        i = np.searchsorted(self.t_ns, t, side="right")
-        i -= 1
-        np.clip(i, 0, len(self.t_ns) - 2, out=i)
-        f = (t - self.t_ns[i]) * self._inv_dt[i]
-        np.clip(f, 0.0, 1.0, out=f)
-        return i, f
-
     def truth(self, t_ns: np.ndarray) -> np.ndarray:
         """True head orientation (…, 4) at instants (…) ns: slerp between the samples around each
         (held at the first and last sample outside the trace)."""
-        t = np.asarray(t_ns, dtype=np.int64)
-        flat = t.reshape(-1)
-        i, f = self._segment(flat)
-        half, inv = self._half[i], self._inv_sin[i]
-        kb = np.sin(f * half)
-        kb *= inv
-        f -= 1.0
-        f *= -half
-        ka = np.sin(f, out=f)                                           # sin((1 - f) half)
-        ka *= inv
-        ends = self._ends[i]
-        q = ends[:, :4] * ka[:, None]
-        q += ends[:, 4:] * kb[:, None]                                  # slerp (unit length up to ~1e-13)
-        return q.reshape(t.shape + (4,))
+        return self.track.at(t_ns)
 
     def angular_speed_deg_s(self, t_ns: np.ndarray) -> np.ndarray:
         """The true head's angular speed (deg/s) at instants ns: that of the segment holding each."""
-        i, _ = self._segment(np.asarray(t_ns, dtype=np.int64).reshape(-1))
+        i, _ = self.track.segment(np.asarray(t_ns, dtype=np.int64).reshape(-1))
         dt = (self.t_ns[i + 1] - self.t_ns[i]) * 1e-9
-        return np.degrees(Q.angle_between(self.q[i], self.q[i + 1]) / dt)
+        return np.degrees(angles_between(self.q[i], self.q[i + 1]) / dt)
 
     def _sample(self, t: np.ndarray, period_ns: int | None) -> np.ndarray:
         q = self.truth(t)
         if self.noise_rad == 0.0:
             return q
         keys = t if period_ns is None else np.rint(t / period_ns).astype(np.int64)
-        return Q.multiply(Q.from_rotvec(self.noise_rad * _normals(keys, self.seed)), q)
+        return multiply(from_rotvec(self.noise_rad * _normals(keys, self.seed)), q)
 
     def _gyro(self, t: np.ndarray) -> np.ndarray:
         assert self.omega is not None
-        i, f = self._segment(t)
+        i, f = self.track.segment(t)
         return self.omega[i] * (1.0 - f)[:, None] + self.omega[i + 1] * f[:, None]
 
     def sensed(self, measured_ns: np.ndarray, period_ns: int | None) -> Sensed:
@@ -189,15 +162,9 @@ class TraceInput:
             return Sensed(m, q0, w0, (w0 - self._gyro(m - p)) / (p * 1e-9), 0.0)
         q1, q2 = self._sample(m - p, period_ns), self._sample(m - 2 * p, period_ns)
         dt = p * 1e-9
-        w0 = Q.to_rotvec(Q.multiply(q0, Q.conjugate(q1))) / dt
-        w1 = Q.to_rotvec(Q.multiply(q1, Q.conjugate(q2))) / dt
+        w0 = angular_velocity(q1, q0, dt)
+        w1 = angular_velocity(q2, q1, dt)
         return Sensed(m, q0, w0, (w0 - w1) / dt, 0.5 * dt)
-
-
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Body vectors v (N, 3) rotated into the world by orientations q (N, 4)."""
-    vq = np.concatenate([v, np.zeros((len(v), 1))], axis=1)
-    return Q.multiply(Q.multiply(q, vq), Q.conjugate(q))[:, :3]
 
 
 def predict(s: Sensed, target_ns: np.ndarray, method: str | None) -> np.ndarray:
@@ -206,14 +173,12 @@ def predict(s: Sensed, target_ns: np.ndarray, method: str | None) -> np.ndarray:
     (devices.predict's models; h = target − sample time, s)."""
     if method is None:
         return s.q
-    h = ((np.asarray(target_ns, dtype=np.int64) - s.t_ns) * 1e-9)[:, None]
+    h = (np.asarray(target_ns, dtype=np.int64) - s.t_ns) * 1e-9
     if method == "velocity":
-        step = s.omega * h
-    elif method == "acceleration":
-        step = (s.omega + s.alpha * s.lag_s) * h + 0.5 * s.alpha * h * h
-    else:
-        raise LatencyError("--predict", f"unknown predictor {method!r}")
-    return Q.multiply(Q.from_rotvec(step), s.q)
+        return predict_orientations(s.q, s.omega, h)
+    if method == "acceleration":
+        return predict_orientations(s.q, s.omega, h, s.alpha, s.lag_s)
+    raise LatencyError("--predict", f"unknown predictor {method!r}")
 
 
 def load_input(trace: str | Path | Trace, *, noise_deg: float = 0.0, seed: int = 0) -> TraceInput:
