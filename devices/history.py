@@ -22,7 +22,7 @@ from devices.pose import Pose, angular_velocity, slerp_quaternions
 from devices.predict import MAX_EXTRAPOLATION_NS, predict_orientations
 from devices.samples import Quat, Vec3
 
-__all__ = ["PoseHistory", "HistoryError", "HistoryResult", "LookupKind", "NewestPoses"]
+__all__ = ["PoseHistory", "HistoryError", "HistoryResult", "LookupKind", "NewestPoses", "extrapolate_orientations"]
 
 LookupKind = Literal["exact", "interpolated", "extrapolated", "clamped", "oldest"]
 
@@ -85,13 +85,25 @@ class NewestPoses:
         dt_ns = t - self.t_ns
         if (dt_ns <= 0).any():
             raise HistoryError(None, "extrapolation is for instants after the newest sample")
-        clamp = dt_ns > self.max_extrapolation_ns
-        dt_ns = np.minimum(dt_ns, self.max_extrapolation_ns)
         omega, velocity = _rates(self.last, self.prev, int(self.t_ns - self.prev_t_ns))
+        q, dt_ns, clamp = extrapolate_orientations(self.last[1:5], omega, dt_ns, self.max_extrapolation_ns)
         dt = dt_ns * 1e-9
-        q = predict_orientations(self.last[1:5], omega, dt)
         kinds = np.where(clamp, "clamped", "extrapolated").astype(object)
         return q, self.last[5:8] + np.outer(dt, velocity), kinds, self.t_ns + dt_ns
+
+
+def extrapolate_orientations(q: np.ndarray, omega: np.ndarray, dt_ns: np.ndarray,
+                             max_extrapolation_ns: int = MAX_EXTRAPOLATION_NS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pose history's extrapolation of orientation, which ``warpd serve --predict velocity``
+    runs: orientations q (N, 4) or (4,) turned on by world angular velocity ``omega`` (rad/s)
+    for ``dt_ns`` (N,) ns past their sample, at most ``max_extrapolation_ns``
+    (:data:`devices.predict.MAX_EXTRAPOLATION_NS`). Returns (orientations (N, 4), the dt used
+    (N,) int64 ns, which rows were clamped (N,) bool). The closed loop's ``--predict
+    pose-history`` calls it too, so the model of the daemon predicts with the daemon's code."""
+    dt = np.asarray(dt_ns, dtype=np.int64)
+    clamp = dt > max_extrapolation_ns
+    dt = np.minimum(dt, max_extrapolation_ns)
+    return predict_orientations(q, omega, dt * 1e-9), dt, clamp
 
 
 class PoseHistory:

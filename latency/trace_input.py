@@ -34,6 +34,7 @@ import numpy as np
 
 from devices.fusion import FusionSettings, fuse_arrays
 from devices.pose import OrientationTrack, angles_between, angular_velocity, from_rotvec, multiply, rotate_vectors
+from devices.history import extrapolate_orientations
 from devices.predict import predict_orientations
 from devices.readers import hemisphere_align, load_trace
 from devices.trace_format import Trace
@@ -44,8 +45,12 @@ __all__ = ["TraceInput", "Sensed", "predict", "PREDICTORS", "IDEAL_DIFF_NS", "lo
 IDEAL_DIFF_NS = 1_000_000
 """Differencing interval (ns) of an ``ideal`` sensor, which is read at any instant: 1 ms."""
 
-PREDICTORS = {"none": None, "constant-velocity": "velocity", "constant-acceleration": "acceleration"}
-"""``--predict`` modes → :data:`devices.predict.Method` (None: the sensed pose as it is)."""
+PREDICTORS = {"none": None, "constant-velocity": "velocity", "constant-acceleration": "acceleration",
+              "pose-history": "history"}
+"""``--predict`` modes → :data:`devices.predict.Method` (None: the sensed pose as it is;
+"history": the compositor daemon's own predictor, ``warpd serve --predict velocity``: the pose
+history's extrapolation, constant velocity bounded at 50 ms past the sample, see
+:func:`devices.history.extrapolate_orientations`)."""
 
 
 @dataclass(frozen=True)
@@ -170,7 +175,8 @@ class TraceInput:
 def predict(s: Sensed, target_ns: np.ndarray, method: str | None) -> np.ndarray:
     """Orientations (N, 4) predicted from each sensed sample to ``target_ns`` (N,): None holds
     the sample; "velocity" rotates on by ω h; "acceleration" by (ω + α lag) h + ½ α h²
-    (devices.predict's models; h = target − sample time, s)."""
+    (devices.predict's models; h = target − sample time, s); "history" as the daemon does, by
+    ω h with h at most 50 ms (the pose history's bound)."""
     if method is None:
         return s.q
     h = (np.asarray(target_ns, dtype=np.int64) - s.t_ns) * 1e-9
@@ -178,6 +184,8 @@ def predict(s: Sensed, target_ns: np.ndarray, method: str | None) -> np.ndarray:
         return predict_orientations(s.q, s.omega, h)
     if method == "acceleration":
         return predict_orientations(s.q, s.omega, h, s.alpha, s.lag_s)
+    if method == "history":
+        return extrapolate_orientations(s.q, s.omega, np.asarray(target_ns, dtype=np.int64) - s.t_ns)[0]
     raise LatencyError("--predict", f"unknown predictor {method!r}")
 
 

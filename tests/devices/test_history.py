@@ -173,3 +173,21 @@ def test_closed_form_check_can_fail() -> None:
     q_true, p_true = _truth(np.array([SAMPLE_MS[-1] + 8.0]) / 1e3)
     assert (Rotation.from_quat(q_last).inv() * Rotation.from_quat(q_true)).magnitude()[0] > 1e-3
     assert np.abs(p_last - p_true).max() > 1e-3
+
+
+def test_extrapolation_is_the_one_prediction_bounded_at_its_horizon():
+    """devices.history.extrapolate_orientations: devices.predict.predict_orientations up to the
+    bound, held at the bound past it (a closed form: a constant turn about +Y)."""
+    from devices.history import extrapolate_orientations
+    from devices.pose import angles_between_deg
+    from devices.predict import MAX_EXTRAPOLATION_NS, predict_orientations
+
+    q0 = np.array([0.0, 0.0, 0.0, 1.0])
+    w = np.array([0.0, np.radians(100.0), 0.0])
+    dt = np.array([10_000_000, 50_000_000, 80_000_000])
+    q, used, clamped = extrapolate_orientations(q0, w, dt)
+    assert MAX_EXTRAPOLATION_NS == 50_000_000
+    assert used.tolist() == [10_000_000, 50_000_000, 50_000_000] and clamped.tolist() == [False, False, True]
+    np.testing.assert_allclose(angles_between_deg(np.broadcast_to(q0, (3, 4)), q), [1.0, 5.0, 5.0], atol=1e-9)
+    # negative control: the unbounded prediction goes on to 8 degrees
+    np.testing.assert_allclose(angles_between_deg(q0, predict_orientations(q0, w, 0.08)), 8.0, atol=1e-9)

@@ -113,3 +113,23 @@ def test_sensor_noise_is_seeded_per_sample_and_of_its_size() -> None:
     assert np.abs(noisy["error"] - other["error"]).mean() > 0.1 * sigma  # another seed, other noise
     shift = np.abs(noisy["error"] - clean["error"]).mean()
     assert 0.2 * sigma < shift < 3 * sigma, shift
+
+
+def test_the_daemon_pipeline_predicts_with_the_daemons_own_code(monkeypatch) -> None:
+    """``--predict pose-history`` is the pose history's extrapolation, which ``warpd serve`` runs:
+    on m2p's own daemon pipeline every horizon is under its 50 ms bound, so it gives the
+    constant-velocity figures; a bound shorter than the horizons changes them (negative control:
+    the bound is applied, by the history's own function)."""
+    import devices.history
+    import latency.trace_input
+
+    trace = turn(100.0, 400.0, seconds=0.6)
+    _, cv = _run("warpd", trace, predict="constant-velocity")
+    _, hist = _run("warpd", trace, predict="pose-history")
+    np.testing.assert_array_equal(hist["error"], cv["error"])
+    assert (hist["photon"] - hist["measured"]).max() < 50e6
+    bounded = devices.history.extrapolate_orientations
+    monkeypatch.setattr(latency.trace_input, "extrapolate_orientations",
+                        lambda q, w, dt: bounded(q, w, dt, max_extrapolation_ns=1_000_000))
+    _, short = _run("warpd", trace, predict="pose-history")
+    assert short["error"].mean() > cv["error"].mean() + 0.05
