@@ -24,7 +24,14 @@ from typing import Any
 from configs import ConfigError, load
 from configs.schema import DistParser, Key, check_value, flatten, parse_override
 
-__all__ = ["HEADSET_SECTIONS", "HEADSET_SCHEMA", "SCAN_DIRECTIONS", "Headset", "load_headset"]
+__all__ = ["HEADSET_SECTIONS", "HEADSET_SCHEMA", "SCAN_DIRECTIONS", "Headset", "load_headset", "sample_period_ns"]
+
+
+def sample_period_ns(rate_hz: float | None) -> int | None:
+    """The period (int ns, at least 1) of a headset's ``sensor.rate_hz`` or
+    ``sensor.transport_poll_hz``: 1e9 / rate rounded; None for None (an ideal sensor, no polling).
+    The model's sensor and the closed loop's velocity estimate both use it."""
+    return None if rate_hz is None else max(1, int(round(1e9 / rate_hz)))
 
 SCAN_DIRECTIONS = ("top-to-bottom", "bottom-to-top", "left-to-right", "right-to-left")
 HEADSET_SECTIONS = ("sensor", "scanout", "display")

@@ -20,8 +20,8 @@ from configs.schema import MAX_RATE_HZ, MIN_RATE_HZ, Key, check_value, flatten, 
 from latency.distributions import NS_PER_MS, DistSpec, parse_dist
 from latency.errors import LatencyConfigError
 from latency.schema import HEADSET_SECTIONS, SCHEMA, sections
-from warp.scan import scanline_count
-from warp.pacing import DisplayTiming, photon_delay_ns
+from warp.scan import panel_lines
+from warp.pacing import DisplayTiming, panel_timing, period_ns
 
 __all__ = [
     "PipelineConfig", "SensorConfig", "CpuConfig", "InputConfig", "GpuConfig", "PresentConfig",
@@ -140,7 +140,8 @@ class DisplayConfig:
 
     @property
     def period_ns(self) -> float:
-        return 1e9 / float(self.refresh_hz)
+        """One refresh period, ns (:func:`warp.pacing.period_ns`)."""
+        return period_ns(self.refresh_hz)
 
 
 @dataclass(frozen=True)
@@ -176,22 +177,14 @@ class PipelineConfig:
     def scan_lines(self) -> int:
         """Lines along the scan axis across the panel: rows for vertical scans, columns for
         horizontal ones; both eyes' lines when the eyes are scanned one after the other."""
-        return scan_lines(self.display.width_px, self.display.height_px, self.scanout.direction, self.scanout.eyes)
+        return panel_lines(self.display.width_px, self.display.height_px, self.scanout.direction, self.scanout.eyes)
 
     @property
     def timing(self) -> DisplayTiming:
         """The panel's scanout and photon timing (:mod:`warp.pacing`, shared with the compositor)."""
         d = self.display
-        delay = photon_delay_ns(d.processing_ns, d.buffered_frames, d.period_ns, d.switching_ns,
-                                d.illumination_ns if d.persistence == "low" else None)
-        return DisplayTiming(self.scan_lines, self.scanout.vblank_ns, delay)
-
-
-def scan_lines(width_px: int, height_px: int, direction: str, eyes: str) -> int:
-    """Lines along the scan axis across the panel (:func:`warp.scan.scanline_count` of one eye,
-    twice that when the eyes are scanned one after the other): the one place it is computed."""
-    n = scanline_count(width_px, height_px, direction)
-    return 2 * n if eyes == "sequential" else n
+        return panel_timing(self.scan_lines, self.scanout.vblank_ns, d.refresh_hz, d.processing_ns, d.buffered_frames,
+                            d.switching_ns, d.persistence, d.illumination_ns)
 
 
 def _as_latency_error(err: configs.ConfigError) -> LatencyConfigError:
@@ -400,8 +393,8 @@ def load_pipeline(
     src = _merge_sources(name, headset, sets, frames, seed)
     values = _check_values(src)
     refresh = Fraction(values["display.refresh_hz"]).limit_denominator(1_000_000)
-    period_ns = 1e9 / float(refresh)
-    _check_pairs(values, src, period_ns)
+    period = period_ns(refresh)
+    _check_pairs(values, src, period)
     cfg = _build(values, src, refresh)
-    _check_memory(values, src, cfg.scan_lines, period_ns)
+    _check_memory(values, src, cfg.scan_lines, period)
     return cfg

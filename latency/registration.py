@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from configs.headsets import sample_period_ns
 from devices.pose import Pose, angles_between, slerp_quaternions
 from devices.trace_format import Trace
 from latency.config import PipelineConfig, load_pipeline
@@ -184,19 +185,12 @@ class Loop:
         self.positions = scan_positions(cfg) if positions is None else np.asarray(positions, dtype=np.int64)
         self.clock = VsyncClock(cfg.display.refresh_hz)
         self.timing = cfg.timing
-        rate = cfg.sensor.rate_hz
-        self.period_ns = None if rate is None else max(1, int(round(1e9 / rate)))   # as latency.sensor does
+        self.period_ns = sample_period_ns(cfg.sensor.rate_hz)
         mode = cfg.warp.mode
         self.bands = cfg.warp.bands if mode == "continuous" else 1
         self.edges = band_edges(cfg.scan_lines, self.bands)
         self._carry: dict[int, int] = {}
         self.showing = Showing(cfg, log) if showing is None else showing
-
-    def _vsyncs(self, refresh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        u, inv = np.unique(refresh, return_inverse=True)
-        t = np.array([self.clock.time(int(n)) for n in u.tolist()] + [0], dtype=np.int64)[:-1]
-        t1 = np.array([self.clock.time(int(n) + 1) for n in u.tolist()] + [0], dtype=np.int64)[:-1]
-        return t[inv], t1[inv]
 
     def _frame_targets(self, s: Shown) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(frames shown (U,), index of each line's frame into them (N, K), each frame's target ns)."""
@@ -228,7 +222,8 @@ class Loop:
         uw, _, inv_w = _unique(s.warp)
         inv_w = inv_w.reshape(s.warp.shape)
         band = log.warp_array("band")[uw]
-        v0, v1 = self._vsyncs(log.warp_array("refresh")[uw])
+        r = log.warp_array("refresh")[uw].astype(np.int64)
+        v0, v1 = self.clock.times(r), self.clock.times(r + 1)
         p0, p1 = self.edges[band], self.edges[band + 1] - 1
         ph0 = self.timing.photon_ns(v0, v1, p0)
         ph1 = self.timing.photon_ns(v0, v1, p1)
@@ -363,7 +358,8 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     positions = scan_positions(cfg)
     showing = Showing(cfg, log)
     s0 = showing.refreshes(cfg.warmup_frames, 1, positions)
-    diff_ns = 2 * (IDEAL_DIFF_NS if cfg.sensor.rate_hz is None else int(round(1e9 / cfg.sensor.rate_hz)))
+    period = sample_period_ns(cfg.sensor.rate_hz)
+    diff_ns = 2 * (IDEAL_DIFF_NS if period is None else period)
     earliest = int(min(s0.measured.min(), log.frame_array("view_measured")[s0.frame].min())) - diff_ns
     frames = min(frames, _refreshes(cfg, span_ns, ti.path, earliest))
     origin = ti.first_ns + start_ns - earliest
@@ -408,10 +404,10 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     ppd, assumed = px_per_degree(cfg)
     w0 = cfg.warmup_frames
     t0 = (origin - ti.first_ns) / 1e9
-    heat_t = np.array([clock.time(w0 + i * per) for i in range(cols_t)], dtype=np.float64) / 1e9 + t0
+    heat_t = clock.times(w0 + per * np.arange(cols_t, dtype=np.int64)) / 1e9 + t0
     refresh_t = None
     if keep:
-        refresh_t = np.array([clock.time(w0 + i) for i in range(frames)], dtype=np.float64) / 1e9 + t0
+        refresh_t = clock.times(w0 + np.arange(frames, dtype=np.int64)) / 1e9 + t0
     return Result(
         pipeline=cfg.name, cfg=cfg, trace=ti.path, predictor=predict,
         start_s=start_ns / 1e9, end_s=(start_ns + span_ns) / 1e9, refreshes=frames, frames=frames_shown,

@@ -16,6 +16,7 @@ import bisect
 
 import numpy as np
 
+from configs.headsets import sample_period_ns
 from latency.config import SensorConfig
 
 __all__ = ["Sensor"]
@@ -32,8 +33,8 @@ class Sensor:
     BLOCK = 1 << 14
 
     def __init__(self, cfg: SensorConfig, rng: np.random.Generator, end_ns: int) -> None:
-        self._period = None if cfg.rate_hz is None else max(1, int(round(1e9 / cfg.rate_hz)))
-        self._poll = None if cfg.poll_hz is None else max(1, int(round(1e9 / cfg.poll_hz)))
+        self._period = sample_period_ns(cfg.rate_hz)
+        self._poll = sample_period_ns(cfg.poll_hz)
         # phases relative to the display clock: drawn once per run
         self._phase = 0 if self._period is None else int(rng.integers(0, self._period))
         self._poll_phase = 0 if self._poll is None else int(rng.integers(0, self._poll))

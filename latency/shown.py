@@ -73,8 +73,6 @@ class Showing:
         self.cfg, self.log = cfg, log
         self.clock = VsyncClock(cfg.display.refresh_hz)
         self.timing = cfg.timing
-        hz = self.clock.refresh_hz
-        self._rate = (10**9 * hz.denominator, hz.numerator)     # vsync n at phase + n * num // den
         mode = cfg.warp.mode
         self.bands = cfg.warp.bands if mode == "continuous" else 1
         if mode == "none":
@@ -120,15 +118,9 @@ class Showing:
         return int((~self._warp_ok[n[inside]]).sum() + self.bands * (~inside).sum())
 
     def vsyncs(self, first: int, count: int) -> np.ndarray:
-        """(count,) int64 vsync times of refreshes ``first .. first + count - 1``, as
-        :meth:`warp.pacing.VsyncClock.time` gives them (in one vectorised step while n x 1e9 x
-        the rate's denominator fits int64)."""
-        n = np.arange(first, first + count, dtype=np.int64)
-        num, den = self._rate
-        if count and (first + count) * num < 1 << 62 and first >= 0:
-            return self.clock.phase_ns + n * num // den
-        clock = self.clock
-        return np.fromiter((clock.time(int(i)) for i in n.tolist()), dtype=np.int64, count=count)
+        """(count,) int64 vsync times of refreshes ``first .. first + count - 1``
+        (:meth:`warp.pacing.VsyncClock.times`)."""
+        return self.clock.times(np.arange(first, first + count, dtype=np.int64))
 
     def refreshes(self, first: int, count: int, positions: np.ndarray) -> Shown:
         """What refreshes ``first .. first + count - 1`` show at scan ``positions``.

@@ -15,7 +15,7 @@ import numpy as np
 from configs.headsets import SCAN_DIRECTIONS, load_headset
 from devices.pose import Pose, rotate_vector
 from warp.errors import WarpError
-from warp.pacing import VsyncClock
+from warp.pacing import VsyncClock, period_ns
 
 __all__ = ["Fov", "EyeBuffer", "DisplaySpec", "SCAN_DIRECTIONS", "linear_depth_from_window", "check_depth_range",
            "IPD_M", "eye_pose"]
@@ -141,8 +141,8 @@ class DisplaySpec:
 
     @property
     def period_ns(self) -> float:
-        """One frame period, ns."""
-        return 1e9 / float(self.refresh)
+        """One frame period, ns (:func:`warp.pacing.period_ns`)."""
+        return period_ns(self.refresh)
 
     def vsync_clock(self, phase_ns: int = 0) -> VsyncClock:
         """This panel's vsync times, with a vsync at ``phase_ns``."""

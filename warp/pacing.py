@@ -16,14 +16,26 @@ from fractions import Fraction
 
 import numpy as np
 
-__all__ = ["VsyncClock", "band_edges", "band_of", "photon_delay_ns", "DisplayTiming", "late_warp_start_ns",
+__all__ = ["VsyncClock", "period_ns", "band_edges", "band_of", "photon_delay_ns", "DisplayTiming", "panel_timing",
+           "late_warp_start_ns",
            "CompositorPacer", "PacerPrediction", "PacerInfo", "client_frame", "frame_pacer", "band_pacer",
            "CALIBRATION_WARPS", "calibrated_work_ns", "BAND_CALIBRATION_HEADROOM", "band_calibration_ns", "band_refresh"]
 
 
+def period_ns(refresh_hz: Fraction | int | float) -> float:
+    """One refresh period (ns) of a display refreshing at ``refresh_hz`` (Hz, taken as a
+    :class:`Fraction`): 1e9 / refresh_hz, rounded once from the exact ratio. The one definition:
+    the vsync clock's, the model's configs', the daemon's virtual display's."""
+    hz = Fraction(refresh_hz)
+    if hz <= 0:
+        raise ValueError(f"refresh rate must be positive, got {refresh_hz!r}")
+    return 10**9 * hz.denominator / hz.numerator
+
+
 class VsyncClock:
     """Vsync times of a display refreshing at ``refresh_hz`` (Hz, held as a :class:`Fraction`):
-    vsync n is at ``phase_ns + floor(n * 1e9 / refresh_hz)`` ns, exactly."""
+    vsync n is at ``phase_ns + floor(n * 1e9 / refresh_hz)`` ns, exactly (:meth:`time`, and
+    :meth:`times` for arrays of n: the one vsync arithmetic)."""
 
     __slots__ = ("_num", "_den", "period_ns", "phase_ns")
 
@@ -34,7 +46,7 @@ class VsyncClock:
         # t_n = phase + floor(n * 1e9 * q / p) for hz = p / q
         self._num = 10**9 * hz.denominator
         self._den = hz.numerator
-        self.period_ns = self._num / self._den
+        self.period_ns = period_ns(hz)
         self.phase_ns = int(phase_ns)
 
     @property
@@ -44,6 +56,19 @@ class VsyncClock:
     def time(self, n: int) -> int:
         """The time (ns) of vsync ``n``."""
         return self.phase_ns + n * self._num // self._den
+
+    def times(self, n: np.ndarray) -> np.ndarray:
+        """int64 times (ns) of vsyncs ``n`` (an int array, any shape), exactly as :meth:`time`
+        gives them: one vectorised step while n x 1e9 x the rate's denominator fits int64, else
+        one by one in Python ints."""
+        idx = np.asarray(n, dtype=np.int64)
+        if idx.size == 0:
+            return np.zeros(idx.shape, dtype=np.int64)
+        big = max(abs(int(idx.min())), abs(int(idx.max())))
+        if big * self._num < 1 << 62 and abs(self.phase_ns) < 1 << 62:
+            return self.phase_ns + idx * self._num // self._den
+        flat = [self.time(int(i)) for i in idx.reshape(-1).tolist()]
+        return np.array(flat, dtype=np.int64).reshape(idx.shape)
 
     def index_at_or_after(self, t_ns: int) -> int:
         """The smallest n with ``time(n) >= t_ns``."""
@@ -108,6 +133,17 @@ class DisplayTiming:
     def band_starts_ns(self, vsync_ns: int, next_vsync_ns: int, bands: int) -> np.ndarray:
         """(bands,) scanout time of each band's first line: the deadline of that band's warp."""
         return self.scan_ns(vsync_ns, next_vsync_ns, band_edges(self.lines, bands)[:-1])
+
+
+def panel_timing(lines: int, vblank_ns: int, refresh_hz: Fraction | int | float, processing_ns: int,
+                 buffered_frames: float, switching_ns: int, persistence: str, illumination_ns: int) -> DisplayTiming:
+    """The :class:`DisplayTiming` of a panel from its headset values (ns, Hz): ``lines`` along the
+    scan across the panel (:func:`warp.scan.panel_lines`), and photons :func:`photon_delay_ns`
+    after scanout, with half the illumination window only when ``persistence`` is "low". The
+    model's configs and the daemon's virtual display both build their timing here."""
+    delay = photon_delay_ns(processing_ns, buffered_frames, period_ns(refresh_hz), switching_ns,
+                            illumination_ns if persistence == "low" else None)
+    return DisplayTiming(lines, vblank_ns, delay)
 
 
 def late_warp_start_ns(vsync_ns: int, lead_ns: int) -> int:

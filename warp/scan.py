@@ -16,7 +16,7 @@ from warp.eye import SCAN_DIRECTIONS
 from warp.errors import WarpError
 from warp.pacing import band_edges
 
-__all__ = ["scanline_count", "scanline_of", "scan_fractions", "gl_scan_coefficients", "Band", "bands"]
+__all__ = ["scanline_count", "scanline_of", "scan_fractions", "gl_scan_coefficients", "Band", "bands", "panel_lines"]
 
 
 def _check(direction: str) -> None:
@@ -28,6 +28,14 @@ def scanline_count(width: int, height: int, direction: str) -> int:
     """How many scanlines the display has along ``direction``."""
     _check(direction)
     return height if direction in ("top-to-bottom", "bottom-to-top") else width
+
+
+def panel_lines(width: int, height: int, direction: str, eyes: str) -> int:
+    """Scan positions across the panel: :func:`scanline_count` of one eye (``width`` x
+    ``height``), twice that when the eyes are scanned one after the other (``eyes`` =
+    "sequential"; "simultaneous" scans both at once). The model and the daemon both count here."""
+    n = scanline_count(width, height, direction)
+    return 2 * n if eyes == "sequential" else n
 
 
 def scanline_of(width: int, height: int, direction: str) -> np.ndarray:

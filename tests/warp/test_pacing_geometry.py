@@ -95,3 +95,52 @@ def test_the_model_warps_each_band_by_the_band_geometry():
     deadline = np.array([w.deadline for w in log.warps])[sh.warp]
     first = np.isin(sh.positions, band_edges(1080, 16)[:-1])
     assert np.array_equal(sh.scan[:, first], deadline[:, first])
+
+
+@pytest.mark.parametrize("hz", [Fraction(60), Fraction(75), Fraction(90), Fraction(8999, 100), Fraction(144000, 1001)])
+def test_vsync_times_of_arrays_are_the_clock_times(hz):
+    """VsyncClock.times (the one vectorised vsync arithmetic) against time(n) in Python ints, in
+    the int64 fast path and past it (n so large that n x 1e9 x den overflows int64)."""
+    clock = VsyncClock(hz, phase_ns=12_345)
+    for n in (np.arange(-5, 500), np.array([[3, 7], [10**6, 0]]), np.array([5 * 10**9, 5 * 10**9 + 1, 10**7])):
+        got = clock.times(n)
+        assert got.shape == n.shape and got.dtype == np.int64
+        assert got.tolist() == np.vectorize(clock.time, otypes=[object])(n).tolist()
+    assert clock.times(np.array([], dtype=np.int64)).shape == (0,)
+    # the exact ratio's period, rounded once (and not 1e9 / float(hz), rounded twice)
+    from warp.pacing import period_ns
+    assert period_ns(hz) == clock.period_ns == float(Fraction(10**9) / hz)
+    # negative control: a clock of another rate disagrees by the 500th vsync
+    assert (VsyncClock(hz + Fraction(1, 1000), 12_345).times(np.arange(500)) != clock.times(np.arange(500))).any()
+
+
+def test_panel_timing_is_the_models_and_the_daemons():
+    """warp.pacing.panel_timing builds the model's (latency.config) and the daemon's
+    (warp.daemon.headset) timing alike: lines across both eyes, the low-persistence delay."""
+    from latency.config import load_pipeline
+    from warp.daemon.headset import load_display
+    from warp.scan import panel_lines
+
+    for headset in ("dk2", "cv1", "dk1"):
+        cfg = load_pipeline("carmack/timewarp", headset=headset)
+        disp = load_display(headset)
+        d, s = cfg.display, cfg.scanout
+        assert disp.timing == cfg.timing
+        assert cfg.scan_lines == panel_lines(d.width_px, d.height_px, s.direction, s.eyes)
+        assert disp.period_ns == cfg.display.period_ns == VsyncClock(d.refresh_hz).period_ns
+    # closed forms: DK2, 1920 columns scanned right to left, both eyes at once, low persistence 2 ms
+    assert panel_lines(960, 1080, "right-to-left", "sequential") == 1920
+    assert panel_lines(960, 1080, "top-to-bottom", "simultaneous") == 1080
+    from warp.pacing import panel_timing
+    low = panel_timing(100, 0, 75, 0, 0, 100_000, "low", 2_000_000)
+    full = panel_timing(100, 0, 75, 0, 0, 100_000, "full", 2_000_000)
+    assert (low.delay_ns, full.delay_ns) == (1_050_000, 50_000)     # negative control: persistence counts
+
+
+def test_sample_period_is_rounded_and_at_least_one_ns():
+    from configs.headsets import sample_period_ns
+
+    assert sample_period_ns(None) is None
+    assert sample_period_ns(1000.0) == 1_000_000
+    assert sample_period_ns(7.0) == 142_857_143                     # rounded, not truncated
+    assert sample_period_ns(3e9) == 1

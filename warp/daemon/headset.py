@@ -14,7 +14,8 @@ from fractions import Fraction
 from configs.headsets import load_headset
 from warp.errors import WarpError
 from warp.eye import DisplaySpec, Fov
-from warp.pacing import DisplayTiming, VsyncClock, photon_delay_ns
+from warp.scan import panel_lines, scanline_count
+from warp.pacing import DisplayTiming, VsyncClock, panel_timing, period_ns
 
 __all__ = ["VirtualDisplay", "load_display", "MAX_REFRESH_HZ"]
 
@@ -37,7 +38,8 @@ class VirtualDisplay:
 
     @property
     def period_ns(self) -> float:
-        return 1e9 / float(self.refresh_hz)
+        """One refresh period, ns (:func:`warp.pacing.period_ns`)."""
+        return period_ns(self.refresh_hz)
 
     def clock(self, phase_ns: int = 0) -> VsyncClock:
         return VsyncClock(self.refresh_hz, phase_ns)
@@ -46,7 +48,7 @@ class VirtualDisplay:
     def eye_lines(self) -> int:
         """Scanlines of one eye along the scan direction."""
         s = self.spec
-        return s.height_px if s.scan_direction in ("top-to-bottom", "bottom-to-top") else s.width_px
+        return scanline_count(s.width_px, s.height_px, s.scan_direction)
 
     def eye_offset(self, eye: int) -> int:
         """Scan position of eye ``eye``'s (0 left, 1 right) first line on the panel: 0 for both when
@@ -78,12 +80,9 @@ def load_display(headset: str = "dk2", sets: list[str] | tuple[str, ...] = ()) -
     if vblank >= period:
         where = "--set" if any(x.strip().startswith("scanout.vblank_ms") or x.strip().startswith("display.refresh_hz") for x in sets) else str(h.path)
         raise WarpError(f"{where}: scanout.vblank_ms", f"must be shorter than the frame period ({period / 1e6:.3f} ms)")
-    low = h.get("display.persistence") == "low"
-    delay = photon_delay_ns(int(round(h.get("display.processing_ms") * 1e6)), h.get("display.buffered_frames"), period,
-                            int(round(h.get("display.switching_ms") * 1e6)),
-                            int(round(h.get("display.illumination_ms") * 1e6)) if low else None)
     eyes = h.get("scanout.eyes")
-    vertical = spec.scan_direction in ("top-to-bottom", "bottom-to-top")
-    n = spec.height_px if vertical else spec.width_px
-    lines = 2 * n if eyes == "sequential" else n
-    return VirtualDisplay(spec, DisplayTiming(lines, vblank, delay), eyes, hz, spec.name, str(h.path))
+    timing = panel_timing(panel_lines(spec.width_px, spec.height_px, spec.scan_direction, eyes), vblank, hz,
+                          int(round(h.get("display.processing_ms") * 1e6)), h.get("display.buffered_frames"),
+                          int(round(h.get("display.switching_ms") * 1e6)), h.get("display.persistence"),
+                          int(round(h.get("display.illumination_ms") * 1e6)))
+    return VirtualDisplay(spec, timing, eyes, hz, spec.name, str(h.path))

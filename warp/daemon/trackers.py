@@ -18,6 +18,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+from configs.headsets import sample_period_ns
 from devices.pose import Pose
 from devices.samples import PoseSample
 from devices.source import SourceBase
@@ -91,7 +92,7 @@ class SyntheticSource(SourceBase):
         self._wake.set()
 
     def __iter__(self) -> Iterator[PoseSample]:
-        period = int(1e9 / self.head.rate_hz)
+        period = sample_period_ns(self.head.rate_hz)
         next_t = self._clock()
         while not self.closed:
             now = self._clock()
