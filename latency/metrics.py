@@ -111,15 +111,23 @@ class Series:
         self.n += x.size * repeat
         self.total += (int(x.sum()) if known is None else known[2]) * repeat
 
-    def quantile(self, q: float) -> float:
-        """The ``q``-th percentile (ns), linear between order statistics as numpy's default."""
+    def order_bins(self, q: float) -> tuple[int, int, float]:
+        """The one quantile definition, numpy's default (linear between order statistics): with
+        h = (n - 1) q / 100, the bins (indices ``value >> shift``) of order statistics
+        floor(h) and floor(h) + 1 (0-based), and the fraction h - floor(h) between them."""
         assert self.counts is not None and self.n
         h = (self.n - 1) * q / 100.0
         i = int(np.floor(h))
         cum = np.cumsum(self.counts)
         a, b = np.searchsorted(cum, [i, min(i + 1, self.n - 1)], side="right")
-        xa, xb = (int(a) + self.base) << self.shift, (int(b) + self.base) << self.shift
-        return float(xa + (h - i) * (xb - xa))
+        return int(a) + self.base, int(b) + self.base, h - i
+
+    def quantile(self, q: float) -> float:
+        """The ``q``-th percentile (ns), linear between order statistics as numpy's default
+        (:meth:`order_bins`, each value at its bin's low edge: exact while ``shift`` is 0)."""
+        a, b, f = self.order_bins(q)
+        xa, xb = a << self.shift, b << self.shift
+        return float(xa + f * (xb - xa))
 
     def mean(self) -> float:
         return self.total / self.n

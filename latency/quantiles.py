@@ -1,10 +1,13 @@
-"""Streaming summary statistics of non-negative values, in memory bounded by bins, not samples.
+"""Streaming quantiles of non-negative floats that span decades (the closed loop's registration
+error, degrees), in memory bounded by bins, not samples: :class:`latency.metrics.Series` (the
+one streaming estimator, and its one quantile definition) counting logarithmic bins.
 
-Count, mean and maximum are exact; percentiles come from a logarithmic histogram with bins
-0.23 % wide (1000 per decade) between ``lo`` and ``hi`` (values below ``lo`` share one bin
-from 0), interpolated inside their bin, so a percentile is within 0.25 % of the exact one (or
-within ``lo`` of it). The closed loop feeds every scanline of every refresh through one of
-these per position, chunk by chunk.
+Each value is counted in a bin 0.23 % wide (1000 per decade) between ``lo`` and ``hi`` (values
+below ``lo`` share bin 0, from 0); a quantile is numpy's default, linear between the order
+statistics around (n - 1) q (:meth:`latency.metrics.Series.order_bins`), each order statistic
+taken as its bin's geometric centre (bin 0: 0), so it is within 0.12 % of numpy's (or within
+``lo`` of it), never above the maximum. Count, mean and maximum are exact. Integer ns figures
+(latencies) use :class:`~latency.metrics.Series` directly: exact there.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from latency.metrics import Series
 
 __all__ = ["Quantiles"]
 
@@ -24,7 +29,7 @@ class Quantiles:
             raise ValueError(f"need 0 < lo < hi, got {lo}, {hi}")
         self.lo, self.per_decade = float(lo), int(per_decade)
         self._bins = int(math.ceil(math.log10(hi / lo) * per_decade))
-        self.counts = np.zeros(self._bins + 1, dtype=np.int64)   # bin 0: [0, lo)
+        self._keys = Series()                   # of bin indices: 0 = [0, lo), j >= 1 = [edge j-1, edge j)
         self.n = 0
         self.total = 0.0
         self.max = 0.0
@@ -41,28 +46,23 @@ class Quantiles:
             raise ValueError("values must be finite and >= 0")
         with np.errstate(divide="ignore"):
             j = np.floor(np.log10(np.maximum(x, self.lo * 0.5) / self.lo) * self.per_decade).astype(np.int64) + 1
-        j = np.clip(j, 0, self._bins)
-        self.counts += np.bincount(j, minlength=self._bins + 1)
+        np.clip(j, 0, self._bins, out=j)
+        self._keys.add(j)
         self.n += x.size
         self.total += float(x.sum())
         self.max = max(self.max, float(x.max()))
 
+    def _value(self, j: int) -> float:
+        """The value bin ``j`` stands for: its geometric centre (bin 0: 0)."""
+        return 0.0 if j <= 0 else self.lo * 10.0 ** ((j - 0.5) / self.per_decade)
+
     def quantile(self, p: float) -> float:
-        """The p-quantile (0 <= p <= 1), interpolated inside its bin; nan when empty."""
+        """The p-quantile (0 <= p <= 1); nan when empty."""
         if self.n == 0:
             return float("nan")
-        want = p * self.n
-        cum = np.cumsum(self.counts)
-        j = int(np.searchsorted(cum, want, side="left"))
-        j = min(j, self._bins)
-        below = float(cum[j - 1]) if j > 0 else 0.0
-        frac = min(1.0, max(0.0, (want - below) / max(float(self.counts[j]), 1.0)))
-        if j == 0:
-            v = self.lo * frac
-        else:
-            a = self.lo * 10.0 ** ((j - 1) / self.per_decade)
-            v = a * 10.0 ** (frac / self.per_decade)
-        return min(v, self.max)
+        a, b, f = self._keys.order_bins(100.0 * p)
+        va, vb = self._value(a), self._value(b)
+        return min(va + f * (vb - va), self.max)
 
     @property
     def mean(self) -> float:

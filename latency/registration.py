@@ -49,6 +49,7 @@ from devices.trace_format import Trace
 from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
 from latency.pipeline import Model
+from latency.metrics import Series
 from latency.quantiles import Quantiles
 from latency.records import EventLog, no_cyclic_gc
 from latency.shown import Showing, Shown, scan_positions
@@ -158,6 +159,14 @@ def _unique(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         first = np.flatnonzero(new)
         return flat[first], first, np.cumsum(new) - 1
     return np.unique(flat, return_index=True, return_inverse=True)
+
+
+def _summary_ms(s: Series) -> dict[str, float]:
+    """p50, p95, p99, max, mean (ms, 4 digits) of an int ns :class:`~latency.metrics.Series`:
+    the budget's definition, so the closed loop's view latency is the budget's figure."""
+    out = {f"p{q}": s.quantile(q) for q in (50, 95, 99)}
+    out["max"], out["mean"] = s.hi, s.mean()
+    return {k: round(v / 1e6, 4) for k, v in out.items()}
 
 
 def _limited(render: np.ndarray, display: np.ndarray, age: np.ndarray, limits: WarpLimits) -> np.ndarray:
@@ -368,7 +377,7 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     cols = _columns(loop.positions)
     keep = (frames * k <= KEEP_CELLS) if keep_lines is None else keep_lines
     err_q = {p: Quantiles() for p in POSITIONS}
-    view_q = {p: Quantiles(lo=1e-6, hi=1e7) for p in POSITIONS}
+    view_q = {p: Series() for p in POSITIONS}           # int ns: exact, as the budget's own figures
     per = max(1, math.ceil(frames / HEAT_COLUMNS))
     cols_t = math.ceil(frames / per)
     heat_sum = np.zeros((cols_t, k))
@@ -384,13 +393,13 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
             if on_chunk is not None:
                 on_chunk(loop, c)
             deg = np.degrees(c.error)
-            view_ms = (c.shown.photon - c.shown.measured) / 1e6
+            view_ns = c.shown.photon - c.shown.measured
             for p, j in cols.items():
                 err_q[p].add(deg[:, j])
-                view_q[p].add(view_ms[:, j])
+                view_q[p].add(view_ns[:, j])
             err_q["all"].add(deg)
-            view_q["all"].add(view_ms)
-            view_line_sum += view_ms.sum(axis=0)
+            view_q["all"].add(view_ns)
+            view_line_sum += view_ns.sum(axis=0) / 1e6
             b = (c.shown.refresh - cfg.warmup_frames) // per
             np.add.at(heat_sum, b, deg)
             np.add.at(heat_n, b, 1)
@@ -414,7 +423,7 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
         px_per_deg=ppd, px_assumed=assumed,
         error_deg={p: q.summary() for p, q in err_q.items()},
         error_px={p: q.summary(scale=ppd, digits=3) for p, q in err_q.items()},
-        view_latency_ms={p: q.summary() for p, q in view_q.items()},
+        view_latency_ms={p: _summary_ms(q) for p, q in view_q.items()},
         warps_limited=limited, positions=loop.positions,
         heat=heat_sum / np.maximum(heat_n, 1)[:, None], heat_t_s=heat_t, speed_deg_s=speed_sum / np.maximum(heat_n, 1),
         distribution=err_q["all"], view_line_mean_ms=view_line_sum / frames,
