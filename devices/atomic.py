@@ -1,4 +1,6 @@
-"""Writing a file so that nothing is half-written: the one way every m2p command writes output.
+"""Writing a file so that nothing is half-written: how m2p's commands write a finished output
+(outputs streamed while they grow, ``vr-trace record``'s trace and the MP4 sinks, go to a
+``.partial`` file beside the destination and are renamed the same way when complete).
 
 The content goes to a temporary file beside the destination, is flushed to disk, and is renamed
 over the destination only when complete; on any error the temporary file is removed and the

@@ -1,4 +1,4 @@
-"""Whether a path can be read as an input file: the one check every command makes first.
+"""Whether a path can be read as an input file: the check a command makes before reading one.
 
 Checked by ``stat`` alone, never by opening, so a FIFO cannot block the command and a folder or
 a device is named as what it is instead of "no such file".

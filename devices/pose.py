@@ -13,7 +13,8 @@ tests/devices/test_pose.py. The operations: :func:`multiply`, :func:`conjugate`,
 :func:`rotate_vector`, its one-vector case in plain floats), :func:`angles_between` (and the
 degree forms), :func:`angular_velocity` (from successive orientations), :func:`slerp_quaternions`
 (and :class:`OrientationTrack`, the slerp of a time-ordered sequence). Prediction (rotating on
-by a rate) is :func:`devices.predict.predict_orientations`.
+by a rate) is :func:`devices.predict.predict_orientations`. Rotation matrices for GL (warp/'s
+shaders) come from scipy's ``Rotation`` through :attr:`Pose.rotation`.
 """
 
 from __future__ import annotations

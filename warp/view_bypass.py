@@ -28,7 +28,7 @@ from typing import Protocol
 
 import numpy as np
 
-from devices.pose import Pose
+from devices.pose import Pose, rotate_vector
 from devices.samples import PoseSample, Vec3
 from warp.errors import WarpError
 from warp.eye import IPD_M, eye_pose
@@ -84,7 +84,7 @@ def as_pose(sensor: SensorPose, default_position: Vec3 = (0.0, 0.0, 0.0)) -> tup
 def _compose(a: Pose, b: Pose) -> Pose:
     """a ∘ b (apply b, then a)."""
     r = a.rotation * b.rotation
-    p = a.rotation.apply(np.asarray(b.position)) + np.asarray(a.position)
+    p = np.add(rotate_vector(a.orientation, b.position), a.position)
     return Pose(tuple(r.as_quat()), tuple(p))
 
 
@@ -126,7 +126,7 @@ class HeadNeckModel:
         if has_pos and isinstance(sensor, PoseSample):
             head = tracked  # a positional tracker measures the head itself: no model needed
         else:
-            centre = np.asarray(tracked.position) + tracked.rotation.apply(np.asarray(self.neck_to_eyes_m))
+            centre = np.add(tracked.position, rotate_vector(tracked.orientation, self.neck_to_eyes_m))
             head = Pose(tracked.orientation, tuple(centre))
         left, right = eye_pose(head, 0, self.ipd_m), eye_pose(head, 1, self.ipd_m)
         attached = {name: _compose(head, rel) for name, rel in self.attached.items()}

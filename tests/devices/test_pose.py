@@ -1,5 +1,6 @@
-"""The one angle-between-orientations function and the one single-vector rotation, against
-scipy's Rotation (an independent implementation) and closed forms."""
+"""devices.pose's angle between orientations, its one-vector rotation and its slerp, against
+scipy's Rotation (an independent implementation) and closed forms (the array forms:
+test_pose_vectorised.py)."""
 
 import numpy as np
 import pytest
