@@ -52,6 +52,15 @@ class Quantiles:
         self.total += float(x.sum())
         self.max = max(self.max, float(x.max()))
 
+    @property
+    def counts(self) -> np.ndarray:
+        """(bins + 1,) int64 count of each bin of :meth:`edges` (bin 0: [0, lo))."""
+        out = np.zeros(self._bins + 1, dtype=np.int64)
+        k = self._keys
+        if k.counts is not None:            # the keys span < MAX_BINS: shift 0, one count per bin
+            out[k.base:k.base + k.counts.size] = k.counts
+        return out
+
     def _value(self, j: int) -> float:
         """The value bin ``j`` stands for: its geometric centre (bin 0: 0)."""
         return 0.0 if j <= 0 else self.lo * 10.0 ** ((j - 0.5) / self.per_decade)

@@ -88,3 +88,15 @@ def test_negative_control_another_definition_is_told_apart():
         assert s.quantile(100 * p) == pytest.approx(1000 * default)
         assert abs(alt - default) > 0.05 * default
         assert q.quantile(p) != pytest.approx(alt, rel=1.2e-3)
+
+
+def test_bin_counts_are_the_histogram_of_the_values():
+    """Quantiles.counts against numpy's histogram over the same edges (the plots draw it)."""
+    x = RNG.lognormal(-1.0, 1.0, 5000)
+    q = Quantiles()
+    q.add(x[:1000])
+    q.add(x[1000:])
+    want, _ = np.histogram(x, bins=q.edges())
+    # numpy's last bin is closed; no value reaches it here
+    np.testing.assert_array_equal(q.counts, want)
+    assert q.counts.sum() == x.size
