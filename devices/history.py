@@ -17,13 +17,12 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
-
 from devices.errors import DeviceError
-from devices.pose import Pose, slerp_quaternions
+from devices.pose import Pose, angular_velocity, slerp_quaternions
+from devices.predict import MAX_EXTRAPOLATION_NS, predict_orientations
 from devices.samples import Quat, Vec3
 
-__all__ = ["PoseHistory", "HistoryError", "HistoryResult", "LookupKind", "NewestPoses"]
+__all__ = ["PoseHistory", "HistoryError", "HistoryResult", "LookupKind", "NewestPoses", "extrapolate_orientations"]
 
 LookupKind = Literal["exact", "interpolated", "extrapolated", "clamped", "oldest"]
 
@@ -86,13 +85,25 @@ class NewestPoses:
         dt_ns = t - self.t_ns
         if (dt_ns <= 0).any():
             raise HistoryError(None, "extrapolation is for instants after the newest sample")
-        clamp = dt_ns > self.max_extrapolation_ns
-        dt_ns = np.minimum(dt_ns, self.max_extrapolation_ns)
         omega, velocity = _rates(self.last, self.prev, int(self.t_ns - self.prev_t_ns))
+        q, dt_ns, clamp = extrapolate_orientations(self.last[1:5], omega, dt_ns, self.max_extrapolation_ns)
         dt = dt_ns * 1e-9
-        r = Rotation.from_rotvec(np.outer(dt, omega)) * Rotation.from_quat(self.last[1:5])
         kinds = np.where(clamp, "clamped", "extrapolated").astype(object)
-        return r.as_quat(), self.last[5:8] + np.outer(dt, velocity), kinds, self.t_ns + dt_ns
+        return q, self.last[5:8] + np.outer(dt, velocity), kinds, self.t_ns + dt_ns
+
+
+def extrapolate_orientations(q: np.ndarray, omega: np.ndarray, dt_ns: np.ndarray,
+                             max_extrapolation_ns: int = MAX_EXTRAPOLATION_NS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pose history's extrapolation of orientation, which ``warpd serve --predict velocity``
+    runs: orientations q (N, 4) or (4,) turned on by world angular velocity ``omega`` (rad/s)
+    for ``dt_ns`` (N,) ns past their sample, at most ``max_extrapolation_ns``
+    (:data:`devices.predict.MAX_EXTRAPOLATION_NS`). Returns (orientations (N, 4), the dt used
+    (N,) int64 ns, which rows were clamped (N,) bool). The closed loop's ``--predict
+    pose-history`` calls it too, so the model of the daemon predicts with the daemon's code."""
+    dt = np.asarray(dt_ns, dtype=np.int64)
+    clamp = dt > max_extrapolation_ns
+    dt = np.minimum(dt, max_extrapolation_ns)
+    return predict_orientations(q, omega, dt * 1e-9), dt, clamp
 
 
 class PoseHistory:
@@ -102,7 +113,7 @@ class PoseHistory:
     lookup may extrapolate (by the stored angular velocity, or the last two samples').
     """
 
-    def __init__(self, capacity: int = 1024, max_extrapolation_ns: int = 50_000_000) -> None:
+    def __init__(self, capacity: int = 1024, max_extrapolation_ns: int = MAX_EXTRAPOLATION_NS) -> None:
         if capacity < 2:
             raise HistoryError(None, f"capacity must be at least 2, not {capacity}")
         self._buf = np.zeros((capacity, _ROW), dtype=np.float64)
@@ -267,5 +278,5 @@ def _rates(last: np.ndarray, prev: np.ndarray, span_ns: int) -> tuple[np.ndarray
     velocity = (last[5:8] - prev[5:8]) / span
     w = last[8:11]
     if not np.isfinite(w).all():
-        w = (Rotation.from_quat(last[1:5]) * Rotation.from_quat(prev[1:5]).inv()).as_rotvec() / span
+        w = angular_velocity(prev[1:5], last[1:5], span)
     return w, velocity

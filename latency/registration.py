@@ -43,12 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
-from devices.pose import Pose
+from configs.headsets import sample_period_ns
+from devices.pose import Pose, angles_between, slerp_quaternions
 from devices.trace_format import Trace
-from latency import quaternions as Q
 from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
 from latency.pipeline import Model
+from latency.metrics import Series
 from latency.quantiles import Quantiles
 from latency.records import EventLog, no_cyclic_gc
 from latency.shown import Showing, Shown, scan_positions
@@ -160,6 +161,14 @@ def _unique(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.unique(flat, return_index=True, return_inverse=True)
 
 
+def _summary_ms(s: Series) -> dict[str, float]:
+    """p50, p95, p99, max, mean (ms, 4 digits) of an int ns :class:`~latency.metrics.Series`:
+    the budget's definition, so the closed loop's view latency is the budget's figure."""
+    out = {f"p{q}": s.quantile(q) for q in (50, 95, 99)}
+    out["max"], out["mean"] = s.hi, s.mean()
+    return {k: round(v / 1e6, 4) for k, v in out.items()}
+
+
 def _limited(render: np.ndarray, display: np.ndarray, age: np.ndarray, limits: WarpLimits) -> np.ndarray:
     """The compositor's warp-age limit (warp.limits.limit_pose) on the rows older than its maximum."""
     over = np.flatnonzero(age > limits.max_age_ns)
@@ -185,19 +194,12 @@ class Loop:
         self.positions = scan_positions(cfg) if positions is None else np.asarray(positions, dtype=np.int64)
         self.clock = VsyncClock(cfg.display.refresh_hz)
         self.timing = cfg.timing
-        rate = cfg.sensor.rate_hz
-        self.period_ns = None if rate is None else max(1, int(round(1e9 / rate)))   # as latency.sensor does
+        self.period_ns = sample_period_ns(cfg.sensor.rate_hz)
         mode = cfg.warp.mode
         self.bands = cfg.warp.bands if mode == "continuous" else 1
         self.edges = band_edges(cfg.scan_lines, self.bands)
         self._carry: dict[int, int] = {}
         self.showing = Showing(cfg, log) if showing is None else showing
-
-    def _vsyncs(self, refresh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        u, inv = np.unique(refresh, return_inverse=True)
-        t = np.array([self.clock.time(int(n)) for n in u.tolist()] + [0], dtype=np.int64)[:-1]
-        t1 = np.array([self.clock.time(int(n) + 1) for n in u.tolist()] + [0], dtype=np.int64)[:-1]
-        return t[inv], t1[inv]
 
     def _frame_targets(self, s: Shown) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(frames shown (U,), index of each line's frame into them (N, K), each frame's target ns)."""
@@ -224,12 +226,13 @@ class Loop:
         truth = ti.truth(o + s.photon)
         if cfg.warp.mode == "none":
             display = frame_pose[inv_f]
-            err = Q.angle_between(display, truth)
+            err = angles_between(display, truth)
             return Chunk(s, uf, frame_pose, o + target, display, truth, err)
         uw, _, inv_w = _unique(s.warp)
         inv_w = inv_w.reshape(s.warp.shape)
         band = log.warp_array("band")[uw]
-        v0, v1 = self._vsyncs(log.warp_array("refresh")[uw])
+        r = log.warp_array("refresh")[uw].astype(np.int64)
+        v0, v1 = self.clock.times(r), self.clock.times(r + 1)
         p0, p1 = self.edges[band], self.edges[band + 1] - 1
         ph0 = self.timing.photon_ns(v0, v1, p0)
         ph1 = self.timing.photon_ns(v0, v1, p1)
@@ -246,10 +249,10 @@ class Loop:
         if interp:
             span = np.maximum(p1 - p0, 1)[inv_w]
             frac = (self.positions[None, :] - p0[inv_w]) / span
-            display = Q.slerp(first_pose[inv_w], last_pose[inv_w], frac)
+            display = slerp_quaternions(first_pose[inv_w], last_pose[inv_w], frac)
         else:
             display = first_pose[inv_w]
-        err = Q.angle_between(display, truth)
+        err = angles_between(display, truth)
         return Chunk(s, uf, frame_pose, o + target, display, truth, err, uw, first_pose, last_pose,
                      o + ph0, o + ph1, a0, a1, p0, p1, raw_first, raw_last)
 
@@ -368,7 +371,8 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     positions = scan_positions(cfg)
     showing = Showing(cfg, log)
     s0 = showing.refreshes(cfg.warmup_frames, 1, positions)
-    diff_ns = 2 * (IDEAL_DIFF_NS if cfg.sensor.rate_hz is None else int(round(1e9 / cfg.sensor.rate_hz)))
+    period = sample_period_ns(cfg.sensor.rate_hz)
+    diff_ns = 2 * (IDEAL_DIFF_NS if period is None else period)
     earliest = int(min(s0.measured.min(), log.frame_array("view_measured")[s0.frame].min())) - diff_ns
     frames = min(frames, _refreshes(cfg, span_ns, ti.path, earliest))
     origin = ti.first_ns + start_ns - earliest
@@ -377,7 +381,7 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     cols = _columns(loop.positions)
     keep = (frames * k <= KEEP_CELLS) if keep_lines is None else keep_lines
     err_q = {p: Quantiles() for p in POSITIONS}
-    view_q = {p: Quantiles(lo=1e-6, hi=1e7) for p in POSITIONS}
+    view_q = {p: Series() for p in POSITIONS}           # int ns: exact, as the budget's own figures
     per = max(1, math.ceil(frames / HEAT_COLUMNS))
     cols_t = math.ceil(frames / per)
     heat_sum = np.zeros((cols_t, k))
@@ -393,13 +397,13 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
             if on_chunk is not None:
                 on_chunk(loop, c)
             deg = np.degrees(c.error)
-            view_ms = (c.shown.photon - c.shown.measured) / 1e6
+            view_ns = c.shown.photon - c.shown.measured
             for p, j in cols.items():
                 err_q[p].add(deg[:, j])
-                view_q[p].add(view_ms[:, j])
+                view_q[p].add(view_ns[:, j])
             err_q["all"].add(deg)
-            view_q["all"].add(view_ms)
-            view_line_sum += view_ms.sum(axis=0)
+            view_q["all"].add(view_ns)
+            view_line_sum += view_ns.sum(axis=0) / 1e6
             b = (c.shown.refresh - cfg.warmup_frames) // per
             np.add.at(heat_sum, b, deg)
             np.add.at(heat_n, b, 1)
@@ -413,17 +417,17 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     ppd, assumed = px_per_degree(cfg)
     w0 = cfg.warmup_frames
     t0 = (origin - ti.first_ns) / 1e9
-    heat_t = np.array([clock.time(w0 + i * per) for i in range(cols_t)], dtype=np.float64) / 1e9 + t0
+    heat_t = clock.times(w0 + per * np.arange(cols_t, dtype=np.int64)) / 1e9 + t0
     refresh_t = None
     if keep:
-        refresh_t = np.array([clock.time(w0 + i) for i in range(frames)], dtype=np.float64) / 1e9 + t0
+        refresh_t = clock.times(w0 + np.arange(frames, dtype=np.int64)) / 1e9 + t0
     return Result(
         pipeline=cfg.name, cfg=cfg, trace=ti.path, predictor=predict,
         start_s=start_ns / 1e9, end_s=(start_ns + span_ns) / 1e9, refreshes=frames, frames=frames_shown,
         px_per_deg=ppd, px_assumed=assumed,
         error_deg={p: q.summary() for p, q in err_q.items()},
         error_px={p: q.summary(scale=ppd, digits=3) for p, q in err_q.items()},
-        view_latency_ms={p: q.summary() for p, q in view_q.items()},
+        view_latency_ms={p: _summary_ms(q) for p, q in view_q.items()},
         warps_limited=limited, positions=loop.positions,
         heat=heat_sum / np.maximum(heat_n, 1)[:, None], heat_t_s=heat_t, speed_deg_s=speed_sum / np.maximum(heat_n, 1),
         distribution=err_q["all"], view_line_mean_ms=view_line_sum / frames,

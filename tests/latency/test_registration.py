@@ -136,3 +136,23 @@ def test_continuous_warp_with_an_exact_predictor_is_exact_at_every_line() -> Non
     assert i[cols["middle"]] == 540 and got_off["error"][:, cols["middle"]].max() < 1e-6
     assert got_off["error"][:, cols["first"]].max() < 1e-6
     assert got_off["error"][:, cols["last"]].min() == pytest.approx(0.0978, abs=1e-4)
+
+
+def test_the_daemon_pipeline_predicts_with_the_daemons_own_code(monkeypatch) -> None:
+    """``--predict pose-history`` is the pose history's extrapolation, which ``warpd serve`` runs:
+    on m2p's own daemon pipeline every horizon is under its 50 ms bound, so it gives the
+    constant-velocity figures; a bound shorter than the horizons changes them (negative control:
+    the bound is applied, by the history's own function)."""
+    import devices.history
+    import latency.trace_input
+
+    trace = turn(100.0, 400.0, seconds=0.6)
+    _, cv = _run("warpd", trace, predict="constant-velocity")
+    _, hist = _run("warpd", trace, predict="pose-history")
+    np.testing.assert_array_equal(hist["error"], cv["error"])
+    assert (hist["photon"] - hist["measured"]).max() < 50e6
+    bounded = devices.history.extrapolate_orientations
+    monkeypatch.setattr(latency.trace_input, "extrapolate_orientations",
+                        lambda q, w, dt: bounded(q, w, dt, max_extrapolation_ns=1_000_000))
+    _, short = _run("warpd", trace, predict="pose-history")
+    assert short["error"].mean() > cv["error"].mean() + 0.05

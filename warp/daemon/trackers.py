@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from configs.headsets import sample_period_ns
 from devices.pose import Pose
 from devices.samples import PoseSample
 from devices.source import SourceBase
@@ -108,7 +109,7 @@ class SyntheticSource(SourceBase):
         return PoseSample(t_ns, self.head.orientation_at(t_ns), None, self.head.angular_velocity(t_ns))
 
     def __iter__(self) -> Iterator[PoseSample]:
-        period = int(1e9 / self.head.rate_hz)
+        period = sample_period_ns(self.head.rate_hz)
         next_t = self._clock()
         sample = self.sample_at(next_t)
         while not self.closed:
