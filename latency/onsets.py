@@ -1,0 +1,288 @@
+"""Movement onsets and the alignment of a motion signal with a display signal: the one analysis
+behind ``vr-latency measure-rig`` and ``vr-latency measure-video``.
+
+Both commands hand in two signals sampled at the same instants (int ns): ``motion``, the quantity
+the head (or the moving marker) describes (degrees integrated from a gyro, a marker's position in
+pixels), and ``display``, what the display shows of it (a photodiode's count, a region's
+brightness, a displayed marker's position), in any affine unit of the same quantity. Like with
+like:
+
+1. the **lag** that best aligns the two over the whole recording: the peak of the
+   cross-correlation of their rates of change (both resampled to one uniform grid), refined
+   between grid steps by a parabola (:func:`xcorr_lag_ns`);
+2. the display is **calibrated** into the motion's unit by least squares at that lag
+   (``display ≈ gain * motion(t - lag) + offset``, :func:`calibrate`);
+3. each **movement onset** (a still stretch, then motion) is found on both signals with the same
+   threshold in the same unit: the instant each first departs by ``threshold`` from its own
+   level at rest just before the movement, interpolated between samples (:func:`onsets`).
+
+A threshold on the rate of change of one signal against a threshold on the level of the other
+is not like with like: it is biased by the time the movement takes to cover the level's
+threshold (the tests keep it as their negative control).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from latency.errors import LatencyError
+
+__all__ = ["Alignment", "align", "xcorr_lag_ns", "calibrate", "refine_lag_ns", "onsets", "stats_ms", "uniform_grid",
+           "DEFAULT_MAX_LAG_NS", "DEFAULT_THRESHOLD_FRACTION"]
+
+DEFAULT_MAX_LAG_NS = 500_000_000
+"""Longest latency searched for (ns): half a second, beyond any headset."""
+DEFAULT_THRESHOLD_FRACTION = 0.1
+"""Default onset threshold: this fraction of the median movement's amplitude."""
+STILL_FRACTION = 0.05
+"""A sample is still when the motion's smoothed speed is under this fraction of its 99th percentile."""
+STILL_MIN_NS = 100_000_000
+"""A movement counts only after the motion has been still this long (ns)."""
+REST_WINDOW_NS = 50_000_000
+"""Each signal's level at rest: its median over this long before the motion's still stretch ends."""
+REFINE_SPAN_NS = 10_000_000
+"""The least-squares refinement of the lag searches this far either side of the correlation's peak (ns)."""
+SMOOTH_NS = 10_000_000
+"""Length of the moving average the speed (for stillness only) is smoothed over (ns)."""
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """What :func:`align` found. Times int ns on the recording's clock; levels in the motion's
+    unit (``display_cal`` is the display calibrated into it)."""
+
+    t_ns: np.ndarray
+    motion: np.ndarray
+    display: np.ndarray
+    display_cal: np.ndarray
+    gain: float
+    offset: float
+    xcorr_lag_ns: float
+    threshold: float
+    motion_onsets_ns: np.ndarray
+    display_onsets_ns: np.ndarray
+
+    @property
+    def latencies_ns(self) -> np.ndarray:
+        """Per movement: display onset - motion onset (ns, float)."""
+        return self.display_onsets_ns - self.motion_onsets_ns
+
+    @property
+    def events(self) -> int:
+        return int(self.motion_onsets_ns.size)
+
+
+def stats_ms(x_ns: np.ndarray) -> dict[str, float | None]:
+    """``{p50, mean, std, min, max}`` of ``x_ns`` in ms, rounded to µs (None each when empty)."""
+    x = np.asarray(x_ns, dtype=np.float64) / 1e6
+    if x.size == 0:
+        return {k: None for k in ("p50", "mean", "std", "min", "max")}
+    return {"p50": round(float(np.median(x)), 3), "mean": round(float(x.mean()), 3), "std": round(float(x.std()), 3),
+            "min": round(float(x.min()), 3), "max": round(float(x.max()), 3)}
+
+
+def uniform_grid(t_ns: np.ndarray) -> tuple[np.ndarray, int]:
+    """(uniform times from the first sample to the last at the median sample interval, that
+    interval) in ns; the interval is at least 1 ns."""
+    step = max(1, int(np.median(np.diff(t_ns)))) if t_ns.size > 1 else 1
+    n = int((t_ns[-1] - t_ns[0]) // step) + 1
+    return t_ns[0] + step * np.arange(n, dtype=np.int64), step
+
+
+def _parabola(y_m: float, y_0: float, y_p: float) -> float:
+    """Offset of a parabola's vertex through (-1, y_m), (0, y_0), (1, y_p), in steps (|.| <= 0.5)."""
+    den = y_m - 2 * y_0 + y_p
+    return 0.0 if den == 0 else float(np.clip(0.5 * (y_m - y_p) / den, -0.5, 0.5))
+
+
+def xcorr_lag_ns(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray,
+                 max_lag_ns: int = DEFAULT_MAX_LAG_NS) -> tuple[float, int]:
+    """(lag, sign): the delay of ``display`` behind ``motion`` (ns, float, in [-max_lag, max_lag])
+    that maximises the magnitude of the cross-correlation of their rates of change, and the sign
+    of the correlation there (-1: the display falls when the motion rises)."""
+    grid, step = uniform_grid(t_ns)
+    if grid.size < 8:
+        raise LatencyError("recording", f"too short to align: {grid.size} samples")
+    m = np.diff(np.interp(grid, t_ns, motion))
+    d = np.diff(np.interp(grid, t_ns, display))
+    m -= m.mean()
+    d -= d.mean()
+    n = m.size
+    size = 1 << int(2 * n - 1).bit_length()
+    xc = np.fft.irfft(np.fft.rfft(d, size) * np.conj(np.fft.rfft(m, size)), size)
+    k = min(int(max_lag_ns // step), n - 1)
+    lags = np.concatenate([np.arange(-k, 0), np.arange(0, k + 1)])
+    values = np.concatenate([xc[size - k:], xc[: k + 1]])
+    i = int(np.argmax(np.abs(values)))
+    if values[i] == 0:
+        raise LatencyError("recording", "the display never changes with the motion (no correlation at any lag)")
+    frac = 0.0
+    if 0 < i < values.size - 1:
+        frac = _parabola(abs(values[i - 1]), abs(values[i]), abs(values[i + 1]))
+    return float((lags[i] + frac) * step), int(np.sign(values[i]))
+
+
+def calibrate(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, lag_ns: float) -> tuple[float, float]:
+    """(gain, offset) of the least-squares fit ``display(t) ≈ gain * motion(t - lag) + offset``
+    over the samples whose ``t - lag`` lies within the recording."""
+    shifted = t_ns - lag_ns
+    keep = (shifted >= t_ns[0]) & (shifted <= t_ns[-1])
+    if keep.sum() < 2:
+        raise LatencyError("recording", "shorter than the lag between motion and display")
+    x = np.interp(shifted[keep], t_ns, motion)
+    a = np.vstack([x, np.ones_like(x)]).T
+    (gain, offset), *_ = np.linalg.lstsq(a, display[keep], rcond=None)
+    if not np.isfinite(gain) or gain == 0:
+        raise LatencyError("recording", "the display does not follow the motion (calibration gain 0)")
+    return float(gain), float(offset)
+
+
+def _residual(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, lag_ns: float) -> float:
+    """Mean squared residual of :func:`calibrate`'s fit at ``lag_ns``."""
+    shifted = t_ns - lag_ns
+    keep = (shifted >= t_ns[0]) & (shifted <= t_ns[-1])
+    x = np.interp(shifted[keep], t_ns, motion)
+    y = display[keep]
+    xm, ym = x.mean(), y.mean()
+    sxx, sxy, syy = ((x - xm) ** 2).mean(), ((x - xm) * (y - ym)).mean(), ((y - ym) ** 2).mean()
+    return float(syy - (sxy * sxy / sxx if sxx > 0 else 0.0))
+
+
+def refine_lag_ns(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, coarse_ns: float,
+                  span_ns: int = REFINE_SPAN_NS) -> float:
+    """The lag within ``span_ns`` of ``coarse_ns`` at which the calibrated display best matches
+    the delayed motion (least squares): a grid at the sample interval, then a parabola. The
+    cross-correlation of rates finds the right peak; the levels place it to a fraction of a
+    sample (noise in rates of change blurs the peak by milliseconds)."""
+    _, step = uniform_grid(t_ns)
+    k = max(2, int(span_ns // step))
+    lags = coarse_ns + step * np.arange(-k, k + 1)
+    res = np.array([_residual(t_ns, motion, display, lag) for lag in lags])
+    i = int(np.argmin(res))
+    frac = _parabola(res[i - 1], res[i], res[i + 1]) if 0 < i < res.size - 1 else 0.0
+    return float(lags[i] + frac * step)
+
+
+def _crossing(t_ns: np.ndarray, x: np.ndarray, start: int, stop: int, level: float, sign: int) -> float | None:
+    """First instant in samples [start, stop) at which ``sign * (x - level)`` reaches 0, linearly
+    interpolated between the samples on either side; None if it never does."""
+    y = sign * (x[start:stop] - level)
+    hit = np.flatnonzero(y >= 0)
+    if hit.size == 0:
+        return None
+    j = start + int(hit[0])
+    if j == 0 or j == start:
+        return float(t_ns[j])
+    y0, y1 = sign * (x[j - 1] - level), sign * (x[j] - level)
+    f = 0.0 if y1 == y0 else (0.0 - y0) / (y1 - y0)
+    return float(t_ns[j - 1] + f * (t_ns[j] - t_ns[j - 1]))
+
+
+def _still(t_ns: np.ndarray, motion: np.ndarray) -> np.ndarray:
+    """Boolean per sample: the motion's speed over SMOOTH_NS (the change of its moving average
+    across that span, so that noise averages out) is small."""
+    step = max(1.0, float(np.median(np.diff(t_ns))))
+    w = max(1, int(round(SMOOTH_NS / step)))
+    smooth = np.convolve(motion, np.ones(w) / w, mode="same") if w > 1 else motion
+    h = max(1, w // 2)
+    i = np.arange(t_ns.size)
+    a, b = np.clip(i - h, 0, t_ns.size - 1), np.clip(i + h, 0, t_ns.size - 1)
+    dt = np.maximum(1, t_ns[b] - t_ns[a]).astype(np.float64)
+    speed = np.abs(smooth[b] - smooth[a]) / dt
+    speed[:h] = speed[h]                       # the moving average's edges are not motion
+    speed[-h:] = speed[-h - 1]
+    peak = float(np.percentile(speed, 99))
+    still = speed <= STILL_FRACTION * peak
+    # runs shorter than the smoothing (noise flickering across the line) take their neighbours' state
+    return _close_runs(_close_runs(still, w, True), w, False)
+
+
+def _close_runs(mask: np.ndarray, shortest: int, value: bool) -> np.ndarray:
+    """``mask`` with every run of ``not value`` shorter than ``shortest`` samples, between runs of
+    ``value``, set to ``value``."""
+    m = mask.copy()
+    change = np.flatnonzero(np.diff(m.astype(np.int8))) + 1
+    bounds = np.concatenate([[0], change, [m.size]])
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        if m[a] != value and b - a < shortest and a > 0 and b < m.size:
+            m[a:b] = value
+    return m
+
+
+def onsets(t_ns: np.ndarray, motion: np.ndarray, display_cal: np.ndarray, threshold: float | None = None,
+           max_lag_ns: int = DEFAULT_MAX_LAG_NS) -> tuple[np.ndarray, np.ndarray, float]:
+    """(motion onsets, display onsets, threshold used), times in ns (float).
+
+    A movement starts where a still stretch of at least STILL_MIN_NS ends. Each signal's rest
+    level is its median over the REST_WINDOW_NS before that; its onset is the first instant it is
+    ``threshold`` (the motion's unit) away from it in the movement's direction (the display's
+    within ``max_lag_ns`` of the motion's and before the next movement). ``threshold`` defaults
+    to DEFAULT_THRESHOLD_FRACTION of the median movement amplitude (the motion's largest
+    departure from rest before the next still stretch)."""
+    still = _still(t_ns, motion)
+    edges = np.flatnonzero(still[:-1] & ~still[1:]) + 1          # first moving sample of each movement
+    starts = np.flatnonzero(~still[:-1] & still[1:]) + 1         # first still sample of each still stretch
+    starts = np.concatenate([[0] if still[0] else [], starts]).astype(np.int64)
+    moves = []
+    for e in edges:
+        before = starts[starts < e]
+        if before.size == 0 or t_ns[e] - t_ns[before[-1]] < STILL_MIN_NS:
+            continue
+        rest = (t_ns >= t_ns[e] - REST_WINDOW_NS) & (np.arange(t_ns.size) < e)
+        after = starts[starts > e]
+        stop = int(after[0]) if after.size else t_ns.size
+        moves.append((int(e), rest, stop))
+    if not moves:
+        return np.zeros(0), np.zeros(0), float(threshold or 0.0)
+    if threshold is None:
+        amps = [np.max(np.abs(motion[e:stop] - np.median(motion[rest]))) for e, rest, stop in moves]
+        threshold = DEFAULT_THRESHOLD_FRACTION * float(np.median(amps))
+    m_on, d_on = [], []
+    for k, (e, rest, stop) in enumerate(moves):
+        m0, d0 = float(np.median(motion[rest])), float(np.median(display_cal[rest]))
+        seg = motion[e:stop] - m0
+        if seg.size == 0 or np.max(np.abs(seg)) < threshold:
+            continue
+        sign = 1 if seg[int(np.argmax(np.abs(seg)))] > 0 else -1
+        tm = _crossing(t_ns, motion, max(e - 1, 0), stop, m0 + sign * threshold, sign)
+        if tm is None:
+            continue
+        horizon = tm + max_lag_ns
+        if k + 1 < len(moves):
+            horizon = min(horizon, float(t_ns[moves[k + 1][0]]))
+        last = int(np.searchsorted(t_ns, horizon, side="right"))
+        first = int(np.searchsorted(t_ns, t_ns[e] - REST_WINDOW_NS))
+        td = _crossing(t_ns, display_cal, first, last, d0 + sign * threshold, sign)
+        if td is None:
+            continue
+        m_on.append(tm)
+        d_on.append(td)
+    return np.asarray(m_on), np.asarray(d_on), float(threshold)
+
+
+def align(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, threshold: float | None = None,
+          max_lag_ns: int = DEFAULT_MAX_LAG_NS) -> Alignment:
+    """Cross-correlation lag, calibration and onsets of ``display`` against ``motion`` (sampled
+    at the same increasing ``t_ns``). Raises LatencyError naming the recording when there is
+    nothing to align (too short, no motion, a display that does not follow)."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    motion = np.asarray(motion, dtype=np.float64)
+    display = np.asarray(display, dtype=np.float64)
+    if t_ns.size < 8:
+        raise LatencyError("recording", f"too short: {t_ns.size} samples")
+    if np.any(np.diff(t_ns) <= 0):
+        raise LatencyError("recording", "sample times must increase")
+    if np.ptp(motion) == 0:
+        raise LatencyError("recording", "no movement: the motion signal never changes")
+    if np.ptp(display) == 0:
+        raise LatencyError("recording", "the display signal never changes")
+    coarse, _sign = xcorr_lag_ns(t_ns, motion, display, max_lag_ns)
+    lag = refine_lag_ns(t_ns, motion, display, coarse)
+    gain, offset = calibrate(t_ns, motion, display, lag)
+    cal = (display - offset) / gain
+    m_on, d_on, thr = onsets(t_ns, motion, cal, threshold, max_lag_ns)
+    if m_on.size == 0:
+        raise LatencyError("recording", "no movement onset found (the head must be still, then turn)")
+    return Alignment(t_ns, motion, display, cal, gain, offset, lag, thr, m_on, d_on)
