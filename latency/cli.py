@@ -207,6 +207,8 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--debug", action="store_true", help="show tracebacks")
     from latency import registration_cli   # the closed loop's subcommand lives in its own module
     registration_cli.add_parser(sub, raw, _common, _epilog)
+    from latency import measure_cli        # measure-rig and measure-video
+    measure_cli.add_parsers(sub, raw, _common, _epilog)
     return p
 
 
@@ -350,6 +352,9 @@ def _main(argv: list[str]) -> int:
     if args.command == "registration":
         from latency import registration_cli
         return registration_cli.run(args, list(args.pipelines) or list(ARTICLE_ORDER), _Progress)
+    if args.command in ("measure-rig", "measure-video"):
+        from latency import measure_cli
+        return measure_cli.run(args, _Progress)
     return {"budget": _budget, "timeline": _timeline, "compare": _compare, "sweep": _sweep}[args.command](args)
 
 
