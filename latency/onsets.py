@@ -44,6 +44,9 @@ REST_WINDOW_NS = 50_000_000
 """Each signal's level at rest: its median over this long before the motion's still stretch ends."""
 REFINE_SPAN_NS = 10_000_000
 """The least-squares refinement of the lag searches this far either side of the correlation's peak (ns)."""
+ONSET_SMOOTH_NS = 8_000_000
+"""Both signals are smoothed alike by a centred moving average this long before their crossings
+are found (no delay; without it the first crossing of a noisy signal comes early)."""
 SMOOTH_NS = 10_000_000
 """Length of the moving average the speed (for stillness only) is smoothed over (ns)."""
 
@@ -180,6 +183,16 @@ def _crossing(t_ns: np.ndarray, x: np.ndarray, start: int, stop: int, level: flo
     return float(t_ns[j - 1] + f * (t_ns[j] - t_ns[j - 1]))
 
 
+def _centred_mean(x: np.ndarray, w: int) -> np.ndarray:
+    """Moving average over ``w`` (odd) samples centred on each, the edges over what there is."""
+    if w <= 1:
+        return x
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    i = np.arange(x.size)
+    a, b = np.clip(i - w // 2, 0, x.size), np.clip(i + w // 2 + 1, 0, x.size)
+    return (c[b] - c[a]) / (b - a)
+
+
 def _still(t_ns: np.ndarray, motion: np.ndarray) -> np.ndarray:
     """Boolean per sample: the motion's speed over SMOOTH_NS (the change of its moving average
     across that span, so that noise averages out) is small."""
@@ -239,6 +252,9 @@ def onsets(t_ns: np.ndarray, motion: np.ndarray, display_cal: np.ndarray, thresh
     if threshold is None:
         amps = [np.max(np.abs(motion[e:stop] - np.median(motion[rest]))) for e, rest, stop in moves]
         threshold = DEFAULT_THRESHOLD_FRACTION * float(np.median(amps))
+    step = max(1.0, float(np.median(np.diff(t_ns))))
+    w = max(1, int(round(ONSET_SMOOTH_NS / step))) | 1
+    motion, display_cal = _centred_mean(motion, w), _centred_mean(display_cal, w)
     m_on, d_on = [], []
     for k, (e, rest, stop) in enumerate(moves):
         m0, d0 = float(np.median(motion[rest])), float(np.median(display_cal[rest]))

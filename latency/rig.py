@@ -132,7 +132,10 @@ def parse_bytes(data: bytes, where: str) -> RigRecording:
         us, g, b = rows[:, 0], rows[:, 1:4], rows[:, 4]
         if (np.all(us == np.floor(us)) and np.all((us >= 0) & (us < WRAP_US)) and np.isfinite(g).all()
                 and np.all((b >= 0) & (b <= ADC_MAX))):
-            return _build(rows, np.arange(1, lines + 1), where)
+            try:
+                return _build(rows, np.arange(1, lines + 1), where)
+            except LatencyError:
+                pass                  # the line-by-line parser names the line as numbered in the file
     return parse_lines(data.decode("utf-8", errors="replace").splitlines(), where)
 
 
