@@ -12,6 +12,7 @@ import sys
 import textwrap
 from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 
 from latency.errors import LatencyError
 from latency.onsets import Alignment, stats_ms
@@ -186,7 +187,7 @@ def _rig(args: argparse.Namespace, progress_cls) -> int:
         sys.stdout.write(json.dumps(rig_json(a, rec.samples, rec.rate_hz, model), indent=2) + "\n")
         return 0
     span = (rec.t_ns[-1] - rec.t_ns[0]) * 1e-9
-    head = [f"measure-rig {src}",
+    head = [f"measure-rig {src if src.startswith('serial:') else Path(src).name}",
             f"  {rec.samples:,} samples over {span:.1f} s at {rec.rate_hz:.1f} Hz, gyro axis {axis}; "
             f"{abs(a.gain):.3g} counts/deg"]
     sys.stdout.write(_text(head, a, "deg", model, f"one sample is {1e3 / rec.rate_hz:.2f} ms"))
@@ -225,9 +226,9 @@ def _video(args: argparse.Namespace, progress_cls) -> int:
     if args.json:
         sys.stdout.write(json.dumps(video_json(a, sig.fps, sig.frames, model), indent=2) + "\n")
         return 0
-    kind = "brightness" if sig.display_axis is None else f"marker along {sig.display_axis}"
-    head = [f"measure-video {args.video}",
-            f"  {sig.frames:,} frames at {sig.fps:.3f} fps, {sig.size[0]}x{sig.size[1]}; motion marker along "
+    kind = "brightness" if sig.display_axis is None else f"along {sig.display_axis}"
+    head = [f"measure-video {Path(args.video).name}",
+            f"  {sig.frames:,} frames at {sig.fps:.3f} fps, {sig.size[0]}x{sig.size[1]}; marker along "
             f"{sig.motion_axis}, display {kind}"]
     sys.stdout.write(_text(head, a, "px", model, f"one camera frame is {1e3 / sig.fps:.2f} ms"))
     return 0
