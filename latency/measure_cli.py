@@ -61,7 +61,7 @@ def add_parsers(sub, formatter: type, common: Callable[..., None], epilog: Calla
     r.add_argument("--record", metavar="FILE", help="keep every line read from the serial port in FILE")
     r.add_argument("--seconds", type=float, default=60.0, metavar="S",
                    help="serial: record this long on the rig's clock (default 60; Ctrl-C stops early)")
-    r.add_argument("--baud", type=int, default=115200, metavar="N", help="serial: baud rate (default 115200)")
+    r.add_argument("--baud", type=int, default=1_000_000, metavar="N", help="serial: baud rate (default 1000000)")
     r.add_argument("--timeout", type=float, default=2.0, metavar="S",
                    help="serial: a rig silent this long has stopped: an error (default 2)")
     r.add_argument("--axis", choices=("x", "y", "z"), help="gyro axis (default: the one with most motion)")
@@ -234,6 +234,21 @@ def _video(args: argparse.Namespace, progress_cls) -> int:
     return 0
 
 
+class _NoProgress:
+    """No bar where stderr is not a terminal (a log, a pipe): the error line stays the only line."""
+
+    def __init__(self, *_a, **_k) -> None:
+        pass
+
+    def update(self, fraction: float) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def run(args: argparse.Namespace, progress_cls) -> int:
-    """Run ``measure-rig`` or ``measure-video``."""
+    """Run ``measure-rig`` or ``measure-video`` (``progress_cls``: the bar, shown on a terminal only)."""
+    if not sys.stderr.isatty():
+        progress_cls = _NoProgress
     return {"measure-rig": _rig, "measure-video": _video}[args.command](args, progress_cls)

@@ -42,11 +42,11 @@ STILL_MIN_NS = 100_000_000
 """A movement counts only after the motion has been still this long (ns)."""
 REST_WINDOW_NS = 50_000_000
 """Each signal's level at rest: its median over this long before the motion's still stretch ends."""
-REFINE_SPAN_NS = 10_000_000
+REFINE_SPAN_NS = 6_000_000
 """The least-squares refinement of the lag searches this far either side of the correlation's peak (ns)."""
-ONSET_SMOOTH_NS = 8_000_000
-"""Both signals are smoothed alike by a centred moving average this long before their crossings
-are found (no delay; without it the first crossing of a noisy signal comes early)."""
+CROSSING_SPAN_NS = 20_000_000
+"""A signal's crossing of the threshold is the midpoint of its first crossing and its last
+upward crossing within this long after (ns): see :func:`_crossing`."""
 SMOOTH_NS = 10_000_000
 """Length of the moving average the speed (for stillness only) is smoothed over (ns)."""
 
@@ -142,55 +142,65 @@ def calibrate(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, lag_ns:
     return float(gain), float(offset)
 
 
-def _residual(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, lag_ns: float) -> float:
-    """Mean squared residual of :func:`calibrate`'s fit at ``lag_ns``."""
-    shifted = t_ns - lag_ns
-    keep = (shifted >= t_ns[0]) & (shifted <= t_ns[-1])
-    x = np.interp(shifted[keep], t_ns, motion)
-    y = display[keep]
+def _residual(m: np.ndarray, d: np.ndarray, k: int) -> float:
+    """Mean squared residual of the least-squares fit ``d[i] ≈ g m[i - k] + c`` on one uniform grid."""
+    if k >= 0:
+        x, y = m[: m.size - k], d[k:]
+    else:
+        x, y = m[-k:], d[: d.size + k]
     xm, ym = x.mean(), y.mean()
-    sxx, sxy, syy = ((x - xm) ** 2).mean(), ((x - xm) * (y - ym)).mean(), ((y - ym) ** 2).mean()
-    return float(syy - (sxy * sxy / sxx if sxx > 0 else 0.0))
+    sxx, sxy, syy = np.dot(x - xm, x - xm), np.dot(x - xm, y - ym), np.dot(y - ym, y - ym)
+    return float((syy - (sxy * sxy / sxx if sxx > 0 else 0.0)) / x.size)
 
 
 def refine_lag_ns(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, coarse_ns: float,
                   span_ns: int = REFINE_SPAN_NS) -> float:
     """The lag within ``span_ns`` of ``coarse_ns`` at which the calibrated display best matches
-    the delayed motion (least squares): a grid at the sample interval, then a parabola. The
-    cross-correlation of rates finds the right peak; the levels place it to a fraction of a
-    sample (noise in rates of change blurs the peak by milliseconds)."""
-    _, step = uniform_grid(t_ns)
-    k = max(2, int(span_ns // step))
-    lags = coarse_ns + step * np.arange(-k, k + 1)
-    res = np.array([_residual(t_ns, motion, display, lag) for lag in lags])
+    the delayed motion (least squares), both resampled once onto a uniform grid: whole grid steps,
+    then a parabola through the best three. The cross-correlation of rates finds the right peak;
+    the levels place it to a fraction of a sample (noise in rates of change blurs the peak by
+    milliseconds)."""
+    grid, step = uniform_grid(t_ns)
+    m = np.interp(grid, t_ns, motion)
+    d = np.interp(grid, t_ns, display)
+    k0 = int(round(coarse_ns / step))
+    span = max(2, int(span_ns // step))
+    ks = [k for k in range(k0 - span, k0 + span + 1) if abs(k) < grid.size // 2]
+    if len(ks) < 3:
+        return float(coarse_ns)
+    res = np.array([_residual(m, d, k) for k in ks])
     i = int(np.argmin(res))
     frac = _parabola(res[i - 1], res[i], res[i + 1]) if 0 < i < res.size - 1 else 0.0
-    return float(lags[i] + frac * step)
+    return float((ks[i] + frac) * step)
+
+
+def _interp_at(t_ns: np.ndarray, x: np.ndarray, j: int, level: float) -> float:
+    """The instant between samples j-1 and j at which ``x`` passes ``level`` (linear)."""
+    if j == 0:
+        return float(t_ns[0])
+    y0, y1 = x[j - 1] - level, x[j] - level
+    f = 0.0 if y1 == y0 else float(np.clip(-y0 / (y1 - y0), 0.0, 1.0))
+    return float(t_ns[j - 1] + f * (t_ns[j] - t_ns[j - 1]))
 
 
 def _crossing(t_ns: np.ndarray, x: np.ndarray, start: int, stop: int, level: float, sign: int) -> float | None:
-    """First instant in samples [start, stop) at which ``sign * (x - level)`` reaches 0, linearly
-    interpolated between the samples on either side; None if it never does."""
+    """When ``sign * (x - level)`` reaches 0 in samples [start, stop): the midpoint of its first
+    crossing and its last upward crossing within CROSSING_SPAN_NS after that (noise makes a
+    signal cross back and forth; the first crossing alone comes early, the last alone late; a
+    clean signal, a display's steps included, crosses once and both are the same), each
+    interpolated linearly between samples; None if it never does."""
     y = sign * (x[start:stop] - level)
     hit = np.flatnonzero(y >= 0)
     if hit.size == 0:
         return None
-    j = start + int(hit[0])
-    if j == 0 or j == start:
-        return float(t_ns[j])
-    y0, y1 = sign * (x[j - 1] - level), sign * (x[j] - level)
-    f = 0.0 if y1 == y0 else (0.0 - y0) / (y1 - y0)
-    return float(t_ns[j - 1] + f * (t_ns[j] - t_ns[j - 1]))
-
-
-def _centred_mean(x: np.ndarray, w: int) -> np.ndarray:
-    """Moving average over ``w`` (odd) samples centred on each, the edges over what there is."""
-    if w <= 1:
-        return x
-    c = np.concatenate([[0.0], np.cumsum(x)])
-    i = np.arange(x.size)
-    a, b = np.clip(i - w // 2, 0, x.size), np.clip(i + w // 2 + 1, 0, x.size)
-    return (c[b] - c[a]) / (b - a)
+    i = int(hit[0])
+    first = _interp_at(t_ns, x, start + i, level) if i > 0 else float(t_ns[start])
+    end = int(np.searchsorted(t_ns, t_ns[start + i] + CROSSING_SPAN_NS, side="right")) - start
+    ups = np.flatnonzero((y[i:end - 1] < 0) & (y[i + 1:end] >= 0))
+    if ups.size == 0:
+        return first
+    j = start + i + 1 + int(ups[-1])
+    return 0.5 * (first + _interp_at(t_ns, x, j, level))
 
 
 def _still(t_ns: np.ndarray, motion: np.ndarray) -> np.ndarray:
@@ -240,21 +250,17 @@ def onsets(t_ns: np.ndarray, motion: np.ndarray, display_cal: np.ndarray, thresh
     starts = np.concatenate([[0] if still[0] else [], starts]).astype(np.int64)
     moves = []
     for e in edges:
-        before = starts[starts < e]
-        if before.size == 0 or t_ns[e] - t_ns[before[-1]] < STILL_MIN_NS:
+        b = int(np.searchsorted(starts, e))                       # starts[b - 1] < e <= starts[b]
+        if b == 0 or t_ns[e] - t_ns[starts[b - 1]] < STILL_MIN_NS:
             continue
-        rest = (t_ns >= t_ns[e] - REST_WINDOW_NS) & (np.arange(t_ns.size) < e)
-        after = starts[starts > e]
-        stop = int(after[0]) if after.size else t_ns.size
+        rest = slice(int(np.searchsorted(t_ns, t_ns[e] - REST_WINDOW_NS)), int(e))
+        stop = int(starts[b]) if b < starts.size else t_ns.size
         moves.append((int(e), rest, stop))
     if not moves:
         return np.zeros(0), np.zeros(0), float(threshold or 0.0)
     if threshold is None:
         amps = [np.max(np.abs(motion[e:stop] - np.median(motion[rest]))) for e, rest, stop in moves]
         threshold = DEFAULT_THRESHOLD_FRACTION * float(np.median(amps))
-    step = max(1.0, float(np.median(np.diff(t_ns))))
-    w = max(1, int(round(ONSET_SMOOTH_NS / step))) | 1
-    motion, display_cal = _centred_mean(motion, w), _centred_mean(display_cal, w)
     m_on, d_on = [], []
     for k, (e, rest, stop) in enumerate(moves):
         m0, d0 = float(np.median(motion[rest])), float(np.median(display_cal[rest]))
@@ -265,9 +271,9 @@ def onsets(t_ns: np.ndarray, motion: np.ndarray, display_cal: np.ndarray, thresh
         tm = _crossing(t_ns, motion, max(e - 1, 0), stop, m0 + sign * threshold, sign)
         if tm is None:
             continue
-        horizon = tm + max_lag_ns
+        horizon = int(tm) + int(max_lag_ns)
         if k + 1 < len(moves):
-            horizon = min(horizon, float(t_ns[moves[k + 1][0]]))
+            horizon = min(horizon, int(t_ns[moves[k + 1][0]]))
         last = int(np.searchsorted(t_ns, horizon, side="right"))
         first = int(np.searchsorted(t_ns, t_ns[e] - REST_WINDOW_NS))
         td = _crossing(t_ns, display_cal, first, last, d0 + sign * threshold, sign)

@@ -105,37 +105,46 @@ def _build(rows: np.ndarray, numbers: np.ndarray, where: str) -> RigRecording:
 _COMMENT = re.compile(rb"^[ \t]*(#[^\n]*)?\r?\n", re.M)
 
 
+def _fast_rows(body: bytes) -> np.ndarray | None:
+    """(N, 5) float64 of ``body`` (no comments, no blank lines) through pyarrow's CSV reader (C++,
+    threads), or None if any line does not parse as five numbers (micros an integer)."""
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    names = ["micros", "gx", "gy", "gz", "brightness"]
+    types = {"micros": pa.int64(), "gx": pa.float64(), "gy": pa.float64(), "gz": pa.float64(), "brightness": pa.float64()}
+    try:
+        table = pcsv.read_csv(pa.py_buffer(body), read_options=pcsv.ReadOptions(column_names=names, block_size=1 << 24),
+                              parse_options=pcsv.ParseOptions(newlines_in_values=False),
+                              convert_options=pcsv.ConvertOptions(column_types=types, strings_can_be_null=False,
+                                                                  quoted_strings_can_be_null=False))
+    except (pa.ArrowInvalid, pa.ArrowTypeError, ValueError):
+        return None
+    if table.num_rows == 0 or any(table.column(n).null_count for n in names):
+        return None
+    return np.column_stack([table.column(n).to_numpy().astype(np.float64) for n in names])
+
+
 def parse_bytes(data: bytes, where: str) -> RigRecording:
-    """The samples in ``data`` (a whole recording). Fast path: numpy over the whole text; any
-    line that does not fit sends it to :func:`parse_lines`, which names that line."""
+    """The samples in ``data`` (a whole recording). Fast path: pyarrow's CSV reader over the
+    whole text; anything that does not fit (a bad line, a value out of range, micros running
+    back) goes to :func:`parse_lines`, which names the line as numbered in the file."""
     if b"#" in data or b"\n\n" in data or data.startswith(b"\n") or b"\r" in data:
         body = _COMMENT.sub(b"", data if data.endswith(b"\n") else data + b"\n")
         if b"\r" in body:
             body = body.replace(b"\r\n", b"\n")
     else:
-        body = data if data.endswith(b"\n") or not data else data + b"\n"
-    lines = body.count(b"\n")
-    if lines == 0:
+        body = data
+    if not body.strip():
         return _build(np.zeros((0, 5)), np.zeros(0, np.int64), where)
-    arr = np.frombuffer(body, np.uint8)
-    nl = np.flatnonzero(arr == 10)
-    commas = np.flatnonzero(arr == 44)
-    per_line = np.diff(np.concatenate([[0], np.searchsorted(commas, nl)]))
-    ok = bool((per_line == _FIELDS - 1).all())
-    if ok:
-        try:
-            values = np.array(body.replace(b"\n", b",").split(b",")[:-1], dtype=np.float64)
-        except ValueError:
-            ok = False
-    if ok and values.size == lines * _FIELDS:
-        rows = values.reshape(lines, _FIELDS)
+    rows = _fast_rows(body)
+    if rows is not None:
         us, g, b = rows[:, 0], rows[:, 1:4], rows[:, 4]
-        if (np.all(us == np.floor(us)) and np.all((us >= 0) & (us < WRAP_US)) and np.isfinite(g).all()
-                and np.all((b >= 0) & (b <= ADC_MAX))):
+        if np.all((us >= 0) & (us < WRAP_US)) and np.isfinite(g).all() and np.all((b >= 0) & (b <= ADC_MAX)):
             try:
-                return _build(rows, np.arange(1, lines + 1), where)
+                return _build(rows, np.arange(1, rows.shape[0] + 1), where)
             except LatencyError:
-                pass                  # the line-by-line parser names the line as numbered in the file
+                pass
     return parse_lines(data.decode("utf-8", errors="replace").splitlines(), where)
 
 
@@ -195,7 +204,7 @@ class Recorder:
         os.replace(self.partial, self.path)
 
 
-def read_serial(url: str, seconds: float, recorder: Recorder, *, baudrate: int = 115200, timeout_s: float = 2.0,
+def read_serial(url: str, seconds: float, recorder: Recorder, *, baudrate: int = 1_000_000, timeout_s: float = 2.0,
                 port=None, progress: Callable[[float], None] | None = None) -> RigRecording:
     """Read the rig at ``url`` (any pyserial URL or device) until its own clock has advanced
     ``seconds`` (or Ctrl-C: what was read is measured). Every line goes to ``recorder``. A first

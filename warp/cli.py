@@ -196,6 +196,8 @@ examples:
   warpd stats
   # race the beam in 8 bands, record what the user saw:
   warpd serve --continuous 8 --sink video:seen.mp4 --frames 300
+  # a photodiode rig's pattern, a synthetic head turning 20 degrees every 0.77 s:
+  warpd serve --pattern rig --tracker moves:amp_deg=20,every_s=0.77
 
 SIGINT/SIGTERM stop it cleanly (socket, shared memory and sinks closed, stats written).
 errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows the traceback)."""
@@ -217,6 +219,9 @@ def _add_daemon_parsers(sub, fmt) -> None:
     s.add_argument("--continuous", type=int, default=None, metavar="BANDS", help="race the beam: warp each eye in BANDS bands, each just before scanout reaches it")
     s.add_argument("--predict", choices=("velocity", "none"), default=None, help="pose prediction to each scanline's photon time: velocity (default) or none (newest pose held)")
     s.add_argument("--sink", default=None, metavar="SPEC", help="null (default) | png:DIR | video:FILE.mp4 | shm:NAME: where the displayed images go")
+    s.add_argument("--pattern", choices=("rig",), default=None,
+                   help="show a test pattern until a client sends a frame: rig, a world-fixed gradient for "
+                        "a photodiode rig (vr-latency measure-rig)")
     s.add_argument("--metrics", default=None, metavar="HOST:PORT", help="serve /metrics (Prometheus) and a live frame-timing page at http://HOST:PORT/ (default off; HOST 127.0.0.1)")
     s.add_argument("--frames", type=int, default=None, metavar="N", help="stop after N refreshes and write the stats")
     s.add_argument("--stats-out", default=None, metavar="FILE.json", help="write the summary here and the per-refresh records to FILE.csv beside it")

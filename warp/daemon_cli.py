@@ -15,7 +15,7 @@ from warp.errors import WarpError
 __all__ = ["serve", "demo_client", "stats", "parse_metrics_address", "SERVE_DEFAULTS"]
 
 SERVE_DEFAULTS = {"headset": "dk2", "tracker": "synthetic", "mode": "rotation", "continuous": 0, "predict": "velocity",
-                  "sink": "null", "metrics": None, "frames": None, "stats_out": None, "socket": None, "set": []}
+                  "sink": "null", "pattern": None, "metrics": None, "frames": None, "stats_out": None, "socket": None, "set": []}
 
 
 def _log(text: str) -> None:
@@ -78,6 +78,8 @@ def serve(a: argparse.Namespace) -> int:
         raise WarpError("--mode", f"must be rotation, forward-depth or reverse-depth, got {o['mode']!r}")
     if o["predict"] not in ("velocity", "none"):
         raise WarpError("--predict", f"must be velocity or none, got {o['predict']!r}")
+    if o["pattern"] is not None and o["pattern"] != "rig":
+        raise WarpError("--pattern", f"must be rig, got {o['pattern']!r}")
     display = load_display(o["headset"], o["set"])
     metrics_addr = parse_metrics_address(o["metrics"]) if o["metrics"] else None
     stats_out = Path(o["stats_out"]) if o["stats_out"] else None
@@ -103,7 +105,8 @@ def serve(a: argparse.Namespace) -> int:
             metrics = MetricsServer(*metrics_addr, period_ms=display.period_ns / 1e6)
             _log(f"warpd: metrics on http://{metrics.host}:{metrics.port}/ (/metrics for Prometheus)")
         opts = ServeOptions(socket_path, mode=o["mode"], bands=bands, predict=o["predict"], frames=o["frames"],
-                            stats_out=stats_out, log=_log, realtime=bool(getattr(a, "realtime", False)))
+                            stats_out=stats_out, log=_log, realtime=bool(getattr(a, "realtime", False)),
+                            pattern=o["pattern"])
         daemon = Daemon(ctx, display, tracker, opts, sink=sink, head=head, metrics=metrics)
         sink = None  # the daemon closes it
         stats = daemon.run()

@@ -23,29 +23,40 @@ class Moves:
              every_s: float = 0.8, first_s: float = 0.5) -> "Moves":
         base = np.arange(first_s, seconds - every_s, every_s)
         starts = base + rng.uniform(0, every_s / 4, base.size)
-        signs = np.where(np.arange(base.size) % 2 == 0, 1.0, -1.0)
-        amps = signs * amp_deg * rng.uniform(0.6, 1.0, base.size)
-        # alternate around zero: each turn goes back through the last one's end
+        scale = amp_deg * rng.uniform(0.6, 1.0, base.size)
+        amps = np.empty(base.size)
+        at = 0.0
+        for k in range(base.size):          # each turn heads back across zero: the angle stays within +-amp
+            amps[k] = scale[k] if at <= 0 else -scale[k]
+            at += amps[k]
         return cls(starts, amps, dur_s)
 
-    def angle(self, t_s: np.ndarray) -> np.ndarray:
-        """Degrees at ``t_s`` (seconds)."""
+    def _where(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(index of the last turn started, -1 before any; the angle before it; its fraction u)."""
         t = np.asarray(t_s, dtype=np.float64)
-        out = np.zeros_like(t)
-        for t0, a in zip(self.starts_s, self.amps_deg):
-            u = np.clip((t - t0) / self.dur_s, 0.0, 1.0)
-            out += a * u ** 3 * (10 - 15 * u + 6 * u * u)
-        return out
+        k = np.searchsorted(self.starts_s, t, side="right") - 1
+        before = np.concatenate([[0.0], np.cumsum(self.amps_deg)])[np.maximum(k, 0)]
+        kk = np.maximum(k, 0)
+        u = np.where(k >= 0, (t - self.starts_s[kk] if self.starts_s.size else t) / self.dur_s, 0.0)
+        return k, before, u
+
+    def angle(self, t_s: np.ndarray) -> np.ndarray:
+        """Degrees at ``t_s`` (seconds); the turns do not overlap."""
+        if self.starts_s.size == 0:
+            return np.zeros_like(np.asarray(t_s, dtype=np.float64))
+        k, before, u = self._where(t_s)
+        u = np.clip(u, 0.0, 1.0)
+        a = self.amps_deg[np.maximum(k, 0)]
+        return np.where(k >= 0, before + a * u ** 3 * (10 - 15 * u + 6 * u * u), 0.0)
 
     def rate(self, t_s: np.ndarray) -> np.ndarray:
         """Deg/s at ``t_s``."""
-        t = np.asarray(t_s, dtype=np.float64)
-        out = np.zeros_like(t)
-        for t0, a in zip(self.starts_s, self.amps_deg):
-            u = (t - t0) / self.dur_s
-            inside = (u > 0) & (u < 1)
-            out[inside] += a / self.dur_s * 30 * u[inside] ** 2 * (1 - u[inside]) ** 2
-        return out
+        if self.starts_s.size == 0:
+            return np.zeros_like(np.asarray(t_s, dtype=np.float64))
+        k, _before, u = self._where(t_s)
+        a = self.amps_deg[np.maximum(k, 0)]
+        inside = (k >= 0) & (u > 0) & (u < 1)
+        return np.where(inside, a / self.dur_s * 30 * u * u * (1 - u) ** 2, 0.0)
 
     def crossing_s(self, k: int, threshold_deg: float) -> float:
         """When turn ``k`` has covered ``threshold_deg`` from its rest (closed form inverted by bisection)."""

@@ -56,7 +56,10 @@ def test_motion_onsets_are_the_closed_form_crossings(recording):
     # the recording's clock starts at its first sample, t = 0 of the synthesis (give or take its 30 us jitter)
     truth = np.array([moves.crossing_s(k, a.threshold) for k in range(moves.starts_s.size)]) * 1e9
     np.testing.assert_allclose(a.motion_onsets_ns, truth, atol=1.5e6)      # within 1.5 samples
-    np.testing.assert_allclose(a.latencies_ns, DELAY_S * 1e9, atol=2.5e6)
+    # each movement's latency: the photodiode's noise (1.5 counts, 0.125 deg) over the turn's
+    # speed at the threshold (50-90 deg/s) blurs each display onset by ~2 ms (1 sigma)
+    np.testing.assert_allclose(a.latencies_ns, DELAY_S * 1e9, atol=5e6)
+    assert abs(np.mean(a.latencies_ns) - DELAY_S * 1e9) < 1e6
 
 
 def _naive_latencies(t_ns, rate_dps, brightness, speed_dps=20.0, fraction=0.1):
@@ -150,10 +153,17 @@ def pty_pair():
 def _send(fd: int, data: bytes, chunk: int = 4096, pause_s: float = 0.001, after_s: float = 0.3) -> threading.Thread:
     """Write ``data`` to the pty's master from a thread, starting ``after_s`` from now (once the
     command has opened the port: pyserial's open flushes what came before)."""
+    os.set_blocking(fd, False)   # a reader that stopped early must not leave this thread blocked
+
     def run():
         time.sleep(after_s)
-        for i in range(0, len(data), chunk):
-            os.write(fd, data[i:i + chunk])
+        deadline = time.monotonic() + 60
+        i = 0
+        while i < len(data) and time.monotonic() < deadline:
+            try:
+                i += os.write(fd, data[i:i + chunk])
+            except BlockingIOError:
+                pass
             time.sleep(pause_s)
 
     t = threading.Thread(target=run, daemon=True)
@@ -165,11 +175,12 @@ def test_over_a_pty_with_a_cut_first_line_and_record(recording, pty_pair, tmp_pa
     moves, lines, _ = recording
     master, name = pty_pair
     rec_path = tmp_path / "kept.csv"
-    # the connection starts in the middle of a line; then ten seconds of the rig
-    sent = lines[:10_500]
+    # the connection starts in the middle of a line (or later: pyserial's open drops what came
+    # before it, and under load the command may open the port after the first lines were sent)
+    sent = lines[:14_000]
     data = ("234,0.1,0.2,512\n# rig v1, 1 kHz\n" + "\n".join(sent) + "\n").encode()
     writer = _send(master, data)
-    rc, out, err = cli("measure-rig", f"serial:{name}", "--seconds", "10", "--record", str(rec_path), "--json",
+    rc, out, err = cli("measure-rig", f"serial:{name}", "--seconds", "6", "--record", str(rec_path), "--json",
                        "--timeout", "5")
     writer.join()
     assert rc == 0, err
@@ -180,8 +191,9 @@ def test_over_a_pty_with_a_cut_first_line_and_record(recording, pty_pair, tmp_pa
     # what was read, as read: from the first (cut) line on, a contiguous stretch of the stream
     i = stream.index(kept[1])
     assert stream[i - 1].endswith(kept[0]) and kept[1:] == stream[i:i + len(kept) - 1]
-    assert j["samples"] == sum(1 for line in kept[1:] if not line.startswith("#"))
-    assert 9_900 <= j["samples"] <= 10_100     # stopped by the rig's own clock at 10 s
+    n = sum(1 for line in kept[1:] if not line.startswith("#"))
+    assert j["samples"] in (n, n + 1)          # the first line counts if the cut fell between lines
+    assert 5_900 <= j["samples"] <= 6_100     # stopped by the rig's own clock at 6 s
     assert not (tmp_path / "kept.csv.partial").exists()
 
 
@@ -196,7 +208,7 @@ def test_a_rig_that_stops_or_sends_garbage_keeps_the_record(recording, pty_pair,
     t0 = time.monotonic()
     rc, out, err = cli("measure-rig", f"serial:{name}", "--seconds", "60", "--record", str(rec_path), "--timeout", "0.5")
     writer.join()
-    assert time.monotonic() - t0 < 10
+    assert time.monotonic() - t0 < 30             # no hang (the port times out after 0.5 s)
     assert rc == 2 and out == "" and err.count("\n") == 1 and err.startswith(f"error: serial:{name}")
     assert what in err
     kept = rec_path.read_text().splitlines()

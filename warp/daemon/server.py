@@ -121,6 +121,7 @@ class ServeOptions:
     ring: int = 65536
     log: object = None                 # callable(str) for status lines (stderr)
     realtime: bool = False             # --realtime: the loop under SCHED_FIFO (when permitted)
+    pattern: str | None = None         # --pattern rig: shown until a client sends a frame (warp.daemon.pattern)
 
 
 class Daemon(ClientService):
@@ -490,6 +491,9 @@ class Daemon(ClientService):
             now = self.now()
             self.clock = self.display.clock().locked_to(now)
             self._calibrate()
+            if self.opt.pattern:
+                from warp.daemon.pattern import pattern_frame
+                self.current = pattern_frame(self, self.opt.pattern)
             self.clock = self.display.clock().locked_to(self.now() + int(self.display.period_ns))
             self._log(f"warpd: serving {self.opt.socket_path} ({self.display.name}, {self.spec.width_px}x{self.spec.height_px} per eye, {float(self.display.refresh_hz):g} Hz, {self.opt.mode}{f', {self.opt.bands} bands' if self.opt.bands else ''})")
             # Python's cyclic garbage collector would pause the loop for milliseconds at moments of

@@ -110,6 +110,10 @@ def open_tracker_source(spec: str):
     if spec == "synthetic" or spec.startswith("synthetic:"):
         head = parse_synthetic(spec)
         return SyntheticSource(head), head
+    if spec == "moves" or spec.startswith("moves:"):      # sudden turns, for --pattern rig
+        from warp.daemon.moves import parse_moves
+        head = parse_moves(spec)
+        return SyntheticSource(head), head
     if spec.startswith("replay:"):
         trace = spec[len("replay:"):]
         if not trace:
@@ -117,7 +121,7 @@ def open_tracker_source(spec: str):
         return open_source(trace), None
     if spec in ("dk1", "dk2") or spec.startswith("serial:"):
         return open_source(spec), None
-    raise WarpError(f"--tracker {spec}", "must be synthetic[:SPEC], replay:TRACE, serial:URL?framing=..., dk1 or dk2")
+    raise WarpError(f"--tracker {spec}", "must be synthetic[:SPEC], moves[:SPEC], replay:TRACE, serial:URL?framing=..., dk1 or dk2")
 
 
 def start_tracker(source, stale_after_ns: int = 100_000_000) -> Tracker:
