@@ -196,7 +196,7 @@ examples:
   warpd stats
   # race the beam in 8 bands, record what the user saw:
   warpd serve --continuous 8 --sink video:seen.mp4 --frames 300
-  # a photodiode rig's pattern, a synthetic head turning 20 degrees every 0.77 s:
+  # the photodiode rig's pattern, a synthetic head turning 20 deg every 0.77 s:
   warpd serve --pattern rig --tracker moves:amp_deg=20,every_s=0.77
 
 SIGINT/SIGTERM stop it cleanly (socket, shared memory and sinks closed, stats written).

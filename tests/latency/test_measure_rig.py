@@ -234,3 +234,15 @@ def test_align_rejects_a_display_that_never_changes():
     t = np.arange(1000, dtype=np.int64) * 1_000_000
     with pytest.raises(Exception, match="display signal never changes"):
         align(t, np.sin(t * 1e-9), np.full(1000, 3.0))
+
+
+def test_help_text_lines(capsys, monkeypatch):
+    from latency.cli import main
+
+    monkeypatch.setenv("COLUMNS", "80")
+    for command in ("measure-rig", "measure-video"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        out = capsys.readouterr().out
+        assert "examples:" in out and f"vr-latency {command} " in out
+        assert max(len(line) for line in out.splitlines()) <= 80, [line for line in out.splitlines() if len(line) > 80]

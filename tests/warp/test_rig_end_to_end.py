@@ -127,3 +127,22 @@ def test_measure_rig_recovers_the_latency_the_daemon_records_imply(tmp_path, gl_
     to_vsync = [rows["vsync"][int(np.flatnonzero(rows["pose_sample"] >= head.onset_ns(int(m + t0), a.threshold))[0])]
                 - head.onset_ns(int(m + t0), a.threshold) for m in a.motion_onsets_ns]
     assert abs(measured["mean"] - np.mean(to_vsync) / 1e6) > 2.0
+
+
+def test_warpd_serve_pattern_rig_from_the_command_line(tmp_path, capsys):
+    """``warpd serve --pattern rig --tracker moves`` through the command line: the PNG sink shows
+    the gradient (brighter towards the left, every row alike), and the pattern is checked."""
+    from PIL import Image
+
+    from warp.cli import main
+
+    small = ["--set", "display.width_px=48", "--set", "display.height_px=54"]
+    rc = main(["serve", "--socket", str(tmp_path / "run" / "w.sock"), *small, "--pattern", "rig", "--tracker",
+               "moves:amp_deg=5", "--frames", "3", "--sink", f"png:{tmp_path / 'png'}"])
+    assert rc == 0, capsys.readouterr().err
+    img = np.asarray(Image.open(sorted((tmp_path / "png").glob("refresh-*.png"))[-1]))[..., 0].astype(int)
+    left_eye = img[:, :48]
+    assert left_eye[:, 4].mean() > left_eye[:, 43].mean() + 40          # yaw left is brighter
+    assert np.abs(np.diff(left_eye[5:-5], axis=0)).max() <= 2            # the same on every row
+    assert main(["serve", "--socket", str(tmp_path / "w2.sock"), *small, "--pattern", "bogus"]) == 2
+    assert "--pattern" in capsys.readouterr().err
