@@ -17,7 +17,7 @@ from pathlib import Path
 from latency.errors import LatencyError
 from latency.onsets import Alignment, stats_ms
 
-__all__ = ["add_parsers", "run", "rig_json", "video_json", "DEFAULT_PIPELINE"]
+__all__ = ["DEFAULT_PIPELINE", "add_parsers", "rig_json", "run", "video_json"]
 
 DEFAULT_PIPELINE = "warpd"
 """The model measurements are printed beside by default: m2p's own daemon (configs/pipelines/warpd.toml)."""

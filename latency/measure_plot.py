@@ -7,12 +7,11 @@ from __future__ import annotations
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
 
-from devices.atomic import atomic_write  # noqa: E402
-from latency.errors import LatencyError  # noqa: E402
-from latency.onsets import Alignment  # noqa: E402
+from devices.atomic import atomic_write
+from latency.errors import LatencyError
+from latency.onsets import Alignment
 
 __all__ = ["write_measure_plot"]
 

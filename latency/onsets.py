@@ -29,8 +29,18 @@ import numpy as np
 
 from latency.errors import LatencyError
 
-__all__ = ["Alignment", "align", "xcorr_lag_ns", "calibrate", "refine_lag_ns", "onsets", "stats_ms", "uniform_grid",
-           "DEFAULT_MAX_LAG_NS", "DEFAULT_THRESHOLD_FRACTION"]
+__all__ = [
+    "DEFAULT_MAX_LAG_NS",
+    "DEFAULT_THRESHOLD_FRACTION",
+    "Alignment",
+    "align",
+    "calibrate",
+    "onsets",
+    "refine_lag_ns",
+    "stats_ms",
+    "uniform_grid",
+    "xcorr_lag_ns",
+]
 
 DEFAULT_MAX_LAG_NS = 500_000_000
 """Longest latency searched for (ns): half a second, beyond any headset."""

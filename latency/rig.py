@@ -29,8 +29,20 @@ import numpy as np
 from latency.errors import LatencyError
 from latency.onsets import Alignment, align
 
-__all__ = ["RigRecording", "parse_lines", "read_file", "read_serial", "Recorder", "motion_deg", "pick_axis",
-           "measure", "AXES", "ADC_MAX", "WRAP_US"]
+__all__ = [
+    "ADC_MAX",
+    "AXES",
+    "WRAP_US",
+    "Recorder",
+    "RigRecording",
+    "measure",
+    "motion_deg",
+    "parse_bytes",
+    "parse_lines",
+    "pick_axis",
+    "read_file",
+    "read_serial",
+]
 
 AXES = ("x", "y", "z")
 ADC_MAX = 1023
@@ -102,7 +114,7 @@ def _build(rows: np.ndarray, numbers: np.ndarray, where: str) -> RigRecording:
     return RigRecording(t, rows[:, 1:4].astype(np.float64), rows[:, 4].astype(np.float64))
 
 
-_COMMENT = re.compile(rb"^[ \t]*(#[^\n]*)?\r?\n", re.M)
+_COMMENT = re.compile(rb"^[ \t]*(#[^\n]*)?\r?\n", re.MULTILINE)
 
 
 def _fast_rows(body: bytes) -> np.ndarray | None:

@@ -24,7 +24,7 @@ import numpy as np
 
 from latency.errors import LatencyError
 
-__all__ = ["Region", "parse_region", "VideoSignals", "read_video", "DISPLAY_KINDS", "DEFAULT_LEVEL"]
+__all__ = ["DEFAULT_LEVEL", "DISPLAY_KINDS", "Region", "VideoSignals", "parse_region", "read_video"]
 
 DISPLAY_KINDS = ("marker", "brightness")
 DEFAULT_LEVEL = 128
@@ -172,5 +172,7 @@ def read_video(path: str, motion: Region, display: Region, *, axis: str | None =
         dx, dy = _fill(np.asarray(dx), display.name), _fill(np.asarray(dy), display.name)
         d_axis = axis or ("x" if dx.std() >= dy.std() else "y")
         dsig = dx if d_axis == "x" else dy
-    off = lambda r: int(round(readout_ns * r.middle_row / height))  # noqa: E731
-    return VideoSignals(t_ns, msig, dsig, m_axis, d_axis, fps, (width, height), off(motion), off(display))
+    def offset(r: Region) -> int:
+        return round(readout_ns * r.middle_row / height)
+
+    return VideoSignals(t_ns, msig, dsig, m_axis, d_axis, fps, (width, height), offset(motion), offset(display))

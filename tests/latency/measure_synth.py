@@ -20,7 +20,7 @@ class Moves:
 
     @classmethod
     def make(cls, seconds: float, rng: np.random.Generator, amp_deg: float = 15.0, dur_s: float = 0.2,
-             every_s: float = 0.8, first_s: float = 0.5) -> "Moves":
+             every_s: float = 0.8, first_s: float = 0.5) -> Moves:
         base = np.arange(first_s, seconds - every_s, every_s)
         starts = base + rng.uniform(0, every_s / 4, base.size)
         scale = amp_deg * rng.uniform(0.6, 1.0, base.size)

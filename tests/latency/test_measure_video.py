@@ -92,11 +92,9 @@ def test_negative_control_speed_threshold_against_level_threshold_is_biased(vide
 
 
 def test_no_movement(tmp_path, cli):
-    rng = np.random.default_rng(0)
     still = Moves(np.zeros(0), np.zeros(0), 0.2)
     path = str(tmp_path / "still.mp4")
     r = render_video(path, still, fps=120, seconds=1.0, delay_s=0.0, size=SIZE, subsamples=1)
-    del rng
     rc, out, err = cli("measure-video", path, "--motion", r["motion"], "--display", r["display"])
     assert rc == 2 and out == "" and err.count("\n") == 1 and "no movement" in err
 

@@ -23,7 +23,7 @@ from warp.color import linear_to_srgb
 from warp.errors import WarpError
 from warp.eye import EyeBuffer, Fov
 
-__all__ = ["PATTERNS", "RIG_SPAN_DEG", "RIG_MARGIN_DEG", "rig_image", "rig_buffer", "pattern_frame"]
+__all__ = ["PATTERNS", "RIG_MARGIN_DEG", "RIG_SPAN_DEG", "pattern_frame", "rig_buffer", "rig_image"]
 
 PATTERNS = ("rig",)
 RIG_SPAN_DEG = 60.0
