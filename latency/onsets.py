@@ -52,6 +52,9 @@ STILL_MIN_NS = 100_000_000
 """A movement counts only after the motion has been still this long (ns)."""
 REST_WINDOW_NS = 50_000_000
 """Each signal's level at rest: its median over this long before the motion's still stretch ends."""
+XCORR_STEP_NS = 2_000_000
+"""The cross-correlation runs on rates of change over this long (or the sample interval, if
+longer): an hour at 1 kHz correlates in half the time, and the refinement places the lag."""
 REFINE_SPAN_NS = 6_000_000
 """The least-squares refinement of the lag searches this far either side of the correlation's peak (ns)."""
 CROSSING_SPAN_NS = 20_000_000
@@ -118,6 +121,8 @@ def xcorr_lag_ns(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray,
     grid, step = uniform_grid(t_ns)
     if grid.size < 8:
         raise LatencyError("recording", f"too short to align: {grid.size} samples")
+    q = max(1, min(XCORR_STEP_NS // step, grid.size // 8))     # rates over XCORR_STEP_NS: the peak is
+    grid, step = grid[::q], step * q                             # placed finely by refine_lag_ns
     m = np.diff(np.interp(grid, t_ns, motion))
     d = np.diff(np.interp(grid, t_ns, display))
     m -= m.mean()
