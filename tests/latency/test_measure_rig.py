@@ -206,9 +206,9 @@ def test_a_rig_that_stops_or_sends_garbage_keeps_the_record(recording, pty_pair,
     sent = lines[:2000]
     writer = _send(master, ("\n".join(sent) + "\n").encode() + tail)
     t0 = time.monotonic()
-    rc, out, err = cli("measure-rig", f"serial:{name}", "--seconds", "60", "--record", str(rec_path), "--timeout", "0.5")
+    rc, out, err = cli("measure-rig", f"serial:{name}", "--seconds", "60", "--record", str(rec_path), "--timeout", "2")
     writer.join()
-    assert time.monotonic() - t0 < 30             # no hang (the port times out after 0.5 s)
+    assert time.monotonic() - t0 < 30             # no hang (the port times out after 2 s)
     assert rc == 2 and out == "" and err.count("\n") == 1 and err.startswith(f"error: serial:{name}")
     assert what in err
     kept = rec_path.read_text().splitlines()
