@@ -77,13 +77,16 @@ class VideoSignals:
 
 
 def _centroids(block: np.ndarray, level: int) -> tuple[float, float]:
-    """(x, y) centroid of ``block``'s pixels above ``level``, weighted by luma - level; NaN when none."""
-    w = block.astype(np.int32) - level
-    np.maximum(w, 0, out=w)
-    total = int(w.sum())
+    """(x, y) centroid of ``block``'s pixels above ``level``, weighted by luma - level; NaN when none.
+    (One pass in uint8 clamps to the level; the sums subtract it back: ``sum(max(v, l)) - n l``.)"""
+    clamped = np.maximum(block, np.uint8(level))
+    h, w = block.shape
+    cols = clamped.sum(axis=0, dtype=np.int64) - level * h
+    total = int(cols.sum())
     if total == 0:
         return np.nan, np.nan
-    return float(w.sum(axis=0) @ np.arange(w.shape[1])) / total, float(w.sum(axis=1) @ np.arange(w.shape[0])) / total
+    rows = clamped.sum(axis=1, dtype=np.int64) - level * w
+    return float(cols @ np.arange(w)) / total, float(rows @ np.arange(h)) / total
 
 
 def _fill(x: np.ndarray, name: str) -> np.ndarray:
