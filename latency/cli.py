@@ -135,7 +135,7 @@ def _parser() -> argparse.ArgumentParser:
     p = CommandLineParser(
         prog="vr-latency", formatter_class=raw,
         description=_wrap("Motion-to-photon latency budgets of VR pipelines, simulated in integer nanoseconds and "
-                    "reported in milliseconds per scanline (top, middle, bottom) and per stage."),
+                    "reported in milliseconds per scanline (first, middle and last along the scan) and per stage."),
         epilog=_epilog("""
             vr-latency budget                           # the article's twelve strategies
             vr-latency budget timewarp --headset dk2 --json
@@ -145,7 +145,7 @@ def _parser() -> argparse.ArgumentParser:
             vr-latency budget --help                    # help of one command
         """))
     p.add_argument("--debug", action="store_true", help="show tracebacks")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     b = sub.add_parser("budget", help="latency budget of pipelines (default: the article's twelve)", formatter_class=raw,
                        description=_wrap("View latency, action latency and content age (ms) of each pipeline; with one "
                                    "pipeline, a row per stage adding up to the view latency."),
@@ -189,7 +189,7 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"consecutive frames to draw (default 1; at most the frames the run shows, "
                         f"and at most {MAX_TIMELINE_FRAMES})")
     c = sub.add_parser("compare", help="what pipeline B saves over pipeline A", formatter_class=raw,
-                       description=_wrap("Per scanline (top, middle, bottom, all) and per stage: A's latency, B's, and "
+                       description=_wrap("Per scanline (first, middle, last along the scan, all) and per stage: A's latency, B's, and "
                                    "what B saves (ms; negative: B is slower)."),
                        epilog=_epilog("""
                            vr-latency compare vsync timewarp
@@ -230,6 +230,8 @@ def _parser() -> argparse.ArgumentParser:
     registration_cli.add_parser(sub, raw, _common, _epilog)
     from latency import movement_cli       # movement onset and effective latency (docs/measure.md)
     movement_cli.add_parser(sub, raw, _common, _epilog)
+    from latency import measure_cli        # measure-rig and measure-video
+    measure_cli.add_parsers(sub, raw, _common, _epilog)
     return p
 
 
@@ -401,6 +403,9 @@ def _main(argv: list[str]) -> int:
     if args.command == "movement":
         from latency import movement_cli
         return movement_cli.run(args, list(args.pipelines) or list(ARTICLE_ORDER), _Progress)
+    if args.command in ("measure-rig", "measure-video"):
+        from latency import measure_cli
+        return measure_cli.run(args, _Progress)
     return {"budget": _budget, "timeline": _timeline, "compare": _compare, "sweep": _sweep}[args.command](args)
 
 

@@ -131,6 +131,10 @@ def open_tracker_source(spec: str):
     if spec == "synthetic" or spec.startswith("synthetic:"):
         head = parse_synthetic(spec)
         return SyntheticSource(head), head
+    if spec == "moves" or spec.startswith("moves:"):      # sudden turns, for --pattern rig
+        from warp.daemon.moves import parse_moves
+        head = parse_moves(spec)
+        return SyntheticSource(head), head
     if spec.startswith("replay:"):
         trace = spec[len("replay:"):]
         if not trace:
@@ -138,14 +142,17 @@ def open_tracker_source(spec: str):
         return open_source(trace), None
     if spec in ("dk1", "dk2") or spec.startswith("serial:"):
         return open_source(spec), None
-    raise WarpError(f"--tracker {spec}", "must be synthetic[:SPEC], replay:TRACE, serial:URL?framing=..., dk1 or dk2")
+    raise WarpError(f"--tracker {spec}", "must be synthetic[:SPEC], moves[:SPEC], replay:TRACE, serial:URL?framing=..., dk1 or dk2")
 
 
 def check_tracker_spec(spec: str) -> SyntheticHead | None:
     """Check ``spec`` without opening its device (the tracker's process opens it): a WarpError
-    naming what is wrong; the SyntheticHead for ``synthetic:``, else None."""
+    naming what is wrong; the synthetic head for ``synthetic:`` and ``moves:``, else None."""
     if spec == "synthetic" or spec.startswith("synthetic:"):
         return parse_synthetic(spec)
+    if spec == "moves" or spec.startswith("moves:"):
+        from warp.daemon.moves import parse_moves
+        return parse_moves(spec)
     if spec.startswith("replay:"):
         from devices.files import file_problem
 
@@ -157,7 +164,7 @@ def check_tracker_spec(spec: str) -> SyntheticHead | None:
         return None
     if spec in ("dk1", "dk2") or spec.startswith("serial:"):
         return None
-    raise WarpError(f"--tracker {spec}", "must be synthetic[:SPEC], replay:TRACE, serial:URL?framing=..., dk1 or dk2")
+    raise WarpError(f"--tracker {spec}", "must be synthetic[:SPEC], moves[:SPEC], replay:TRACE, serial:URL?framing=..., dk1 or dk2")
 
 
 def start_tracker(source, stale_after_ns: int = 100_000_000) -> Tracker:
