@@ -91,6 +91,7 @@ class FakeTesterBus:
         self._outbox: list[tuple[int, bytes]] = []       # (host arrival ns, report)
         self._test: dict | None = None                   # the running test: command, target, tick k
         self.detections: list[dict] = []                 # what the fake decided, for the tests
+        self.started_at: dict[int, int] = {}             # command id -> when its "test started" became readable
         self.opens = 0
 
     # -- the firmware
@@ -131,6 +132,7 @@ class FakeTesterBus:
         elif kind == "start" and self.answer:
             k = self._tick_of(at)
             self._test = {"command_id": f["command_id"], "target": f["target"], "tick": k, "next": k + 1, "received_ns": at}
+            self.started_at[f["command_id"]] = at + self.in_ns
             self._deliver(at + self.in_ns, report_test_started(f["command_id"], k, f["target"]))
 
     def _advance(self, now_ns: int) -> None:

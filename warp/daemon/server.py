@@ -126,8 +126,10 @@ class ServeOptions:
 class Daemon(ClientService):
     """The compositor daemon: ``run()`` serves until ``--frames`` refreshes or a signal."""
 
-    def __init__(self, ctx, display: VirtualDisplay, tracker, options: ServeOptions, sink=None, head=None, metrics=None, clock=time.monotonic_ns) -> None:
+    def __init__(self, ctx, display: VirtualDisplay, tracker, options: ServeOptions, sink=None, head=None, metrics=None, clock=time.monotonic_ns,
+                 latency_test=None) -> None:
         self.ctx, self.display, self.tracker, self.opt = ctx, display, tracker, options
+        self.latency_test = latency_test   # warp.daemon.latency_test.TesterHook (--latency-tester) or None
         self.sink, self.head, self.metrics, self.now = sink, head, metrics, clock
         d = display
         self.spec = d.spec
@@ -226,6 +228,8 @@ class Daemon(ClientService):
             t.release()
         if self.sink is not None:
             self.sink.close()
+        if self.latency_test is not None:
+            self.latency_test.close()
 
     # -- statistics --------------------------------------------------------------------------------
     def stats(self, last: int | None = None) -> dict:
@@ -238,6 +242,8 @@ class Daemon(ClientService):
         c["headset"] = self.display.name
         c["tracker_samples"] = self._tracker_samples
         c["size"] = [self.spec.width_px, self.spec.height_px]
+        if self.latency_test is not None:
+            c["latency_test"] = self.latency_test.stats()
         return summary(self.ring.rows(last), self.ring.lines(last), c)
 
     def write_stats(self) -> None:
@@ -415,6 +421,8 @@ class Daemon(ClientService):
         frame = self.current
 
         warp_start = self.now()
+        # latency-tester hook, before the warp: what the tester's patch shows (None: no patch)
+        patch = self.latency_test.before_warp(warp_start) if self.latency_test is not None else None
         if frame is None:
             for t in self.targets:
                 t.clear()
@@ -422,6 +430,8 @@ class Daemon(ClientService):
             used = {"faded": False, "samples": np.full(SAMPLED_LINES, sample[0], np.int64), "first_sample": sample[0], "missed_bands": 0}
         else:
             used = self._warp_all(frame, self._poses_for, n, v, v_next)
+        if patch is not None:
+            self.latency_test.draw(self.targets, patch)
         self.ctx.finish()
         warp_end = self.now()
         if self.opt.bands:                       # continuous: the band pacer was told of each band
@@ -444,6 +454,8 @@ class Daemon(ClientService):
             "warp_work": used.get("work") or warp_end - warp_start,
         }
         self.ring.add(row, p2p)
+        if self.latency_test is not None:  # latency-tester hook, after: the refresh and its photon time at the patch
+            self.latency_test.after_refresh(row, int(self._photon(v, v_next, self.latency_test.line)))
         if self.metrics is not None:
             self.metrics.refresh(row, p2p)
         if self.sink is not None and self.sink.needs_pixels:

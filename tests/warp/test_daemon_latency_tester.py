@@ -1,0 +1,208 @@
+"""``warpd serve --latency-tester``: the daemon drives a fake Oculus Latency Tester (its real
+hidapi code path) whose photodiode reads what the daemon actually displays: the sink's image at
+the patch, each pixel from the photon time of its own scan position in that refresh (the
+display's timing, worked out here from the sink's vsync, not from the hook). The tester's figure
+must recover the latency the daemon's own records imply; negative controls show it can fail."""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.latency_tester import Timing, open_tester
+from warp.color import srgb_to_linear
+from warp.context import create_context
+from warp.daemon import Daemon, ServeOptions, load_display
+from warp.daemon.latency_test import TesterHook as Hook
+from warp.daemon.latency_test import model_prediction, patch_geometry
+from warp.daemon.trackers import open_tracker_source, start_tracker
+from warp.scan import scanline_of
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "devices"))
+from tester_fake import FakeTesterBus  # noqa: E402
+
+SETS = ["display.width_px=64", "display.height_px=72"]
+MS = 1_000_000
+IN_NS = 600_000
+LINE_NS = 120_000   # a DK2 scan line at 64 px per eye is 0.1 ms: the patch's half-switched point within one
+
+
+class PhotodiodeSink:
+    """A daemon sink that keeps, for the pixels of the patch, their linear light and photon time
+    per refresh; ``photodiode(t)`` is the patch's mean light at host time t (sample and hold).
+    ``at_vsync``: the negative control, every pixel switching at the vsync instead."""
+
+    needs_pixels = True
+
+    def __init__(self, display, rects, at_vsync: bool = False) -> None:
+        self.display, self.at_vsync = display, at_vsync
+        spec = display.spec
+        w, h = spec.width_px, spec.height_px
+        self.pixels = []                  # (eye, rows, cols, scan positions)
+        for e, (x, y, rw, rh) in rects.items():
+            pos = display.eye_offset(e) + scanline_of(w, h, spec.scan_direction)[y:y + rh, x:x + rw]
+            self.pixels.append((e, slice(y, y + rh), slice(x, x + rw), pos.ravel()))
+        self.frames: list[tuple[np.ndarray, np.ndarray]] = []
+        self.written: dict[int, int] = {}   # refresh -> when its image reached the sink (host ns)
+        self.lock = threading.Lock()
+
+    def write(self, refresh, vsync_ns, image) -> None:
+        w = self.display.spec.width_px
+        times, light = [], []
+        for e, rows, cols, pos in self.pixels:
+            px = image[:, e * w:(e + 1) * w][rows, cols, 0].ravel()
+            light.append(srgb_to_linear(px / 255.0))
+            v_next = vsync_ns + int(round(self.display.period_ns))
+            t = self.display.timing.photon_ns(vsync_ns, v_next, pos)
+            times.append(np.full(pos.size, vsync_ns) if self.at_vsync else np.asarray(t, np.int64))
+        now = time.monotonic_ns()       # a late image cannot be seen before it exists
+        with self.lock:
+            self.frames.append((np.maximum(np.concatenate(times), now), np.concatenate(light)))
+            del self.frames[:-64]
+            self.written[refresh] = now
+
+    def photodiode(self, t_ns: int) -> float:
+        with self.lock:
+            frames = list(self.frames)
+        if not frames:
+            return 0.0
+        value = np.zeros(frames[0][0].size)
+        for times, light in frames:          # oldest first: each pixel keeps the newest already lit
+            value = np.where(times <= t_ns, light, value)
+        return float(value.mean())
+
+    def close(self) -> None:
+        pass
+
+
+def _serve(display, hook, sink, frames=3000, stop_when=None, timeout_s=60.0):
+    source, _ = open_tracker_source("synthetic")
+    tracker = start_tracker(source)
+    result = {}
+
+    def serve():
+        ctx = create_context()
+        try:
+            d = result["daemon"] = Daemon(ctx, display, tracker, ServeOptions(Path(tempfile.mkdtemp(prefix="m2p-tester-")) / "run" / "warpd.sock", frames=frames),
+                                          sink=sink, latency_test=hook)
+            result["stats"] = d.run()
+        except BaseException as err:  # noqa: BLE001
+            result["error"] = err
+        finally:
+            ctx.release()
+
+    t = threading.Thread(target=serve)
+    t.start()
+    end = time.monotonic() + timeout_s
+    while t.is_alive() and time.monotonic() < end:
+        if stop_when is not None and "daemon" in result and stop_when(result["daemon"]):
+            result["daemon"].request_stop("test")
+            break
+        time.sleep(0.02)
+    t.join(timeout_s)
+    tracker.stop()
+    assert "error" not in result, result.get("error")
+    return result["stats"], result["daemon"]
+
+
+def _run_test(at_vsync=False):
+    display = load_display("dk2", SETS)
+    geometry = patch_geometry(display, "middle")
+    sink = PhotodiodeSink(display, geometry["rects"], at_vsync=at_vsync)
+    bus = FakeTesterBus(sink.photodiode, out_ns=400_000, in_ns=IN_NS)
+    tester = open_tester("hid", device_factory=bus.device)
+    hook = Hook(tester, display, rng=np.random.default_rng(7), at="middle", log=None)
+    stats, daemon = _serve(display, hook, sink, stop_when=lambda d: bool(hook.tests) or hook.procedure.state == "failed")
+    return stats, daemon, hook, bus, display, sink
+
+
+def _against_truth(t, bus, sink):
+    """(flips the tester saw before the patch's photon time, measured - expected ms, how late each
+    image reached the sink, the host's mean delay in reading "test started" ms)."""
+    counted = [m for m in t["measurements"] if m["counted"]]
+    shown_ns = {m["command_id"]: max(m["photon_ns"], sink.written[m["refresh"]]) for m in counted}
+    seen = {d["command_id"]: d["tick_ns"] for d in bus.detections}
+    late = [max(0, sink.written[m["refresh"]] - m["photon_ns"]) for m in counted]
+    early = 0
+    for m in counted:
+        gap = seen[m["command_id"]] - shown_ns[m["command_id"]]
+        early += gap < -LINE_NS
+        assert gap < MS + LINE_NS, (m, gap)
+    host_delay = np.mean([m["round_trip_ms"] * MS + m["start_ns"] - bus.started_at[m["command_id"]] for m in counted]) / 1e6
+    truth = np.mean([shown_ns[m["command_id"]] - m["start_ns"] for m in counted]) / 1e6
+    return early, t["measured_ms"] - (truth + IN_NS / 1e6 + 1.0 + host_delay), late, host_delay
+
+
+def test_the_tester_recovers_the_daemons_latency():
+    stats, daemon, hook, bus, display, sink = _run_test()
+    lt = stats["latency_test"]
+    assert lt["error"] is None and len(lt["tests"]) == 1, lt
+    t = lt["tests"][0]
+    counted = [m for m in t["measurements"] if m["counted"]]
+    assert len(counted) == 20 and t["black_to_white_ms"]["count"] == 10 == t["white_to_black_ms"]["count"]
+    # each flip's photon time is the daemon's own record: that refresh's vsync through the display timing
+    rows = {int(r["refresh"]): r for r in daemon.ring.rows()}
+    for m in counted:
+        r = rows[m["refresh"]]
+        v = int(r["vsync"])
+        assert abs(m["photon_ns"] - int(display.timing.photon_ns(v, v + int(round(display.period_ns)), hook.line))) <= 2
+        assert m["start_ns"] <= int(r["warp_start"]) + MS
+    implied = np.mean([m["photon_ns"] - m["start_ns"] for m in counted]) / 1e6
+    assert t["daemon"]["decision_to_photon_ms"] == pytest.approx(implied, abs=1e-3)
+    early, off, late, host_delay = _against_truth(t, bus, sink)
+    # each flip: the tester's detecting tick is the first after the patch's photon time in the daemon's
+    # record (or after the image reached the sink, when the record claims a time already past)
+    assert early == 0
+    # LibOVR's figure = flip-to-photon + the inbound USB trip + the 1 ms tick's quantisation (half a tick
+    # at each end on average) + this host's delay in reading "test started" (the fake knows when it
+    # was readable): recovered within one tick, the instrument's resolution
+    assert abs(off) <= 1.0, (t["measured_ms"], off, host_delay, late)
+    if not any(late):       # every refresh on time: the daemon's own figure is the truth
+        assert t["measured_ms"] - implied - IN_NS / 1e6 - 1.0 - host_delay == pytest.approx(off, abs=1e-3)
+    assert t["difference"]["measured_minus_daemon_ms"] == pytest.approx(t["measured_ms"] - t["daemon"]["decision_to_photon_ms"], abs=1e-3)
+    # the device was driven with LibOVR's reports only (no DFU), and the display kept refreshing
+    assert {d[0] for _, d in bus.features} == {5, 7, 8, 9}
+    assert stats["refreshes"] > 100
+
+
+def test_negative_control_a_photodiode_that_ignores_the_scan_is_caught():
+    stats, daemon, hook, bus, display, sink = _run_test(at_vsync=True)
+    t = stats["latency_test"]["tests"][0]
+    early, off, late, host_delay = _against_truth(t, bus, sink)
+    assert early >= 5 and off < -1.0, (early, off, late)       # both checks of the test above fail
+
+
+@pytest.mark.parametrize("case", ["never answers", "junk", "unplugged"])
+def test_broken_testers_are_one_line_and_the_display_goes_on(case):
+    display = load_display("dk2", SETS)
+    bus = FakeTesterBus(lambda t: 0.0, answer=case != "never answers", junk=[b"\x02\x01\x00"] if case == "junk" else None)
+    tester = open_tester("hid", device_factory=bus.device)
+    logs = []
+    timing = Timing(settle_pre_calibration_ns=20 * MS, settle_post_calibration_ns=20 * MS, timeout_test_started_ns=100 * MS)
+    hook = Hook(tester, display, rng=np.random.default_rng(1), log=logs.append, timing=timing)
+    if case == "unplugged":
+        threading.Timer(0.5, bus.unplug).start()
+    stats, daemon = _serve(display, hook, None, frames=120)
+    lt = stats["latency_test"]
+    assert stats["refreshes"] == 120 and lt["state"] == "failed" and lt["tests"] == []
+    assert len(lt["errors"]) == 1 and "\n" not in lt["error"]
+    want = {"never answers": "latency tester: no 'test started' answer within 100 ms, 3 times in a row",
+            "junk": "latency tester: no 'test started' answer within 100 ms, 3 times in a row",
+            "unplugged": "latency tester: unplugged or unreadable"}[case]
+    assert lt["error"].startswith(want), lt["error"]
+    assert logs == [f"warpd: {lt['error']}; the display keeps refreshing"]
+    if case == "junk":
+        assert lt["tester"]["bad_reports"] >= 3
+
+
+def test_model_prediction_is_the_budgets_figure_at_the_position():
+    m = model_prediction("warpd", "dk2", SETS, "middle")
+    assert m["pipeline"] == "warpd" and 5.0 < m["view_latency_ms"] < 40.0
+    first = model_prediction("warpd", "dk2", SETS, "first")
+    assert first["view_latency_ms"] < m["view_latency_ms"]       # scanned first, seen first
