@@ -61,8 +61,8 @@ class PhotodiodeSink:
             v_next = vsync_ns + int(round(self.display.period_ns))
             t = self.display.timing.photon_ns(vsync_ns, v_next, pos)
             times.append(np.full(pos.size, vsync_ns) if self.at_vsync else np.asarray(t, np.int64))
-        now = time.monotonic_ns()       # a late image cannot be seen before it exists
-        with self.lock:
+        with self.lock:                 # a late image cannot be seen before it exists (stamped under the lock
+            now = time.monotonic_ns()   # the photodiode reads under: no tick before `now` misses it)
             self.frames.append((np.maximum(np.concatenate(times), now), np.concatenate(light)))
             del self.frames[:-64]
             self.written[refresh] = now
@@ -124,18 +124,24 @@ def _run_test(at_vsync=False):
 
 def _against_truth(t, bus, sink):
     """(flips the tester saw before the patch's photon time, measured - expected ms, how late each
-    image reached the sink, the host's mean delay in reading "test started" ms)."""
+    image reached the sink, the host's mean delay in reading "test started" ms).
+
+    What the tester can see of a flip starts at the latest of: the patch line's photon time in the
+    daemon's record, the image reaching the sink (a late refresh), and the start-test report
+    reaching the device (a loaded host may send it after the flip is already lit)."""
     counted = [m for m in t["measurements"] if m["counted"]]
-    shown_ns = {m["command_id"]: max(m["photon_ns"], sink.written[m["refresh"]]) for m in counted}
+    received = {d["command_id"]: d["received_ns"] for d in bus.detections}
     seen = {d["command_id"]: d["tick_ns"] for d in bus.detections}
     late = [max(0, sink.written[m["refresh"]] - m["photon_ns"]) for m in counted]
-    early = 0
+    early, visible = 0, []
     for m in counted:
-        gap = seen[m["command_id"]] - shown_ns[m["command_id"]]
+        shown = max(m["photon_ns"], sink.written[m["refresh"]])
+        gap = seen[m["command_id"]] - shown
         early += gap < -LINE_NS
-        assert gap < MS + LINE_NS, (m, gap)
+        visible.append(max(shown, received[m["command_id"]]))
+        assert seen[m["command_id"]] - visible[-1] < MS + LINE_NS, (m, gap)
     host_delay = np.mean([m["round_trip_ms"] * MS + m["start_ns"] - bus.started_at[m["command_id"]] for m in counted]) / 1e6
-    truth = np.mean([shown_ns[m["command_id"]] - m["start_ns"] for m in counted]) / 1e6
+    truth = np.mean([v - m["start_ns"] for v, m in zip(visible, counted)]) / 1e6
     return early, t["measured_ms"] - (truth + IN_NS / 1e6 + 1.0 + host_delay), late, host_delay
 
 
@@ -163,8 +169,6 @@ def test_the_tester_recovers_the_daemons_latency():
     # at each end on average) + this host's delay in reading "test started" (the fake knows when it
     # was readable): recovered within one tick, the instrument's resolution
     assert abs(off) <= 1.0, (t["measured_ms"], off, host_delay, late)
-    if not any(late):       # every refresh on time: the daemon's own figure is the truth
-        assert t["measured_ms"] - implied - IN_NS / 1e6 - 1.0 - host_delay == pytest.approx(off, abs=1e-3)
     assert t["difference"]["measured_minus_daemon_ms"] == pytest.approx(t["measured_ms"] - t["daemon"]["decision_to_photon_ms"], abs=1e-3)
     # the device was driven with LibOVR's reports only (no DFU), and the display kept refreshing
     assert {d[0] for _, d in bus.features} == {5, 7, 8, 9}
