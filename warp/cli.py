@@ -196,6 +196,8 @@ examples:
   warpd stats
   # race the beam in 8 bands, record what the user saw:
   warpd serve --continuous 8 --sink video:seen.mp4 --frames 300
+  # measure with an Oculus Latency Tester held on the patch (docs/measure.md):
+  warpd serve --latency-tester hid --frames 900 --stats-out s.json
 
 SIGINT/SIGTERM stop it cleanly (socket, shared memory and sinks closed, stats written).
 errors are one line 'error: <where>: <what>' with exit status 2 (--debug shows the traceback)."""
@@ -222,6 +224,15 @@ def _add_daemon_parsers(sub, fmt) -> None:
     s.add_argument("--stats-out", default=None, metavar="FILE.json", help="write the summary here and the per-refresh records to FILE.csv beside it")
     s.add_argument("--realtime", action="store_true", help="run the refresh loop under SCHED_FIFO when permitted (root or CAP_SYS_NICE): "
                    "wake-up jitter p99 ~0.2 ms instead of ~1-2 ms on a loaded machine; its children do not inherit it")
+    lt = s.add_argument_group("latency tester (docs/measure.md)")
+    lt.add_argument("--latency-tester", default=None, metavar="hid[:PATH]",
+                    help="run LibOVR's test with an Oculus Latency Tester, e.g. --latency-tester hid")
+    lt.add_argument("--tester-at", default=None, choices=("first", "middle", "last"),
+                    help="scan position of the tester's patch (default middle), e.g. --tester-at first")
+    lt.add_argument("--pipeline", default=None, metavar="NAME|FILE",
+                    help="the model to compare with (default warpd), e.g. --pipeline warpd")
+    lt.add_argument("--seed", type=int, default=None, metavar="N",
+                    help="seed of the test's random settle times (default 1), e.g. --seed 7")
 
     d = sub.add_parser("demo-client", help="an application stand-in: renders the test scene at the predicted display pose",
                        description="Connect to 'warpd serve' and render warp/scene.py for each frame at the display pose the daemon\n"

@@ -15,7 +15,8 @@ from warp.errors import WarpError
 __all__ = ["serve", "demo_client", "stats", "parse_metrics_address", "SERVE_DEFAULTS"]
 
 SERVE_DEFAULTS = {"headset": "dk2", "tracker": "synthetic", "mode": "rotation", "continuous": 0, "predict": "velocity",
-                  "sink": "null", "metrics": None, "frames": None, "stats_out": None, "socket": None, "set": []}
+                  "sink": "null", "metrics": None, "frames": None, "stats_out": None, "socket": None, "set": [],
+                  "latency_tester": None, "tester_at": "middle", "pipeline": "warpd", "seed": 1}
 
 
 def _log(text: str) -> None:
@@ -90,6 +91,7 @@ def serve(a: argparse.Namespace) -> int:
     # ordinary priority and wake late under load; at the sizes a CPU renderer keeps up with they buy
     # nothing (bench/warpd_daemon.py). Set LP_NUM_THREADS yourself to override.
     os.environ.setdefault("LP_NUM_THREADS", "0")
+    hook = _latency_tester(o, display) if o["latency_tester"] else None
     ctx = create_context()
     source = tracker = sink = metrics = daemon = None
     try:
@@ -104,13 +106,17 @@ def serve(a: argparse.Namespace) -> int:
             _log(f"warpd: metrics on http://{metrics.host}:{metrics.port}/ (/metrics for Prometheus)")
         opts = ServeOptions(socket_path, mode=o["mode"], bands=bands, predict=o["predict"], frames=o["frames"],
                             stats_out=stats_out, log=_log, realtime=bool(getattr(a, "realtime", False)))
-        daemon = Daemon(ctx, display, tracker, opts, sink=sink, head=head, metrics=metrics)
-        sink = None  # the daemon closes it
+        daemon = Daemon(ctx, display, tracker, opts, sink=sink, head=head, metrics=metrics, latency_test=hook)
+        sink = hook = None  # the daemon closes them
         stats = daemon.run()
         _log(f"warpd: {stats['refreshes']} refreshes, {stats['missed']} missed, {stats['new_frames']} new frames, "
              f"{stats['rewarped']} re-warped, {stats['faded']} faded, {stats['clients_dropped']} clients dropped"
              + (f"; stats in {stats_out}" if stats_out else ""))
+        if daemon.latency_test is not None and not daemon.latency_test.tests and not daemon.latency_test.errors:
+            _log(f"warpd: latency tester: stopped before a test completed ({daemon.latency_test.procedure.state})")
     finally:
+        if hook is not None:
+            hook.close()
         if sink is not None:
             sink.close()
         if metrics is not None:
@@ -124,6 +130,31 @@ def serve(a: argparse.Namespace) -> int:
             source.close()
         ctx.release()
     return 0
+
+
+def _latency_tester(o: dict, display):
+    """The latency-tester hook of ``--latency-tester``: the model's figure first (a child
+    process, ~1 s), then the device opened (a one-line error when absent)."""
+    import numpy as np
+
+    from devices.errors import DeviceError
+    from devices.latency_tester import open_tester, tester_path
+    from warp.daemon.latency_test import TesterHook, model_prediction, patch_geometry
+
+    try:
+        tester_path(o["latency_tester"])                  # bad options before anything starts
+    except DeviceError as err:
+        raise WarpError(err.where, err.what) from None
+    patch_geometry(display, o["tester_at"])
+    if not isinstance(o["seed"], int):
+        raise WarpError("--seed", f"must be an integer, got {o['seed']!r}")
+    model = model_prediction(o["pipeline"], o["headset"], list(o["set"]), o["tester_at"])
+    _log(f"warpd: model {model['pipeline']}: view latency {model['view_latency_ms']:.2f} ms at the {o['tester_at']} scan position")
+    try:
+        tester = open_tester(o["latency_tester"])
+    except DeviceError as err:
+        raise WarpError(err.where, err.what) from None
+    return TesterHook(tester, display, rng=np.random.default_rng(o["seed"]), at=o["tester_at"], model=model, log=_log)
 
 
 def demo_client(a: argparse.Namespace) -> int:

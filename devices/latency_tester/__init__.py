@@ -5,7 +5,7 @@
 - :mod:`devices.latency_tester.driver`: :class:`LatencyTester`, the threaded hidapi device path.
 """
 
-from devices.latency_tester.driver import LatencyTester, TesterNotFound, enumerate_testers, open_tester
+from devices.latency_tester.driver import LatencyTester, TesterNotFound, enumerate_testers, open_tester, tester_path
 from devices.latency_tester.procedure import BLACK, THRESHOLD, WHITE, LatencyProcedure, Measurement, TestResult, Timing
 from devices.latency_tester.protocol import (
     PRODUCT_ID,
@@ -32,5 +32,5 @@ __all__ = [
     "Samples", "ColorDetected", "TestStarted", "Button", "encode_configuration", "encode_calibrate",
     "encode_start_test", "encode_display", "decode_feature", "decode_input", "BLACK", "WHITE", "THRESHOLD",
     "Timing", "Measurement", "TestResult", "LatencyProcedure", "LatencyTester", "TesterNotFound",
-    "enumerate_testers", "open_tester",
+    "enumerate_testers", "open_tester", "tester_path",
 ]

@@ -19,7 +19,7 @@ from devices.errors import DeviceError
 from devices.latency_tester.protocol import PRODUCT_ID, VENDOR_ID, InputReport, ReportError, decode_input
 from devices.source import Clock
 
-__all__ = ["TesterNotFound", "LatencyTester", "enumerate_testers", "open_tester"]
+__all__ = ["TesterNotFound", "LatencyTester", "enumerate_testers", "open_tester", "tester_path"]
 
 
 class TesterNotFound(DeviceError):
@@ -132,9 +132,14 @@ class LatencyTester:
             self.failure = f"driver failed: {exc!r}"
 
 
-def open_tester(spec: str = "hid", *, device_factory: Callable[[], Any] | None = None, **options: Any) -> LatencyTester:
-    """``hid`` (the first tester) or ``hid:PATH`` (hidapi's path, see :func:`enumerate_testers`)."""
-    kind, sep, path = spec.partition(":")
+def tester_path(spec: str) -> str | None:
+    """The hidapi path of a tester spec: ``hid`` (None: the first tester found) or ``hid:PATH``."""
+    kind, sep, path = str(spec).partition(":")
     if kind != "hid" or (sep and not path):
         raise DeviceError("--latency-tester", f"expected hid or hid:PATH, got {spec!r}")
-    return LatencyTester(path or None, device_factory=device_factory, **options)
+    return path or None
+
+
+def open_tester(spec: str = "hid", *, device_factory: Callable[[], Any] | None = None, **options: Any) -> LatencyTester:
+    """``hid`` (the first tester) or ``hid:PATH`` (hidapi's path, see :func:`enumerate_testers`)."""
+    return LatencyTester(tester_path(spec), device_factory=device_factory, **options)

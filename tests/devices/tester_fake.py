@@ -11,7 +11,8 @@ host sent it, at tick k; "test started" (report 3) leaves at once and reaches th
 later; from tick k+1 on, each tick's calibrated sample is compared with the target (every channel
 within the threshold), and the first match sends "colour detected" (report 2, elapsed = that
 tick - k) ``in_ns`` later. ``photodiode(t_ns)`` is the panel's linear light at the tester, 0..1,
-at host time t; the sensor reads raw = 12 + 480 x that.
+at host times t (an int64 array: the pending ticks are read at once); the sensor reads raw =
+12 + 480 x that.
 
 ``FakeTesterBus(...).device`` is a device factory with hidapi's device methods. The clock is the
 real monotonic one: the daemon under test runs on it.
@@ -22,6 +23,8 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+
+import numpy as np
 
 __all__ = ["FakeTesterBus", "FakeTesterDevice", "report_color_detected", "report_test_started", "report_button",
            "report_samples", "parse_feature"]
@@ -98,17 +101,19 @@ class FakeTesterBus:
     def _tick_of(self, t_ns: int) -> int:
         return (t_ns - self.phase) // MS
 
-    def _raw(self, t_ns: int) -> float:
-        return 12.0 + 480.0 * float(self.photodiode(t_ns))
+    def _raw(self, t_ns) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t_ns, dtype=np.int64))
+        light = np.broadcast_to(np.asarray(self.photodiode(t), dtype=np.float64), t.shape)
+        return 12.0 + 480.0 * light
 
-    def _sample(self, t_ns: int) -> tuple[int, int, int]:
-        raw = self._raw(t_ns)
-        out = []
-        for c in range(3):
-            span = self.white[c] - self.black[c]
-            v = 255.0 / span * (raw - self.black[c]) if span > 0 and raw > self.black[c] else 0.0
-            out.append(int(min(255.0, v)))
-        return tuple(out)
+    def _samples(self, t_ns: np.ndarray) -> np.ndarray:
+        """(ticks, 3) calibrated samples, as calibrate.c computes them (truncated to integers)."""
+        raw = self._raw(t_ns)[:, None]
+        black, white = np.array(self.black), np.array(self.white)
+        span = white - black
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = np.where((span > 0) & (raw > black), 255.0 / span * (raw - black), 0.0)
+        return np.minimum(255.0, v).astype(np.int64)
 
     def _deliver(self, arrival: int, report: bytes) -> None:
         if self.junk:
@@ -123,7 +128,7 @@ class FakeTesterBus:
         if kind == "config":
             self.threshold = f["threshold"]
         elif kind == "calibrate":
-            raw = self._raw(at)
+            raw = float(self._raw(at)[0])
             for c, v in enumerate(f["color"]):
                 if v == 0:
                     self.black[c] = float(int(raw))
@@ -136,21 +141,27 @@ class FakeTesterBus:
             self._deliver(at + self.in_ns, report_test_started(f["command_id"], k, f["target"]))
 
     def _advance(self, now_ns: int) -> None:
-        """Run the detection over the ticks up to host time ``now_ns``."""
+        """Run the detection over the ticks up to host time ``now_ns`` (all pending ticks at once)."""
         t = self._test
-        while t is not None:
-            tick_ns = self.phase + t["next"] * MS
-            if tick_ns > now_ns:
-                return
-            s = self._sample(tick_ns)
-            if all(abs(s[c] - t["target"][c]) <= self.threshold[c] for c in range(3)):
-                elapsed = t["next"] - t["tick"]
-                self.detections.append({"command_id": t["command_id"], "tick_ns": tick_ns, "elapsed": elapsed,
-                                        "received_ns": t["received_ns"]})
-                self._deliver(tick_ns + self.in_ns, report_color_detected(t["command_id"], t["next"], elapsed, s, t["target"]))
-                self._test = t = None
-                return
-            t["next"] += 1
+        if t is None:
+            return
+        last = self._tick_of(now_ns)
+        if last < t["next"]:
+            return
+        ticks = np.arange(t["next"], last + 1)
+        samples = self._samples(self.phase + ticks * MS)
+        match = (np.abs(samples - np.array(t["target"])) <= np.array(self.threshold)).all(axis=1)
+        if not match.any():
+            t["next"] = last + 1
+            return
+        i = int(np.argmax(match))
+        tick, s = int(ticks[i]), tuple(int(v) for v in samples[i])
+        tick_ns = self.phase + tick * MS
+        elapsed = tick - t["tick"]
+        self.detections.append({"command_id": t["command_id"], "tick_ns": tick_ns, "elapsed": elapsed,
+                                "received_ns": t["received_ns"]})
+        self._deliver(tick_ns + self.in_ns, report_color_detected(t["command_id"], tick, elapsed, s, t["target"]))
+        self._test = None
 
     # -- what tests do
     def unplug(self) -> None:

@@ -33,6 +33,23 @@ IN_NS = 600_000
 LINE_NS = 120_000   # a DK2 scan line at 64 px per eye is 0.1 ms: the patch's half-switched point within one
 
 
+def _light_at(frames, t_ns):
+    """Mean light of the patch at the times ``t_ns`` (array): each pixel from the newest frame
+    already lit there (frames oldest first, each (photon times, light) per pixel; sample and hold)."""
+    t = np.atleast_1d(np.asarray(t_ns, dtype=np.int64))[:, None]
+    if not frames:
+        return np.zeros(t.shape[0])
+    value = np.zeros((t.shape[0], frames[0][0].size))
+    todo = np.ones(value.shape, bool)
+    for times, light in reversed(frames):
+        lit = todo & (times[None, :] <= t)
+        value[lit] = np.broadcast_to(light[None, :], value.shape)[lit]
+        todo &= ~lit
+        if not todo.any():
+            break
+    return value.mean(axis=1)
+
+
 class PhotodiodeSink:
     """A daemon sink that keeps, for the pixels of the patch, their linear light and photon time
     per refresh; ``photodiode(t)`` is the patch's mean light at host time t (sample and hold).
@@ -67,15 +84,9 @@ class PhotodiodeSink:
             del self.frames[:-64]
             self.written[refresh] = now
 
-    def photodiode(self, t_ns: int) -> float:
+    def photodiode(self, t_ns):
         with self.lock:
-            frames = list(self.frames)
-        if not frames:
-            return 0.0
-        value = np.zeros(frames[0][0].size)
-        for times, light in frames:          # oldest first: each pixel keeps the newest already lit
-            value = np.where(times <= t_ns, light, value)
-        return float(value.mean())
+            return _light_at(list(self.frames), t_ns)
 
     def close(self) -> None:
         pass
