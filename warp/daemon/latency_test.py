@@ -125,9 +125,14 @@ class TesterHook:
             if self._auto:
                 self._send(p.begin(now_ns))
         if self.tester.failure is not None:
+            line = f"latency tester: {self.tester.failure}"
             if p.running:
-                self._send(p.abort(f"latency tester: {self.tester.failure}"))
+                self._send(p.abort(line))
                 self._finish()
+            elif line not in self.errors:        # gone while idle: said once all the same
+                self.errors.append(line)
+                if self.log is not None:
+                    self.log(f"warpd: {line}; the display keeps refreshing")
             return None
         for arrival, report in self.tester.take():
             self._send(p.feed(report, arrival))
