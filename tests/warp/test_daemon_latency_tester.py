@@ -6,6 +6,7 @@ must recover the latency the daemon's own records imply; negative controls show 
 
 from __future__ import annotations
 
+import json
 import sys
 import tempfile
 import threading
@@ -17,6 +18,7 @@ import pytest
 
 from devices.latency_tester import Timing, open_tester
 from warp.color import srgb_to_linear
+from warp.protocol import MAX_STATS_BYTES
 from warp.context import create_context
 from warp.daemon import Daemon, ServeOptions, load_display
 from warp.daemon.latency_test import TesterHook as Hook
@@ -183,6 +185,10 @@ def test_the_tester_recovers_the_daemons_latency():
     assert t["difference"]["measured_minus_daemon_ms"] == pytest.approx(t["measured_ms"] - t["daemon"]["decision_to_photon_ms"], abs=1e-3)
     # the device was driven with LibOVR's reports only (no DFU), and the display kept refreshing
     assert {d[0] for _, d in bus.features} == {5, 7, 8, 9}
+    # warpd stats over the wire: the compact form fits the STATS payload's bound
+    wire = daemon.stats(last=75)
+    assert len(json.dumps(wire).encode()) < MAX_STATS_BYTES and "measurements" not in wire["latency_test"]["tests"][0]
+    assert wire["latency_test"]["tests"][0]["measured_ms"] == t["measured_ms"]
     assert stats["refreshes"] > 100
 
 

@@ -211,11 +211,17 @@ class TesterHook:
             text += f"; model {m['pipeline']} {m['view_latency_ms']:.2f} ms, difference {diff['measured_minus_model_ms']:+.2f}"
         return text
 
-    def stats(self) -> dict:
+    def stats(self, compact: bool = False) -> dict:
+        """``latency_test`` of the daemon's stats; ``compact`` (the wire's ``warpd stats``, whose
+        payload is bounded): the last test only, without its per-flip measurements."""
         p = self.procedure
-        return {"state": p.state, "error": self.errors[-1] if self.errors else None, "errors": list(self.errors),
+        tests = list(self.tests)
+        if compact:
+            tests = [{k: v for k, v in t.items() if k != "measurements"} for t in tests[-1:]]
+        return {"state": p.state, "error": self.errors[-1] if self.errors else None,
+                "errors": list(self.errors[-4:] if compact else self.errors),
                 "patch": {k: v for k, v in self.patch.items() if k != "rects"} | {"rects": {str(k): list(v) for k, v in self.patch["rects"].items()}},
-                "tests": list(self.tests), "stale_answers": p.stale, "tester": dict(self.tester.stats),
+                "tests": tests, "tests_completed": len(self.tests), "stale_answers": p.stale, "tester": dict(self.tester.stats),
                 "model": self.model}
 
     def close(self) -> None:

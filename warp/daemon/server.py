@@ -243,7 +243,7 @@ class Daemon(ClientService):
         c["tracker_samples"] = self._tracker_samples
         c["size"] = [self.spec.width_px, self.spec.height_px]
         if self.latency_test is not None:
-            c["latency_test"] = self.latency_test.stats()
+            c["latency_test"] = self.latency_test.stats(compact=last is not None)  # the wire's stats are small
         return summary(self.ring.rows(last), self.ring.lines(last), c)
 
     def write_stats(self) -> None:
