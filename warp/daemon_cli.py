@@ -210,8 +210,23 @@ def _table(s: dict) -> str:
             ("clients dropped (total)", s["clients_dropped"]),
             ("warp ms p50 / p99 / max", ms(s["warp_ms"])), ("wake jitter ms p50 / p99 / max", ms(s["wake_jitter_ms"])),
             ("pose-to-photon ms p50 / p99 / max", ms(s["pose_to_photon_ms"]))]
+    lt = s.get("latency_test")
+    if lt:
+        rows.append(("latency tester", _tester_cell(lt)))
     w = max(len(r[0]) for r in rows)
     return "warpd, last second\n" + "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
+
+
+def _tester_cell(lt: dict) -> str:
+    """The latency test in one cell: the last result (tester / daemon / model ms), else its state."""
+    if lt.get("error"):
+        return f"failed ({lt['state']})"
+    if not lt.get("tests"):
+        return lt["state"]
+    t = lt["tests"][-1]
+    d, m = t.get("daemon") or {}, t.get("model") or {}
+    return (f"{t['measured_ms']:.1f} ms / daemon {d.get('decision_to_photon_ms', float('nan')):.1f}"
+            f" / model {m.get('view_latency_ms', float('nan')):.1f}")
 
 
 def stats(a: argparse.Namespace) -> int:

@@ -189,6 +189,10 @@ def test_the_tester_recovers_the_daemons_latency():
     wire = daemon.stats(last=75)
     assert len(json.dumps(wire).encode()) < MAX_STATS_BYTES and "measurements" not in wire["latency_test"]["tests"][0]
     assert wire["latency_test"]["tests"][0]["measured_ms"] == t["measured_ms"]
+    from warp.daemon_cli import _table
+
+    row = [x for x in _table(wire).splitlines() if "latency tester" in x][0]
+    assert f"{t['measured_ms']:.1f} ms / daemon {t['daemon']['decision_to_photon_ms']:.1f} / model" in row and len(row) <= 80
     assert stats["refreshes"] > 100
 
 
