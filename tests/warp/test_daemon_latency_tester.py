@@ -231,3 +231,38 @@ def test_model_prediction_is_the_budgets_figure_at_the_position():
     assert m["pipeline"] == "warpd" and 5.0 < m["view_latency_ms"] < 40.0
     first = model_prediction("warpd", "dk2", SETS, "first")
     assert first["view_latency_ms"] < m["view_latency_ms"]       # scanned first, seen first
+
+
+@pytest.mark.parametrize("direction", ["top-to-bottom", "bottom-to-top", "left-to-right", "right-to-left"])
+@pytest.mark.parametrize("eyes", ["simultaneous", "sequential"])
+@pytest.mark.parametrize("at", ["first", "middle", "last"])
+def test_patch_covers_the_scan_positions_it_claims(direction, eyes, at):
+    display = load_display("dk2", [*SETS, f"scanout.direction={direction}", f"scanout.eyes={eyes}"])
+    g = patch_geometry(display, at)
+    spec = display.spec
+    scan = scanline_of(spec.width_px, spec.height_px, direction)
+    covered = set()
+    for e, (x, y, w, h) in g["rects"].items():
+        assert 0 <= x and x + w <= spec.width_px and 0 <= y and y + h <= spec.height_px
+        covered |= set((display.eye_offset(e) + scan[y:y + h, x:x + w]).ravel().tolist())
+    a, b = g["lines"]
+    assert covered == set(range(a, b)) and b - a == g["size_px"] and g["line"] == a + g["size_px"] // 2
+    want = {"first": 0, "middle": display.timing.lines // 2, "last": display.timing.lines - 1}[at]
+    assert a <= want < b
+
+
+def test_the_testers_button_starts_a_test():
+    display = load_display("dk2", SETS)
+    bus = FakeTesterBus(lambda t: 0.0)
+    hook = Hook(open_tester("hid", device_factory=bus.device), display, rng=np.random.default_rng(1), auto_start=False)
+    pressed = []
+
+    def stop_when(d):
+        if d.ring.count >= 20 and not pressed:
+            assert hook.procedure.state == "idle" and [r[0] for _, r in bus.features] == [5, 9]
+            bus.press_button()
+            pressed.append(d.ring.count)
+        return any(r[0] == 7 for _, r in bus.features)      # calibrating: the test runs
+
+    stats, daemon = _serve(display, hook, None, stop_when=stop_when, timeout_s=30)
+    assert pressed and stats["latency_test"]["state"] in ("calibrated_black", "settle_white")
