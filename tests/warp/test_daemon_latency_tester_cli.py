@@ -99,12 +99,14 @@ def test_serve_with_a_tester_reports_beside_the_daemon_and_the_model(capsys, mon
     d = t["daemon"]
     assert t["difference"]["measured_minus_daemon_ms"] == pytest.approx(t["measured_ms"] - d["decision_to_photon_ms"], abs=1e-3)
     assert t["difference"]["measured_minus_model_ms"] == pytest.approx(t["measured_ms"] - t["model"]["view_latency_ms"], abs=1e-3)
-    # the tester's figure is the daemon's flip-to-photon plus the instrument's (inbound USB 0.6 ms, the
-    # tick's quantisation) and this host's delay in reading "test started" (the fake knows when it was
-    # readable): never below the first, within a few ms (the exact check is test_daemon_latency_tester)
+    # the tester's figure is the daemon's flip-to-photon plus the instrument's terms (inbound USB 0.6 ms,
+    # the tick's quantisation), this host's delay in reading "test started" (the fake knows when it was
+    # readable) and, on a loaded machine, late refreshes: never below the inbound trip. The exact
+    # accounting, late refreshes included, is test_daemon_latency_tester's (its sink stamps each image).
     counted = [m for m in t["measurements"] if m["counted"]]
     host_delay = np.mean([m["round_trip_ms"] - (bus.started_at[m["command_id"]] - m["start_ns"]) / 1e6 for m in counted])
-    assert 0.6 <= t["difference"]["measured_minus_daemon_ms"] - host_delay <= 4.0, (t, host_delay)
+    assert t["difference"]["measured_minus_daemon_ms"] - host_delay >= 0.6, (t, host_delay)
+    assert all(m["elapsed_ms"] >= 1 for m in counted)       # the firmware counts from the tick after arrival
     lines = [x for x in err.splitlines() if x.startswith("warpd: latency tester ")]
     assert len(lines) == len(s["tests"]) and "daemon" in lines[0] and "model warpd" in lines[0]
 
