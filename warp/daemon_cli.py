@@ -15,7 +15,8 @@ from warp.errors import WarpError
 __all__ = ["serve", "demo_client", "stats", "parse_metrics_address", "SERVE_DEFAULTS"]
 
 SERVE_DEFAULTS = {"headset": "dk2", "tracker": "synthetic", "mode": "rotation", "continuous": 0, "predict": "velocity",
-                  "sink": "null", "pattern": None, "metrics": None, "frames": None, "stats_out": None, "socket": None, "set": []}
+                  "sink": "null", "pattern": None, "metrics": None, "frames": None, "stats_out": None, "socket": None, "set": [],
+                  "latency_tester": None, "tester_at": "middle", "pipeline": "warpd", "seed": 1}
 
 
 def _log(text: str) -> None:
@@ -100,6 +101,7 @@ def serve(a: argparse.Namespace) -> int:
     # ordinary priority and wake late under load; at the sizes a CPU renderer keeps up with they buy
     # nothing (bench/warpd_daemon.py). Set LP_NUM_THREADS yourself to override.
     os.environ.setdefault("LP_NUM_THREADS", "0")
+    hook = _latency_tester(o, display) if o["latency_tester"] else None
     ctx = create_context()
     tracker = sink = metrics = daemon = None
     try:
@@ -114,14 +116,18 @@ def serve(a: argparse.Namespace) -> int:
         opts = ServeOptions(socket_path, mode=o["mode"], bands=bands, predict=o["predict"], frames=o["frames"],
                             stats_out=stats_out, log=_log, realtime=bool(getattr(a, "realtime", False)),
                             pattern=o["pattern"])
-        daemon = Daemon(ctx, display, tracker, opts, sink=sink, head=head, metrics=metrics)
-        sink = None  # the daemon closes it
+        daemon = Daemon(ctx, display, tracker, opts, sink=sink, head=head, metrics=metrics, latency_test=hook)
+        sink = hook = None  # the daemon closes them
         stats = daemon.run()
         causes = ", ".join(f"{k} {v}" for k, v in stats["miss_causes"].items() if v)
         _log(f"warpd: {stats['refreshes']} refreshes, {stats['missed']} missed{f' ({causes})' if causes else ''}, "
              f"{stats['new_frames']} new frames, {stats['rewarped']} re-warped, {stats['faded']} faded, "
              f"{stats['clients_dropped']} clients dropped" + (f"; stats in {stats_out}" if stats_out else ""))
+        if daemon.latency_test is not None and not daemon.latency_test.tests and not daemon.latency_test.errors:
+            _log(f"warpd: latency tester: stopped before a test completed ({daemon.latency_test.procedure.state})")
     finally:
+        if hook is not None:
+            hook.close()
         if sink is not None:
             sink.close()
         if metrics is not None:
@@ -160,6 +166,31 @@ DEMO_THREADS = 1
 """llvmpipe rasteriser threads the demo client uses unless told (``--threads``, or
 LP_NUM_THREADS already set): one, so on a small machine the client does not take every core from
 the daemon it is meant to exercise."""
+
+
+def _latency_tester(o: dict, display):
+    """The latency-tester hook of ``--latency-tester``: the model's figure first (a child
+    process, ~1 s), then the device opened (a one-line error when absent)."""
+    import numpy as np
+
+    from devices.errors import DeviceError
+    from devices.latency_tester import open_tester, tester_path
+    from warp.daemon.latency_test import TesterHook, model_prediction, patch_geometry
+
+    try:
+        tester_path(o["latency_tester"])                  # bad options before anything starts
+    except DeviceError as err:
+        raise WarpError(err.where, err.what) from None
+    patch_geometry(display, o["tester_at"])
+    if not isinstance(o["seed"], int):
+        raise WarpError("--seed", f"must be an integer, got {o['seed']!r}")
+    model = model_prediction(o["pipeline"], o["headset"], list(o["set"]), o["tester_at"])
+    _log(f"warpd: model {model['pipeline']}: view latency {model['view_latency_ms']:.2f} ms at the {o['tester_at']} scan position")
+    try:
+        tester = open_tester(o["latency_tester"])
+    except DeviceError as err:
+        raise WarpError(err.where, err.what) from None
+    return TesterHook(tester, display, rng=np.random.default_rng(o["seed"]), at=o["tester_at"], model=model, log=_log)
 
 
 def demo_client(a: argparse.Namespace) -> int:
@@ -259,8 +290,23 @@ def _table(s: dict) -> str:
             ("clients dropped (total)", s["clients_dropped"]),
             ("warp ms p50 / p99 / max", ms(s["warp_ms"])), ("wake jitter ms p50 / p99 / max", ms(s["wake_jitter_ms"])),
             ("pose-to-photon ms p50 / p99 / max", ms(s["pose_to_photon_ms"]))]
+    lt = s.get("latency_test")
+    if lt:
+        rows.append(("latency tester", _tester_cell(lt)))
     w = max(len(r[0]) for r in rows)
     return "warpd, last second\n" + "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
+
+
+def _tester_cell(lt: dict) -> str:
+    """The latency test in one cell: the last result (tester / daemon / model ms), else its state."""
+    if lt.get("error"):
+        return f"failed ({lt['state']})"
+    if not lt.get("tests"):
+        return lt["state"]
+    t = lt["tests"][-1]
+    d, m = t.get("daemon") or {}, t.get("model") or {}
+    return (f"{t['measured_ms']:.1f} ms / daemon {d.get('decision_to_photon_ms', float('nan')):.1f}"
+            f" / model {m.get('view_latency_ms', float('nan')):.1f}")
 
 
 def stats(a: argparse.Namespace) -> int:

@@ -130,8 +130,10 @@ class _DaemonShow:
 class Daemon(ClientService):
     """The compositor daemon: ``run()`` serves until ``--frames`` refreshes or a signal."""
 
-    def __init__(self, ctx, display: VirtualDisplay, tracker, options: ServeOptions, sink=None, head=None, metrics=None, clock=time.monotonic_ns) -> None:
+    def __init__(self, ctx, display: VirtualDisplay, tracker, options: ServeOptions, sink=None, head=None, metrics=None, clock=time.monotonic_ns,
+                 latency_test=None) -> None:
         self.ctx, self.display, self.tracker, self.opt = ctx, display, tracker, options
+        self.latency_test = latency_test   # warp.daemon.latency_test.TesterHook (--latency-tester) or None
         self.sink, self.head, self.metrics, self.now = sink, head, metrics, clock
         d = display
         self.spec = d.spec
@@ -175,6 +177,7 @@ class Daemon(ClientService):
         self.sock: socket.socket | None = None
         self.clock: VsyncClock | None = None
         self._held_pose: tuple[int, Pose] | None = None
+        self._patch = None                 # the latency tester's patch colour this refresh (None: none)
         self._snap = None                  # the tracker snapshot the current refresh's pose came from
         self._tracker_samples = 0
         self.pose_ages = PoseAgeLog(options.ring)   # now - pose sample at each read (pose_age_ms)
@@ -255,6 +258,8 @@ class Daemon(ClientService):
             t.release()
         if self.sink is not None:
             self.sink.close()
+        if self.latency_test is not None:
+            self.latency_test.close()
 
     # -- statistics --------------------------------------------------------------------------------
     def stats(self, last: int | None = None) -> dict:
@@ -272,6 +277,8 @@ class Daemon(ClientService):
         c["tracker_samples"] = self._tracker_samples
         c["size"] = [self.spec.width_px, self.spec.height_px]
         c["pose_age_ms"] = self.pose_ages.summary(last)
+        if self.latency_test is not None:
+            c["latency_test"] = self.latency_test.stats(compact=last is not None)  # the wire's stats are small
         return summary(self.ring.rows(last), self.ring.lines(last), c)
 
     def write_stats(self) -> None:
@@ -422,12 +429,16 @@ class Daemon(ClientService):
         """One warp for the whole refresh at ``v`` (or a clear without a client frame); returns
         when the GPU was done (ns)."""
         self._begin_image(frame)
+        # latency-tester hook, before the warp: what the tester's patch shows (None: no patch)
+        self._patch = self.latency_test.before_warp(self.now()) if self.latency_test is not None else None
         if frame is None:
             for t in self.targets:
                 t.clear()
             self._samples[:] = self._poses_for([])[1]
         else:
             self._warp_all(frame, self._poses_for, v, v_next)
+        if self._patch is not None:
+            self.latency_test.draw(self.targets, self._patch)
         self.ctx.finish()
         return self.now()
 
@@ -436,13 +447,17 @@ class Daemon(ClientService):
         was done (ns)."""
         if b == 0:
             self._begin_image(frame)
+            self._patch = self.latency_test.before_warp(self.now()) if self.latency_test is not None else None
             for t in self.targets:
                 t.clear()
-        if frame is None:
-            if b == 0:
-                self._samples[:] = self._poses_for([])[1]
+        if frame is not None:
+            self._draw_band(frame, b, v, v_next, self._poses_for)
+        elif b == 0:
+            self._samples[:] = self._poses_for([])[1]
+        if self._patch is not None and b == self.opt.bands - 1:    # the tester's patch, after the last band
+            self.latency_test.draw(self.targets, self._patch)
+        if frame is None and self._patch is None:
             return self.now()
-        self._draw_band(frame, b, v, v_next, self._poses_for)
         self.ctx.finish()
         return self.now()
 
@@ -553,6 +568,8 @@ class Daemon(ClientService):
             pixels = img.pixels if img.pixels is not None else np.zeros((self.spec.height_px, 2 * self.spec.width_px, 4), np.uint8)
             self.sink.write(self.ring.count, v, pixels)
         self.ring.add(row, p2p)
+        if self.latency_test is not None:  # latency-tester hook, after: the refresh and its photon time at the patch
+            self.latency_test.after_refresh(row, int(self._photon(v, v_next, self.latency_test.line)), img.done)
         if self.metrics is not None:
             self.metrics.refresh(row, p2p)
 
