@@ -182,7 +182,7 @@ def test_bad_empirical_csv_names_the_line(cli, tmp_path, data, line_no, what):
     (("budget", "vsync", "--frames", "0"), "--frames: must be >= 1"),
     (("budget", "vsync", "--frames", "ten"), "vr-latency budget: argument --frames"),
     (("budget", "vsync", "--json", "--markdown"), "vr-latency budget: argument --markdown"),
-    (("frobnicate",), "vr-latency: argument command"),
+    (("frobnicate",), "vr-latency: argument COMMAND"),
     (("budget", "vsync", "--frames", "99999999999"),
      "--frames: 99999999999 refreshes would need ~3.73e+03 GiB of memory at 129 lines each; at most 1000000"),
     # measured as it runs, a long run at every line is no longer refused (memory is per chunk);

@@ -25,12 +25,16 @@ SMALL = ["--set", "display.width_px=64", "--set", "display.height_px=72"]
 class ServeProcess:
     """``python -m warp serve`` with a private socket and stats file under ``tmp``."""
 
-    def __init__(self, tmp: Path, *args: str, frames: int | None = None, sock: Path | None = None) -> None:
+    def __init__(self, tmp: Path, *args: str, frames: int | None = None, sock: Path | None = None,
+                 prelude: str | None = None) -> None:
+        """``prelude``: Python run in the daemon's process before ``warpd serve`` (a test's patch)."""
         self.tmp = Path(tmp)
         self.tmp.mkdir(parents=True, exist_ok=True)
         self.sock = Path(sock) if sock is not None else self.tmp / "run" / "warpd.sock"
         self.stats_path = self.tmp / "stats.json"
-        cmd = [sys.executable, "-m", "warp", "serve", "--socket", str(self.sock), "--stats-out", str(self.stats_path), *SMALL, *args]
+        entry = ["-m", "warp"] if prelude is None else \
+            ["-c", f"{prelude}\nimport sys\nfrom warp.cli import main\nsys.exit(main(sys.argv[1:]))"]
+        cmd = [sys.executable, *entry, "serve", "--socket", str(self.sock), "--stats-out", str(self.stats_path), *SMALL, *args]
         if frames is not None:
             cmd += ["--frames", str(frames)]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

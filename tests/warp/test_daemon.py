@@ -359,8 +359,8 @@ def test_continuous_bands_sample_the_pose_as_the_beam_goes(tmp_path):
             pass
     assert d.wait() == 0, d.stderr
     s, r = d.stats(), d.records()
-    assert s["bands"] == 4 and s["refreshes"] == 200 and s["new_frames"] > 0
-    shown = r["frame"] >= 0
+    shown = r["frame"] >= 0            # vsyncs showing a client frame (new, re-warped, or partly late)
+    assert s["bands"] == 4 and s["refreshes"] == 200 and shown.sum() > 20
     # one pose sample for the whole refresh would give the panel's mean photon time minus the
     # first band's sample; sampling band by band must come out well below it. Ideal 4 bands save
     # 3/8 of the active scan (~5 ms at 75 Hz), less each band's own lead; measured 2.2-3.1 ms on

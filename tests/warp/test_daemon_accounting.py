@@ -17,7 +17,7 @@ from warp.client import WarpClient, request_stats
 from warp.pacing import VsyncClock, frame_pacer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from daemon_helpers import InProcessDaemon, run_client, submit_frames  # noqa: E402
+from daemon_helpers import InProcessDaemon, ServeProcess, run_client, submit_frames  # noqa: E402
 
 SLOW_EVERY = 25
 SETS = ["display.width_px=32", "display.height_px=36", "display.refresh_hz=30"]
@@ -202,27 +202,29 @@ def test_a_daemon_run_replays_through_the_pacer_exactly(tmp_path, broken):
 def _wake_to_display(tmp_path, work_ms: float, old_estimate: bool = False) -> tuple[float, float]:
     """(median wake-to-display of a client with ``work_ms`` of work, its prediction: the client's
     own frame time (the work and its calls to the daemon) + the compositor's budget + its margin +
-    the client margin + vsync-to-display), ms."""
-    def prepare(d):
-        if old_estimate:
-            d._client_woke = lambda grant: grant.issued_ns
-    d = InProcessDaemon(tmp_path, frames=100_000, sets=SETS, prepare=prepare).start()
+    the client margin + vsync-to-display), ms. The daemon is ``warpd serve`` in its own process,
+    as a user runs it (in the test's process it would share the interpreter with the suite)."""
+    import os
+
+    from warp.daemon import load_display
+
+    prelude = ("import warp.daemon.clients as c\n"
+               "c.ClientService._client_woke = lambda self, grant: grant.issued_ns") if old_estimate else None
+    d = ServeProcess(tmp_path, *[x for s in SETS for x in ("--set", s)], prelude=prelude).wait_ready()
     try:
         got = run_client(d.sock, 90, work_ms)
         comp_ms = request_stats(d.sock)["comp_time_ms"]
     finally:
-        d.daemon.request_stop("test")
-        d.join()
-    import os
-
-    period_ms = d.display.period_ns / 1e6
+        d.stop()
+    display = load_display("dk2", SETS)
+    period_ms = display.period_ns / 1e6
     # the premise: the loop has slack to answer the client's requests at once. A budget that fills
     # the period (the warp itself too slow: this machine overloaded) leaves it one poll a refresh,
     # and each of the client's four requests then waits a refresh: its measured work is not its work
     assert comp_ms + 1.0 < period_ms / 2, (f"the compositor budget ({comp_ms} ms) leaves no slack in the {period_ms:.1f} ms "
                                            f"period: the machine is overloaded (load {os.getloadavg()[0]:.1f}), nothing to measure")
-    timing, c = d.display.timing, d.daemon.clock
-    to_display_ms = (timing.photon_ns(c.time(1), c.time(2), timing.lines // 2) - c.time(1)) / 1e6
+    timing, period = display.timing, int(round(display.period_ns))
+    to_display_ms = (timing.photon_ns(period, 2 * period, timing.lines // 2) - period) / 1e6
     w2d = float(np.median([g[0] for g in got[-40:]])) / 1e6
     # the client's frame time as the client itself measures it (its work plus its four calls to
     # the daemon: locate, acquire, release, end frame), not as the daemon does
