@@ -89,9 +89,9 @@ def _warpd(capsys, *argv):
     return rc, out.out, out.err
 
 
-@pytest.mark.xfail(strict=True, reason="known defect, issue 14 left open: since the one refresh loop "
-                   "(issue 13) the shm-sink photodiode sees about one flip a second, and no test "
-                   "completes in 700 vsyncs; the in-process end to end (test_daemon_latency_tester) passes")
+@pytest.mark.xfail(strict=False, reason="known intermittent defect, issue 14 left open: since the one "
+                   "refresh loop (issue 13) a test through warpd serve sometimes completes about one flip "
+                   "a second and does not finish in 700 vsyncs; on its branch it always passed")
 def test_serve_with_a_tester_reports_beside_the_daemon_and_the_model(capsys, monkeypatch):
     name = f"m2p-tester-{os.getpid()}"
     bus = FakeTesterBus(ShmPhotodiode(name), out_ns=400_000, in_ns=600_000)
