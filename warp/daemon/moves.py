@@ -82,19 +82,9 @@ _KEYS = {"amp_deg": (0.1, 90.0), "every_s": (0.2, 60.0), "move_ms": (10.0, 2000.
 
 def parse_moves(spec: str) -> MovesHead:
     """``moves:amp_deg=20,every_s=0.77,move_ms=150,rate_hz=1000`` → MovesHead (WarpError naming the key)."""
-    values: dict[str, float] = {}
-    for part in filter(None, (p.strip() for p in spec.partition(":")[2].split(","))):
-        key, sep, raw = part.partition("=")
-        if not sep or key not in _KEYS:
-            raise WarpError(f"--tracker {spec}", f"expected key=value with keys {', '.join(_KEYS)}, got {part!r}")
-        try:
-            v = float(raw)
-        except ValueError:
-            raise WarpError(f"--tracker {spec}", f"{key} must be a number, got {raw!r}") from None
-        lo, hi = _KEYS[key]
-        if not (math.isfinite(v) and lo <= v <= hi):
-            raise WarpError(f"--tracker {spec}", f"{key} must be in [{lo:g}, {hi:g}], got {raw}")
-        values[key] = v
+    from warp.daemon.spec import parse_spec_values
+
+    values = parse_spec_values(spec, _KEYS)
     head = MovesHead(**values)
     if head.move_ms * 1e-3 >= head.every_s:
         raise WarpError(f"--tracker {spec}", "move_ms must be shorter than every_s")

@@ -21,6 +21,7 @@ import numpy as np
 
 from configs.headsets import sample_period_ns
 from devices.pose import Pose
+from warp.daemon.spec import parse_spec_values
 from devices.samples import PoseSample
 from devices.source import SourceBase
 from devices.sources import open_source
@@ -74,20 +75,7 @@ _KEYS = {"yaw_deg": (0.0, 180.0), "hz": (0.0, 100.0), "rate_hz": (1.0, 10000.0),
 
 def parse_synthetic(spec: str) -> SyntheticHead:
     """``synthetic:yaw_deg=20,hz=0.5,rate_hz=1000`` → SyntheticHead (WarpError naming the key)."""
-    body = spec.partition(":")[2]
-    values: dict[str, float] = {}
-    for part in filter(None, (p.strip() for p in body.split(","))):
-        key, sep, raw = part.partition("=")
-        if not sep or key not in _KEYS:
-            raise WarpError(f"--tracker {spec}", f"expected key=value with keys {', '.join(_KEYS)}, got {part!r}")
-        try:
-            v = float(raw)
-        except ValueError:
-            raise WarpError(f"--tracker {spec}", f"{key} must be a number, got {raw!r}") from None
-        lo, hi = _KEYS[key]
-        if not (math.isfinite(v) and lo <= v <= hi):
-            raise WarpError(f"--tracker {spec}", f"{key} must be in [{lo:g}, {hi:g}], got {raw}")
-        values[key] = v
+    values = parse_spec_values(spec, _KEYS)
     return SyntheticHead(**values)
 
 
