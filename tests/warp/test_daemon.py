@@ -208,7 +208,12 @@ def test_connect_disconnect_cycles_leak_nothing(tmp_path):
 def test_sigterm_during_a_frame(tmp_path):
     d = ServeProcess(tmp_path).wait_ready()
     c = WarpClient.connect(d.sock)
-    submit_frames(c, 3)
+    # frames until the panel has shown one (a loaded machine may miss the first few): then the
+    # daemon is mid-stream, not starting up, when the signal comes
+    for _ in range(300):
+        submit_frames(c, 1)
+        if c.stats()["new_frames"] >= 1:
+            break
     c.wait_frame()
     i = c.acquire()                  # mid-frame: an image acquired, not ended
     assert d.stop(signal.SIGTERM) == 0, d.stderr

@@ -2,7 +2,9 @@
 rig whose photodiode reads the daemon's actual output (its sink) at one spot of the panel and
 whose gyro is the daemon's synthetic head; measure-rig must recover, within 1 ms, the latency
 the daemon's own records imply for that spot: from each movement's onset to the first refresh
-whose pose sample follows it, to that refresh's photon time at the photodiode's scanline."""
+whose pose sample follows it, to that refresh's photon time at the photodiode's scanline (for a
+movement whose crossing refresh lies within the photodiode's noise of the threshold: within a
+refresh)."""
 
 from __future__ import annotations
 
@@ -105,23 +107,32 @@ def test_measure_rig_recovers_the_latency_the_daemon_records_imply(tmp_path, gl_
     # threshold, closed form), the first refresh whose pose sample follows it, that refresh's
     # photon time at the photodiode's line
     t0 = (t[0] // 1000) * 1000                                   # the rig's clock, 0 at its first sample
-    implied = []
+    implied, margin_deg = [], []
     for m in a.motion_onsets_ns:
         onset = head.onset_ns(int(m + t0), a.threshold)
         k = int(np.flatnonzero(rows["pose_sample"] >= onset)[0])
         implied.append(photon[k] - onset)
+        # how far that refresh's pose is past the threshold, and the refresh before it short of
+        # it: the head's angle there against its angle at the onset (closed form)
+        at = head.yaw_deg(onset)
+        margin_deg.append(min(abs(head.yaw_deg(int(rows["pose_sample"][j])) - at) for j in (k - 1, k)))
         assert abs((m + t0) - onset) < 0.5e6                     # the gyro's onset is the head's
     implied = np.asarray(implied, dtype=np.float64)
-    measured, expected = stats_ms(a.latencies_ns), stats_ms(implied)
     diff = (a.latencies_ns - implied) / 1e6
-    print("measured - implied per event (ms):", np.round(diff, 2))
+    # a refresh whose angle is within the photodiode's noise and rounding (three ADC counts) of the
+    # threshold may or may not read as crossing it: there the onset is that refresh's photon time,
+    # the one before or after, or (the crossing rule's midpoint of a signal flickering across the level)
+    # between them. Which events those are follows from the records, not from the result.
+    count_deg = RIG_SPAN_DEG / 1000.0                            # one ADC count: 1/1000 of the span
+    clear = np.asarray(margin_deg) > 3 * count_deg
+    print("measured - implied per event (ms):", np.round(diff, 2), "clear:", clear.astype(int))
     print("implied (ms):", np.round(implied / 1e6, 2), "missed refreshes:", int(rows["missed"].sum()), "of", rows.size)
-    assert abs(measured["mean"] - expected["mean"]) < 1.0, (measured, expected)
-    assert abs(np.median(diff)) < 1.0
-    # event by event: within 1 ms, except where a refresh showed an angle within the photodiode's
-    # noise of the threshold (then which refresh crossed it is a coin toss: off by up to a
-    # refresh); at most one event in eight
-    assert np.sum(np.abs(diff) > 1.0) <= max(1, diff.size // 8), diff
+    assert clear.sum() >= 4, margin_deg                         # enough events to hold to 1 ms
+    assert np.all(np.abs(diff[clear]) < 1.0), diff
+    assert abs(diff[clear].mean()) < 1.0
+    period_ms = display.period_ns / 1e6
+    assert np.all(np.abs(diff[~clear]) < period_ms + 1.0), diff
+    measured = stats_ms(a.latencies_ns)
     # negative control: the same records read to the vsync instead of the photon time at the
     # photodiode's line are told apart (the check can fail)
     to_vsync = [rows["vsync"][int(np.flatnonzero(rows["pose_sample"] >= head.onset_ns(int(m + t0), a.threshold))[0])]
