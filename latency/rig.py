@@ -238,21 +238,22 @@ def read_serial(url: str, seconds: float, recorder: Recorder, *, baudrate: int =
     number = 0
     try:
         buf = b""
+        pending: list[bytes] = []            # whole lines read, not yet looked at
         while elapsed_us < seconds * 1e6:
-            try:
-                chunk = port.readline()
-            except serial.SerialException as err:
-                raise LatencyError(where, f"read failed after {len(rows)} samples: {err}") from None
-            if not chunk:
-                raise LatencyError(where, f"the rig stopped sending: no line for {timeout_s:g} s after {len(rows)} samples")
-            buf += chunk
-            if not buf.endswith(b"\n"):
-                if len(buf) > 256:
+            if not pending:
+                if len(buf) > 256:            # the lines before it were read and kept first
                     raise LatencyError(where, f"garbage: {len(buf)} bytes without a line end after {len(rows)} samples")
-                continue                      # a line cut by the port's timeout: wait for the rest
+                try:                          # what has arrived (at least a byte, or the timeout)
+                    chunk = port.read(max(1, port.in_waiting))
+                except serial.SerialException as err:
+                    raise LatencyError(where, f"read failed after {len(rows)} samples: {err}") from None
+                if not chunk:
+                    raise LatencyError(where, f"the rig stopped sending: no line for {timeout_s:g} s after {len(rows)} samples")
+                *pending, buf = (buf + chunk).split(b"\n")
+                pending.reverse()
+                continue
             number += 1
-            line = buf.decode("utf-8", errors="replace").strip()
-            buf = b""
+            line = pending.pop().decode("utf-8", errors="replace").strip()
             recorder.write(line)
             if not line or line.startswith("#"):
                 continue

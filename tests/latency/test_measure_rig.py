@@ -152,14 +152,17 @@ def pty_pair():
 
 def _send(fd: int, data: bytes, chunk: int = 4096, pause_s: float = 0.001, after_s: float = 0.3) -> threading.Thread:
     """Write ``data`` to the pty's master from a thread, starting ``after_s`` from now (once the
-    command has opened the port: pyserial's open flushes what came before)."""
+    command has opened the port: pyserial's open flushes what came before), until it is all
+    written or the thread's ``stop`` is set."""
     os.set_blocking(fd, False)   # a reader that stopped early must not leave this thread blocked
+
+    stop = threading.Event()
 
     def run():
         time.sleep(after_s)
         deadline = time.monotonic() + 60
         i = 0
-        while i < len(data) and time.monotonic() < deadline:
+        while i < len(data) and time.monotonic() < deadline and not stop.is_set():
             try:
                 i += os.write(fd, data[i:i + chunk])
             except BlockingIOError:
@@ -167,6 +170,7 @@ def _send(fd: int, data: bytes, chunk: int = 4096, pause_s: float = 0.001, after
             time.sleep(pause_s)
 
     t = threading.Thread(target=run, daemon=True)
+    t.stop = stop              # set it once the reader is done: what it did not read is not sent
     t.start()
     return t
 
@@ -182,6 +186,7 @@ def test_over_a_pty_with_a_cut_first_line_and_record(recording, pty_pair, tmp_pa
     writer = _send(master, data)
     rc, out, err = cli("measure-rig", f"serial:{name}", "--seconds", "6", "--record", str(rec_path), "--json",
                        "--timeout", "5")
+    writer.stop.set()
     writer.join()
     assert rc == 0, err
     j = json.loads(out)

@@ -51,12 +51,19 @@ def _shown_unfaded(c: WarpClient, name: str, w: int, h: int, seq: int, img: np.n
 
     Under load the refresh two after the last frame can come past the warp-age limit (40 ms), and
     the daemon fades the image towards black (warp.limits): such a refresh (its brightest pixel
-    dimmer than the image's) says nothing about the warp, so the frames are sent again."""
+    dimmer than the image's; the fade ramps along the scan, so along some rows or columns) says
+    nothing about the warp, so the frames are sent again."""
+    red = int(img[..., 0].max()) - 2                      # the stripes' red is the same everywhere
     for _ in range(attempts):
         _submit(c, (img, img), views_for)
         seq, shown = _shown(name, 2 * w, h, seq)
         seq, shown = _shown(name, 2 * w, h, seq + 2)      # a refresh after the last frame
-        if int(shown[..., :3].max()) >= int(img[..., :3].max()) - 2:
+        # every row and every column of each eye (but an eighth of it at its sides, where a
+        # render turned 5 degrees leaves up to 6 pixels of 64 outside the client's image) as red
+        # as the image somewhere
+        m = w // 8
+        eyes = [shown[:, e * w + m:(e + 1) * w - m, 0].astype(int) for e in range(2)]
+        if all(min(r.max(axis=0).min(), r.max(axis=1).min()) >= red for r in eyes):
             return seq, shown
     raise AssertionError(f"every one of {attempts} refreshes after the frames was faded")
 
@@ -142,7 +149,7 @@ def test_frames_reach_the_compositor_without_a_copy_on_the_socket(tmp_path):
             c.release(i)
     finally:
         d.stop()
-    assert d.stats()["new_frames"] >= 1
+    assert (d.records()["frame"] >= 0).any()          # the frames were shown (new, or late: repeats)
 
 
 def test_window_depth_is_the_inverse_of_the_daemons_conversion():
@@ -178,7 +185,8 @@ def test_depth_frames_and_head_locked_quads(tmp_path):
     finally:
         d.stop()
     s = d.stats()
-    assert s["new_frames"] >= 1 and s["clients_dropped"] == 0
+    # frames were shown (under load each may have been late, and shown as a repeat of it)
+    assert (d.records()["frame"] >= 0).any() and s["clients_dropped"] == 0
 
 
 def test_a_depth_mode_refuses_frames_without_depth(tmp_path):

@@ -254,17 +254,23 @@ def test_serial_garbage_and_silence(tmp_path):
 
         rng = random.Random(3)
         chunks = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40))) + teapot(k % 256) for k in range(100)]
-        d = ServeProcess(tmp_path, "--tracker", f"serial:{name}?framing=teapot", frames=200).wait_ready()
-        for chunk in chunks:        # garbage between valid frames, then silence
-            os.write(master, chunk)
+        d = ServeProcess(tmp_path, "--tracker", f"serial:{name}?framing=teapot").wait_ready()
+        # garbage between valid frames (again, should the tracker open its port after the first
+        # ones: opening a port drops what came before) until the daemon has read 60, then silence
+        # until its driver times out; each wait bounded
+        end, k = time.monotonic() + 60, 0
+        while time.monotonic() < end and (k % 100 or request_stats(d.sock)["tracker_samples"] < 60):
+            os.write(master, chunks[k % 100])
+            k += 1
             time.sleep(0.005)
-        assert d.wait() == 0, d.stderr
+        while time.monotonic() < end and request_stats(d.sock).get("tracker_error") is None:
+            time.sleep(0.05)
+        assert d.stop(signal.SIGTERM) == 0, d.stderr
     finally:
         os.close(master)
         os.close(slave)
     s = d.stats()
-    assert s["refreshes"] == 200
-    assert s["tracker_samples"] > 50                  # the frames among the garbage were read
+    assert s["tracker_samples"] >= 60                 # the frames among the garbage were read
     assert 0 < s["tracker_stale_refreshes"] <= s["refreshes"]   # then the silence was noticed (once a refresh),
     assert "no complete teapot frame" in s["tracker_error"]  # and the driver's timeout said why
 

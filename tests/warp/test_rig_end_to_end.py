@@ -107,11 +107,19 @@ def test_measure_rig_recovers_the_latency_the_daemon_records_imply(tmp_path, gl_
     # threshold, closed form), the first refresh whose pose sample follows it, that refresh's
     # photon time at the photodiode's line
     t0 = (t[0] // 1000) * 1000                                   # the rig's clock, 0 at its first sample
-    implied, margin_deg = [], []
+    implied, margin_deg, span = [], [], []
+    sample = rows["pose_sample"]                                 # one value per image shown
     for m in a.motion_onsets_ns:
         onset = head.onset_ns(int(m + t0), a.threshold)
-        k = int(np.flatnonzero(rows["pose_sample"] >= onset)[0])
+        k = int(np.flatnonzero(sample >= onset)[0])
         implied.append(photon[k] - onset)
+        # the photons from the first showing of the image before refresh k's to the first showing
+        # of the image after it: where an onset on either side of the threshold can read
+        first = k - 1
+        while first > 0 and sample[first - 1] == sample[k - 1]:
+            first -= 1
+        after = k + int(np.argmax(sample[k:] != sample[k]))
+        span.append((photon[first] - onset, photon[after] - onset))
         # how far that refresh's pose is past the threshold, and the refresh before it short of
         # it: the head's angle there against its angle at the onset (closed form)
         at = head.yaw_deg(onset)
@@ -121,8 +129,8 @@ def test_measure_rig_recovers_the_latency_the_daemon_records_imply(tmp_path, gl_
     diff = (a.latencies_ns - implied) / 1e6
     # a refresh whose angle is within the photodiode's noise and rounding (three ADC counts) of the
     # threshold may or may not read as crossing it: there the onset is that refresh's photon time,
-    # the one before or after, or (the crossing rule's midpoint of a signal flickering across the level)
-    # between them. Which events those are follows from the records, not from the result.
+    # the image's before or after it, or (the crossing rule's midpoint of a signal flickering
+    # across the level) between them. Which events those are follows from the records.
     count_deg = RIG_SPAN_DEG / 1000.0                            # one ADC count: 1/1000 of the span
     clear = np.asarray(margin_deg) > 3 * count_deg
     print("measured - implied per event (ms):", np.round(diff, 2), "clear:", clear.astype(int))
@@ -130,8 +138,8 @@ def test_measure_rig_recovers_the_latency_the_daemon_records_imply(tmp_path, gl_
     assert clear.sum() >= 4, margin_deg                         # enough events to hold to 1 ms
     assert np.all(np.abs(diff[clear]) < 1.0), diff
     assert abs(diff[clear].mean()) < 1.0
-    period_ms = display.period_ns / 1e6
-    assert np.all(np.abs(diff[~clear]) < period_ms + 1.0), diff
+    for lat, (lo, hi), ok in zip(a.latencies_ns, span, clear):
+        assert ok or lo - 1e6 < lat < hi + 1e6, (lat, lo, hi)
     measured = stats_ms(a.latencies_ns)
     # negative control: the same records read to the vsync instead of the photon time at the
     # photodiode's line are told apart (the check can fail)
