@@ -103,9 +103,10 @@ class Panel:
     refresh's (skipped vsyncs are repeats)."""
 
     def __init__(self) -> None:
-        self.front: Image | None = None      # the image on screen
-        self.late: Image | None = None       # complete after its vsync: on screen from the next one
+        self.front: Image | None = None      # the newest complete image
+        self.late: Image | None = None       # complete after its vsync: the newest from its done time
         self.last_n: int | None = None
+        self.shown_frame = -1                # the client frame at the last vsync recorded
         self._skip_cause = OTHER
 
     def _advance(self, t_ns: int) -> None:
@@ -122,9 +123,12 @@ class Panel:
             for k in range(self.last_n + 1, n):
                 self._advance(clock.time(k))
                 out.append(self._repeat(k, self._skip_cause))
+        if out:
+            self.shown_frame = out[-1][2].frame
         self._advance(clock.time(n))
         if image.kind in (NEW, REWARP):   # new: a client frame the panel did not show before
-            image.kind = NEW if self.front is None or self.front.frame != image.frame else REWARP
+            # (a late image this one supersedes before its first scanout was never shown)
+            image.kind = NEW if self.shown_frame != image.frame else REWARP
         if late_lines is None or not late_lines.any():
             self.front, self.late = image, None
             out.append((n, image.kind, image, image.samples, -1))
@@ -136,6 +140,7 @@ class Panel:
             out.append((n, REPEAT, shown, samples, cause))
             self.late = image
             self._skip_cause = cause
+        self.shown_frame = out[-1][2].frame
         self.last_n = n
         return out
 
