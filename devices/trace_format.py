@@ -13,6 +13,7 @@ Every error names the file and line: ``TraceError("FILE:LINE", "what")``.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from dataclasses import dataclass, field
@@ -146,6 +147,9 @@ def parse_float_rows(path: str, body: list[tuple[int, str]], ncols: int, sep: st
     nan_from: value columns from this index on may be NaN (optional data missing in that row).
     """
     req = ncols - 1 if nan_from is None else nan_from
+    fast = _parse_rows_at_once(body, ncols, sep, time_col, int_time, req)
+    if fast is not None:
+        return fast
     times = np.empty(len(body), dtype=np.int64 if int_time else np.float64)
     vals = np.empty((len(body), ncols - 1), dtype=np.float64)
     lines = np.empty(len(body), dtype=np.int64)
@@ -174,6 +178,33 @@ def parse_float_rows(path: str, body: list[tuple[int, str]], ncols: int, sep: st
             raise TraceError(f"{path}:{lineno}", f"timestamp out of range: {tv[:30]!r} (|t| at most {unit})")
         lines[k] = lineno
     return times, vals, lines
+
+
+def _parse_rows_at_once(body: list[tuple[int, str]], ncols: int, sep: str | None, time_col: int, int_time: bool,
+                        req: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """:func:`parse_float_rows` in one numpy conversion, for input every row of which is good;
+    None where any row is not (the row-by-row parse then names it) or when a field is written in
+    a form only Python's own int/float read."""
+    if not body:
+        return None
+    text = "\n".join(t for _, t in body)
+    try:                      # numpy's C reader; any row it cannot read falls back
+        cells = np.loadtxt(io.StringIO(text), delimiter=sep, comments=None, dtype=np.float64, ndmin=2)
+        if cells.shape != (len(body), ncols):
+            return None
+        times = (np.loadtxt(io.StringIO(text), delimiter=sep, comments=None, dtype=np.int64, usecols=time_col, ndmin=1)
+                 if int_time else cells[:, time_col].copy())
+    except (ValueError, OverflowError):
+        return None
+    vals = np.delete(cells, time_col, axis=1)
+    if not np.isfinite(vals[:, :req]).all() or np.isinf(vals[:, req:]).any():
+        return None
+    if int_time:
+        if times.min() < -MAX_TIME_NS or times.max() > MAX_TIME_NS:   # (abs of int64's least overflows)
+            return None
+    elif not np.isfinite(times).all() or np.abs(times).max() > MAX_TIME_S:
+        return None
+    return times, vals, np.fromiter((n for n, _ in body), dtype=np.int64, count=len(body))
 
 
 def _body_lines(text: str, skip: int) -> list[tuple[int, str]]:

@@ -175,3 +175,26 @@ def test_npz_with_nan_rows_is_refused(tmp_path: Path) -> None:
     with pytest.raises(TraceError) as exc:
         load_trace(tmp_path / "n.npz")
     assert exc.value.what.startswith("row 3: non-finite")
+
+
+@pytest.mark.parametrize("name", ["head/mmsys18-user1-quaternion.txt", "imu/xio-fusion-sensor_data.csv"])
+def test_the_shipped_traces_read_the_same_at_once_and_row_by_row(name, monkeypatch):
+    """The one-conversion fast path gives what the row-by-row parse gives, to the bit."""
+    import devices.trace_format as tf
+
+    path = Path(__file__).resolve().parents[2] / "data" / name
+    calls = []
+    fast = tf._parse_rows_at_once
+    def recorded(*a):
+        out = fast(*a)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr(tf, "_parse_rows_at_once", recorded)
+    at_once = load_trace(path)
+    monkeypatch.setattr(tf, "_parse_rows_at_once", lambda *a: None)
+    by_row = load_trace(path)
+    assert calls and all(calls)                    # the fast path read every row itself
+    assert np.array_equal(at_once.lines, by_row.lines)
+    for col in at_once.data.dtype.names:
+        assert np.array_equal(at_once.data[col], by_row.data[col], equal_nan=True), col
