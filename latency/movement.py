@@ -279,13 +279,13 @@ def load_config(pipeline: str | Path | PipelineConfig, headset: str | None = Non
     return load_pipeline(str(pipeline), headset=headset, sets=[*sets, "report.lines=3"], seed=seed)
 
 
-def movement(pipeline: str | Path | PipelineConfig, trace: str | Path | TraceInput, *, predict: str = "none",
+def movement(pipeline: str | Path | PipelineConfig, trace: str | Path | TraceInput, *, predict: str | None = None,
              headset: str | None = None, sets: Sequence[str] = (), seed: int | None = None,
              start_s: float = 0.0, seconds: float | None = None, rule: OnsetRule = OnsetRule(),
              progress: Callable[[float], None] | None = None) -> Movement:
     """Replay ``trace`` through ``pipeline`` (closed loop, :func:`latency.registration.registration`)
-    and measure the onset and effective latency of every movement onset at the middle line.
-    Raises LatencyError (one line) on bad input, and when the trace has no movement onset
+    and measure the onset and effective latency of every movement onset at the middle line
+    (``predict`` None: the pipeline's ``run.predict``). Raises LatencyError (one line) on bad input, and when the trace has no movement onset
     (``where``: the trace)."""
     rule.check()
     cfg = load_config(pipeline, headset, sets, seed)
@@ -322,7 +322,7 @@ def movement(pipeline: str | Path | PipelineConfig, trace: str | Path | TraceInp
     eff = effective_latencies(ti, used, photon, display, rule.window_ms)
     p, m = photon - photon[0], measured - photon[0]
     model = distribution(m, p)
-    return Movement(pipeline=cfg.name, cfg=cfg, predictor=predict, trace=ti.path, rule=rule,
+    return Movement(pipeline=cfg.name, cfg=cfg, predictor=res.predictor, trace=ti.path, rule=rule,
                     scan_position=position, view_latency_ms=res.view_latency_ms["middle"]["mean"],
                     model_ms=model, onset_ns=used.t_ns, onset_latency_ns=lat, effective_ns=eff,
                     since_ms=tuple(float(s) for s in SINCE_MS), found=len(found),

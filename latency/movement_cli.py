@@ -59,9 +59,10 @@ def add_parser(sub, formatter: type, common: Callable[..., None], epilog: Callab
                    help="pipeline name or TOML file (default: the article's twelve)")
     r.add_argument("--trace", required=True, metavar="FILE",
                    help="head trace: any format vr-trace reads (IMU traces through m2p's fusion)")
-    r.add_argument("--predict", default="none", metavar="MODE[,MODE]",
+    r.add_argument("--predict", default=None, metavar="MODE[,MODE]",
                    help=f"predictors, comma-separated, each a strategy with every pipeline: "
-                        f"{', '.join(PREDICTORS)} (default none)")
+                        f"{', '.join(PREDICTORS)} (default: each pipeline's run.predict, "
+                        f"none unless it says)")
     r.add_argument("--start", type=float, default=0.0, metavar="S",
                    help="start of the stretch replayed, s from the trace's first sample (default 0)")
     r.add_argument("--seconds", type=float, metavar="S", help="length of the stretch replayed, s (default: to the end)")
@@ -85,7 +86,10 @@ def add_parser(sub, formatter: type, common: Callable[..., None], epilog: Callab
     return r
 
 
-def _predictors(text: str) -> list[str]:
+def _predictors(text: str | None) -> list[str | None]:
+    """The --predict list; [None] (each pipeline's own run.predict) when not given."""
+    if text is None:
+        return [None]
     names = [x.strip() for x in text.split(",") if x.strip()]
     bad = [x for x in names if x not in PREDICTORS]
     if not names or bad:

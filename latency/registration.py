@@ -312,6 +312,7 @@ class Result:
         out = {
             "pipeline": self.pipeline,
             "headset": self.cfg.headset,
+            "predictor": self.predictor,
             "scan": {"direction": self.cfg.scanout.direction, "first_edge": first_edge, "last_edge": last_edge},
             "registration_error_deg": self.error_deg,
             "registration_error_px": self.error_px,
@@ -335,7 +336,7 @@ def _columns(positions: np.ndarray) -> dict[str, int]:
 
 
 def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | TraceInput, *, headset: str | None = None,
-                 predict: str = "none", start_s: float = 0.0, seconds: float | None = None, sets: Sequence[str] = (),
+                 predict: str | None = None, start_s: float = 0.0, seconds: float | None = None, sets: Sequence[str] = (),
                  seed: int | None = None, keep_lines: bool | None = None,
                  progress: Callable[[float], None] | None = None,
                  on_chunk: Callable[[Loop, Chunk], None] | None = None) -> Result:
@@ -344,17 +345,19 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
 
     ``pipeline``: a shipped name (``timewarp``, ``carmack/vsync``), a TOML file, or a loaded
     config (then ``headset``, ``sets`` and ``seed`` must be left out; its run.frames is replaced).
-    ``trace``: any trace ``vr-trace`` reads, a Trace, or a TraceInput. ``predict``: ``none``,
-    ``constant-velocity`` or ``constant-acceleration``. ``start_s``/``seconds``: the stretch of
+    ``trace``: any trace ``vr-trace`` reads, a Trace, or a TraceInput. ``predict``: one of
+    :data:`~latency.trace_input.PREDICTORS`, None: the pipeline's ``run.predict``. ``start_s``/``seconds``: the stretch of
     the trace (seconds from its first sample; default the whole trace). ``on_chunk``: called
     with every analysed chunk (the renderer uses it). Raises LatencyError (one line) on bad input.
     """
-    if predict not in PREDICTORS:
+    if predict is not None and predict not in PREDICTORS:
         raise LatencyError("--predict", f"unknown predictor {predict!r}; choose one of {', '.join(PREDICTORS)}")
     if isinstance(pipeline, PipelineConfig):
         base = pipeline
     else:
         base = load_pipeline(pipeline, headset=headset, sets=list(sets), seed=seed)
+    if predict is None:
+        predict = str(base.values.get("run.predict", "none"))
     noise = float(base.values.get("sensor.noise_deg", 0.0) or 0.0)
     ti = trace if isinstance(trace, TraceInput) else load_input(trace, noise_deg=noise, seed=base.seed)
     start_ns, span_ns = run_span(ti, start_s, seconds)

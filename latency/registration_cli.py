@@ -54,8 +54,9 @@ def add_parser(sub, formatter: type, common: Callable[..., None], epilog: Callab
     r.add_argument("pipelines", nargs="*", metavar="PIPELINE", help="pipeline name or TOML file (default: the article's twelve)")
     r.add_argument("--trace", required=True, metavar="FILE",
                    help="head trace: any format vr-trace reads (pose traces as they are, IMU traces through m2p's fusion)")
-    r.add_argument("--predict", default="none", choices=tuple(PREDICTORS), metavar="MODE",
-                   help=f"predict each sensor read to the photon time it aims at: {', '.join(PREDICTORS)} (default none)")
+    r.add_argument("--predict", default=None, choices=tuple(PREDICTORS), metavar="MODE",
+                   help=f"predict each sensor read to the photon time it aims at: {', '.join(PREDICTORS)} "
+                        f"(default: the pipeline's run.predict, none unless it says)")
     r.add_argument("--start", type=float, default=0.0, metavar="S", help="start of the stretch replayed, seconds from the trace's first sample (default 0)")
     r.add_argument("--seconds", type=float, metavar="S", help="length of the stretch replayed, seconds (default: to the trace's end)")
     common(r, frames=False)
@@ -116,14 +117,19 @@ def _title(results: list[Result], sets: list[str]) -> str:
     r = results[0]
     over = f", {' '.join(sets)}" if sets else ""
     head = r.cfg.headset or "the pipelines' own displays"
-    return (f"Registration error on {r.trace} ({r.start_s:.1f}–{r.end_s:.1f} s), {head}, predictor {r.predictor}{over}; "
+    preds = sorted({x.predictor for x in results})
+    pred = f"predictor {preds[0]}" if len(preds) == 1 else "each pipeline's own predictor"
+    return (f"Registration error on {r.trace} ({r.start_s:.1f}–{r.end_s:.1f} s), {head}, {pred}{over}; "
             f"{r.px_per_deg:.1f} px/° at the centre{' (assumed 90° fov)' if r.px_assumed else ''}")
 
 
 def report_json(results: list[Result], sets: list[str]) -> dict:
-    """The ``--json`` object."""
+    """The ``--json`` object (``predictor``: the one every pipeline used, None when they differ:
+    each pipeline's object names its own)."""
     r = results[0]
-    return {"trace": r.trace, "span_s": [round(r.start_s, 6), round(r.end_s, 6)], "predictor": r.predictor,
+    preds = {x.predictor for x in results}
+    return {"trace": r.trace, "span_s": [round(r.start_s, 6), round(r.end_s, 6)],
+            "predictor": r.predictor if len(preds) == 1 else None,
             "headset": r.cfg.headset, "overrides": list(sets), "positions": list(POSITIONS),
             "pipelines": [x.to_json() for x in results]}
 

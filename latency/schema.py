@@ -34,6 +34,7 @@ _PIPELINE: dict[str, Key] = {
     "run.frames": _K("int", 240, "refreshes", "Displayed refreshes measured (after the warm-up); `--frames` overrides it.", minimum=1),
     "run.warmup_frames": _K("int", 12, "refreshes", "Refreshes simulated and discarded before measuring, so the pipeline is full.", minimum=0, maximum=100_000, why="more is no warm-up; the records of every refresh stay in memory"),
     "run.seed": _K("int", 1, "-", "Seed of the run's one random generator; `--seed` overrides it.", minimum=0),
+    "run.predict": _K("str", "none", "-", "The predictor the closed loop (`registration`, `movement`, a sweep with a trace) gives each sensor read of this pipeline: `pose-history` is the compositor daemon's own; `--predict` overrides it.", choices=("none", "constant-velocity", "constant-acceleration", "pose-history")),
     "report.lines": _K("lines", 129, "scanlines", "Scanlines measured per refresh, evenly spaced from the first to the last (odd, so there is a middle one), or `\"all\"`: every line of the panel.", minimum=3, maximum=32_769, why="both eyes of a 16384-line panel, plus one"),
     # cpu
     "cpu.threads": _K("int", 1, "threads", "1: simulation and render on one thread; 2: render on its own thread, one frame behind.", choices=("1", "2")),

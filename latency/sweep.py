@@ -82,7 +82,7 @@ class Registration:
 
     trace: str
     path: str
-    predict: str
+    predict: str | None               # None: each pipeline's own run.predict
     start_s: float
     seconds: float | None
     span_s: float                     # the stretch's length (seconds, or to the trace's end)
@@ -130,7 +130,9 @@ class Point:
         r = self.registration
         if r is None:
             return None
-        parts = ["vr-latency registration", self.pipeline, "--trace", r.trace, "--predict", r.predict]
+        parts = ["vr-latency registration", self.pipeline, "--trace", r.trace]
+        if r.predict is not None:
+            parts += ["--predict", r.predict]
         if self.headset:
             parts += ["--headset", self.headset]
         for s in self.sets():
@@ -295,8 +297,8 @@ def _registration(path: str, table: dict[str, Any]) -> Registration | None:
     trace = table["trace"]
     if not isinstance(trace, str) or not trace:
         raise LatencyError(f"{path}: trace", f"must be a head trace file name (a string), got {trace!r}")
-    predict = table.get("predict", "none")
-    if predict not in PREDICTORS:
+    predict = table.get("predict")
+    if predict is not None and predict not in PREDICTORS:
         raise LatencyError(f"{path}: predict", f"unknown predictor {predict!r}; choose one of {', '.join(PREDICTORS)}")
     start = table.get("start", 0.0)
     if not _num(start) or start < 0:

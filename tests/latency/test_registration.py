@@ -156,3 +156,21 @@ def test_the_daemon_pipeline_predicts_with_the_daemons_own_code(monkeypatch) -> 
                         lambda q, w, dt: bounded(q, w, dt, max_extrapolation_ns=1_000_000))
     _, short = _run("warpd", trace, predict="pose-history")
     assert short["error"].mean() > cv["error"].mean() + 0.05
+
+
+def test_a_pipeline_names_its_own_predictor_and_predict_overrides_it() -> None:
+    """warpd's pipeline predicts as the daemon does (``run.predict = "pose-history"``): without
+    ``predict`` the closed loop uses it, to the bit what ``predict="pose-history"`` gives; ``none``
+    (the negative control) differs, and a pipeline that says nothing predicts nothing."""
+    from latency.schema import SCHEMA
+    from latency.trace_input import PREDICTORS
+
+    assert set(SCHEMA["run.predict"].choices) == set(PREDICTORS)
+    trace = turn(100.0, seconds=0.6)
+    own = registration("warpd", trace)
+    named = registration("warpd", trace, predict="pose-history")
+    none = registration("warpd", trace, predict="none")
+    assert own.predictor == named.predictor == "pose-history" and none.predictor == "none"
+    assert own.error_deg == named.error_deg
+    assert none.error_deg["all"]["p99"] > 2 * own.error_deg["all"]["p99"]
+    assert registration("carmack/timewarp", trace).predictor == "none"
