@@ -25,7 +25,7 @@ from warp.pacing import DisplayTiming, panel_timing, period_ns
 
 __all__ = [
     "PipelineConfig", "SensorConfig", "CpuConfig", "InputConfig", "GpuConfig", "PresentConfig",
-    "WarpConfig", "DisplayConfig", "ScanoutConfig", "ArticleRef", "load_pipeline", "parse_set",
+    "WarpConfig", "DisplayConfig", "ScanoutConfig", "StreamConfig", "ArticleRef", "load_pipeline", "parse_set",
     "MAX_FRAMES", "MAX_MEMORY_BYTES", "MAX_RATE_HZ", "MIN_RATE_HZ", "memory_estimate", "CHUNK_CELLS",
 ]
 
@@ -152,6 +152,36 @@ class ScanoutConfig:
 
 
 @dataclass(frozen=True)
+class StreamConfig:
+    """A streamed pipeline's server, encoder, network, decoder and client (latency/streaming.py):
+    durations as distributions of ns, bitrates in bit/s. The client compositor's timing is in
+    :attr:`PipelineConfig.warp` (a late warp once per refresh: ``client.lead_ms``,
+    ``client.compositor_ms``); what it does to the pose is ``client_warp``."""
+
+    server_warp: str
+    server_compositor: DistSpec
+    encoder: DistSpec
+    slices: int
+    bitrate_bps: float
+    one_way: DistSpec
+    bandwidth_bps: float
+    loss: float
+    on_loss: str
+    decoder: DistSpec
+    client_warp: str
+    max_warp_ns: int
+    on_stale: str
+
+    def frame_bits(self, refresh_hz: Fraction) -> float:
+        """Bits one frame carries: the bitrate over the frame rate."""
+        return self.bitrate_bps / float(refresh_hz)
+
+    def serialise_ns(self, refresh_hz: Fraction) -> int:
+        """Time (ns) one slice takes on the link: its share of a frame's bits over the bandwidth."""
+        return int(round(self.frame_bits(refresh_hz) / self.slices / self.bandwidth_bps * 1e9))
+
+
+@dataclass(frozen=True)
 class PipelineConfig:
     """A validated pipeline, every time in integer ns; ``values`` holds the merged config (human units)."""
 
@@ -172,6 +202,7 @@ class PipelineConfig:
     display: DisplayConfig
     scanout: ScanoutConfig
     values: dict[str, Any] = field(repr=False, default_factory=dict)
+    stream: StreamConfig | None = None      # a streamed pipeline (stream.enabled); None: local
 
     @property
     def scan_lines(self) -> int:
@@ -319,6 +350,10 @@ def _check_values(src: _Sources) -> dict[str, Any]:
     return values
 
 
+STREAM_SECTIONS = ("stream", "server", "encoder", "network", "decoder", "client")
+"""The sections of a streamed pipeline's keys (docs/streaming.md)."""
+
+
 def _check_pairs(v: dict[str, Any], src: _Sources, period_ns: float) -> None:
     """Step 3: values that must agree with each other (durations shorter than the frame period,
     options that need another), blaming whichever of the pair came from the later source."""
@@ -338,6 +373,18 @@ def _check_pairs(v: dict[str, Any], src: _Sources, period_ns: float) -> None:
         shorter_than_period("warp.lead_ms", _ns(v["warp.lead_ms"]))
     if v["cpu.render_offset_ms"] > 0 and v["cpu.threads"] != 2:
         raise LatencyConfigError(src.at("cpu.render_offset_ms"), "the render thread's offset needs cpu.threads = 2")
+    stream_keys = [k for k in src.flat if k.split(".", 1)[0] in STREAM_SECTIONS and k != "stream.enabled"]
+    if stream_keys and not v["stream.enabled"]:
+        raise LatencyConfigError(src.at(stream_keys[0]), "is a streamed pipeline's key: add stream.enabled = true")
+    if v["stream.enabled"]:
+        if v["warp.mode"] != "none":
+            raise LatencyConfigError(src.at("warp.mode"), "a streamed pipeline's compositors are server.warp and "
+                                     "client.warp: leave warp.mode = \"none\"")
+        shorter_than_period("client.lead_ms", _ns(v["client.lead_ms"]))
+        if v["encoder.bitrate_mbps"] >= v["network.bandwidth_mbps"]:
+            late = "encoder.bitrate_mbps" if src.rank("encoder.bitrate_mbps") >= src.rank("network.bandwidth_mbps") else "network.bandwidth_mbps"
+            raise LatencyConfigError(src.at(late), f"the video ({v['encoder.bitrate_mbps']:g} Mbit/s) must take less than the "
+                                     f"link's bandwidth ({v['network.bandwidth_mbps']:g} Mbit/s), or frames queue without end")
     if v["warp.mode"] == "none" and v["present.mode"] == "immediate" and v["gpu.count"] > 1:
         raise LatencyConfigError(src.at("gpu.count"), "alternate frame rendering needs present.mode = \"vsync\"")
 
@@ -366,6 +413,18 @@ def _build(v: dict[str, Any], src: _Sources, refresh: Fraction) -> PipelineConfi
     rate = v["sensor.rate_hz"]
     poll = v["sensor.transport_poll_hz"]
     lead = v["input.late_lead_ms"]
+    view = v["input.view"]
+    warp = WarpConfig(v["warp.mode"], _ns(v["warp.lead_ms"]), v["warp.duration_ms"], v["warp.interpolate_scanlines"], v["warp.bands"], v["warp.pacer"])
+    stream = None
+    if v["stream.enabled"]:
+        stream = StreamConfig(v["server.warp"], v["server.compositor_ms"], v["encoder.ms"], v["encoder.slices"],
+                              v["encoder.bitrate_mbps"] * 1e6, v["network.one_way_ms"], v["network.bandwidth_mbps"] * 1e6,
+                              v["network.loss"], v["network.on_loss"], v["decoder.ms"], v["client.warp"],
+                              _ns(v["client.max_warp_ms"]), v["client.on_stale"])
+        # the client compositor runs once per refresh like a late warp (latency/streaming.py)
+        warp = WarpConfig("late", _ns(v["client.lead_ms"]), v["client.compositor_ms"], False, 1, "fixed")
+        if v["server.warp"] == "view-bypass" and view == "simulation":
+            view = "render"
     return PipelineConfig(
         name=v["name"] or src.path.stem,
         path=src.where,
@@ -377,14 +436,15 @@ def _build(v: dict[str, Any], src: _Sources, refresh: Fraction) -> PipelineConfi
         lines=0 if v["report.lines"] == "all" else v["report.lines"],
         sensor=SensorConfig(None if rate == "ideal" else rate, _ns(v["sensor.jitter_ms"]), _ns(v["sensor.filter_delay_ms"]), None if poll == "none" else poll, v["sensor.os_delay_ms"]),
         cpu=CpuConfig(v["cpu.threads"], v["cpu.pacing"], v["cpu.input_ms"], v["cpu.simulation_ms"], v["cpu.render_ms"], v["cpu.render_start"], _ns(v["cpu.render_offset_ms"])),
-        input=InputConfig(v["input.view"], None if lead == "off" else _ns(lead)),
+        input=InputConfig(view, None if lead == "off" else _ns(lead)),
         gpu=GpuConfig(v["gpu.draw_ms"], v["gpu.start"], _ns(v["gpu.stream_lag_ms"]), v["gpu.buffered_frames"], v["gpu.sync_after_swap"], v["gpu.count"]),
         present=PresentConfig(v["present.mode"], v["present.swap_chain"]),
-        warp=WarpConfig(v["warp.mode"], _ns(v["warp.lead_ms"]), v["warp.duration_ms"], v["warp.interpolate_scanlines"], v["warp.bands"], v["warp.pacer"]),
+        warp=warp,
         display=DisplayConfig(refresh, v["display.width_px"], v["display.height_px"], v["display.fov_deg"], _ns(v["display.processing_ms"]),
                               v["display.buffered_frames"], _ns(v["display.switching_ms"]), v["display.persistence"], _ns(v["display.illumination_ms"])),
         scanout=ScanoutConfig(v["scanout.direction"], v["scanout.eyes"], _ns(v["scanout.vblank_ms"])),
         values={k: (x.kind if isinstance(x, DistSpec) else x) for k, x in v.items()},
+        stream=stream,
     )
 
 

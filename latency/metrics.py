@@ -35,7 +35,10 @@ from latency.shown import Showing, Shown, scan_positions
 
 __all__ = ["Budget", "Figures", "Series", "Accumulator", "measure", "run_budget", "STAGES", "POSITIONS", "scan_picks", "stats"]
 
-STAGES = ("sensor", "input", "simulation", "render", "gpu", "warp", "wait", "scanout", "display")
+STAGES = ("sensor", "uplink", "input", "simulation", "render", "gpu", "server_compositor", "encoder", "downlink",
+          "decoder", "decoder_queue", "warp", "wait", "scanout", "display")
+"""The stages of the path from a sensor sample to the photons, in order; a run reports those it
+has (the streamed ones, uplink to decoder_queue, only streamed pipelines: docs/streaming.md)."""
 POSITIONS = ("first", "middle", "last", "all")
 """The first, middle and last sampled line along the scan, and every sampled line."""
 
@@ -227,6 +230,8 @@ class Figures:
     warps_missed: int
     busy_wait_ns: float
     head: Budget | None = None
+    #: a streamed run's ALVR statistics and counts (:meth:`latency.streaming.StreamTap.result`)
+    stream: dict | None = None
 
 
 PLOT_BANDS = 8
@@ -411,6 +416,12 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
         frame_parts, frame_done = _frame_stages(log)
         parts = {name: frame_parts[name][fr] for name in STAGES}
         parts["wait"] = parts["wait"] + (seg - frame_done[fr])
+    elif cfg.stream is not None and cfg.stream.client_warp == "none":
+        from latency.streaming import unwarped_parts     # the view is the frame's: its whole path
+        frame_parts, frame_done = _frame_stages(log)
+        parts = {name: frame_parts[name][fr] for name in STAGES}
+        parts["_cursor"] = frame_done[fr]
+        parts = unwarped_parts(log, rows(sh.warp), fr, seg, parts)
     else:
         w = rows(sh.warp)
         w_start, w_end = log.warp_array("start")[w], log.warp_array("end")[w]
@@ -475,8 +486,10 @@ def run_budget(cfg: PipelineConfig, progress: Callable[[float], None] | None = N
     figures as ``measure(cfg, simulate(cfg)).figures()``.
     ``on_chunk(budget, frame_base, first_refresh)`` sees each chunk's arrays before they go;
     ``bands``: also the view latency per group of lines (``Figures.bands``, for ``--plot``)."""
-    model = Model(cfg)
+    from latency.streaming import StreamTap, model_for
+    model = model_for(cfg)
     log, clock = model.log, model.clock
+    tap = StreamTap(cfg) if cfg.stream is not None else None
     pos = scan_positions(cfg)
     acc = Accumulator(cfg, pos.size, bands=bands)
     chunk = chunk or max(1, CHUNK_CELLS // pos.size)
@@ -492,6 +505,8 @@ def run_budget(cfg: PipelineConfig, progress: Callable[[float], None] | None = N
         b = _budget(cfg, win, sh, 0)
         acc.warps_missed += showing.missed(n, m - n)
         acc.add(b, log.frame_base)
+        if tap is not None:
+            tap.chunk(b, log.frame_base, n)
         if on_chunk is not None:
             on_chunk(b, log.frame_base, n)
         if first_budget is None:        # nothing dropped yet: ids are ids, the log is whole so far
@@ -507,4 +522,7 @@ def run_budget(cfg: PipelineConfig, progress: Callable[[float], None] | None = N
         if progress is not None:
             progress((m - w0) / cfg.frames)
         n = m
-    return acc.figures(head=first_budget)
+    figures = acc.figures(head=first_budget)
+    if tap is not None:
+        figures.stream = tap.result()
+    return figures

@@ -372,5 +372,6 @@ class _ModelShow:
 
 
 def simulate(cfg: PipelineConfig, progress: Callable[[float], None] | None = None) -> EventLog:
-    """Simulate ``cfg`` with its seed; returns the event log."""
-    return Model(cfg).run(progress)
+    """Simulate ``cfg`` with its seed; returns the event log (a streamed pipeline's too)."""
+    from latency.streaming import model_for
+    return model_for(cfg).run(progress)

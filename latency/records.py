@@ -56,6 +56,23 @@ class FrameRecord:
     action_measured: int = -1
     view_read: int = -1
     view_measured: int = -1
+    # streamed pipelines only (latency/streaming.py): the client time the view's pose left the
+    # client; the game's own view sample (before a server time warp replaced it); the server
+    # compositor, encoder, link (first slice sent, last slice in), decoder; lost: 1 when skipped
+    view_sent: int = -1
+    game_read: int = -1
+    game_sent: int = -1
+    game_measured: int = -1
+    sc_start: int = -1
+    sc_end: int = -1
+    enc_start: int = -1
+    enc_end: int = -1
+    net_start: int = -1
+    net_end: int = -1
+    dec_start: int = -1
+    dec_end: int = -1
+    lost: int = 0
+    retransmits: int = 0
 
 
 @dataclass(slots=True)
@@ -73,6 +90,8 @@ class WarpRecord:
     deadline: int
     frame: int
     on_time: bool
+    #: a streamed client's warp of a frame older than client.max_warp_ms: 0 no, 1 held, 2 clamped, 3 black
+    stale: int = 0
 
 
 FRAME_FIELDS = tuple(f.name for f in fields(FrameRecord))

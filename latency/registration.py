@@ -49,6 +49,7 @@ from devices.trace_format import Trace
 from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
 from latency.pipeline import Model
+from latency.streaming import model_for
 from latency.metrics import Series
 from latency.quantiles import Quantiles
 from latency.records import EventLog, no_cyclic_gc
@@ -364,7 +365,7 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
         cfg = replace(base, frames=frames)
     else:
         cfg = load_pipeline(pipeline, headset=headset, sets=list(sets), seed=seed, frames=frames)
-    log = Model(cfg).run(progress=progress)
+    log = model_for(cfg).run(progress=progress)
     clock = VsyncClock(cfg.display.refresh_hz)
     # the stretch starts with the oldest sample the first measured refresh needs (its frame's
     # view sample, less the samples a velocity estimate differences): nothing before it is read

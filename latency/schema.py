@@ -63,6 +63,23 @@ _PIPELINE: dict[str, Key] = {
     "warp.duration_ms": _K("dist", 1.0, "ms", "W: time one warp (or one band) takes; a warp that ends after its deadline is not shown (the previous image repeats).", positive=True),
     "warp.interpolate_scanlines": _K("bool", False, "-", "Per-scanline interpolation between a top and a bottom warp matrix predicted from the same sample; it corrects the shear, not the sample age, so view latency is unchanged.", ),
     "warp.bands": _K("int", 16, "bands", "Continuous warp: bands per refresh, each warped with the newest sensor sample.", minimum=1, maximum=1024, why="one simulated warp per band per refresh"),
+    # streaming (latency/streaming.py, docs/streaming.md): a server renders, a network carries, a client warps
+    "stream.enabled": _K("bool", False, "-", "A streamed pipeline: the cpu, input and gpu sections are the server's game; the `server`, `encoder`, `network`, `decoder` and `client` sections apply, and the `warp` section must stay `none` (the client's compositor is `client.*`)."),
+    "server.warp": _K("str", "none", "-", "The server compositor before encoding: `none`; `view-bypass`: the game's view is sampled again at render start (as `input.view = \"render\"`); `timewarp`: the frame is warped to the newest pose the server has when its compositor starts.", choices=("none", "view-bypass", "timewarp")),
+    "server.compositor_ms": _K("dist", 1.0, "ms", "Server compositor time of one frame (queued in frame order; ALVR's `server_compositor` adds the queueing).", positive=True),
+    "encoder.ms": _K("dist", 5.0, "ms", "Encoder time of one whole frame (queued in frame order).", positive=True),
+    "encoder.slices": _K("int", 1, "slices", "1: the whole frame is encoded, sent and decoded as one; N: in N slices, each leaving the encoder (and the link, and the decoder) as soon as it is done, each taking 1/N of the frame's times.", minimum=1, maximum=64, why="no encoder cuts a frame finer"),
+    "encoder.bitrate_mbps": _K("float", 100.0, "Mbit/s", "Video bitrate: each frame carries bitrate / refresh rate bits.", positive=True, maximum=100_000.0, why="100 Gbit/s: faster than any link"),
+    "network.one_way_ms": _K("dist", 2.0, "ms", "One-way network delay, drawn for each pose going up (each server read) and each frame coming down (all its slices)."),
+    "network.bandwidth_mbps": _K("float", 1000.0, "Mbit/s", "Link throughput: each frame or slice takes its bits / bandwidth to serialise, one after the other (frames arrive in order).", positive=True, maximum=100_000.0, why="100 Gbit/s: faster than any link"),
+    "network.loss": _K("float", 0.0, "-", "Probability that a slice (a whole frame when `encoder.slices = 1`) is lost on the way down.", minimum=0.0, maximum=0.5, why="a link losing more carries no video"),
+    "network.on_loss": _K("str", "retransmit", "-", "A lost slice: `retransmit` (it arrives a round trip plus its serialisation later, and may be lost again) or `skip` (its frame is never decoded: the client re-warps the last one).", choices=("retransmit", "skip")),
+    "decoder.ms": _K("dist", 3.0, "ms", "Decoder time of one whole frame (1/N of it per slice; queued in order).", positive=True),
+    "client.warp": _K("str", "rotation", "-", "The client compositor: `none` (shows the newest decoded frame as rendered), `rotation` (re-warps it to the newest local head pose), `depth` (positional; for timing and orientation the same as `rotation`).", choices=("none", "rotation", "depth")),
+    "client.max_warp_ms": _K("float", 35.0, "ms", "The farthest a client warp reaches: a frame whose view sample is older than this at the refresh's first photon is shown as `client.on_stale` says (the article: \"30 or 40 milliseconds\").", positive=True),
+    "client.on_stale": _K("str", "clamp", "-", "A frame older than `client.max_warp_ms` (client warp on): `hold` (the previous image stays), `clamp` (warped no further than the limit, `warp.limits.limit_pose`), or `black`.", choices=("hold", "clamp", "black")),
+    "client.compositor_ms": _K("dist", 1.0, "ms", "Client compositor time per refresh (ALVR's `client_compositor`).", positive=True),
+    "client.lead_ms": _K("float", 3.0, "ms", "The client compositor starts this long before each vsync and takes the newest decoded frame.", positive=True),
 }
 
 # The headset sections' keys (configs.headsets, shared with warp/) in their documented places:
