@@ -159,6 +159,7 @@ class StreamConfig:
     ``client.compositor_ms``); what it does to the pose is ``client_warp``."""
 
     server_warp: str
+    phase_ns: int
     server_compositor: DistSpec
     encoder: DistSpec
     slices: int
@@ -381,6 +382,7 @@ def _check_pairs(v: dict[str, Any], src: _Sources, period_ns: float) -> None:
             raise LatencyConfigError(src.at("warp.mode"), "a streamed pipeline's compositors are server.warp and "
                                      "client.warp: leave warp.mode = \"none\"")
         shorter_than_period("client.lead_ms", _ns(v["client.lead_ms"]))
+        shorter_than_period("server.phase_ms", _ns(v["server.phase_ms"]))
         if v["encoder.bitrate_mbps"] >= v["network.bandwidth_mbps"]:
             late = "encoder.bitrate_mbps" if src.rank("encoder.bitrate_mbps") >= src.rank("network.bandwidth_mbps") else "network.bandwidth_mbps"
             raise LatencyConfigError(src.at(late), f"the video ({v['encoder.bitrate_mbps']:g} Mbit/s) must take less than the "
@@ -417,7 +419,7 @@ def _build(v: dict[str, Any], src: _Sources, refresh: Fraction) -> PipelineConfi
     warp = WarpConfig(v["warp.mode"], _ns(v["warp.lead_ms"]), v["warp.duration_ms"], v["warp.interpolate_scanlines"], v["warp.bands"], v["warp.pacer"])
     stream = None
     if v["stream.enabled"]:
-        stream = StreamConfig(v["server.warp"], v["server.compositor_ms"], v["encoder.ms"], v["encoder.slices"],
+        stream = StreamConfig(v["server.warp"], _ns(v["server.phase_ms"]), v["server.compositor_ms"], v["encoder.ms"], v["encoder.slices"],
                               v["encoder.bitrate_mbps"] * 1e6, v["network.one_way_ms"], v["network.bandwidth_mbps"] * 1e6,
                               v["network.loss"], v["network.on_loss"], v["decoder.ms"], v["client.warp"],
                               _ns(v["client.max_warp_ms"]), v["client.on_stale"])

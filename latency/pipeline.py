@@ -48,6 +48,7 @@ class Model:
         self.rng = rng if rng is not None else np.random.default_rng(cfg.seed)
         self.env = simpy.Environment()
         self.clock = VsyncClock(cfg.display.refresh_hz)
+        self.server_clock = self.clock            # the game's frame clock (a streamed server's may be offset)
         self.sensor = Sensor(cfg.sensor, self.rng, self.end_ns())
         self.log = EventLog()
         rng_ = self.rng
@@ -77,7 +78,7 @@ class Model:
 
     # -- CPU ---------------------------------------------------------------------------------
     def _main_thread(self) -> Proc:
-        env, cfg, clock, sensor = self.env, self.cfg, self.clock, self.sensor
+        env, cfg, clock, sensor = self.env, self.cfg, self.server_clock, self.sensor
         frames = self.log.frames
         late = cfg.input.late_lead_ns
         view = cfg.input.view
@@ -131,7 +132,7 @@ class Model:
         return t
 
     def _render_thread(self) -> Proc:
-        env, cfg, clock = self.env, self.cfg, self.clock
+        env, cfg, clock = self.env, self.cfg, self.server_clock
         assert self._render_q is not None
         q = self._render_q
         while True:
@@ -170,7 +171,7 @@ class Model:
         *before* taking frame k off the queue, so a frame waiting for a buffer still counts toward
         ``gpu.buffered_frames`` and the submitting thread stays blocked (docs/latency.md, GPU-bound
         queueing, gives the closed form this matches)."""
-        env, cfg, clock = self.env, self.cfg, self.clock
+        env, cfg, clock = self.env, self.cfg, self.server_clock
         q = self._gpu_q[index]
         log = self.log
         frames = log.frames

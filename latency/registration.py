@@ -201,6 +201,9 @@ class Loop:
         self.edges = band_edges(cfg.scan_lines, self.bands)
         self._carry: dict[int, int] = {}
         self.showing = Showing(cfg, log) if showing is None else showing
+        self.stream = cfg.stream
+        if self.stream is not None and limits is DEFAULT_LIMITS:     # the client's own limit: client.max_warp_ms
+            self.limits = WarpLimits(max_age_ns=self.stream.max_warp_ns)
 
     def _frame_targets(self, s: Shown) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(frames shown (U,), index of each line's frame into them (N, K), each frame's target ns)."""
@@ -225,8 +228,8 @@ class Loop:
         view_measured = log.frame_array("view_measured")[uf]
         frame_pose = predict(ti.sensed(o + view_measured, self.period_ns), o + target, self.method)
         truth = ti.truth(o + s.photon)
-        if cfg.warp.mode == "none":
-            display = frame_pose[inv_f]
+        if cfg.warp.mode == "none" or (self.stream is not None and self.stream.client_warp == "none"):
+            display = frame_pose[inv_f]       # the frame as rendered (a streamed client that does not warp)
             err = angles_between(display, truth)
             return Chunk(s, uf, frame_pose, o + target, display, truth, err)
         uw, _, inv_w = _unique(s.warp)
@@ -244,6 +247,13 @@ class Loop:
         k = np.searchsorted(uf, log.warp_array("frame")[uw])
         render, t_render = frame_pose[k], target[k]
         a0, a1 = ph0 - t_render, ph1 - t_render
+        if self.stream is not None:
+            # a streamed client limits what the model flagged (client.on_stale = "clamp"), by the age
+            # the model judged: photon time - the instant the frame's view sample was measured
+            t_src = log.frame_array("view_measured")[log.warp_array("frame")[uw]]
+            clamp = log.warp_array("stale")[uw] == 2
+            a0 = np.where(clamp, ph0 - t_src, 0)
+            a1 = np.where(clamp, ph1 - t_src, 0)
         raw_first, raw_last = first_pose, last_pose
         first_pose = _limited(render, first_pose, a0, self.limits)
         last_pose = _limited(render, last_pose, a1, self.limits) if interp else first_pose
@@ -326,6 +336,7 @@ class Result:
         }
         if self.image_error is not None:
             out["image_error"] = self.image_error
+        out.update(self.extra)
         return out
 
 
@@ -392,13 +403,31 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
     view_line_sum = np.zeros(k)
     frames_shown, newest = 0, -1             # shown frame ids never decrease: count the new ones
     limited = 0
-    max_age = DEFAULT_LIMITS.max_age_ns
+    max_age = loop.limits.max_age_ns
+    stream = cfg.stream
+    stale = black = 0                        # streamed: refreshes past client.max_warp_ms, and shown black
     with no_cyclic_gc():     # the log's records are many and hold no cycles: see latency.records
         for c in loop.chunks():
             if on_chunk is not None:
                 on_chunk(loop, c)
             deg = np.degrees(c.error)
             view_ns = c.shown.photon - c.shown.measured
+            deg_all = deg
+            if stream is not None:
+                # the client compositor's own record of each refresh (a held refresh's too)
+                ref, code = log.warp_array("refresh"), log.warp_array("stale")
+                rows = (ref >= c.shown.refresh[0]) & (ref <= c.shown.refresh[-1])
+                stale += int((code[rows] > 0).sum())
+                dark = code[c.shown.warp[:, 0]] == 3        # black: no head orientation is shown
+                if dark.any():
+                    black += int(dark.sum())
+                    c = _without(c, ~dark)
+                    deg, view_ns = deg[~dark], view_ns[~dark]
+                    deg_all = np.where(dark[:, None], np.nan, deg_all)
+                    if deg.size == 0:
+                        if keep:
+                            kept.append(deg_all.astype(np.float32))
+                        continue
             for p, j in cols.items():
                 err_q[p].add(deg[:, j])
                 view_q[p].add(view_ns[:, j])
@@ -414,7 +443,10 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
             if c.age_first is not None:
                 limited += int(((c.age_first > max_age) | (c.age_last > max_age)).sum())
             if keep:
-                kept.append(deg.astype(np.float32))
+                kept.append(deg_all.astype(np.float32))     # black refreshes: NaN
+    if stream is not None and frames - black < 1:
+        raise LatencyError(cfg.path, f"every one of the {frames} refreshes was black (client.on_stale = \"black\", "
+                                     f"frames older than client.max_warp_ms): no registration error to measure")
     ppd, assumed = px_per_degree(cfg)
     w0 = cfg.warmup_frames
     t0 = (origin - ti.first_ns) / 1e9
@@ -431,6 +463,18 @@ def registration(pipeline: str | PipelineConfig, trace: str | Path | Trace | Tra
         view_latency_ms={p: _summary_ms(q) for p, q in view_q.items()},
         warps_limited=limited, positions=loop.positions,
         heat=heat_sum / np.maximum(heat_n, 1)[:, None], heat_t_s=heat_t, speed_deg_s=speed_sum / np.maximum(heat_n, 1),
-        distribution=err_q["all"], view_line_mean_ms=view_line_sum / frames,
+        distribution=err_q["all"], view_line_mean_ms=view_line_sum / (frames - black),
         error_deg_lines=np.concatenate(kept) if keep and kept else None, refresh_t_s=refresh_t,
+        extra={} if stream is None else {"stream": {
+            "server_warp": stream.server_warp, "client_warp": stream.client_warp,
+            "max_warp_ms": round(stream.max_warp_ns / 1e6, 4), "on_stale": stream.on_stale,
+            "refreshes_past_max_warp": stale, "max_warp_share": round(stale / frames, 6),
+            "black_refreshes": black}},
     )
+
+
+def _without(c: Chunk, keep: np.ndarray) -> Chunk:
+    """Chunk ``c`` with only the refreshes ``keep`` (N,) of its per-refresh arrays (heat, speed)."""
+    from dataclasses import replace
+    sh = replace(c.shown, refresh=c.shown.refresh[keep], vsync=c.shown.vsync[keep])
+    return replace(c, shown=sh)

@@ -101,6 +101,9 @@ def summary_rows(results: list[Result], stats: tuple[str, ...] = ("p99",)) -> tu
     for s in stats:
         header += [f"error {s} °\n{first}", f"\n{middle}", f"\n{last}"]
     header.append("p99 px\nall")
+    streamed = any(r.extra.get("stream") for r in results)
+    if streamed:
+        header.append("past max\nwarp %")
     rows = []
     for r in results:
         v = r.view_latency_ms
@@ -108,6 +111,9 @@ def summary_rows(results: list[Result], stats: tuple[str, ...] = ("p99",)) -> tu
         for s in stats:
             row += [f"{r.error_deg[p][s]:.2f}" for p in ("first", "middle", "last")]
         row.append(f"{r.error_px['all']['p99']:.1f}")
+        if streamed:
+            st = r.extra.get("stream")
+            row.append("-" if st is None else f"{100 * st['max_warp_share']:.1f}")
         rows.append(row)
     return header, rows
 
@@ -195,5 +201,11 @@ def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
     notes = ["registration error: the angle between the head orientation a line was drawn (or warped) for and "
              "the true one at its photon time, degrees (px: at the panel's centre); first, middle, last: sampled "
              "lines along the scan" + ("" if len(stats) > 1 else "; --wide or --stats p50,p95,p99,max for more")]
+    for r in results:
+        if (st := r.extra.get("stream")):
+            notes.append(f"{r.pipeline}: streamed, server warp {st['server_warp']}, client warp {st['client_warp']}; "
+                         f"{st['refreshes_past_max_warp']} of {r.refreshes} refreshes past client.max_warp_ms "
+                         f"({st['max_warp_ms']:g} ms: {st['on_stale']})" +
+                         (f", {st['black_refreshes']} black (not in the error)" if st["black_refreshes"] else ""))
     sys.stdout.write(render(_title(results, list(args.sets)), header, rows, notes=notes, width=output_width()))
     return 0

@@ -91,6 +91,8 @@ def budget_json(b: Budget | Figures) -> dict[str, Any]:
         "busy_wait_ms": _ms(f.busy_wait_ns),
         "stages": [{"name": n, "mean_ms": s["all"], "p99_ms": s["p99"]} for n, s in f.stages.items()],
     }
+    if f.stream is not None:            # a streamed pipeline: ALVR's statistics, beyond them, the counts
+        out.update(f.stream)
     a = cfg.article
     if a.diagram:
         out["article"] = {"diagram": a.diagram, "first_ms": a.top_ms, "last_ms": a.bottom_ms,
@@ -137,7 +139,28 @@ def stage_rows(b: Budget | Figures) -> tuple[list[str], list[list[str]]]:
     rows = [[name, f"{s['all']:.3f}", f"{s['p99']:.3f}", *[f"{s[k]:.3f}" for k in keys]] for name, s in f.stages.items()]
     for label, t in (("view latency", f.view), ("action latency", f.action), ("content age", f.age)):
         rows.append([label, f"{t['all']['mean']:.3f}", f"{t['all']['p99']:.3f}", *[f"{t[k]['mean']:.3f}" for k in keys]])
+    if f.stream is not None:
+        rows += alvr_rows(f)
     return header, rows
+
+
+#: ALVR's statistics as table rows: (label, key in ``alvr`` or ``beyond_alvr``)
+_ALVR_ROWS = (("ALVR game", "game_ms"), ("ALVR server comp.", "server_compositor_ms"), ("ALVR encoder", "encoder_ms"),
+              ("ALVR network", "network_ms"), ("ALVR decode", "decode_ms"), ("ALVR decoder queue", "decoder_queue_ms"),
+              ("ALVR client comp.", "client_compositor_ms"), ("ALVR vsync queue", "vsync_queue_ms"),
+              ("ALVR total", "total_pipeline_latency_ms"))
+_BEYOND_ROWS = (("+ sensor", "sensor_ms"), ("+ scanout", "scanout_ms"), ("+ display", "display_ms"),
+                ("= to the photons", "photon_latency_ms"))
+
+
+def alvr_rows(f: Figures) -> list[list[str]]:
+    """A streamed run's ALVR statistics (mean ms per frame shown) and what ALVR's total leaves
+    out up to the photons, as rows of the stage table (the other columns ``-``)."""
+    st = f.stream or {}
+    a, x = st.get("alvr", {}), st.get("beyond_alvr", {})
+    out = [[label, f"{a[k]:.3f}", "-", "-", "-", "-"] for label, k in _ALVR_ROWS]
+    out += [[label, f"{x[k]:.3f}", "-", "-", "-", "-"] for label, k in _BEYOND_ROWS]
+    return out
 
 
 def title(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()) -> str:
@@ -160,6 +183,14 @@ def notes(b: Budget | Figures) -> list[str]:
     """What a reader would otherwise misread in these figures (one line each)."""
     f = _fig(b)
     out = []
+    if f.stream is not None:
+        st = f.stream["stream"]
+        out.append(f"streamed: server warp {st['server_warp']}, client warp {st['client_warp']}, {st['slices']} "
+                   f"slice(s); {st['frames_lost']} of {st['frames_sent']} frames lost, {st['slices_retransmitted']} "
+                   f"slices sent again; {100 * st['stale_share']:.1f}% of refreshes past client.max_warp_ms "
+                   f"({st['max_warp_ms']:g} ms: {st['on_stale']}). ALVR rows: mean ms per frame shown, as ALVR's "
+                   "statistics define them (network: what is left of its total); + rows: what its total leaves "
+                   "out up to the photons a camera sees (docs/streaming.md)")
     head = f.head
     if head is not None and head.frame.size:
         split = (head.frame != head.frame[:, :1]).any(axis=1)
@@ -184,8 +215,9 @@ def stage_table(b: Budget | Figures, overrides: list[str] | tuple[str, ...] = ()
     ``extra``: more note lines, before the legend (``--camera-fps``'s line)."""
     f = _fig(b)
     header, rows = stage_rows(f)
+    rules = (len(f.stages) - 1,) if f.stream is None else (len(f.stages) - 1, len(f.stages) + 2, len(f.stages) + 10)
     return render(title(f, overrides), header, rows, notes=notes(f) + list(extra) + legend(), width=width,
-                  rule_after=(len(f.stages) - 1,))
+                  rule_after=rules)
 
 
 def summary_rows(budgets: list[Budget | Figures], check: bool = True) -> tuple[list[str], list[list[str]]]:

@@ -40,7 +40,7 @@ from latency.config import PipelineConfig
 from latency.pipeline import Model
 from latency.records import EventLog, WarpRecord
 from latency.sensor import Sensor
-from warp.pacing import late_warp_start_ns
+from warp.pacing import VsyncClock, late_warp_start_ns
 
 __all__ = ["StreamModel", "model_for", "StreamTap", "unwarped_parts", "ALVR_KEYS", "STALE", "pipelined_ns"]
 
@@ -91,6 +91,7 @@ class StreamModel(Model):
         super().__init__(cfg, rng)
         s = cfg.stream
         rng_ = self.rng
+        self.server_clock = VsyncClock(cfg.display.refresh_hz, s.phase_ns)   # paces the game (server.phase_ms)
         self.local = self.sensor                  # the client's own sensor
         self.sensor = self.uplink = _Uplink(self.local, s.one_way.bind(rng_))   # what the server reads
         self._sc = s.server_compositor.bind(rng_)
