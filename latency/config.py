@@ -375,7 +375,7 @@ def _check_pairs(v: dict[str, Any], src: _Sources, period_ns: float) -> None:
     if v["cpu.render_offset_ms"] > 0 and v["cpu.threads"] != 2:
         raise LatencyConfigError(src.at("cpu.render_offset_ms"), "the render thread's offset needs cpu.threads = 2")
     stream_keys = [k for k in src.flat if k.split(".", 1)[0] in STREAM_SECTIONS and k != "stream.enabled"]
-    if stream_keys and not v["stream.enabled"]:
+    if stream_keys and "stream.enabled" not in src.flat:     # (an explicit false plays a streamed file locally)
         raise LatencyConfigError(src.at(stream_keys[0]), "is a streamed pipeline's key: add stream.enabled = true")
     if v["stream.enabled"]:
         if v["warp.mode"] != "none":

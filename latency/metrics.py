@@ -29,7 +29,8 @@ import numpy as np
 from collections.abc import Callable
 
 from latency.config import CHUNK_CELLS, PipelineConfig
-from latency.pipeline import Model
+from latency.pipeline import Model, model_for
+from latency.streaming import StreamTap, unwarped_parts
 from latency.records import FRAME_STAGES, EventLog
 from latency.shown import Showing, Shown, scan_positions
 
@@ -417,7 +418,7 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
         parts = {name: frame_parts[name][fr] for name in STAGES}
         parts["wait"] = parts["wait"] + (seg - frame_done[fr])
     elif cfg.stream is not None and cfg.stream.client_warp == "none":
-        from latency.streaming import unwarped_parts     # the view is the frame's: its whole path
+        # the view is the frame's: its whole path
         frame_parts, frame_done = _frame_stages(log)
         parts = {name: frame_parts[name][fr] for name in STAGES}
         parts["_cursor"] = frame_done[fr]
@@ -486,7 +487,6 @@ def run_budget(cfg: PipelineConfig, progress: Callable[[float], None] | None = N
     figures as ``measure(cfg, simulate(cfg)).figures()``.
     ``on_chunk(budget, frame_base, first_refresh)`` sees each chunk's arrays before they go;
     ``bands``: also the view latency per group of lines (``Figures.bands``, for ``--plot``)."""
-    from latency.streaming import StreamTap, model_for
     model = model_for(cfg)
     log, clock = model.log, model.clock
     tap = StreamTap(cfg) if cfg.stream is not None else None

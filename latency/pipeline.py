@@ -35,7 +35,7 @@ from latency.config import PipelineConfig
 from latency.records import EventLog, FrameRecord, WarpRecord, no_cyclic_gc
 from latency.sensor import Sensor
 
-__all__ = ["Model", "simulate"]
+__all__ = ["Model", "simulate", "model_for", "register_streamed"]
 
 Proc = Generator[simpy.Event, Any, None]
 
@@ -372,7 +372,22 @@ class _ModelShow:
         return self._warp(n, band, deadline_ns)
 
 
+_STREAMED: list[type[Model]] = []
+
+
+def register_streamed(cls: type[Model]) -> None:
+    """The model class of streamed pipelines (:class:`latency.streaming.StreamModel`, which builds
+    on :class:`Model` and registers itself when ``latency`` is imported)."""
+    _STREAMED[:] = [cls]
+
+
+def model_for(cfg: PipelineConfig, rng: np.random.Generator | None = None) -> Model:
+    """The model of ``cfg``: the streamed one for a streamed pipeline, else :class:`Model`."""
+    if cfg.stream is not None:
+        return _STREAMED[0](cfg, rng)
+    return Model(cfg, rng)
+
+
 def simulate(cfg: PipelineConfig, progress: Callable[[float], None] | None = None) -> EventLog:
     """Simulate ``cfg`` with its seed; returns the event log (a streamed pipeline's too)."""
-    from latency.streaming import model_for
     return model_for(cfg).run(progress)

@@ -48,8 +48,7 @@ from devices.pose import Pose, angles_between, slerp_quaternions
 from devices.trace_format import Trace
 from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
-from latency.pipeline import Model
-from latency.streaming import model_for
+from latency.pipeline import Model, model_for
 from latency.metrics import Series
 from latency.quantiles import Quantiles
 from latency.records import EventLog, no_cyclic_gc
@@ -254,6 +253,10 @@ class Loop:
             clamp = log.warp_array("stale")[uw] == 2
             a0 = np.where(clamp, ph0 - t_src, 0)
             a1 = np.where(clamp, ph1 - t_src, 0)
+            hold = log.warp_array("stale")[uw] == 1         # held: shown at the view it was rendered for
+            if hold.any():
+                first_pose = np.where(hold[:, None], render, first_pose)
+                last_pose = np.where(hold[:, None], render, last_pose)
         raw_first, raw_last = first_pose, last_pose
         first_pose = _limited(render, first_pose, a0, self.limits)
         last_pose = _limited(render, last_pose, a1, self.limits) if interp else first_pose

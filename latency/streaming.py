@@ -16,8 +16,9 @@ the server's game, plus, per frame:
 * the client compositor once per refresh, ``client.lead_ms`` before the vsync, taking the newest
   decoded frame: ``client.warp = none`` shows it with the view it was rendered with; ``rotation``
   or ``depth`` re-warp it to the client's newest local sample, and a frame older than
-  ``client.max_warp_ms`` at the refresh's first photon is held, clamped or black
-  (``client.on_stale``; :attr:`latency.records.WarpRecord.stale`).
+  ``client.max_warp_ms`` at the refresh's first photon (its age: that photon time less the
+  instant its view sample was measured) is held at the view it was rendered for, warped no
+  further than the limit, or black (``client.on_stale``; :attr:`latency.records.WarpRecord.stale`).
 
 Every stage computes its end from its drawn duration (no simpy process but the client's
 compositor): the stages run in frame order, each a queue of one server. Times are int ns.
@@ -37,7 +38,7 @@ import numpy as np
 import simpy
 
 from latency.config import PipelineConfig
-from latency.pipeline import Model
+from latency.pipeline import Model, model_for, register_streamed
 from latency.records import EventLog, WarpRecord
 from latency.sensor import Sensor
 from warp.pacing import VsyncClock, late_warp_start_ns
@@ -52,11 +53,6 @@ STALE = {"hold": 1, "clamp": 2, "black": 3}
 ALVR_KEYS = ("game_ms", "server_compositor_ms", "encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms",
              "client_compositor_ms", "vsync_queue_ms", "total_pipeline_latency_ms")
 """ALVR's per-frame statistics, in its order (alvr/server_core/src/statistics.rs GraphStatistics)."""
-
-
-def model_for(cfg: PipelineConfig, rng: np.random.Generator | None = None) -> Model:
-    """The model of ``cfg``: a :class:`StreamModel` for a streamed pipeline, else a plain one."""
-    return StreamModel(cfg, rng) if cfg.stream is not None else Model(cfg, rng)
 
 
 def pipelined_ns(encode_ns: int, serialise_ns: int, decode_ns: int, one_way_ns: int, slices: int) -> int:
@@ -163,7 +159,6 @@ class StreamModel(Model):
         decoded = self._decoded
         warped = s.client_warp != "none"
         stale_code = STALE[s.on_stale]
-        prev: WarpRecord | None = None
         n = 1
         while True:
             v = clock.time(n)
@@ -185,13 +180,14 @@ class StreamModel(Model):
                     read, measured = t, local.measured_at(t)
                     if int(timing.photon_ns(v, clock.time(n + 1), 0)) - f.view_measured > s.max_warp_ns:
                         stale = stale_code
-                        if stale == 1 and prev is not None and prev.frame >= 0:     # hold: the last image stays
-                            fid, read, measured = prev.frame, prev.read, prev.measured
+                        if stale == 1:              # hold: the frame stays at the view it was rendered for
+                            read, measured = f.view_sent, f.view_measured
                 rec = WarpRecord(n, 0, read, measured, t, w, v, fid, w <= v, stale)
             warps.append(rec)
-            if rec.on_time:
-                prev = rec
             n += 1
+
+
+register_streamed(StreamModel)
 
 
 def unwarped_parts(log: EventLog, warp: np.ndarray, frame: np.ndarray, segment: np.ndarray,
