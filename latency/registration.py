@@ -250,10 +250,11 @@ class Loop:
             # a streamed client limits what the model flagged (client.on_stale = "clamp"), by the age
             # the model judged: photon time - the instant the frame's view sample was measured
             t_src = log.frame_array("view_measured")[log.warp_array("frame")[uw]]
-            clamp = log.warp_array("stale")[uw] == 2
+            code = log.warp_array("stale")[uw]
+            clamp = (code == 2) | (code == 3)     # (a black one is left out of the error; the compositor blacks it)
             a0 = np.where(clamp, ph0 - t_src, 0)
             a1 = np.where(clamp, ph1 - t_src, 0)
-            hold = log.warp_array("stale")[uw] == 1         # held: shown at the view it was rendered for
+            hold = code == 1                                # held: shown at the view it was rendered for
             if hold.any():
                 first_pose = np.where(hold[:, None], render, first_pose)
                 last_pose = np.where(hold[:, None], render, last_pose)

@@ -180,6 +180,10 @@ def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:
                 print(f"{res.pipeline}: image error {e['mae_255']['p50']:.2f}/255 p50, {e['mae_255']['p95']:.2f} p95; "
                       f"PSNR {e['psnr_db']['p50']:.1f} dB p50, {e['psnr_db']['p5']:.1f} p5 (the worst 5 %), "
                       f"{e['refreshes']} refreshes", file=sys.stderr)
+                if (k := e.get("codec")):
+                    print(f"{res.pipeline}: codec {k['codec']}, {k['frames']} frames at {k['size_px'][0]}x{k['size_px'][1]}: "
+                          f"encode {k['encode_ms']['p50']:.2f} ms p50, decode {k['decode_ms']['p50']:.2f} ms p50, "
+                          f"PSNR {k['psnr_db']['p50']:.1f} dB p50", file=sys.stderr)
             for path in written:
                 print(f"wrote {path}", file=sys.stderr)
     finally:

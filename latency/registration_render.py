@@ -55,7 +55,7 @@ from latency.registration import ASSUMED_FOV_DEG, Chunk, Loop, Result
 from latency.trace_input import predict
 from warp.compositor import Compositor
 from warp.context import create_context
-from warp.eye import DisplaySpec, Fov
+from warp.eye import DisplaySpec, EyeBuffer, Fov
 from warp.gpu import EyeTextures
 from warp.scan import bands as scan_bands, scanline_count
 from warp.scene import Scene
@@ -171,6 +171,37 @@ def _yaw(q: np.ndarray, deg: float) -> np.ndarray:
     return multiply(from_rotvec(np.array([0.0, math.radians(deg), 0.0])), q)
 
 
+class _Codec:
+    """One eye's H.264 stream (:mod:`warp.codec`) at half a streamed config's bitrate, its
+    slices and the display's rate; each frame through it once, in frame order, timed by the
+    monotonic clock (a measurement, nothing decided by it)."""
+
+    def __init__(self, width: int, height: int, cfg: PipelineConfig) -> None:
+        import time
+        from warp.codec import Decoder, Encoder
+        s = cfg.stream
+        assert s is not None
+        clock = time.monotonic_ns
+        self.width, self.height = width, height       # 4:2:0 needs even sizes: odd ones padded by their edge
+        self.enc = Encoder(width + width % 2, height + height % 2, bitrate_mbps=max(0.01, s.bitrate_bps / 2e6), rate_hz=float(cfg.display.refresh_hz),
+                           slices=max(1, min(s.slices, height // 2)), clock=clock)
+        self.dec = Decoder(clock=clock)
+
+    def through(self, rgba: np.ndarray, frame: int, records: list[dict]) -> np.ndarray:
+        """``rgba`` encoded and decoded (RGBA, alpha opaque); a record of the times and PSNR."""
+        from warp.codec import psnr_db
+        rgb = rgba[..., :3]
+        pad = ((0, self.height % 2), (0, self.width % 2), (0, 0))
+        packet = self.enc.encode(np.ascontiguousarray(np.pad(rgb, pad, mode="edge") if any(p[1] for p in pad) else rgb))
+        out = self.dec.decode(packet.data)
+        image = out.image[:self.height, :self.width]
+        records.append({"frame": int(frame), "encode_ns": packet.encode_ns, "decode_ns": out.decode_ns,
+                        "bytes": len(packet.data), "psnr_db": psnr_db(rgb, image)})
+        colour = np.empty(rgba.shape, dtype=np.uint8)
+        colour[..., :3], colour[..., 3] = image, 255
+        return colour
+
+
 class _Run:
     """One pipeline's rendering state."""
 
@@ -205,6 +236,17 @@ class _Run:
         self.video_left = 0
         self.video_path: Path | None = None
         self.r_log = None                       # the run's event log, set by the hook
+        # a streamed pipeline: the codec between the server's render and the client (one
+        # stream per eye, each at half the config's bitrate), and the client's own warp limit
+        self.stream = cfg.stream
+        self.unwarped = cfg.warp.mode == "none" or (cfg.stream is not None and cfg.stream.client_warp == "none")
+        self.codec: list | None = None
+        self.codec_records: list[dict] = []
+        if cfg.stream is not None:
+            from latency.streaming import limits_of
+            self.comp = Compositor(r.ctx, self.display, limits=limits_of(cfg.stream))
+            w, h = (self.display.width_px, self.display.height_px) if self.unwarped else (self.src_w, self.src_h)
+            self.codec = [_Codec(w, h, cfg) for _ in self.eyes]
 
     # -- helpers ----------------------------------------------------------------------------------
     def _pose(self, q: np.ndarray, eye: np.ndarray) -> Pose:
@@ -214,7 +256,15 @@ class _Run:
         got = self.frames.get(f)
         if got is None:
             scene, ctx = self.r.scene, self.r.ctx
-            if self.cfg.warp.mode == "none":
+            if self.codec is not None:       # rendered, encoded, decoded: what the client receives
+                d = self.display
+                fov, w, h = (d.fov, d.width_px, d.height_px) if self.unwarped else (self.src_fov, self.src_w, self.src_h)
+                got = []
+                for e, codec in zip(self.eyes, self.codec):
+                    eb = scene.render(self._pose(q, e), fov, w, h, depth=False)
+                    colour = codec.through(eb.color, f, self.codec_records)
+                    got.append(colour if self.unwarped else EyeTextures(ctx, EyeBuffer(colour, eb.pose, eb.fov)))
+            elif self.cfg.warp.mode == "none":
                 d = self.display
                 got = [scene.render(self._pose(q, e), d.fov, d.width_px, d.height_px, depth=False).color for e in self.eyes]
             else:
@@ -268,7 +318,7 @@ class _Run:
             shown_eyes, truth_eyes, pairs = [], [], []
             for e_i, eye in enumerate(self.eyes):
                 d = self.display
-                if mode == "none":
+                if self.unwarped:
                     img = np.zeros((d.height_px, d.width_px, 4), dtype=np.uint8)
                     for f in poses:
                         colour = self._frame_images(f, poses[f])[e_i]
@@ -452,8 +502,20 @@ class Renderer:
             """p50, the bad tail (``p95`` of an error, ``p5`` of PSNR, whose worst is its low end), mean."""
             return {"p50": round(float(np.percentile(x, 50)), 4), f"p{tail}": round(float(np.percentile(x, tail)), 4),
                     "mean": round(float(x.mean()), 4)}
-        return {"mae_255": s(mae, 95), "psnr_db": s(psnr, 5), "refreshes": len(run.records),
-                "size_px": [run.display.width_px, run.display.height_px], "eyes": len(run.eyes)}
+        out = {"mae_255": s(mae, 95), "psnr_db": s(psnr, 5), "refreshes": len(run.records),
+               "size_px": [run.display.width_px, run.display.height_px], "eyes": len(run.eyes)}
+        if run.codec is not None and run.codec_records:
+            recs = run.codec_records
+            enc = np.array([x["encode_ns"] for x in recs]) / 1e6
+            dec = np.array([x["decode_ns"] for x in recs]) / 1e6
+            cst = run.cfg.stream
+            out["codec"] = {"codec": "H.264 (libx264 zero latency, FFmpeg h264)", "frames": len(recs),
+                            "bitrate_mbps_per_eye": round(cst.bitrate_bps / 2e6, 4), "slices": run.codec[0].enc.slices,
+                            "size_px": [run.codec[0].enc.width, run.codec[0].enc.height],
+                            "encode_ms": s(enc, 95), "decode_ms": s(dec, 95),
+                            "psnr_db": s(np.array([x["psnr_db"] for x in recs]), 5),
+                            "bytes_per_frame_mean": round(float(np.mean([x["bytes"] for x in recs])), 1)}
+        return out
 
     def write(self, results: list[Result]) -> list[Path]:
         """Write image-error.json and the PNG strips, and move the finished videos into place;

@@ -41,9 +41,10 @@ from latency.config import PipelineConfig
 from latency.pipeline import Model, model_for, register_streamed
 from latency.records import EventLog, WarpRecord
 from latency.sensor import Sensor
+from warp.limits import WarpLimits
 from warp.pacing import VsyncClock, late_warp_start_ns
 
-__all__ = ["StreamModel", "model_for", "StreamTap", "unwarped_parts", "ALVR_KEYS", "STALE", "pipelined_ns"]
+__all__ = ["StreamModel", "model_for", "StreamTap", "unwarped_parts", "ALVR_KEYS", "STALE", "pipelined_ns", "limits_of"]
 
 Proc = Generator[simpy.Event, Any, None]
 
@@ -188,6 +189,13 @@ class StreamModel(Model):
 
 
 register_streamed(StreamModel)
+
+
+def limits_of(s) -> WarpLimits:
+    """The client compositor's warp-age limits of a :class:`~latency.config.StreamConfig`:
+    ``client.max_warp_ms``; past it a clamp holds the image at full brightness, ``black``
+    blacks it out at once (``hold`` never warps a stale frame, so its limit never acts)."""
+    return WarpLimits(max_age_ns=s.max_warp_ns, fade_ns=0 if s.on_stale == "black" else 10**15)
 
 
 def unwarped_parts(log: EventLog, warp: np.ndarray, frame: np.ndarray, segment: np.ndarray,

@@ -117,3 +117,19 @@ def test_strip_and_video_labels_are_drawn_over_their_columns() -> None:
     assert (rows[:, 200:] == 0).all()                                       # equal images: no difference
     second = img[-20:]
     assert (second[:, 200:] == 255).all()                                   # 4 x 200, clipped
+
+def test_a_streamed_pipeline_renders_through_a_real_codec(renderer) -> None:
+    """H.264 (warp/codec.py) between the server's render and the client: the JSON gives the
+    codec's measured times and PSNR; the client's warp still beats no client warp in the image;
+    and the compression shows in the image error (negative control: a starved bitrate)."""
+    trace = turn(100.0, seconds=0.7)
+    warped = renderer.replay("streaming/cloud-15ms", trace, sets=["client.max_warp_ms=500"])
+    plain = renderer.replay("streaming/cloud-15ms-no-client-warp", trace)
+    starved = renderer.replay("streaming/cloud-15ms", trace, sets=["client.max_warp_ms=500", "encoder.bitrate_mbps=0.05"])
+    for res in (warped, plain, starved):
+        k = res.image_error["codec"]
+        assert k["frames"] > 10 and k["encode_ms"]["mean"] > 0 and k["decode_ms"]["mean"] > 0
+    good, bad = warped.image_error["codec"]["psnr_db"]["mean"], starved.image_error["codec"]["psnr_db"]["mean"]
+    assert good > 30 and good > bad + 5, (good, bad)
+    assert _mae(warped) * 3 < _mae(plain), (_mae(warped), _mae(plain))
+    assert _mae(starved) > _mae(warped), (_mae(starved), _mae(warped))
