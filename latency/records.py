@@ -122,7 +122,7 @@ def _column(records: list, name: str) -> np.ndarray:
 class EventLog:
     """Everything the model logged: frames by id, warps in time order, and the run's bounds.
     ``frame_array``/``warp_array`` give one field of every record as an int64 column, each field
-    built when first asked for (a measurement reads a few of the 23 frame fields) and cached until
+    built when first asked for (a measurement reads a few of the frame fields) and cached until
     the log grows."""
 
     frames: list[FrameRecord] = field(default_factory=list)
