@@ -71,6 +71,27 @@ def hour_trace(seconds: float) -> Trace:
     return Trace("pose", rows, {"source": f"{TRACE.name}, forwards and backwards"}, f"{TRACE.name} x{k}")
 
 
+def compositor_alone_s(r, run, refreshes: int) -> float:
+    """Wall seconds of the compositor alone for ``refreshes`` refreshes on the renderer ``r``'s
+    context, at its last run's display and eye-buffer size: per eye per refresh, the eye
+    buffer's upload (as warpd uploads each frame from shared memory), one warp and the read-back."""
+    from devices.pose import Pose
+    from warp.gpu import EyeTextures
+
+    eye = r.scene.render(Pose(), run.src_fov, run.src_w, run.src_h, depth=False)
+    src = EyeTextures(r.ctx, eye)
+    t0 = time.perf_counter()
+    for i in range(refreshes):
+        for e in run.eyes:
+            src.update(eye)
+            a = Pose((0.0, np.sin(0.001 * i), 0.0, np.cos(0.001 * i)), tuple(e))
+            b = Pose((0.0, np.sin(0.001 * i + 0.002), 0.0, np.cos(0.001 * i + 0.002)), tuple(e))
+            run.comp.composite(src, a, b, age_ns=5_000_000, age_end_ns=20_000_000).read()
+    took = time.perf_counter() - t0
+    src.release()
+    return took
+
+
 def render_bench(seconds: float) -> int:
     """--render: the closed loop with the compositor in it at 2 x 540 x 600, against the compositor alone.
 
@@ -78,9 +99,7 @@ def render_bench(seconds: float) -> int:
     multisampling) and with 4x multisampled renders, each on its own GL context."""
     import tempfile
 
-    from devices.pose import Pose
     from latency.registration_render import COMPARE_LINES, SAMPLES, Renderer
-    from warp.gpu import EyeTextures
 
     start = 38.0              # a fast head turn of the real trace
     loops = []
@@ -94,20 +113,7 @@ def render_bench(seconds: float) -> int:
                 run = r.runs[-1]
                 n = res.refreshes
                 if k == 0:
-                    # the compositor alone, same context, display and eye-buffer size: per eye per
-                    # refresh, the eye buffer's upload (as warpd uploads each frame from shared
-                    # memory), one warp and the read-back
-                    eye = r.scene.render(Pose(), run.src_fov, run.src_w, run.src_h, depth=False)
-                    src = EyeTextures(r.ctx, eye)
-                    t0 = time.perf_counter()
-                    for i in range(n):
-                        for e in run.eyes:
-                            src.update(eye)
-                            a = Pose((0.0, np.sin(0.001 * i), 0.0, np.cos(0.001 * i)), tuple(e))
-                            b = Pose((0.0, np.sin(0.001 * i + 0.002), 0.0, np.cos(0.001 * i + 0.002)), tuple(e))
-                            run.comp.composite(src, a, b, age_ns=5_000_000, age_end_ns=20_000_000).read()
-                    comp_s = time.perf_counter() - t0
-                    src.release()
+                    comp_s = compositor_alone_s(r, run, n)
                     d, first = run.display, run
             finally:
                 r.close()
