@@ -40,3 +40,18 @@ def cli(capsys):
         return rc, out.out, out.err
 
     return run
+
+
+@pytest.fixture()
+def pty_pair():
+    """A pseudo-terminal pair in raw mode, the serial port's stand-in: (master fd the test writes
+    the device's bytes to, the slave's device path the code under test opens)."""
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        yield master, os.ttyname(slave)
+    finally:
+        os.close(master)
+        os.close(slave)

@@ -339,15 +339,14 @@ def test_record_from_a_live_source(monkeypatch, tmp_path: Path) -> None:
     assert trace.kind == "pose" and len(trace) == 10 and trace.meta["source"] == "serial:loop://?framing=teapot"
 
 
-def test_record_from_serial_over_a_pty(tmp_path: Path) -> None:
+def test_record_from_serial_over_a_pty(tmp_path: Path, pty_pair) -> None:
     """vr-trace record through the real serial driver: teapot packets (a 90 degree turn about
     one axis) with some garbage, written into a pseudo-terminal until the recording is done."""
     import os
     import struct
     import threading
 
-    master, slave = os.openpty()
-    name = os.ttyname(slave)
+    master, name = pty_pair
     s = 2 ** -0.5
     done = threading.Event()
 
@@ -368,8 +367,6 @@ def test_record_from_serial_over_a_pty(tmp_path: Path) -> None:
     finally:
         done.set()
         th.join(5)
-        os.close(master)
-        os.close(slave)
     assert rc == 0
     trace = load_trace(out)
     assert trace.kind == "pose" and len(trace) == 10

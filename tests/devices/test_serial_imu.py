@@ -8,7 +8,6 @@ import os
 import struct
 import threading
 import time
-import tty
 
 import numpy as np
 import pytest
@@ -200,17 +199,6 @@ def test_teapot_frames_survive_garbage_between_them(items):
 
 
 # ------------------------------------------------------------------------------- end to end
-
-@pytest.fixture()
-def pty_pair():
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    try:
-        yield master, os.ttyname(slave)
-    finally:
-        os.close(master)
-        os.close(slave)
-
 
 def _writer(fd: int, chunks: list[bytes], pause_s: float = 0.002) -> threading.Thread:
     def run():

@@ -8,7 +8,6 @@ import json
 import os
 import threading
 import time
-import tty
 
 import numpy as np
 import pytest
@@ -138,17 +137,6 @@ def test_missing_source(cli, path, what):
 
 
 # ---------------------------------------------------------------------------- over a real pty
-
-@pytest.fixture()
-def pty_pair():
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    try:
-        yield master, os.ttyname(slave)
-    finally:
-        os.close(master)
-        os.close(slave)
-
 
 def _send(fd: int, data: bytes, chunk: int = 4096, pause_s: float = 0.001, after_s: float = 0.3) -> threading.Thread:
     """Write ``data`` to the pty's master from a thread, starting ``after_s`` from now (once the

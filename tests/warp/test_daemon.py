@@ -241,34 +241,26 @@ def test_trace_ending_holds_the_last_pose(tmp_path):
     assert "holding the last pose" in d.stderr
 
 
-def test_serial_garbage_and_silence(tmp_path):
-    import tty
+def test_serial_garbage_and_silence(tmp_path, pty_pair):
+    master, name = pty_pair
 
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    try:
-        name = os.ttyname(slave)
+    def teapot(counter: int) -> bytes:  # '$', 0x02, qw qx qy qz int16 big-endian, 0, counter, CR LF
+        return b"$\x02" + b"".join(v.to_bytes(2, "big", signed=True) for v in (16384, 0, 0, 0)) + b"\x00" + bytes([counter]) + b"\r\n"
 
-        def teapot(counter: int) -> bytes:  # '$', 0x02, qw qx qy qz int16 big-endian, 0, counter, CR LF
-            return b"$\x02" + b"".join(v.to_bytes(2, "big", signed=True) for v in (16384, 0, 0, 0)) + b"\x00" + bytes([counter]) + b"\r\n"
-
-        rng = random.Random(3)
-        chunks = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40))) + teapot(k % 256) for k in range(100)]
-        d = ServeProcess(tmp_path, "--tracker", f"serial:{name}?framing=teapot").wait_ready()
-        # garbage between valid frames (again, should the tracker open its port after the first
-        # ones: opening a port drops what came before) until the daemon has read 60, then silence
-        # until its driver times out; each wait bounded
-        end, k = time.monotonic() + 60, 0
-        while time.monotonic() < end and (k % 100 or request_stats(d.sock)["tracker_samples"] < 60):
-            os.write(master, chunks[k % 100])
-            k += 1
-            time.sleep(0.005)
-        while time.monotonic() < end and request_stats(d.sock).get("tracker_error") is None:
-            time.sleep(0.05)
-        assert d.stop(signal.SIGTERM) == 0, d.stderr
-    finally:
-        os.close(master)
-        os.close(slave)
+    rng = random.Random(3)
+    chunks = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40))) + teapot(k % 256) for k in range(100)]
+    d = ServeProcess(tmp_path, "--tracker", f"serial:{name}?framing=teapot").wait_ready()
+    # garbage between valid frames (again, should the tracker open its port after the first
+    # ones: opening a port drops what came before) until the daemon has read 60, then silence
+    # until its driver times out; each wait bounded
+    end, k = time.monotonic() + 60, 0
+    while time.monotonic() < end and (k % 100 or request_stats(d.sock)["tracker_samples"] < 60):
+        os.write(master, chunks[k % 100])
+        k += 1
+        time.sleep(0.005)
+    while time.monotonic() < end and request_stats(d.sock).get("tracker_error") is None:
+        time.sleep(0.05)
+    assert d.stop(signal.SIGTERM) == 0, d.stderr
     s = d.stats()
     assert s["tracker_samples"] >= 60                 # the frames among the garbage were read
     assert 0 < s["tracker_stale_refreshes"] <= s["refreshes"]   # then the silence was noticed (once a refresh),
