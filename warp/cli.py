@@ -254,6 +254,16 @@ def _add_daemon_parsers(sub, fmt) -> None:
     s.add_argument("--stats-out", default=None, metavar="FILE.json", help="write the summary here and the per-refresh records to FILE.csv beside it")
     s.add_argument("--realtime", action="store_true", help="run the refresh loop under SCHED_FIFO when permitted (root or CAP_SYS_NICE): "
                    "wake-up jitter p99 ~0.2 ms instead of ~1-2 ms on a loaded machine; its children do not inherit it")
+    ns = s.add_argument_group("a streamed source (docs/streaming.md)")
+    ns.add_argument("--source", default=None, metavar="tcp://HOST:PORT",
+                    help="take frames from a warpd stream-server, e.g. --source tcp://127.0.0.1:9400")
+    ns.add_argument("--key", default=None, metavar="FILE", help="the shared key (mode 0600), e.g. --key ~/.m2p/stream.key")
+    ns.add_argument("--net-delay-ms", type=float, default=None, metavar="MS",
+                    help="emulate a link: delay each way, ms, e.g. --net-delay-ms 20")
+    ns.add_argument("--net-jitter-ms", type=float, default=None, metavar="MS",
+                    help="emulated jitter each way, uniform +-MS, e.g. --net-jitter-ms 2")
+    ns.add_argument("--loss", type=float, default=None, metavar="P",
+                    help="emulated loss of each pose and frame, 0..1, e.g. --loss 0.01")
     lt = s.add_argument_group("latency tester (docs/measure.md)")
     lt.add_argument("--latency-tester", default=None, metavar="hid[:PATH]",
                     help="run LibOVR's test with an Oculus Latency Tester, e.g. --latency-tester hid")
@@ -286,6 +296,34 @@ def _add_daemon_parsers(sub, fmt) -> None:
     d.add_argument("--json", action="store_true",
                    help="print a summary of the frames as JSON on stdout at the end: "
                         "wake_to_display_ms, work_ms, e.g. --frames 600 --json")
+
+    ss = sub.add_parser("stream-server", help="render, encode and stream frames at the poses a daemon sends up",
+                        description="Render the test scene (warp/scene.py) at each head pose a\n"
+                                    "'warpd serve --source' sends, encode it with H.264 (warp/codec.py) and\n"
+                                    "send it back with its render pose and timestamps. Both ends prove\n"
+                                    "they hold the key; it listens on loopback unless told otherwise.",
+                        epilog="examples:\n  warpd stream-key ~/.m2p/stream.key\n"
+                               "  warpd stream-server --listen 127.0.0.1:9400 --key ~/.m2p/stream.key \\\n"
+                               "      --set display.width_px=120 --set display.height_px=136\n"
+                               "  warpd serve --source tcp://127.0.0.1:9400 --key ~/.m2p/stream.key \\\n"
+                               "      --set display.width_px=120 --set display.height_px=136 --net-delay-ms 20\n",
+                        formatter_class=fmt)
+    ss.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    ss.add_argument("--listen", default="127.0.0.1:9400", metavar="HOST:PORT",
+                    help="address to listen on (default 127.0.0.1:9400; port 0: any), e.g. --listen :0")
+    ss.add_argument("--key", required=True, metavar="FILE", help="the shared key (mode 0600), e.g. --key stream.key")
+    ss.add_argument("--bitrate", type=float, default=30.0, metavar="MBPS", help="H.264 bitrate, Mbit/s (default 30), e.g. --bitrate 50")
+    ss.add_argument("--slices", type=int, default=1, metavar="N", help="x264 slices a frame (default 1), e.g. --slices 4")
+    ss.add_argument("--headset", default=None, metavar="NAME|FILE", help="the panel rendered for (default dk2), e.g. --headset cv1")
+    ss.add_argument("--set", action="append", default=[], metavar="key=value",
+                    help="override a headset key, e.g. --set display.width_px=120 (repeatable)")
+    ss.add_argument("--frames", type=int, default=None, metavar="N", help="stop after N frames sent, e.g. --frames 600")
+
+    sk = sub.add_parser("stream-key", help="write a new shared key for a stream (mode 0600)",
+                        description="Write 32 random bytes (hex) to FILE, mode 0600; refuses to overwrite.",
+                        epilog="examples:\n  warpd stream-key ~/.m2p/stream.key\n", formatter_class=fmt)
+    sk.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    sk.add_argument("file", metavar="FILE", help="the key file to create, e.g. stream.key")
 
     st = sub.add_parser("stats", help="the daemon's last second: refreshes, new vs re-warped frames, missed, timings",
                         description="Ask a running 'warpd serve' for its last second of refreshes.",
@@ -445,10 +483,11 @@ def _main(args: list[str]) -> int:
         return _bench(a)
     if a.command == "scene":
         return _scene(a)
-    if a.command in ("serve", "demo-client", "stats"):
+    if a.command in ("serve", "demo-client", "stats", "stream-server", "stream-key"):
         from warp import daemon_cli
 
-        return {"serve": daemon_cli.serve, "demo-client": daemon_cli.demo_client, "stats": daemon_cli.stats}[a.command](a)
+        return {"serve": daemon_cli.serve, "demo-client": daemon_cli.demo_client, "stats": daemon_cli.stats,
+                "stream-server": daemon_cli.stream_server, "stream-key": daemon_cli.stream_key}[a.command](a)
     raise AssertionError(f"unhandled command {a.command!r}")  # argparse requires one of the above
 
 

@@ -12,11 +12,12 @@ from pathlib import Path
 
 from warp.errors import WarpError
 
-__all__ = ["serve", "demo_client", "stats", "parse_metrics_address", "SERVE_DEFAULTS"]
+__all__ = ["serve", "demo_client", "stats", "stream_server", "stream_key", "parse_metrics_address", "SERVE_DEFAULTS"]
 
 SERVE_DEFAULTS = {"headset": "dk2", "tracker": "synthetic", "mode": "rotation", "continuous": 0, "predict": "velocity",
                   "sink": "null", "pattern": None, "metrics": None, "frames": None, "stats_out": None, "socket": None, "set": [],
-                  "latency_tester": None, "tester_at": "middle", "pipeline": "warpd", "seed": 1}
+                  "latency_tester": None, "tester_at": "middle", "pipeline": "warpd", "seed": 1,
+                  "source": None, "key": None, "net_delay_ms": 0.0, "net_jitter_ms": 0.0, "loss": 0.0}
 
 
 def _log(text: str) -> None:
@@ -82,6 +83,7 @@ def serve(a: argparse.Namespace) -> int:
     if o["pattern"] is not None and o["pattern"] != "rig":
         raise WarpError("--pattern", f"must be rig, got {o['pattern']!r}")
     display = load_display(o["headset"], o["set"])
+    stream_args = _stream_options(o, display)
     metrics_addr = parse_metrics_address(o["metrics"]) if o["metrics"] else None
     stats_out = Path(o["stats_out"]) if o["stats_out"] else None
     if stats_out is not None and stats_out.suffix != ".json":
@@ -116,8 +118,15 @@ def serve(a: argparse.Namespace) -> int:
         opts = ServeOptions(socket_path, mode=o["mode"], bands=bands, predict=o["predict"], frames=o["frames"],
                             stats_out=stats_out, log=_log, realtime=bool(getattr(a, "realtime", False)),
                             pattern=o["pattern"])
-        daemon = Daemon(ctx, display, tracker, opts, sink=sink, head=head, metrics=metrics, latency_test=hook)
+        stream = None
+        if stream_args is not None:
+            from warp.stream.source import NetworkSource
+
+            stream = NetworkSource(**stream_args, log=_log)
+        daemon = Daemon(ctx, display, tracker, opts, sink=sink, head=head, metrics=metrics, latency_test=hook, stream=stream)
         sink = hook = None  # the daemon closes them
+        if stream is not None:
+            stream.start()
         stats = daemon.run()
         causes = ", ".join(f"{k} {v}" for k, v in stats["miss_causes"].items() if v)
         _log(f"warpd: {stats['refreshes']} refreshes, {stats['missed']} missed{f' ({causes})' if causes else ''}, "
@@ -138,6 +147,71 @@ def serve(a: argparse.Namespace) -> int:
             except Exception:  # noqa: BLE001 - its error was reported in the stats already
                 pass
         ctx.release()
+    return 0
+
+
+def _stream_options(o: dict, display) -> dict | None:
+    """The network source's arguments (``--source``, ``--key``, ``--net-*``), checked before
+    anything starts; None without ``--source``."""
+    net = {"--net-delay-ms": o["net_delay_ms"], "--net-jitter-ms": o["net_jitter_ms"], "--loss": o["loss"]}
+    if o["source"] is None:
+        if o["key"] is not None:
+            raise WarpError("--key", "is the stream's key: give --source tcp://HOST:PORT with it")
+        for name, v in net.items():
+            if v:
+                raise WarpError(name, "emulates the stream's link: give --source tcp://HOST:PORT with it")
+        return None
+    from warp.stream.auth import load_key
+    from warp.stream.link import LinkSpec
+    from warp.stream.source import parse_source
+
+    host, port = parse_source(o["source"])
+    if o["key"] is None:
+        raise WarpError("--key", "a stream needs the shared key file (--key FILE; make one with warpd stream-key FILE)")
+    key = load_key(o["key"])
+    link = LinkSpec.from_ms(o["net_delay_ms"], o["net_jitter_ms"], o["loss"])
+    return {"host": host, "port": port, "key": key, "size": (display.spec.width_px, display.spec.height_px),
+            "uplink": link, "downlink": link, "seed": o["seed"]}
+
+
+def stream_server(a: argparse.Namespace) -> int:
+    """``warpd stream-server``: render, encode and send frames at the poses a daemon sends up."""
+    import signal
+
+    from warp.context import create_context
+    from warp.daemon import load_display
+    from warp.stream.auth import load_key
+    from warp.stream.server import StreamServer, parse_address
+
+    host, port = parse_address(a.listen, "--listen")
+    key = load_key(a.key)
+    if a.frames is not None and a.frames < 1:
+        raise WarpError("--frames", f"must be a positive integer, got {a.frames}")
+    display = load_display(a.headset or "dk2", a.set)
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    ctx = create_context()
+    server = None
+    try:
+        server = StreamServer(ctx, display, key, host, port, bitrate_mbps=a.bitrate, slices=a.slices, log=_log)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: server.request_stop())
+        _log(f"warpd stream-server: listening on {server.host}:{server.port} ({display.name}, {server.w}x{server.h} per eye, "
+             f"{a.bitrate:g} Mbit/s, {a.slices} slice{'s' if a.slices != 1 else ''})")
+        server.serve(frames=a.frames)
+        _log(f"warpd stream-server: {server.frames_sent} frames sent, {server.refused} peers dropped")
+    finally:
+        if server is not None:
+            server.close()
+        ctx.release()
+    return 0
+
+
+def stream_key(a: argparse.Namespace) -> int:
+    """``warpd stream-key FILE``: a new shared key, mode 0600."""
+    from warp.stream.auth import create_key
+
+    create_key(a.file)
+    _log(f"warpd stream-key: wrote {a.file} (mode 0600); give the same file to both ends")
     return 0
 
 

@@ -37,6 +37,7 @@ class ClientFrame:
     session_id: int = -1
     depth: bool = False
     quads: list = field(default_factory=list)   # [(eyeVisibility, HeadLockedQuad)]
+    stream: object = None                          # warp.stream.source.StreamedFrame of a streamed frame
 
 
 
@@ -223,6 +224,7 @@ class ClientService:
         for _, q in f.quads:
             q.release()
         f.quads = []
+        f.stream = None
         self._spare.append(f)
 
     def _end_frame(self, s: Session, m: P.EndFrame) -> None:

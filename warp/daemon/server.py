@@ -39,16 +39,17 @@ from warp.continuous import BandView
 from warp.daemon.headset import VirtualDisplay
 from warp.daemon.records import BLACK, NEW, NONE, REPEAT, REWARP, SAMPLED_LINES, Image, Panel, RecordRing, miss_cause, summary
 from warp.daemon.clients import ClientFrame, ClientService
-from warp.daemon.session import Session
+from warp.daemon.session import FrameGrant, Session
 from warp.daemon.trackers import PoseAgeLog
 from warp.daemon.wire import listen
 from warp.errors import WarpError
-from warp.eye import IPD_M, EyeBuffer, eye_pose
+from warp.eye import IPD_M, EyeBuffer, Fov, eye_pose
 from warp.gpu import DisplayTarget
 from warp.limits import fade_gain
 from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_calibration_ns, band_of, band_pacer, calibrated_work_ns, feasibility, frame_pacer
 from warp.refresh import RefreshLoop, drive_blocking
 from warp.scan import bands as scan_bands
+from warp.stream.stages import StageLog, stage_times_ns
 
 __all__ = ["Daemon", "ServeOptions", "IPD_M", "eye_pose"]
 
@@ -67,6 +68,9 @@ POSE_READ = "snapshot"
 copy); ``history``: :meth:`~devices.tracker.Tracker.state` and the pose history's lookup, each
 under a lock the tracker's thread takes too (the way before the snapshot, kept so
 bench/warpd_daemon.py can compare the two in one run)."""
+
+STREAM_KEY = "stream"
+"""The selector key of the network source's wake-up descriptor (client sessions are keyed by int)."""
 
 GC_SLACK_NS = 3_000_000
 """Collect garbage only when the next wake-up is at least this far away (ns)."""
@@ -131,7 +135,7 @@ class Daemon(ClientService):
     """The compositor daemon: ``run()`` serves until ``--frames`` refreshes or a signal."""
 
     def __init__(self, ctx, display: VirtualDisplay, tracker, options: ServeOptions, sink=None, head=None, metrics=None, clock=time.monotonic_ns,
-                 latency_test=None) -> None:
+                 latency_test=None, stream=None) -> None:
         self.ctx, self.display, self.tracker, self.opt = ctx, display, tracker, options
         self.latency_test = latency_test   # warp.daemon.latency_test.TesterHook (--latency-tester) or None
         self.sink, self.head, self.metrics, self.now = sink, head, metrics, clock
@@ -181,6 +185,9 @@ class Daemon(ClientService):
         self._snap = None                  # the tracker snapshot the current refresh's pose came from
         self._tracker_samples = 0
         self.pose_ages = PoseAgeLog(options.ring)   # now - pose sample at each read (pose_age_ms)
+        self.stream = stream               # warp.stream.source.NetworkSource (--source) or None
+        self.stages = StageLog(options.ring)        # per streamed frame taken: ALVR's stage times
+        self._stream_lead_ns = 0           # pose sent up -> the middle line's photons of the refresh that first shows its frame (EWMA)
 
     # -- lifecycle -------------------------------------------------------------------------------
     def _log(self, text: str) -> None:
@@ -193,6 +200,8 @@ class Daemon(ClientService):
     def open(self) -> None:
         self.sock = listen(self.opt.socket_path)
         self._sel.register(self.sock, selectors.EVENT_READ, None)
+        if self.stream is not None:
+            self._sel.register(self.stream.wake_fd, selectors.EVENT_READ, STREAM_KEY)
 
     def _calibrate(self) -> None:
         """Warm the GL pipeline up (shader compilation, first-use costs) and seed the pacer with the
@@ -260,6 +269,12 @@ class Daemon(ClientService):
             self.sink.close()
         if self.latency_test is not None:
             self.latency_test.close()
+        if self.stream is not None:
+            try:
+                self._sel.unregister(self.stream.wake_fd)
+            except (KeyError, ValueError, OSError):
+                pass
+            self.stream.stop()
 
     # -- statistics --------------------------------------------------------------------------------
     def stats(self, last: int | None = None) -> dict:
@@ -279,6 +294,9 @@ class Daemon(ClientService):
         c["pose_age_ms"] = self.pose_ages.summary(last)
         if self.latency_test is not None:
             c["latency_test"] = self.latency_test.stats(compact=last is not None)  # the wire's stats are small
+        if self.stream is not None:
+            c["stream"] = self.stream.stats()
+            c.update(self.stages.summary(last))
         return summary(self.ring.rows(last), self.ring.lines(last), c)
 
     def write_stats(self) -> None:
@@ -387,6 +405,8 @@ class Daemon(ClientService):
         for key, _ in self._sel.select(timeout=timeout_s):
             if key.data is None:
                 self._accept()
+            elif key.data is STREAM_KEY:
+                self._stream_ready()
             else:
                 s = self.sessions.get(key.data)
                 if s is not None:
@@ -415,7 +435,39 @@ class Daemon(ClientService):
         if self._new:
             self._recycle(self.current)
             self.current, self.pending = self.pending, None
+            if self.current.stream is not None:    # ALVR's "dequeued": the decoder queue ends here
+                self.stages.add(stage_times_ns(self.current.stream, self.now()))
         return self.current
+
+    def _stream_ready(self) -> None:
+        """The network source published a decoded frame: upload it to GPU textures (as END_FRAME
+        does a client's) as the pending frame, its grant's frame start the instant its pose was
+        sent up (so content age runs from there) and its display time the one that pose was
+        predicted to (the warp-age limits count from there, as for a client frame)."""
+        f = self.stream.newest()
+        if f is None:
+            return
+        w = self.spec.width_px
+        frame = self._new_frame(False)
+        head, m = f.render_pose, f.msg
+        for e in range(2):
+            frame.textures[e].update(EyeBuffer(f.image[:, e * w:(e + 1) * w], eye_pose(head, e), Fov(*m.fov)))
+        frame.grant = FrameGrant(m.frame_id, -1, m.target_client, m.sent_client)
+        frame.session_id, frame.stream = -1, f
+        self._recycle(self.pending)
+        self.pending = frame
+
+    def _offer_pose_up(self, r) -> None:
+        """Once a refresh: the pose sample this refresh read, predicted to when a frame rendered
+        at it should be shown (now + the measured lead), offered to the network source."""
+        f = r.frame
+        if self._new and f is not None and f.stream is not None:
+            t = self.display.timing
+            lead = int(t.photon_ns(r.vsync, r.next_vsync, t.lines // 2)) - f.grant.issued_ns
+            self._stream_lead_ns = lead if self._stream_lead_ns == 0 else int(0.9 * self._stream_lead_ns + 0.1 * lead)
+        sample = self._held_pose if self._held_pose is not None else (self.now(), IDENTITY)
+        target = self.now() + self._stream_lead_ns
+        self.stream.offer_pose(sample[0], target, self._predicted(sample, target))
 
     def _begin_image(self, frame: ClientFrame | None) -> None:
         self._faded = False            # a fade was applied to some line
@@ -541,6 +593,8 @@ class Daemon(ClientService):
             if self.opt.frames is not None and self.ring.count >= self.opt.frames:
                 break          # --frames N: N vsyncs accounted for
             self._record(n, shown, img, samples, why, own if n == r.n else None, r.comp_time)
+        if self.stream is not None:
+            self._offer_pose_up(r)
         self._feasibility_check()
         if self.metrics is not None:
             self.metrics.publish(r.comp_time, self._clients_now(), self.display.period_ns, self._feasible.feasible, self.counters)

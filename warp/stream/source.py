@@ -1,0 +1,291 @@
+"""The daemon's network frame source (``warpd serve --source tcp://HOST:PORT``): a thread of its
+own connects to a ``warpd stream-server``, proves the key, sends the head poses the refresh
+loop offers, receives and decodes frames, and publishes the newest; the loop never waits on it.
+
+The loop's side is two calls that never block: :meth:`NetworkSource.offer_pose` (once a refresh:
+the newest pose, predicted to when its frame should be shown) and :meth:`NetworkSource.newest`
+(the newest decoded frame not yet taken, or None); :attr:`NetworkSource.wake_fd` becomes
+readable when a frame is published, so the loop's wait serves it like a client's END_FRAME.
+
+The emulated link (warp.stream.link) sits on this end, both directions: poses are held in the
+uplink before they are written to the socket, frames in the downlink after they are read, so a
+test needs no root. A lost frame makes the decoder wait for a keyframe, which the next pose asks
+for. A connection that breaks the protocol (or fails the key, or stalls inside a message) is
+dropped with one line, then connected again after :data:`RECONNECT_S`; the display re-warps the
+last frame meanwhile.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from devices.errors import M2PError
+from devices.pose import Pose
+from warp.codec import CodecError, Decoder
+from warp.errors import WarpError
+from warp.stream import wire as W
+from warp.stream.auth import ClientHandshake
+from warp.stream.channel import Channel
+from warp.stream.link import Link, LinkSpec
+
+__all__ = ["NetworkSource", "StreamedFrame", "parse_source", "RECONNECT_S", "AUTH_TIMEOUT_S"]
+
+RECONNECT_S = 0.5
+"""Wait before connecting again after a failed or dropped connection (s)."""
+AUTH_TIMEOUT_S = 2.0
+"""The server must complete the handshake within this long (s)."""
+CONNECT_TIMEOUT_S = 2.0
+
+
+def parse_source(text: str) -> tuple[str, int]:
+    """``tcp://HOST:PORT`` → (host, port)."""
+    if not isinstance(text, str) or not text.startswith("tcp://"):
+        raise WarpError("--source", f"expected tcp://HOST:PORT (e.g. tcp://127.0.0.1:9400), got {text!r}")
+    host, sep, port = text[6:].rpartition(":")
+    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise WarpError("--source", f"expected tcp://HOST:PORT with a port 1..65535, got {text!r}")
+    return host.strip("[]"), int(port)
+
+
+@dataclass
+class StreamedFrame:
+    """A decoded frame: ``image`` (height, 2·width, 4) RGBA, both eyes side by side; ``msg`` its
+    FRAME (timestamps, render pose; data dropped); ``received_ns`` when it arrived (after the
+    emulated downlink), ``decode_start_ns``/``decode_end_ns``; all on the daemon's clock."""
+
+    image: np.ndarray
+    msg: W.FrameMessage
+    received_ns: int
+    decode_start_ns: int
+    decode_end_ns: int
+
+    @property
+    def render_pose(self) -> Pose:
+        return Pose(self.msg.orientation, self.msg.position)
+
+
+class NetworkSource:
+    """See the module docstring. ``size`` is the per-eye (width, height) the display expects;
+    ``now`` the clock (int ns) every timestamp is taken with; ``log`` gets one line per event."""
+
+    def __init__(self, host: str, port: int, key: bytes, size: tuple[int, int], *, uplink: LinkSpec = LinkSpec(),
+                 downlink: LinkSpec = LinkSpec(), seed: int = 1, log: Callable[[str], None] | None = None,
+                 now: Callable[[], int] = time.monotonic_ns, reconnect_s: float = RECONNECT_S) -> None:
+        self.host, self.port, self._key, self.size = host, port, key, size
+        self.now, self._log = now, log or (lambda s: None)
+        rng = np.random.default_rng(seed)
+        self.up, self.down = Link(uplink, rng), Link(downlink, rng)
+        self.uplink, self.downlink = uplink, downlink
+        self.reconnect_s = reconnect_s
+        self.wake_fd, self._wake_w = os.pipe()
+        self._pose_r, self._pose_w = os.pipe()
+        for fd in (self.wake_fd, self._wake_w, self._pose_r, self._pose_w):
+            os.set_blocking(fd, False)
+        self._pose: tuple[int, int, Pose] | None = None     # (sampled, target, pose), newest offered
+        self._newest: StreamedFrame | None = None
+        self._lock = threading.Lock()       # guards the two slots only: held for a reference swap
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.counters = {"source": f"tcp://{host}:{port}", "connected": False, "connects": 0, "drops": 0, "errors": [],
+                         "poses_sent": 0, "poses_lost": 0, "frames_received": 0, "frames_lost": 0, "frames_decoded": 0,
+                         "frames_superseded": 0, "frames_undecodable": 0, "frames_skipped_for_keyframe": 0,
+                         "keyframes_requested": 0}
+        self._pose_id = 0
+
+    # -- the loop's side: never blocks ------------------------------------------------------------
+    def offer_pose(self, sampled_ns: int, target_ns: int, pose: Pose) -> None:
+        """The newest head pose (sampled at ``sampled_ns``, predicted to ``target_ns``)."""
+        with self._lock:
+            self._pose = (int(sampled_ns), int(target_ns), pose)
+        try:
+            os.write(self._pose_w, b"p")
+        except (BlockingIOError, OSError):
+            pass
+
+    def newest(self) -> StreamedFrame | None:
+        """The newest decoded frame not taken yet (taking it), else None; drains :attr:`wake_fd`."""
+        try:
+            while os.read(self.wake_fd, 4096):
+                pass
+        except (BlockingIOError, OSError):
+            pass
+        with self._lock:
+            f, self._newest = self._newest, None
+        return f
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def start(self) -> "NetworkSource":
+        self._thread = threading.Thread(target=self._run, name="warpd-stream", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        try:
+            os.write(self._pose_w, b"q")
+        except OSError:
+            pass
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        for fd in (self.wake_fd, self._wake_w, self._pose_r, self._pose_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def stats(self) -> dict:
+        c = dict(self.counters)
+        c["errors"] = list(c["errors"])
+        c["link"] = {"delay_ms": self.uplink.delay_ns / 1e6, "jitter_ms": self.uplink.jitter_ns / 1e6, "loss": self.uplink.loss}
+        return c
+
+    # -- the thread ------------------------------------------------------------------------------
+    def _event(self, text: str, error: bool) -> None:
+        if error:
+            self.counters["drops"] += 1
+            if len(self.counters["errors"]) < 20:
+                self.counters["errors"].append(text)
+        self._log(f"warpd: stream: {text}")
+
+    def _run(self) -> None:
+        failing = False
+        while not self._stop.is_set():
+            ch = None
+            try:
+                s = socket.create_connection((self.host, self.port), timeout=CONNECT_TIMEOUT_S)
+                ch = Channel(s, f"stream-server {self.host}:{self.port}")
+                self._handshake(ch)
+                failing = False
+                self.counters["connects"] += 1
+                self.counters["connected"] = True
+                self._log(f"warpd: stream: connected to {ch.peer}, authenticated")
+                self._serve(ch)
+            except OSError as err:          # could not connect: said once until it works again
+                if not failing:
+                    self._event(f"cannot connect to {self.host}:{self.port}: {err.strerror or err}; retrying every {self.reconnect_s:g} s", False)
+                failing = True
+            except M2PError as err:
+                self._event(f"dropped: {err.line()}", True)
+            except ConnectionError as err:
+                self._event(f"dropped: {err}", True)
+            finally:
+                self.counters["connected"] = False
+                if ch is not None:
+                    ch.close()
+            self._stop.wait(self.reconnect_s)
+
+    def _wait_message(self, ch: Channel, allowed: set[int], deadline_ns: int, what: str):
+        """One message of ``allowed`` types before ``deadline_ns`` (on :attr:`now`'s clock)."""
+        while True:
+            m = ch.read(allowed, self.now())
+            if m is not None:
+                if m[0] == W.MessageType.ERROR:
+                    raise W.StreamError(f"{ch.peer}: ERROR", m[1].text)
+                return m[1]
+            left = (deadline_ns - self.now()) / 1e9
+            if left <= 0 or self._stop.is_set():
+                raise W.StreamError(f"{ch.peer}: {what}", f"no answer within {AUTH_TIMEOUT_S:g} s (a stalled or silent peer)")
+            select.select([ch], [], [], min(left, 0.05))
+
+    def _handshake(self, ch: Channel) -> None:
+        hs = ClientHandshake(self._key, ch.peer)
+        deadline = self.now() + int(AUTH_TIMEOUT_S * 1e9)
+        ch.send(W.pack(W.MessageType.CHALLENGE, hs.start()))
+        proof = hs.on_server_proof(self._wait_message(ch, {W.MessageType.SERVER_PROOF, W.MessageType.ERROR}, deadline, "SERVER_PROOF"))
+        ch.send(W.pack(W.MessageType.CLIENT_PROOF, proof))
+        self._wait_message(ch, {W.MessageType.AUTH_OK, W.MessageType.ERROR}, deadline, "AUTH_OK")
+        hs.on_ok()
+
+    def _serve(self, ch: Channel) -> None:
+        decoder = Decoder(clock=self.now)
+        want_key = True                     # a new connection's first frame is a keyframe anyway
+        last_id = None
+        allowed = {W.MessageType.FRAME, W.MessageType.ERROR}
+        while not self._stop.is_set():
+            now = self.now()
+            waits = [t for t in (self.up.next_release_ns(), self.down.next_release_ns()) if t is not None]
+            timeout = 0.05 if not waits else max(0.0, min(0.05, (min(waits) - now) / 1e9))
+            ready, _, _ = select.select([ch, self._pose_r], [], [], timeout)
+            if self._pose_r in ready:
+                try:
+                    while os.read(self._pose_r, 4096):
+                        pass
+                except (BlockingIOError, OSError):
+                    pass
+                with self._lock:
+                    offered, self._pose = self._pose, None
+                if offered is not None:
+                    sampled, target, pose = offered
+                    self._pose_id += 1
+                    flags = W.FLAG_WANT_KEYFRAME if want_key else 0
+                    msg = W.PoseMessage(self._pose_id, sampled, self.now(), target, tuple(pose.orientation), tuple(pose.position), flags)
+                    if self.up.send(msg.sent_client, W.pack_pose(msg)) is None:
+                        self.counters["poses_lost"] += 1
+            if ch in ready:
+                while (m := ch.read(allowed, self.now())) is not None:
+                    mtype, body = m
+                    if mtype == W.MessageType.ERROR:
+                        raise W.StreamError(f"{ch.peer}: ERROR", body.text)
+                    w, h = self.size
+                    if (body.width, body.height) != (w, h):
+                        raise W.StreamError(f"{ch.peer}: FRAME.size", f"{body.width}x{body.height} per eye, this display is {w}x{h}: "
+                                                                       "give the server the same --headset and --set")
+                    self.counters["frames_received"] += 1
+                    if self.down.send(self.now(), body) is None:
+                        self.counters["frames_lost"] += 1
+            ch.check_deadline(self.now())
+            now = self.now()
+            for _, data in self.up.due(now):
+                ch.send(data)
+                self.counters["poses_sent"] += 1
+            for released, body in self.down.due(now):
+                key = bool(body.flags & W.FLAG_KEYFRAME)
+                gap = last_id is not None and body.frame_id != last_id + 1
+                last_id = body.frame_id
+                if gap and not key:
+                    if not want_key:
+                        self.counters["keyframes_requested"] += 1
+                    want_key = True
+                if want_key and not key:
+                    self.counters["frames_skipped_for_keyframe"] += 1
+                    continue
+                if key:
+                    want_key = False
+                try:
+                    d = decoder.decode(body.data)
+                except CodecError:
+                    self.counters["frames_undecodable"] += 1
+                    if not want_key:
+                        self.counters["keyframes_requested"] += 1
+                    want_key = True
+                    continue
+                w, h = self.size
+                if d.image.shape[0] < h or d.image.shape[1] != 2 * w:
+                    raise W.StreamError(f"{ch.peer}: FRAME.data", f"decoded {d.image.shape[1]}x{d.image.shape[0]}, expected {2 * w}x{h}")
+                rgba = np.empty((h, 2 * w, 4), np.uint8)
+                rgba[..., :3] = d.image[:h]
+                rgba[..., 3] = 255
+                self.counters["frames_decoded"] += 1
+                f = StreamedFrame(rgba, _without_data(body), released, d.start_ns, d.end_ns)
+                with self._lock:
+                    if self._newest is not None:
+                        self.counters["frames_superseded"] += 1
+                    self._newest = f
+                try:
+                    os.write(self._wake_w, b"f")
+                except (BlockingIOError, OSError):
+                    pass
+
+
+def _without_data(m: W.FrameMessage) -> W.FrameMessage:
+    from dataclasses import replace
+
+    return replace(m, data=b"")

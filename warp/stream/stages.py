@@ -1,0 +1,52 @@
+"""The stage times of each streamed frame the refresh loop took, in ALVR's names (its
+``statistics.rs``, server and client), measured per frame:
+
+* ``game_ms``: the server's render (render end − render start, server clock);
+* ``encoder_ms``: encode end − encode start (server clock);
+* ``network_ms``: what is left of the round trip, both directions, as ALVR infers it: (frame
+  arrived − pose sent, daemon clock) − (frame sent − pose arrived, server clock); the emulated
+  link's delay in both directions is in it;
+* ``decode_ms``: decode end − decode start (daemon clock);
+* ``decoder_queue_ms``: from decoded to taken by the refresh loop (daemon clock): ALVR's
+  decoded → dequeued.
+
+Each is one entry per frame taken (frames superseded before a refresh took them are not shown
+and not counted). :meth:`StageLog.summary` gives each as {p50, p99, max, mean} (ms).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from warp.daemon.records import percentiles_ms
+
+__all__ = ["StageLog", "STAGES", "stage_times_ns"]
+
+STAGES = ("game_ms", "encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms")
+
+
+def stage_times_ns(frame, taken_ns: int) -> tuple[int, ...]:
+    """The :data:`STAGES` of a :class:`warp.stream.source.StreamedFrame` taken at ``taken_ns``."""
+    m = frame.msg
+    network = (frame.received_ns - m.sent_client) - (m.sent - m.pose_received)
+    return (m.render_end - m.render_start, m.encode_end - m.encode_start, network,
+            frame.decode_end_ns - frame.decode_start_ns, taken_ns - frame.decode_end_ns)
+
+
+class StageLog:
+    """The last ``capacity`` frames' stage times (ns)."""
+
+    def __init__(self, capacity: int = 65536) -> None:
+        self._t = np.zeros((int(capacity), len(STAGES)), np.int64)
+        self.count = 0
+
+    def add(self, times_ns: tuple[int, ...]) -> None:
+        self._t[self.count % len(self._t)] = times_ns
+        self.count += 1
+
+    def summary(self, last: int | None = None) -> dict:
+        n = min(self.count, len(self._t))
+        idx = (self.count - n + np.arange(n)) % len(self._t)
+        if last is not None:
+            idx = idx[-last:] if last > 0 else idx[:0]
+        return {name: percentiles_ms(self._t[idx, i]) for i, name in enumerate(STAGES)}
