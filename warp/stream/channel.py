@@ -108,6 +108,18 @@ class Channel:
             self.bytes_out += n
             view = view[n:]
 
+    def close_after(self, last: bytes) -> None:
+        """Send ``last`` (an ERROR) if the peer takes it at once, then close so that it arrives:
+        what the peer sent and was not read is discarded first (closing over unread bytes would
+        reset the connection and lose the ERROR), at most :data:`MAX_RECV` bytes of it."""
+        try:
+            self.sock.send(last)
+            self.sock.shutdown(socket.SHUT_WR)
+            self.sock.recv(MAX_RECV)
+        except OSError:
+            pass
+        self.close()
+
     def close(self) -> None:
         self.closed = True
         try:

@@ -25,7 +25,7 @@ from warp.errors import WarpError
 from warp.eye import eye_pose
 from warp.stream import wire as W
 from warp.stream.auth import ServerHandshake
-from warp.stream.channel import Channel
+from warp.stream.channel import MESSAGE_TIMEOUT_NS, Channel
 
 __all__ = ["StreamServer", "AUTH_TIMEOUT_NS", "parse_address"]
 
@@ -63,13 +63,15 @@ class StreamServer:
     gives the per-eye size, field of view and refresh (the encoder's rate)."""
 
     def __init__(self, ctx, display, key: bytes, host: str, port: int, *, bitrate_mbps: float = 30.0, slices: int = 1,
-                 log: Callable[[str], None] | None = None, now: Callable[[], int] = time.monotonic_ns) -> None:
+                 log: Callable[[str], None] | None = None, now: Callable[[], int] = time.monotonic_ns,
+                 auth_timeout_ns: int = AUTH_TIMEOUT_NS, message_timeout_ns: int = MESSAGE_TIMEOUT_NS) -> None:
         from warp.scene import Scene
 
         spec = display.spec
         self.w, self.h, self.fov = spec.width_px, spec.height_px, spec.fov
         self.display, self.key, self.now, self._log = display, key, now, log or (lambda s: None)
         self.bitrate_mbps, self.slices = bitrate_mbps, slices
+        self.auth_timeout_ns, self.message_timeout_ns = int(auth_timeout_ns), int(message_timeout_ns)
         self._encoder_args = dict(bitrate_mbps=bitrate_mbps, slices=slices, rate_hz=float(display.refresh_hz), clock=now)
         self.coded_h = self.h + self.h % 2          # 4:2:0 needs an even height: an odd one gets its last row twice
         Encoder(2 * self.w, self.coded_h, **self._encoder_args)      # bad options fail before listening
@@ -113,10 +115,7 @@ class StreamServer:
             if len(self.errors) < 20:
                 self.errors.append(line)
             self._log(f"warpd stream-server: dropped {line}")
-            try:
-                p.ch.send(W.pack_error(2 if "key" in line else 1, line), timeout_s=0.1)
-            except (ConnectionError, M2PError):
-                pass
+            p.ch.close_after(W.pack_error(2 if "key" in line else 1, line))
         elif p.hs.done:
             self._log(f"warpd stream-server: {p.ch.peer} left")
         try:
@@ -141,7 +140,7 @@ class StreamServer:
                 self._log(f"warpd stream-server: refused {peer}: {MAX_PENDING} connections already")
                 s.close()
                 continue
-            p = _Peer(Channel(s, peer), self.now(), self.key)
+            p = _Peer(Channel(s, peer, message_timeout_ns=self.message_timeout_ns), self.now(), self.key)
             self.peers[s.fileno()] = p
             self._sel.register(s, selectors.EVENT_READ, p)
 
@@ -175,8 +174,8 @@ class StreamServer:
         now = self.now()
         for p in list(self.peers.values()):
             try:
-                if not p.hs.done and now - p.accepted_ns > AUTH_TIMEOUT_NS:
-                    raise W.StreamError(f"{p.ch.peer}: auth", f"did not authenticate within {AUTH_TIMEOUT_NS / 1e9:g} s")
+                if not p.hs.done and now - p.accepted_ns > self.auth_timeout_ns:
+                    raise W.StreamError(f"{p.ch.peer}: auth", f"did not authenticate within {self.auth_timeout_ns / 1e9:g} s")
                 p.ch.check_deadline(now)
             except M2PError as err:
                 self._drop(p, err)

@@ -33,7 +33,7 @@ from warp.codec import CodecError, Decoder
 from warp.errors import WarpError
 from warp.stream import wire as W
 from warp.stream.auth import ClientHandshake
-from warp.stream.channel import Channel
+from warp.stream.channel import MESSAGE_TIMEOUT_NS, Channel
 from warp.stream.link import Link, LinkSpec
 
 __all__ = ["NetworkSource", "StreamedFrame", "parse_source", "RECONNECT_S", "AUTH_TIMEOUT_S"]
@@ -78,13 +78,14 @@ class NetworkSource:
 
     def __init__(self, host: str, port: int, key: bytes, size: tuple[int, int], *, uplink: LinkSpec = LinkSpec(),
                  downlink: LinkSpec = LinkSpec(), seed: int = 1, log: Callable[[str], None] | None = None,
-                 now: Callable[[], int] = time.monotonic_ns, reconnect_s: float = RECONNECT_S) -> None:
+                 now: Callable[[], int] = time.monotonic_ns, reconnect_s: float = RECONNECT_S,
+                 auth_timeout_s: float = AUTH_TIMEOUT_S, message_timeout_ns: int = MESSAGE_TIMEOUT_NS) -> None:
         self.host, self.port, self._key, self.size = host, port, key, size
         self.now, self._log = now, log or (lambda s: None)
         rng = np.random.default_rng(seed)
         self.up, self.down = Link(uplink, rng), Link(downlink, rng)
         self.uplink, self.downlink = uplink, downlink
-        self.reconnect_s = reconnect_s
+        self.reconnect_s, self.auth_timeout_s, self.message_timeout_ns = reconnect_s, auth_timeout_s, int(message_timeout_ns)
         self.wake_fd, self._wake_w = os.pipe()
         self._pose_r, self._pose_w = os.pipe()
         for fd in (self.wake_fd, self._wake_w, self._pose_r, self._pose_w):
@@ -161,7 +162,7 @@ class NetworkSource:
             ch = None
             try:
                 s = socket.create_connection((self.host, self.port), timeout=CONNECT_TIMEOUT_S)
-                ch = Channel(s, f"stream-server {self.host}:{self.port}")
+                ch = Channel(s, f"stream-server {self.host}:{self.port}", message_timeout_ns=self.message_timeout_ns)
                 self._handshake(ch)
                 failing = False
                 self.counters["connects"] += 1
@@ -192,12 +193,12 @@ class NetworkSource:
                 return m[1]
             left = (deadline_ns - self.now()) / 1e9
             if left <= 0 or self._stop.is_set():
-                raise W.StreamError(f"{ch.peer}: {what}", f"no answer within {AUTH_TIMEOUT_S:g} s (a stalled or silent peer)")
+                raise W.StreamError(f"{ch.peer}: {what}", f"no answer within {self.auth_timeout_s:g} s (a stalled or silent peer)")
             select.select([ch], [], [], min(left, 0.05))
 
     def _handshake(self, ch: Channel) -> None:
         hs = ClientHandshake(self._key, ch.peer)
-        deadline = self.now() + int(AUTH_TIMEOUT_S * 1e9)
+        deadline = self.now() + int(self.auth_timeout_s * 1e9)
         ch.send(W.pack(W.MessageType.CHALLENGE, hs.start()))
         proof = hs.on_server_proof(self._wait_message(ch, {W.MessageType.SERVER_PROOF, W.MessageType.ERROR}, deadline, "SERVER_PROOF"))
         ch.send(W.pack(W.MessageType.CLIENT_PROOF, proof))
