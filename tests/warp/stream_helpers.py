@@ -100,3 +100,37 @@ def read_message(s: socket.socket, allowed=frozenset(W.SIZES)):
             return None
         body += chunk
     return mtype, W.parse(mtype, body, "test")
+
+
+class ServerProcess:
+    """``python -m warp stream-server --listen 127.0.0.1:0`` in its own process (as a user runs
+    it: its GL renders then do not hold this process's interpreter lock), its stderr collected."""
+
+    def __init__(self, key_path: Path, *args: str) -> None:
+        import re
+        import subprocess
+        import sys
+
+        sets = [x for s in SIZE for x in ("--set", s)]
+        self.proc = subprocess.Popen([sys.executable, "-m", "warp", "stream-server", "--listen", "127.0.0.1:0", "--key", str(key_path),
+                                      *sets, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=lambda: self.lines.extend(iter(self.proc.stderr.readline, "")), daemon=True)
+        self._reader.start()
+        end = time.monotonic() + 60
+        self.port = None
+        while self.port is None:
+            assert time.monotonic() < end and self.proc.poll() is None, f"stream-server did not start: {self.lines}"
+            for line in list(self.lines):
+                if m := re.search(r"listening on 127\.0\.0\.1:(\d+)", line):
+                    self.port = int(m.group(1))
+            time.sleep(0.02)
+
+    def close(self) -> int:
+        import signal
+
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(30)
+        finally:
+            self._reader.join(5)

@@ -1,0 +1,166 @@
+"""warpd serve with a network source: a hostile stream drops that connection with one line while
+the display keeps refreshing (and connects again); content age grows with the emulated link's
+delay while pose-to-photon does not."""
+
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from warp.stream import wire as W
+from warp.stream.auth import ServerHandshake
+from warp.stream.link import LinkSpec
+from warp.stream.source import NetworkSource
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from daemon_helpers import InProcessDaemon  # noqa: E402
+from stream_helpers import SIZE, ServerProcess, key_file  # noqa: E402
+
+KEY = b"s" * 32
+
+
+def _auth(conn: socket.socket) -> None:
+    """The server's side of the handshake, done right (the attacks below come after it)."""
+    from stream_helpers import read_message
+
+    hs = ServerHandshake(KEY, "daemon")
+    _, nc = read_message(conn)
+    conn.sendall(W.pack(W.MessageType.SERVER_PROOF, hs.on_challenge(nc)))
+    _, proof = read_message(conn)
+    hs.on_client_proof(proof)
+    conn.sendall(W.pack(W.MessageType.AUTH_OK, b""))
+
+
+ATTACKS = [
+    ("magic", lambda c: c.sendall(b"HTTP/1.1 200 OK\r\n\r\n")),                       # not a stream at all
+    ("length", lambda c: (_auth(c), c.sendall(W.MAGIC + b"\x01\x00\x20\x00" + b"\xff\xff\xff\xff"))),   # oversized FRAME
+    ("magic", lambda c: (_auth(c), c.sendall(bytes(np.random.default_rng(3).integers(0, 256, 64, dtype=np.uint8))))),  # garbage after auth
+    ("header", lambda c: (_auth(c), c.sendall(W.MAGIC + b"\x01"))),                  # truncated header, then silence
+    ("SERVER_PROOF", lambda c: None),                                                 # slow loris: never sends
+]
+
+
+class HostileServer:
+    """Accepts connections; the k-th gets ATTACKS[k]; then it stops listening (later connects are
+    refused: said once, not a drop)."""
+
+    def __init__(self) -> None:
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.done_ns: list[int] = []
+        self.conns: list[socket.socket] = []
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        for _, attack in ATTACKS:
+            try:
+                c, _ = self.sock.accept()
+            except OSError:
+                return
+            c.settimeout(5)
+            self.conns.append(c)
+            if attack is ATTACKS[-1][1]:
+                self.sock.close()           # nothing listens after the last attack
+            try:
+                attack(c)
+            except OSError:
+                pass
+            self.done_ns.append(time.monotonic_ns())
+
+    def close(self) -> None:
+        self.sock.close()
+        for c in self.conns:
+            c.close()
+
+
+def _daemon(tmp_path, src, frames):
+    return InProcessDaemon(tmp_path, frames=frames, sets=SIZE, prepare=lambda d: setattr(d, "stream", src))
+
+
+def test_hostile_streams_are_dropped_with_one_line_each_while_the_display_refreshes(tmp_path):
+    hostile = HostileServer()
+    lines = []
+    src = NetworkSource("127.0.0.1", hostile.port, KEY, (64, 72), reconnect_s=0.05, auth_timeout_s=0.3,
+                        message_timeout_ns=300_000_000, log=lines.append)
+    d = _daemon(tmp_path, src, frames=100_000)
+    try:
+        d.start()
+        src.start()                      # the attacks begin once the display is refreshing
+        end = time.monotonic() + 60
+        while len(hostile.done_ns) < len(ATTACKS) or src.counters["drops"] < len(ATTACKS):
+            assert time.monotonic() < end, (lines, hostile.done_ns)
+            time.sleep(0.02)
+        last_drop_ns = time.monotonic_ns()
+        at_drop = d.daemon.ring.count
+        while d.daemon.ring.count < at_drop + 20:                  # the display goes on after them
+            assert time.monotonic() < end
+            time.sleep(0.02)
+        d.daemon.request_stop("test")
+        stats = d.join()
+    finally:
+        hostile.close()
+        d.close()
+    drops = [line for line in lines if "dropped" in line]
+    assert len(drops) == len(ATTACKS), drops                   # one line each, no more
+    assert sum("cannot connect" in line for line in lines) == 1         # then refused: said once
+    for (field, _), line in zip(ATTACKS, drops):
+        assert f": {field}: " in line, (field, line)
+    assert stats["stream"]["drops"] == len(ATTACKS) and stats["stream"]["connects"] == 3
+    assert stats["stream"]["frames_received"] == 0 and stats["new_frames"] == 0
+    # the display kept refreshing through the attacks and after them: woken refreshes in both spans
+    r = d.records()
+    woke = r["wake"][r["wake"] >= 0]
+    assert np.sum((woke > hostile.done_ns[0]) & (woke < hostile.done_ns[-1])) >= 5
+    assert np.sum(woke > last_drop_ns) >= 5
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    s = ServerProcess(key_file(tmp_path_factory.mktemp("key")))
+    yield s
+    assert s.close() == 0, s.lines
+
+
+def _run(tmp_path, server, delay_ms, frames=120):
+    src = NetworkSource("127.0.0.1", server.port, KEY, (64, 72), uplink=LinkSpec.from_ms(delay_ms, 0, 0),
+                        downlink=LinkSpec.from_ms(delay_ms, 0, 0), reconnect_s=0.05)
+    d = _daemon(tmp_path / f"d{delay_ms}", src, frames)
+    try:
+        d.start()
+        src.start()
+        stats = d.join()
+    finally:
+        d.close()
+    r = d.records()
+    new = r["shown"] == "new"
+    return stats, float(np.median(r["content_age"][new])) / 1e6
+
+
+def test_content_age_grows_with_the_link_delay_and_pose_to_photon_does_not(tmp_path, server):
+    """On a machine shared by several engineers a refresh can miss and a frame can wait: compare the
+    frames' first showings (``new``) and allow what a miss costs; bench/warpd_stream.py measures
+    the goal (40 +- 5 ms) at 10,000 refreshes."""
+    (near, age_near), (far, age_far) = _run(tmp_path, server, 0), _run(tmp_path, server, 20)
+    for s in (near, far):
+        assert s["new_frames"] >= 10, s["stream"]                # streamed frames were shown
+        assert s["stream"]["drops"] == 0
+    period = near["period_ms"]
+    print(f"new frames {near['new_frames']}, {far['new_frames']}; content age of new frames {age_near:.2f}, {age_far:.2f} ms; "
+          f"network {near['network_ms']['p50']}, {far['network_ms']['p50']} ms")
+    # the emulated round trip (2 x 20 ms) is in ALVR's network remainder, and nothing takes it out
+    assert far["network_ms"]["p50"] >= 40 and near["network_ms"]["p50"] < far["network_ms"]["p50"] - 30
+    # content age carries it: it grows by the round trip (a refresh's worth of noise below, a few above)
+    assert 40 - period <= age_far - age_near <= 40 + 3 * period, (age_near, age_far)
+    # pose-to-photon does not: the warp uses the local pose (the negative control is content age,
+    # measured in the same runs, which moved by the round trip)
+    p2p_near = near["pose_to_photon_ms_by_shown"]["new"]["p50"]
+    p2p_far = far["pose_to_photon_ms_by_shown"]["new"]["p50"]
+    assert abs(p2p_far - p2p_near) < period / 2, (p2p_near, p2p_far)
+    for s in (near, far):
+        for key in ("encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms", "game_ms"):
+            assert s[key]["p50"] is not None and s[key]["p50"] >= 0, (key, s[key])
