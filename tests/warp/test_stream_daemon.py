@@ -79,8 +79,15 @@ class HostileServer:
             c.close()
 
 
-def _daemon(tmp_path, src, frames):
-    return InProcessDaemon(tmp_path, frames=frames, sets=SIZE, prepare=lambda d: setattr(d, "stream", src))
+def _daemon(tmp_path, src, frames, metrics=False):
+    return InProcessDaemon(tmp_path, frames=frames, sets=SIZE, metrics=metrics, prepare=lambda d: setattr(d, "stream", src))
+
+
+def _metric(text: str, name: str) -> float:
+    for line in text.splitlines():
+        if line.startswith(name + " "):
+            return float(line.split()[1])
+    raise AssertionError(f"{name} not in /metrics")
 
 
 def test_hostile_streams_are_dropped_with_one_line_each_while_the_display_refreshes(tmp_path):
@@ -120,10 +127,9 @@ def test_hostile_streams_are_dropped_with_one_line_each_while_the_display_refres
     assert np.sum(woke > last_drop_ns) >= 5
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    s = ServerProcess(key_file(tmp_path_factory.mktemp("key")))
-    warm = NetworkSource("127.0.0.1", s.port, KEY, (64, 72)).start()   # its first render compiles shaders
+def _warm(port: int) -> None:
+    """Until the server's first frame arrives (its first render compiles its shaders)."""
+    warm = NetworkSource("127.0.0.1", port, KEY, (64, 72)).start()
     try:
         end = time.monotonic() + 60
         while warm.newest() is None:
@@ -132,22 +138,46 @@ def server(tmp_path_factory):
             time.sleep(0.02)
     finally:
         warm.stop()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    s = ServerProcess(key_file(tmp_path_factory.mktemp("key")))
+    _warm(s.port)
     yield s
     assert s.close() == 0, s.lines
 
 
-def _run(tmp_path, server, delay_ms, frames=150):
+def _start(tmp_path, server, delay_ms, frames=150):
     src = NetworkSource("127.0.0.1", server.port, KEY, (64, 72), uplink=LinkSpec.from_ms(delay_ms, 0, 0),
                         downlink=LinkSpec.from_ms(delay_ms, 0, 0), reconnect_s=0.05)
-    d = _daemon(tmp_path / f"d{delay_ms}", src, frames)
+    d = _daemon(tmp_path / f"d{delay_ms}", src, frames, metrics=True)
+    d.start()
+    return d, src
+
+
+def _finish(d):
+    import json
+    import urllib.request
+
     try:
-        d.start()
-        src.start()
         stats = d.join()
+        url = f"http://127.0.0.1:{d.metrics.port}"
+        text = urllib.request.urlopen(url + "/metrics", timeout=10).read().decode()
+        page = json.loads(urllib.request.urlopen(url + "/frames.json", timeout=10).read())
     finally:
         d.close()
+    # Prometheus and the page count what the JSON does: one stage row per frame taken
+    taken = stats["stream"]["frames_taken"]
+    for stage in ("game", "encoder", "network", "decode", "decoder_queue"):
+        assert _metric(text, f"warpd_stream_{stage}_seconds_count") == taken
+    assert _metric(text, "warpd_stream_drops_total") == stats["stream"]["drops"] == 0
+    assert _metric(text, "warpd_stream_frames_received_total") == stats["stream"]["frames_received"]
+    assert page["stream_fields"] == ["game_ms", "encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms"]
+    assert len(page["stream"]) == min(taken, 300)
     r = d.records()
     shown = r["frame"] >= 0
+    assert shown.sum() >= 5, (stats["shown"], stats["stream"], d.lines)
     _, first = np.unique(r["frame"][shown], return_index=True)   # each frame's first showing, on time or late
     p2p = (r["photon_first"] - r["pose_sample"])[shown]
     return stats, float(np.median(r["content_age"][shown][first])) / 1e6, len(first), float(np.percentile(p2p, 10)) / 1e6
@@ -157,7 +187,12 @@ def test_content_age_grows_with_the_link_delay_and_pose_to_photon_does_not(tmp_p
     """On a machine shared by several engineers a refresh can miss and a frame can wait: compare
     each frame's first showing (on time or late) and allow what a miss costs;
     bench/warpd_stream.py measures the goal (40 +- 5 ms) at 10,000 refreshes."""
-    (near, age_near, n_near, p2p_near), (far, age_far, n_far, p2p_far) = _run(tmp_path, server, 0), _run(tmp_path, server, 20)
+    runs = []
+    for delay in (0, 20):
+        d, src = _start(tmp_path, server, delay)
+        src.start()
+        runs.append(_finish(d))
+    (near, age_near, n_near, p2p_near), (far, age_far, n_far, p2p_far) = runs
     for s, n in ((near, n_near), (far, n_far)):
         assert n >= 5, (s["stream"], s["shown"])               # streamed frames were shown
         assert s["stream"]["drops"] == 0

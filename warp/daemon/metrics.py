@@ -6,7 +6,11 @@
   are its new, rewarp, none; ``warpd_faded``: vsyncs showing a faded image), clients connected (sessions that said
   HELLO: a ``warpd stats`` query is not a client) and dropped, tracker-stale refreshes; gauges of
   the compositor budget, the period, the clients connected now and whether the warp fits;
-  histograms of warp time, wake-up jitter and pose-to-photon (seconds, Prometheus' base unit);
+  histograms of warp time, wake-up jitter, pose-to-photon and content age (seconds, Prometheus'
+  base unit); with ``--source``, a histogram per streamed frame of each of ALVR's stages
+  (``warpd_stream_game_seconds``, ``_encoder_``, ``_network_``, ``_decode_``,
+  ``_decoder_queue_``) and counters of the stream (``warpd_stream_connects``, ``_drops``,
+  ``_frames_received``, ``_frames_lost``, ``_poses_lost``);
 * ``/``: a page with a live frame-timing graph (warp/web/index.html);
 * ``/frames.json``: the last :data:`GRAPH_REFRESHES` refreshes the page draws.
 
@@ -31,6 +35,7 @@ from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Histo
 
 from warp.daemon.records import MISS_CAUSES, SHOWN
 from warp.errors import WarpError
+from warp.stream.stages import STAGES
 
 __all__ = ["MetricsServer", "GRAPH_REFRESHES", "METRICS_THREAD_NAME"]
 
@@ -49,6 +54,15 @@ _COUNTERS = {  # snapshot key -> (name, help)
     "clients_connected": ("warpd_clients_connected", "Client sessions opened (HELLO; stats queries are not clients)"),
     "clients_dropped": ("warpd_clients_dropped", "Clients dropped for a protocol error"),
     "tracker_stale_refreshes": ("warpd_tracker_stale_refreshes", "Refreshes whose pose came from a stale tracker"),
+}
+
+
+_STREAM_COUNTERS = {
+    "connects": "Stream connections authenticated",
+    "drops": "Stream connections dropped for an error (protocol, key, stall)",
+    "frames_received": "Streamed frames received",
+    "frames_lost": "Streamed frames lost on the emulated link",
+    "poses_lost": "Poses lost on the emulated link",
 }
 
 
@@ -103,6 +117,13 @@ class _Snapshot:
         yield _family("warpd_warp_seconds", "Warp time of a refresh (start to GPU done)", s["warp"])
         yield _family("warpd_wake_jitter_seconds", "Wake-up later than the pacer asked", s["jitter"])
         yield _family("warpd_pose_to_photon_seconds", "Pose sample to photon time, per sampled scanline showing a client frame", s["p2p"])
+        yield _family("warpd_content_age_seconds", "First scanline's photon time - the shown frame's start (streamed: its pose sent up)", s["age"])
+        if s["stream_counts"] is not None:
+            for stage, frozen in zip(STAGES, s["stages"]):
+                name = stage.removesuffix("_ms")
+                yield _family(f"warpd_stream_{name}_seconds", f"ALVR's {name} stage of each streamed frame taken (docs/streaming.md)", frozen)
+            for key, doc in _STREAM_COUNTERS.items():
+                yield CounterMetricFamily(f"warpd_stream_{key}", doc, value=s["stream_counts"].get(key, 0))
 
 
 class MetricsServer:
@@ -113,7 +134,10 @@ class MetricsServer:
         self.period_ms = float(period_ms)
         self._counts = {k: 0 for k in (*_COUNTERS, *SHOWN)}
         self._causes = {k: 0 for k in MISS_CAUSES}
-        self._warp, self._jitter, self._p2p = _Hist(), _Hist(), _Hist()
+        self._warp, self._jitter, self._p2p, self._age = _Hist(), _Hist(), _Hist(), _Hist()
+        self._stages = [_Hist() for _ in STAGES]
+        self._stream_counts: dict | None = None
+        self._stream_rows: deque = deque(maxlen=GRAPH_REFRESHES)
         self._frames: deque = deque(maxlen=GRAPH_REFRESHES)
         self.snapshot: dict = {}
         self.publish(0, 0, 0, True, {})
@@ -172,9 +196,21 @@ class MetricsServer:
             self._jitter.observe_ns([max(0, row["wake"] - row["wake_target"])])
         if row["frame"] >= 0:
             self._p2p.observe_ns(p2p_ns)
+            if row.get("content_age", -1) >= 0:
+                self._age.observe_ns([row["content_age"]])
         warp_ms = (row["warp_end"] - row["warp_start"]) / 1e6 if row["warp_start"] >= 0 else 0.0
         self._frames.append((row["refresh"], round(warp_ms, 4), round(row["comp_time"] / 1e6, 4), int(shown == "new"),
                              int(shown == "repeat"), int(row["frame"] >= 0), round(float(np.mean(p2p_ns)) / 1e6, 4), shown))
+
+    def stream_frame(self, times_ns: tuple[int, ...]) -> None:
+        """Count one streamed frame's stage times (warp.stream.stages.STAGES, ns)."""
+        for h, t in zip(self._stages, times_ns):
+            h.observe_ns([max(0, int(t))])
+        self._stream_rows.append(tuple(round(t / 1e6, 4) for t in times_ns))
+
+    def stream_counts(self, counts: dict) -> None:
+        """The stream's counters (warp.stream.source.NetworkSource.counters), published next."""
+        self._stream_counts = {k: int(counts.get(k, 0)) for k in _STREAM_COUNTERS}
 
     def publish(self, budget_ns: int, clients: int, period_ns: float, feasible: bool, counters: dict) -> None:
         """Publish what was counted so far (one reference assignment; request threads read it)."""
@@ -183,8 +219,9 @@ class MetricsServer:
         self.snapshot = {
             "counts": dict(self._counts), "causes": dict(self._causes), "budget_s": budget_ns / 1e9,
             "period_s": (period_ns or self.period_ms * 1e6) / 1e9, "clients": int(clients), "feasible": int(bool(feasible)),
-            "warp": self._warp.frozen(), "jitter": self._jitter.frozen(), "p2p": self._p2p.frozen(),
-            "frames": tuple(self._frames),
+            "warp": self._warp.frozen(), "jitter": self._jitter.frozen(), "p2p": self._p2p.frozen(), "age": self._age.frozen(),
+            "stages": [h.frozen() for h in self._stages], "stream_counts": self._stream_counts,
+            "stream": tuple(self._stream_rows), "frames": tuple(self._frames),
         }
 
     # kept for the client service's calls (counted from the daemon's counters at publish)
@@ -196,7 +233,11 @@ class MetricsServer:
 
     # -- request threads ---------------------------------------------------------------------------
     def frames_json(self) -> str:
-        return json.dumps({"period_ms": self.period_ms, "fields": _FRAME_KEYS, "frames": self.snapshot["frames"]})
+        out = {"period_ms": self.period_ms, "fields": _FRAME_KEYS, "frames": self.snapshot["frames"]}
+        if self.snapshot["stream_counts"] is not None:   # streamed frames: ALVR's stages (ms), one row a frame
+            out["stream_fields"] = STAGES
+            out["stream"] = self.snapshot["stream"]
+        return json.dumps(out)
 
     def close(self) -> None:
         self._http.shutdown()

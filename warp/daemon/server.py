@@ -296,6 +296,7 @@ class Daemon(ClientService):
             c["latency_test"] = self.latency_test.stats(compact=last is not None)  # the wire's stats are small
         if self.stream is not None:
             c["stream"] = self.stream.stats()
+            c["stream"]["frames_taken"] = self.stages.count
             c.update(self.stages.summary(last))
         return summary(self.ring.rows(last), self.ring.lines(last), c)
 
@@ -436,7 +437,10 @@ class Daemon(ClientService):
             self._recycle(self.current)
             self.current, self.pending = self.pending, None
             if self.current.stream is not None:    # ALVR's "dequeued": the decoder queue ends here
-                self.stages.add(stage_times_ns(self.current.stream, self.now()))
+                times = stage_times_ns(self.current.stream, self.now())
+                self.stages.add(times)
+                if self.metrics is not None:
+                    self.metrics.stream_frame(times)
         return self.current
 
     def _stream_ready(self) -> None:
@@ -597,6 +601,8 @@ class Daemon(ClientService):
             self._offer_pose_up(r)
         self._feasibility_check()
         if self.metrics is not None:
+            if self.stream is not None:
+                self.metrics.stream_counts(self.stream.counters)
             self.metrics.publish(r.comp_time, self._clients_now(), self.display.period_ns, self._feasible.feasible, self.counters)
         self._poll_tracker_events()
 
