@@ -35,7 +35,7 @@ from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Histo
 
 from warp.daemon.records import MISS_CAUSES, SHOWN
 from warp.errors import WarpError
-from warp.stream.stages import STAGES
+from warp.daemon.stages import STAGES
 
 __all__ = ["MetricsServer", "GRAPH_REFRESHES", "METRICS_THREAD_NAME"]
 

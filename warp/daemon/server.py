@@ -49,7 +49,7 @@ from warp.limits import fade_gain
 from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_calibration_ns, band_of, band_pacer, calibrated_work_ns, feasibility, frame_pacer
 from warp.refresh import RefreshLoop, drive_blocking
 from warp.scan import bands as scan_bands
-from warp.stream.stages import StageLog, stage_times_ns
+from warp.daemon.stages import StageLog, stage_times_ns
 
 __all__ = ["Daemon", "ServeOptions", "IPD_M", "eye_pose"]
 

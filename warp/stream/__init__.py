@@ -5,8 +5,9 @@
 * :mod:`warp.stream.auth`: the key file and the mutual challenge and response (HMAC-SHA256);
 * :mod:`warp.stream.channel`: one end of a connection, read message by message with deadlines;
 * :mod:`warp.stream.link`: the emulated link (delay, jitter, loss), time passed in;
-* :mod:`warp.stream.server`: the stream server; :mod:`warp.stream.source`: the daemon's source;
-* :mod:`warp.stream.stages`: the per-frame stage times (ALVR's names) the daemon reports.
+* :mod:`warp.stream.server`: the stream server; :mod:`warp.stream.source`: the daemon's source.
+
+The per-frame stage times (ALVR's names) the daemon reports are :mod:`warp.daemon.stages`.
 """
 
-__all__ = ["wire", "auth", "channel", "link", "server", "source", "stages"]
+__all__ = ["wire", "auth", "channel", "link", "server", "source"]
