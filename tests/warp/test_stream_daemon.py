@@ -180,7 +180,7 @@ def _finish(d):
     assert shown.sum() >= 5, (stats["shown"], stats["stream"], d.lines)
     _, first = np.unique(r["frame"][shown], return_index=True)   # each frame's first showing, on time or late
     p2p = (r["photon_first"] - r["pose_sample"])[shown]
-    return stats, float(np.median(r["content_age"][shown][first])) / 1e6, len(first), float(np.percentile(p2p, 10)) / 1e6
+    return stats, r["content_age"][shown][first] / 1e6, float(np.percentile(p2p, 10)) / 1e6
 
 
 def test_content_age_grows_with_the_link_delay_and_pose_to_photon_does_not(tmp_path, server):
@@ -192,23 +192,31 @@ def test_content_age_grows_with_the_link_delay_and_pose_to_photon_does_not(tmp_p
         d, src = _start(tmp_path, server, delay)
         src.start()
         runs.append(_finish(d))
-    (near, age_near, n_near, p2p_near), (far, age_far, n_far, p2p_far) = runs
-    for s, n in ((near, n_near), (far, n_far)):
-        assert n >= 5, (s["stream"], s["shown"])               # streamed frames were shown
+    (near, ages_near, p2p_near), (far, ages_far, p2p_far) = runs
+    for s, ages in ((near, ages_near), (far, ages_far)):
+        assert len(ages) >= 5, (s["stream"], s["shown"])         # streamed frames were shown
         assert s["stream"]["drops"] == 0
     period = near["period_ms"]
-    print(f"frames shown {n_near}, {n_far}; content age at their first showing {age_near:.2f}, {age_far:.2f} ms; "
-          f"network {near['network_ms']['p50']}, {far['network_ms']['p50']} ms; pose to first photon p10 {p2p_near:.2f}, {p2p_far:.2f} ms")
+    low_near, low_far = np.percentile(ages_near, 10), np.percentile(ages_far, 10)
+    print(f"frames shown {len(ages_near)}, {len(ages_far)}; content age at their first showing p10 {low_near:.2f}, {low_far:.2f} ms, "
+          f"min {ages_near.min():.2f}, {ages_far.min():.2f} ms; network {near['network_ms']['p50']}, {far['network_ms']['p50']} ms; "
+          f"pose to first photon p10 {p2p_near:.2f}, {p2p_far:.2f} ms")
     # the emulated round trip (2 x 20 ms) is in ALVR's network remainder, and nothing takes it out
     assert far["network_ms"]["p50"] >= 40 and near["network_ms"]["p50"] < far["network_ms"]["p50"] - 30
-    # content age carries it: it grows by at least the round trip (less a refresh of noise); above,
-    # what a loaded machine adds (slow renders, missed refreshes) is not bounded here
-    assert age_far - age_near >= 40 - period, (age_near, age_far)
+    # every frame shown carries the round trip in its content age (the pose went up 20 ms late,
+    # the frame came down 20 ms late): a hard bound, whatever the load
+    assert ages_far.min() >= 40, ages_far.min()
+    # and content age grows by it: a loaded machine adds slow renders and missed refreshes to some
+    # frames, so compare the best tenth of each run, by at least the emulated round trip (less a
+    # refresh) and at most what the network stage grew by (on a loaded machine the stream thread
+    # releases late too: the stage measures that) plus two refreshes
+    grew_net = far["network_ms"]["p50"] - near["network_ms"]["p50"]
+    assert 40 - period <= low_far - low_near <= grew_net + 2 * period, (low_near, low_far, grew_net)
     # pose-to-photon does not: the warp uses the local pose (the negative control is content age,
     # measured in the same runs, which moved by the round trip). A missed refresh adds whole periods
-    # to what the panel shows, and how many miss is the machine's load: compare the best tenth of
-    # the first scanline's pose-to-photon (the refreshes on time); a warp to the render pose would
-    # move all of it by 40 ms; half that is the bound
+    # to what the panel shows: compare the best tenth of the first scanline's pose-to-photon (the
+    # refreshes on time); a warp to the render pose would move all of it by 40 ms, half that is
+    # the bound
     assert abs(p2p_far - p2p_near) < 20, (p2p_near, p2p_far)
     for s in (near, far):
         for key in ("encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms", "game_ms"):

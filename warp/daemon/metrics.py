@@ -203,7 +203,7 @@ class MetricsServer:
                              int(shown == "repeat"), int(row["frame"] >= 0), round(float(np.mean(p2p_ns)) / 1e6, 4), shown))
 
     def stream_frame(self, times_ns: tuple[int, ...]) -> None:
-        """Count one streamed frame's stage times (warp.stream.stages.STAGES, ns)."""
+        """Count one streamed frame's stage times (warp.daemon.stages.STAGES, ns)."""
         for h, t in zip(self._stages, times_ns):
             h.observe_ns([max(0, int(t))])
         self._stream_rows.append(tuple(round(t / 1e6, 4) for t in times_ns))
