@@ -1,6 +1,6 @@
 """Benchmark of the streaming daemon against issue 15's goal, run as a user runs it:
 ``warpd stream-server --listen 127.0.0.1:0 --key K`` in one process and, once per link,
-``warpd serve --source tcp://127.0.0.1:PORT --key K --net-delay-ms D --frames N --stats-out ...``
+``warpd serve --source tcp://127.0.0.1:PORT --key K --net-delay-ms D --realtime --frames N --stats-out ...``
 in another (both at the same headset and size).
 
 Goal: with ``--net-delay-ms 20`` content age grows by 40 +- 5 ms against ``--net-delay-ms 0``
@@ -52,11 +52,11 @@ def _server(key: Path, sets: list[str], bitrate: float, slices: int) -> tuple[su
     raise SystemExit(f"stream-server did not start: {''.join(lines)}")
 
 
-def _run(port: int, key: Path, sets: list[str], delay_ms: float, refreshes: int, out: Path) -> dict:
+def _run(port: int, key: Path, sets: list[str], delay_ms: float, refreshes: int, out: Path, realtime: bool) -> dict:
     stats_path = out / f"delay{delay_ms:g}.json"
     cmd = [sys.executable, "-m", "warp", "serve", "--source", f"tcp://127.0.0.1:{port}", "--key", str(key),
            "--net-delay-ms", str(delay_ms), "--socket", str(out / f"run{delay_ms:g}" / "warpd.sock"),
-           "--frames", str(refreshes), "--stats-out", str(stats_path), *sets]
+           "--frames", str(refreshes), "--stats-out", str(stats_path), *sets, *(["--realtime"] if realtime else [])]
     before = _load()
     t0 = time.monotonic()
     done = subprocess.run(cmd, capture_output=True, text=True)
@@ -75,7 +75,7 @@ def _run(port: int, key: Path, sets: list[str], delay_ms: float, refreshes: int,
         "content_age_first_showing_ms": {"p50": round(float(np.median(first_age)), 3), "mean": round(float(first_age.mean()), 3)} if len(first_age) else None,
         "pose_to_photon_ms": s["pose_to_photon_ms"], "pose_to_photon_new_ms": s["pose_to_photon_ms_by_shown"]["new"],
         "stream": {k: s["stream"][k] for k in ("connects", "drops", "frames_received", "frames_taken", "frames_superseded", "frames_lost", "poses_sent")},
-        "wall_s": round(time.monotonic() - t0, 1), "load_before": before, "load_after": _load(),
+        "scheduling": s["scheduling"], "wall_s": round(time.monotonic() - t0, 1), "load_before": before, "load_after": _load(),
     }
     for k in STAGES:
         res[k] = s[k]
@@ -92,7 +92,7 @@ def _line(r: dict) -> str:
             f"p50 {ms(r['content_age_first_showing_ms'], 'p50')} ms\n"
             f"  pose-to-photon mean {ms(r['pose_to_photon_ms'])} p50 {ms(r['pose_to_photon_ms'], 'p50')} ms (new frames: mean "
             f"{ms(r['pose_to_photon_new_ms'])})\n  stages p50/p99 ms: {stages}\n  stream {r['stream']}; "
-            f"{r['wall_s']} s; load average {r['load_before']} -> {r['load_after']}")
+            f"{r['scheduling']}; {r['wall_s']} s; load average {r['load_before']} -> {r['load_after']}")
 
 
 def main() -> int:
@@ -103,6 +103,7 @@ def main() -> int:
     ap.add_argument("--delays", default="0,20", help="--net-delay-ms of each run (default 0,20), e.g. --delays 0,10,20")
     ap.add_argument("--bitrate", type=float, default=30.0, help="stream-server --bitrate (default 30), e.g. --bitrate 10")
     ap.add_argument("--slices", type=int, default=1, help="stream-server --slices (default 1), e.g. --slices 4")
+    ap.add_argument("--no-realtime", action="store_true", help="serve without --realtime (default: with it, as bench/warpd_daemon.py)")
     ap.add_argument("--json", action="store_true", help="print the results as one JSON object")
     a = ap.parse_args()
     w, h = (int(x) for x in a.size.split("x"))
@@ -113,7 +114,7 @@ def main() -> int:
         subprocess.run([sys.executable, "-m", "warp", "stream-key", str(key)], check=True, capture_output=True)
         proc, port, lines = _server(key, sets, a.bitrate, a.slices)
         try:
-            runs = [_run(port, key, sets, float(d), a.refreshes, out) for d in a.delays.split(",")]
+            runs = [_run(port, key, sets, float(d), a.refreshes, out, not a.no_realtime) for d in a.delays.split(",")]
         finally:
             proc.terminate()
             proc.wait(30)
