@@ -176,6 +176,10 @@ def test_page_axes_clamp_legend_and_summary():
         try:
             spiky, calm = _page_with(browser, _frames(True)), _page_with(browser, _frames(False))
             old = _page_with(browser, _frames(False, new_style=False))
+            streamed_data = _frames(False)
+            streamed_data["stream_fields"] = ["game_ms", "encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms"]
+            streamed_data["stream"] = [[1.0, 2.0, 39.0, 3.0, 4.0], [1.0, 2.0, 40.0, 3.0, 4.0], [9.0, 2.0, 41.0, 3.0, 4.0]]
+            streamed = _page_with(browser, streamed_data)
         finally:
             browser.close()
     for got in (spiky, calm):
@@ -196,3 +200,7 @@ def test_page_axes_clamp_legend_and_summary():
     for stat in ("warp time: mean", "median", "p99", "compositor budget: mean", "pose-to-photon (each refresh: the mean over its scanlines): mean"):
         assert stat in calm["summary"], stat
     assert "300 refreshes: 60 new, 180 rewarp, 0 repeat, 0 black, 60 none; 60 missed" in old["summary"], old["summary"]
+    # a streamed source's stages (warpd serve --source): one line of medians; none without a stream
+    assert ("stream, last 3 frames (median): game 1.00 ms, encoder 2.00 ms, network 40.00 ms, decode 3.00 ms, "
+            "decoder queue 4.00 ms") in streamed["summary"], streamed["summary"]
+    assert "stream, last" not in calm["summary"]
