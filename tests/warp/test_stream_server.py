@@ -148,3 +148,51 @@ def test_hostile_peers_are_dropped_with_one_line(server, attack, field):
         assert _first_frame(src, _yaw(0)) is not None
     finally:
         src.stop()
+
+
+def test_loss_skips_frames_until_a_keyframe_and_every_decode_is_clean(server):
+    """--loss: lost frames make the daemon wait for a keyframe (asked for by its next pose); no
+    frame is ever decoded against a missing reference."""
+    from warp.stream.link import LinkSpec
+
+    src = NetworkSource("127.0.0.1", server.port, KEY, (64, 72), downlink=LinkSpec.from_ms(0, 0, 0.3),
+                        uplink=LinkSpec.from_ms(0, 0, 0.0), seed=4).start()
+    got = []
+    try:
+        end = time.monotonic() + 30
+        while time.monotonic() < end and (len(got) < 6 or src.counters["keyframes_requested"] < 2):
+            src.offer_pose(time.monotonic_ns(), time.monotonic_ns(), _yaw(len(got)))
+            f = src.newest()
+            if f is not None:
+                got.append(f)
+            time.sleep(0.01)
+    finally:
+        src.stop()
+    c = src.counters
+    assert c["frames_lost"] > 0 and c["keyframes_requested"] >= 2, c
+    assert c["frames_undecodable"] == 0, c
+    assert all(f.image.shape == (72, 128, 4) for f in got)
+
+
+@pytest.mark.parametrize("argv, where", [
+    (["serve", "--key", "k"], "error: --key: is the stream's key"),
+    (["serve", "--net-delay-ms", "20"], "error: --net-delay-ms: emulates the stream's link"),
+    (["serve", "--source", "udp://1.2.3.4:5", "--key", "k"], "error: --source: expected tcp://HOST:PORT"),
+    (["serve", "--source", "tcp://127.0.0.1:9"], "error: --key: a stream needs the shared key file"),
+    (["serve", "--source", "tcp://127.0.0.1:9", "--key", "{open}"], "error: --key {open}: mode 0644 lets others read"),
+    (["serve", "--source", "tcp://127.0.0.1:9", "--key", "{good}", "--loss", "1"], "error: --loss: must be below 1"),
+    (["stream-server", "--key", "{open}"], "error: --key {open}: mode 0644"),
+    (["stream-server", "--key", "{good}", "--listen", "nowhere"], "error: --listen: expected HOST:PORT"),
+])
+def test_bad_options_are_one_line_before_anything_starts(tmp_path, capsys, argv, where):
+    from warp.cli import main
+
+    good, opened = tmp_path / "good.key", tmp_path / "open.key"
+    for p in (good, opened):
+        p.write_bytes(b"k" * 32)
+    good.chmod(0o600)
+    opened.chmod(0o644)
+    argv = [a.format(good=good, open=opened) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(where.format(good=good, open=opened)), err
