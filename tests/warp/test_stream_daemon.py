@@ -218,6 +218,9 @@ def test_content_age_grows_with_the_link_delay_and_pose_to_photon_does_not(tmp_p
     # refreshes on time); a warp to the render pose would move all of it by 40 ms, half that is
     # the bound
     assert abs(p2p_far - p2p_near) < 20, (p2p_near, p2p_far)
+    # ... and it is not the stream's age: a warp to the frame's render pose would show a
+    # pose-to-photon at least its content age (every frame at 20 ms is 40 ms old or more)
+    assert p2p_far < ages_far.min() - 10, (p2p_far, ages_far.min())
     for s in (near, far):
         for key in ("encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms", "game_ms"):
             assert s[key]["p50"] is not None and s[key]["p50"] >= 0, (key, s[key])
