@@ -20,6 +20,7 @@ from latency.config import PipelineConfig
 from latency.errors import LatencyError
 from latency.records import EventLog
 from warp.pacing import VsyncClock, band_edges, band_of
+from warp.panel import Completions
 
 __all__ = ["Shown", "Showing", "shown", "scan_positions"]
 
@@ -95,15 +96,19 @@ class Showing:
             # rest), so the table's size follows the log, not the run's length
             self._row0 = int(warp_ref.min())
             table = -np.ones((int(warp_ref.max()) - self._row0 + 2, self.bands), dtype=np.int64)
-            table[warp_ref - self._row0, log.warp_array("band")] = np.arange(len(warp_ref))
+            band = log.warp_array("band")
+            table[warp_ref - self._row0, band] = np.arange(len(warp_ref))
             on_time = log.warp_array("on_time").astype(bool)
-            # a warp that missed its deadline is not shown: the last image that made it stays up
             flat = table.ravel()
-            ok = (flat >= 0) & on_time[np.maximum(flat, 0)]
-            last_ok = np.maximum.accumulate(np.where(ok, np.arange(flat.size), -1))
+            self._warp_ok = ((flat >= 0) & on_time[np.maximum(flat, 0)]).reshape(table.shape)
+            # what a miss shows: the one rule of the daemon and the model (warp.panel): each band
+            # shows the newest of its warps complete by its deadline, a late one from the next
+            end = log.warp_array("end")
+            self._done = []
+            for b in range(self.bands):
+                idx = np.flatnonzero(band == b)
+                self._done.append((idx, Completions(end[idx])))
             self._warp_table = table
-            self._warp_ok = ok.reshape(table.shape)
-            self._warp_filled = np.where(last_ok >= 0, flat[np.maximum(last_ok, 0)], -1).reshape(table.shape)
 
     def no_frame(self, n: int) -> LatencyError:
         return LatencyError(self.cfg.path, f"refresh {n} shows no frame yet: raise run.warmup_frames")
@@ -163,10 +168,17 @@ class Showing:
                 read, measured = log.frame_array("view_read")[f], log.frame_array("view_measured")[f]
         else:
             n = np.arange(first, first + count) - self._row0
-            rows = np.clip(n, 0, len(self._warp_filled) - 1)
             # per (refresh, band) first, then along the lines: a band's lines share their warp
             used, inv = np.unique(band, return_inverse=True)
-            wid = self._warp_filled[rows[:, None], used[None, :]]
+            if self.bands > 1:
+                deadline = timing.scan_ns(vsync[:, None], next_vsync[:, None], band_edges(timing.lines, self.bands)[None, used])
+            else:
+                deadline = vsync[:, None]              # a refresh's warp is due at its vsync
+            wid = np.empty(deadline.shape, np.int64)
+            for j, b in enumerate(used.tolist()):
+                idx, done = self._done[b]
+                k = done.newest(deadline[:, j])
+                wid[:, j] = np.where(k >= 0, idx[np.maximum(k, 0)], -1)
             if n[0] < 0:                              # before the oldest warp: nothing shown
                 wid = np.where((n < 0)[:, None], -1, wid)
             bad = wid < 0
@@ -176,8 +188,7 @@ class Showing:
             f = np.maximum(fid, 0)
             read, measured = log.warp_array("read")[warp], log.warp_array("measured")[warp]
             if self.bands > 1:
-                starts = timing.scan_ns(vsync[:, None], next_vsync[:, None], band_edges(timing.lines, self.bands)[None, used])
-                segment = np.maximum(starts, log.warp_array("deadline")[warp])[:, inv]
+                segment = deadline[:, inv]
             else:
                 segment = lines(scan_start)
             if used.size == 1:

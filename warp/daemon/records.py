@@ -37,18 +37,16 @@ from __future__ import annotations
 import csv
 import io
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+# what the panel shows, by the one rule of the daemon and the model
+from warp.panel import BLACK, NEW, NONE, REPEAT, REWARP, SAMPLED_LINES, SHOWN, Image, Panel
+
 __all__ = ["RECORD_DTYPE", "SAMPLED_LINES", "RecordRing", "summary", "percentiles_ms", "CSV_FIELDS", "SHOWN",
            "MISS_CAUSES", "Image", "Panel", "miss_cause", "read_csv"]
 
-SAMPLED_LINES = 33
-SHOWN = ("new", "rewarp", "repeat", "black", "none")
-"""What the panel can show at a vsync (the ``shown`` column; its code is the index)."""
-NEW, REWARP, REPEAT, BLACK, NONE = range(5)
 MISS_CAUSES = ("late_wakeup", "warp_overran", "client_slack", "tracker", "other")
 """Why a refresh was missed (the ``miss_cause`` column; its code is the index, -1: not missed)."""
 LATE_WAKEUP, WARP_OVERRAN, CLIENT_SLACK, TRACKER, OTHER = range(5)
@@ -80,70 +78,6 @@ def miss_cause(wake_target: int, wake: int, served_until: int, work: int, budget
              (work - max(pose_read, 0) - budget, WARP_OVERRAN), (pose_read, TRACKER)]
     amount, cause = max(parts, key=lambda p: p[0])
     return cause if amount > 0 else OTHER
-
-
-@dataclass(slots=True)
-class Image:
-    """An image the warp produced: what it shows (``kind``: NEW, REWARP, BLACK or NONE), the
-    client ``frame`` (-1 none), the pose sample of each sampled line (``samples``, ns), when it
-    was complete (``done``, ns) and when its client was answered (``issued``, -1 none)."""
-
-    kind: int
-    frame: int
-    samples: np.ndarray
-    done: int
-    issued: int = -1
-    faded: bool = False
-    pixels: np.ndarray | None = None     # what it looks like, when a sink needs it
-
-
-class Panel:
-    """What the panel shows at each vsync: the newest image complete by then. Feed it each
-    refresh (:meth:`refresh`); it returns the rows of every vsync up to and including that
-    refresh's (skipped vsyncs are repeats)."""
-
-    def __init__(self) -> None:
-        self.front: Image | None = None      # the image on screen
-        self.late: Image | None = None       # complete after its vsync: on screen from the next one
-        self.last_n: int | None = None
-        self._skip_cause = OTHER
-
-    def _advance(self, t_ns: int) -> None:
-        if self.late is not None and self.late.done <= t_ns:
-            self.front, self.late = self.late, None
-
-    def refresh(self, n: int, clock, image: Image, late_lines: np.ndarray | None, cause: int) -> list[tuple[int, int, Image, np.ndarray, int]]:
-        """Refresh ``n`` of ``clock`` produced ``image``; ``late_lines`` (bool per sampled line, or
-        None) are the lines its warp did not have ready at their scanout (all of them: the warp
-        missed the vsync), ``cause`` the miss's cause. Returns (n, shown code, image on screen,
-        the pose sample per sampled line, miss cause or -1) per vsync."""
-        out = []
-        if self.last_n is not None:
-            for k in range(self.last_n + 1, n):
-                self._advance(clock.time(k))
-                out.append(self._repeat(k, self._skip_cause))
-        self._advance(clock.time(n))
-        if image.kind in (NEW, REWARP):   # new: a client frame the panel did not show before
-            image.kind = NEW if self.front is None or self.front.frame != image.frame else REWARP
-        if late_lines is None or not late_lines.any():
-            self.front, self.late = image, None
-            out.append((n, image.kind, image, image.samples, -1))
-            self._skip_cause = OTHER
-        else:
-            before = self._repeat(n, cause)
-            samples = np.where(late_lines, before[3], image.samples) if not late_lines.all() else before[3]
-            shown = image if not late_lines.all() else before[2]
-            out.append((n, REPEAT, shown, samples, cause))
-            self.late = image
-            self._skip_cause = cause
-        self.last_n = n
-        return out
-
-    def _repeat(self, n: int, cause: int) -> tuple[int, int, Image, np.ndarray, int]:
-        f = self.front
-        if f is None:   # nothing complete yet: the panel is dark, no pose drew it
-            f = Image(NONE, -1, np.full(SAMPLED_LINES, -1, np.int64), -1)
-        return (n, REPEAT, f, f.samples, cause)
 
 
 def percentiles_ms(x_ns: np.ndarray) -> dict[str, float | None]:

@@ -37,7 +37,7 @@ from devices.pose import IDENTITY, Pose
 from warp.compositor import Compositor
 from warp.continuous import BandView
 from warp.daemon.headset import VirtualDisplay
-from warp.daemon.records import BLACK, NEW, NONE, REPEAT, REWARP, SAMPLED_LINES, Image, Panel, RecordRing, miss_cause, summary
+from warp.daemon.records import BLACK, NEW, NONE, OTHER, REPEAT, REWARP, SAMPLED_LINES, Image, Panel, RecordRing, miss_cause, summary
 from warp.daemon.clients import ClientFrame, ClientService
 from warp.daemon.session import Session
 from warp.daemon.trackers import PoseAgeLog
@@ -154,7 +154,7 @@ class Daemon(ClientService):
         self.loop = RefreshLoop(self.pacer, lambda: self.clock, lambda: self.now(), _DaemonShow(self), band_pacer=self.band_pacer,
                                 band_deadlines=(lambda v, v_next: d.timing.band_starts_ns(v, v_next, options.bands).tolist()) if options.bands else None,
                                 first_band_ns=d.timing.vblank_ns)
-        self.panel = Panel()
+        self.panel = Panel(unexplained_cause=OTHER)
         self._feasible = None
         self._new = self._faded = False
         self._samples = np.zeros(SAMPLED_LINES, np.int64)
