@@ -9,7 +9,9 @@ Runs (``--runs``, default all, in this order):
 * ``render4``: 120 x 135, ``--scene none --render-ms 4``: frames whose only cost is time
   (goal: 0 missed);
 * ``readme``: the README's 240 x 270 with the demo client (goal: at most 0.5 % missed, each
-  with its cause, where the daemon reports ``miss_causes``).
+  with its cause, where the daemon reports ``miss_causes``);
+* ``cv1``: 240 x 270 on a Rift CV1 (``--headset cv1``, 90 Hz) with the demo client: the model's
+  second comparison.
 
 For each: missed, wake-up jitter p99 (goal <= 0.5 ms), the pose's age at the warp p99 (goal <=
 1.2 ms: one period of the 1 kHz synthetic tracker + 0.2 ms), pose-to-first-photon mean against
@@ -17,8 +19,10 @@ the compositor budget's mean + margin + the panel's fixed delay (goal: within 1 
 client's own ``wake_to_display_ms`` and ``work_ms``, and the load average before and after (this
 machine is shared: say so). ``--pose-source thread`` runs the tracker on a thread of the daemon
 instead of its own process (warp.daemon.trackers.IN_PROCESS), for a before/after in one sitting.
-The full-rate run's warp times also feed the simulator's ``warpd`` model (configs/pipelines/
-warpd.toml, latency's public API), printed beside the daemon's pose-to-photon mean.
+The model against the daemon, as a user runs it: ``vr-latency budget configs/pipelines/warpd.toml
+[--headset cv1] --set display.width_px=W --set display.height_px=H --set
+warp.duration_ms.csv=RUN.csv --json`` on the full-rate run's (DK2, 120 x 135) and the cv1 run's
+own CSV, its view latency mean beside the daemon's pose-to-photon mean (goal: within 1 ms).
 
     .venv/bin/python bench/warpd_daemon.py --json                         # 10,000 refreshes a run
     .venv/bin/python bench/warpd_daemon.py --refreshes 600 --runs full_rate   # a quick look
@@ -41,12 +45,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 MARGIN_MS = 1.0            # warpd serve's default pacer margin (ServeOptions.margin_ns)
-RUNS = {
-    "full_rate": ((120, 135), []),
-    "stalling": ((120, 135), ["--stall-every", "100", "--stall-ms", "50"]),
-    "render4": ((120, 135), ["--scene", "none", "--render-ms", "4"]),
-    "readme": ((240, 270), []),
+RUNS = {      # name: (headset, per-eye size, demo-client arguments)
+    "full_rate": ("dk2", (120, 135), []),
+    "stalling": ("dk2", (120, 135), ["--stall-every", "100", "--stall-ms", "50"]),
+    "render4": ("dk2", (120, 135), ["--scene", "none", "--render-ms", "4"]),
+    "readme": ("dk2", (240, 270), []),
+    "cv1": ("cv1", (240, 270), []),
 }
+MODELLED = ("full_rate", "cv1")   # the runs whose own warp times feed the model
 
 
 def _records(stats_path: Path) -> dict[str, np.ndarray]:
@@ -68,10 +74,10 @@ def _load() -> list[float]:
 
 
 def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, client_args: list[str],
-               pose_source: str = "process", tracker: str | None = None) -> dict:
-    sock = tmp / name / "warpd.sock"
+               pose_source: str = "process", tracker: str | None = None, headset: str = "dk2") -> dict:
+    sock = tmp / name / "warpd.sock"     # its folder made by warpd serve, private
     stats = tmp / f"{name}.json"
-    serve = [*_serve_argv(pose_source), "--headset", "dk2", "--set", f"display.width_px={size[0]}",
+    serve = [*_serve_argv(pose_source), "--headset", headset, "--set", f"display.width_px={size[0]}",
              "--set", f"display.height_px={size[1]}", "--realtime", "--frames", str(refreshes),
              "--socket", str(sock), "--stats-out", str(stats), *(["--tracker", tracker] if tracker else [])]
     load_before = _load()
@@ -102,16 +108,18 @@ def run_daemon(tmp: Path, name: str, size: tuple[int, int], refreshes: int, clie
     return s
 
 
-def model(sets: list[str], refreshes: int) -> dict:
-    """The simulator's ``warpd`` model (configs/pipelines/warpd.toml plus ``sets``) through
-    latency's public API: its view latency mean (ms)."""
-    from latency.config import load_pipeline
-    from latency.metrics import measure
-    from latency.pipeline import simulate
-
-    cfg = load_pipeline("warpd", sets=sets, frames=min(refreshes, 20_000))
-    b = measure(cfg, simulate(cfg))
-    return {"view_mean_ms": round(float(b.view.mean() / 1e6), 4), "sets": sets}
+def model(headset: str, size: tuple[int, int], run_csv: Path, refreshes: int) -> dict:
+    """The simulator's ``warpd`` model fed a daemon run's own warp times, through the command a
+    user runs (``vr-latency budget ... --set warp.duration_ms.csv=RUN.csv --json``): its view
+    latency mean (ms), the load average beside it."""
+    argv = ["configs/pipelines/warpd.toml", *(["--headset", headset] if headset != "dk2" else []),
+            "--set", f"display.width_px={size[0]}", "--set", f"display.height_px={size[1]}",
+            "--set", f"warp.duration_ms.csv={run_csv}", "--frames", str(min(refreshes, 20_000)), "--json"]
+    done = subprocess.run([sys.executable, "-m", "latency", "budget", *argv], cwd=ROOT, capture_output=True, text=True, check=True)
+    b = json.loads(done.stdout)
+    return {"command": " ".join(["vr-latency", "budget", *argv]), "view_mean_ms": b["view_latency_ms"]["all"]["mean"],
+            "view_first_mean_ms": b["view_latency_ms"]["first"]["mean"], "warps_missed": b["warps_missed"],
+            "frames": b["frames"], "load": _load()}
 
 
 def write_warp_times(s: dict, path: Path) -> Path:
@@ -180,12 +188,12 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="m2p-bench-warpd-") as tmp:
         tmp = Path(tmp)
         for name in names:
-            size, client_args = RUNS[name]
-            display = load_display("dk2", [f"display.width_px={size[0]}", f"display.height_px={size[1]}"])
+            headset, size, client_args = RUNS[name]
+            display = load_display(headset, [f"display.width_px={size[0]}", f"display.height_px={size[1]}"])
             fixed_ms = (display.timing.vblank_ns + display.timing.delay_ns) / 1e6
-            print(f"bench: {name} {size[0]}x{size[1]}, {a.refreshes} refreshes, load {_load()}", file=sys.stderr, flush=True)
+            print(f"bench: {name} {headset} {size[0]}x{size[1]}, {a.refreshes} refreshes, load {_load()}", file=sys.stderr, flush=True)
             t0 = time.monotonic()
-            runs[name] = s = run_daemon(tmp, name, size, a.refreshes, client_args, a.pose_source, a.tracker)
+            runs[name] = s = run_daemon(tmp, name, size, a.refreshes, client_args, a.pose_source, a.tracker, headset)
             out[name] = figures(s, fixed_ms)
             out[name]["period_ms"] = round(display.period_ns / 1e6, 4)
             out[name]["panel_fixed_delay_ms"] = fixed_ms
@@ -198,11 +206,13 @@ def main(argv: list[str] | None = None) -> int:
             times = write_warp_times(runs["full_rate"], tmp / "warp-times.csv")
             if a.warp_times_out is not None:
                 shutil.copy(times, a.warp_times_out)
-            sets = ["display.width_px=120", "display.height_px=135"]
-            fed = model([*sets, f'warp.duration_ms={{dist = "empirical", csv = "{times}", column = "warp_ms"}}'], a.refreshes)
-            measured = runs["full_rate"]["pose_to_photon_ms"]["mean"]
-            out["model"] = {"daemon_pose_to_photon_mean_ms": measured, "fed_full_rate_warp_times": fed,
-                            "difference_ms": round(measured - fed["view_mean_ms"], 4)}
+        out["model"] = {}
+        for name in (n for n in MODELLED if n in runs):
+            headset, size, _ = RUNS[name]
+            fed = model(headset, size, tmp / f"{name}.csv", a.refreshes)
+            measured = runs[name]["pose_to_photon_ms"]["mean"]
+            out["model"][name] = {"daemon_pose_to_photon_mean_ms": measured, "daemon_load_after": runs[name]["load_after"],
+                                  "fed_its_own_warp_times": fed, "difference_ms": round(measured - fed["view_mean_ms"], 4)}
     goals = {}
     for name in ("full_rate", "stalling", "render4"):
         if name in out:
@@ -215,8 +225,9 @@ def main(argv: list[str] | None = None) -> int:
                                                               and r["pose_age_ms"]["p99"] <= 1.2 for r in ran)
     goals["pose-to-first-photon mean within 1 ms of budget + margin + panel delay (every run)"] = all(
         abs(r["pose_to_first_photon_minus_expected_ms"]) <= 1.0 for r in ran)
-    if "model" in out:
-        goals["model within 1 ms of the daemon (120x135, its own warp times)"] = abs(out["model"]["difference_ms"]) <= 1.0
+    for name, m in out.get("model", {}).items():
+        headset, size, _ = RUNS[name]
+        goals[f"model within 1 ms of the daemon ({headset} {size[0]}x{size[1]}, its own warp times)"] = abs(m["difference_ms"]) <= 1.0
     out["goals"] = {k: "met" if v else "MISSED" for k, v in goals.items()}
     if a.json:
         print(json.dumps(out, indent=2))
