@@ -188,6 +188,7 @@ out = []
 with WarpClient.connect(sock, name="paced") as c:
     fov = c.fov
     for k in range(frames):
+        called = time.monotonic_ns()
         state = c.wait_frame()
         woke = time.monotonic_ns()
         head = c.locate(state.predictedDisplayTime)
@@ -196,17 +197,21 @@ with WarpClient.connect(sock, name="paced") as c:
         while time.monotonic_ns() < end:
             time.sleep(max(0.0, (end - time.monotonic_ns()) * 1e-9))
         c.release(i)
+        sending = time.monotonic_ns()
         c.end_frame(state, i, eye_views(head, fov))
-        done = time.monotonic_ns()                # its frame delivered: END_FRAME sent
-        out.append((state.predictedDisplayTime - state.wakeTime, woke - state.wakeTime, done - woke))
+        done = time.monotonic_ns()                # its frame delivered: END_FRAME answered
+        out.append((state.predictedDisplayTime - state.wakeTime, woke - state.wakeTime, done - woke, called, state.wakeTime,
+                    sending - woke))
 print(json.dumps(out))
 """
 
 
-def run_client(sock: Path, frames: int, work_ms: float, timeout_s: float = 120.0) -> list[tuple[int, int]]:
+def run_client(sock: Path, frames: int, work_ms: float, timeout_s: float = 120.0) -> list[tuple[int, ...]]:
     """A client process through warp/client.py whose frames each take ``work_ms`` from its wake-up;
     returns (predictedDisplayTime - wakeTime, woke - wakeTime, its frame time: woke to END_FRAME
-    sent, on its own clock, including its calls to the daemon) per frame, ns."""
+    answered, including its calls to the daemon, when it called WAIT_FRAME, wakeTime, woke to
+    END_FRAME about to be sent) per frame, ns (the monotonic clock, which the daemon's records
+    use too)."""
     p = subprocess.run([sys.executable, "-c", CLIENT_SCRIPT, str(sock), str(frames), str(work_ms)], capture_output=True, text=True, timeout=timeout_s)
     if p.returncode != 0:
         raise AssertionError(f"client failed: {p.stderr[-2000:]}")

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from warp.client import WarpClient, request_stats
-from warp.pacing import VsyncClock, frame_pacer
+from warp.pacing import CLIENT_TIME_SMOOTHING, VsyncClock, frame_pacer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from daemon_helpers import InProcessDaemon, ServeProcess, run_client, submit_frames  # noqa: E402
@@ -199,53 +199,64 @@ def test_a_daemon_run_replays_through_the_pacer_exactly(tmp_path, broken):
         assert bad == []
 
 
-def _wake_to_display(tmp_path, work_ms: float, old_estimate: bool = False) -> tuple[float, float]:
-    """(median wake-to-display of a client with ``work_ms`` of work, its prediction: the client's
-    own frame time (the work and its calls to the daemon) + the compositor's budget + its margin +
-    the client margin + vsync-to-display), ms. The daemon is ``warpd serve`` in its own process,
-    as a user runs it (in the test's process it would share the interpreter with the suite)."""
-    import os
+def _smoothed(took_ns: np.ndarray) -> np.ndarray:
+    """The daemon's smoothed client frame time before each frame (warp.pacing's smoothing) of
+    frame times ``took_ns``: entry i from frames 0 .. i - 1 (entry 0: nothing yet, 0)."""
+    out, est = np.zeros(len(took_ns)), 0.0
+    for i, t in enumerate(took_ns):
+        out[i] = est
+        est = t if i == 0 else (1 - CLIENT_TIME_SMOOTHING) * est + CLIENT_TIME_SMOOTHING * t
+    return out
 
+
+def _wake_to_display(tmp_path, work_ms: float, old_estimate: bool = False) -> tuple[float, float, float]:
+    """(median wake-to-display of a client with ``work_ms`` of work; the bounds of what the daemon
+    should have given it, medians frame by frame), ms. What it should have given a frame: the
+    client's time from the ``wakeTime`` it was given to its END_FRAME (its work, its calls to the
+    daemon and how late the OS woke it: what the daemon times, from the wake-up it gave),
+    smoothed over the earlier frames as the daemon smooths it, + the compositor budget the
+    daemon's records held when the client asked (the ``comp_time`` of the last refresh done
+    before its WAIT_FRAME: the budget moves with the warps) + the pacer's margin + the client
+    margin + vsync-to-display. The daemon sees the END_FRAME between its sending and its answer:
+    the two bound the frame time it measured (on a loaded machine the answer may wait for a warp).
+    The daemon is ``warpd serve`` in its own process, as a user runs it."""
     from warp.daemon import load_display
 
     prelude = ("import warp.daemon.clients as c\n"
                "c.ClientService._client_woke = lambda self, grant: grant.issued_ns") if old_estimate else None
     d = ServeProcess(tmp_path, *[x for s in SETS for x in ("--set", s)], prelude=prelude).wait_ready()
     try:
-        got = run_client(d.sock, 90, work_ms)
-        comp_ms = request_stats(d.sock)["comp_time_ms"]
+        got = np.array(run_client(d.sock, 90, work_ms), dtype=np.int64)
     finally:
         d.stop()
+    rec = d.records()
     display = load_display("dk2", SETS)
-    period_ms = display.period_ns / 1e6
-    # the premise: the loop has slack to answer the client's requests at once. A budget that fills
-    # the period (the warp itself too slow: this machine overloaded) leaves it one poll a refresh,
-    # and each of the client's four requests then waits a refresh: its measured work is not its work
-    assert comp_ms + 1.0 < period_ms / 2, (f"the compositor budget ({comp_ms} ms) leaves no slack in the {period_ms:.1f} ms "
-                                           f"period: the machine is overloaded (load {os.getloadavg()[0]:.1f}), nothing to measure")
+    done = rec["warp_end"] >= 0
+    ends, budgets = rec["warp_end"][done], rec["comp_time"][done]
+    asked = np.searchsorted(ends, got[:, 3], side="right") - 1   # the last refresh done before each WAIT_FRAME
+    assert (asked >= 0).all()
     timing, period = display.timing, int(round(display.period_ns))
-    to_display_ms = (timing.photon_ns(period, 2 * period, timing.lines // 2) - period) / 1e6
-    w2d = float(np.median([g[0] for g in got[-40:]])) / 1e6
-    # the client's frame time as the client itself measures it (its work plus its four calls to
-    # the daemon: locate, acquire, release, end frame), not as the daemon does
-    frame_ms = float(np.median([g[2] for g in got[-40:]])) / 1e6
-    assert frame_ms >= work_ms
-    return w2d, frame_ms + comp_ms + 1.0 + 1.0 + to_display_ms
+    to_display = timing.photon_ns(period, 2 * period, timing.lines // 2) - period
+    base = budgets[asked] + 2 * 1_000_000 + to_display            # budget + pacer margin + client margin
+    low = base + _smoothed(got[:, 1] + got[:, 5])                 # the frame time from wakeTime to END_FRAME sent ...
+    high = base + _smoothed(got[:, 1] + got[:, 2])                # ... and to END_FRAME answered
+    last = slice(-40, None)
+    assert np.median(got[last, 2]) / 1e6 >= work_ms               # its work is in its own frame time
+    return tuple(float(np.median(x[last])) / 1e6 for x in (got[:, 0], low, high))
 
 
-@pytest.mark.xfail(strict=False, reason="real-time measurement, issue 13 left open: failed 1 of 3 "
-                   "cases in one of two fresh-clone runs on this 2-core machine (2-3.5 ms off)")
 @pytest.mark.parametrize("work_ms", [2.0, 4.0, 8.0])
 def test_clients_are_paced_from_their_wake_up(tmp_path, work_ms):
     """A client doing ``work_ms`` after its wait returns gets predictedDisplayTime - wakeTime
-    within 2 ms of work + compositor budget + margins + vsync-to-display (Monado's u_pacing_app
-    times a client from its wake-up too)."""
-    got, want = _wake_to_display(tmp_path, work_ms)
-    assert got == pytest.approx(want, abs=2.0)
+    of its time from the wake-up to its frame delivered + the compositor budget + margins +
+    vsync-to-display (Monado's u_pacing_app times a client from its wake-up too), within 0.5 ms
+    of the bounds the client's own clock puts on it."""
+    got, low, high = _wake_to_display(tmp_path, work_ms)
+    assert low - 0.5 <= got <= high + 0.5, (got, low, high)
 
 
 def test_timing_from_the_answer_counts_the_sleep_as_work(tmp_path):
     """Negative control: the old estimate (FRAME_TIMING answer to END_FRAME, which includes the
     sleep until wakeTime) settles a 2 ms client a refresh or more from its prediction."""
-    got, want = _wake_to_display(tmp_path, 2.0, old_estimate=True)
-    assert got - want > 2.0
+    got, low, high = _wake_to_display(tmp_path, 2.0, old_estimate=True)
+    assert got - high > 2.0, (got, low, high)
