@@ -105,6 +105,16 @@ class _Snapshot:
         yield _family("warpd_pose_to_photon_seconds", "Pose sample to photon time, per sampled scanline showing a client frame", s["p2p"])
 
 
+class _Server(ThreadingHTTPServer):
+    """Its request threads are named after the metrics thread, so that ``--realtime`` (which
+    raises the daemon's other threads) leaves them ordinary even if one exists at that moment."""
+
+    def process_request(self, request, client_address) -> None:
+        t = threading.Thread(target=self.process_request_thread, args=(request, client_address),
+                             name=f"{METRICS_THREAD_NAME}-request", daemon=True)
+        t.start()
+
+
 class MetricsServer:
     """Serves /metrics, / and /frames.json on ``host:port`` (port 0: any free one, see ``port``).
     The loop calls :meth:`refresh` once a vsync and :meth:`publish` once a refresh."""
@@ -146,7 +156,7 @@ class MetricsServer:
                 pass
 
         try:
-            self._http = ThreadingHTTPServer((host, port), Handler)
+            self._http = _Server((host, port), Handler)
         except OSError as err:
             raise WarpError(f"--metrics {host}:{port}", err.strerror or str(err)) from None
         self._http.daemon_threads = True

@@ -94,8 +94,8 @@ def _realtime() -> str:
 
     me = threading.get_native_id()
     for t in threading.enumerate():
-        if t.name == METRICS_THREAD_NAME:
-            continue   # HTTP requests stay ordinary: they read a published snapshot (metrics.py)
+        if t.name.startswith(METRICS_THREAD_NAME):
+            continue   # the HTTP server and its requests stay ordinary: they read a published snapshot (metrics.py)
         if t.native_id is not None and t.native_id != me:
             try:
                 os.sched_setscheduler(t.native_id, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(REALTIME_PRIORITY - 1))
