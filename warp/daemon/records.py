@@ -28,8 +28,10 @@ else empty), ``predict_at`` (when the pacer was asked), ``wake_target``, ``wake`
 spent reading the tracker during the warp), ``served_until`` (when the loop last finished serving
 a client before this refresh's warp), ``budget`` (the compositor time the refresh was woken with),
 ``content_age`` (first-line photon - when the shown frame's client was answered), ``new`` and
-``missed`` (1 where ``shown`` is new, repeat) and ``faded`` (1: the image shown was faded, partly
-or wholly).
+``missed`` (1 where ``shown`` is new, repeat), ``faded`` (1: the image shown was faded, partly
+or wholly) and ``late_bands`` (continuous: bit b set when this refresh's band b, in scan order,
+was done after its scanout began; those lines showed the image on screen before; 0 none late,
+-1 no warp).
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ RECORD_DTYPE = np.dtype([
     ("photon_first", "<i8"), ("photon_last", "<i8"), ("p2p_mean", "<i8"), ("warp_start", "<i8"), ("warp_end", "<i8"),
     ("comp_time", "<i8"), ("miss_cause", "<i1"), ("predict_at", "<i8"), ("wake_target", "<i8"), ("wake", "<i8"),
     ("warped", "<i8"), ("warp_work", "<i8"), ("pose_read", "<i8"), ("served_until", "<i8"), ("budget", "<i8"),
-    ("content_age", "<i8"), ("new", "<i1"), ("missed", "<i1"), ("faded", "<i1"),
+    ("content_age", "<i8"), ("new", "<i1"), ("missed", "<i1"), ("faded", "<i1"), ("late_bands", "<i8"),
 ])
 CSV_FIELDS = RECORD_DTYPE.names
 

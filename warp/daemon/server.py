@@ -17,6 +17,7 @@ scanline from warp.pacing.DisplayTiming, exactly as the model computes them.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import os
@@ -534,17 +535,36 @@ class Daemon(ClientService):
         cause = miss_cause(r.pred.wake_up_ns, r.wake, self._served_until, r.work, r.budget, self._pose_read_ns) if r.missed else -1
         own = {"predict_at": r.predict_at, "wake_target": r.pred.wake_up_ns, "wake": r.wake, "warp_start": r.warp_start,
                "warp_end": r.warp_end, "warp_work": r.work, "warped": fid, "pose_read": self._pose_read_ns,
-               "served_until": self._served_until, "budget": r.budget}
+               "served_until": self._served_until, "budget": r.budget,
+               "late_bands": sum(1 << b for b, is_late in enumerate(r.band_late) if is_late)}
         if self.sink is not None and self.sink.needs_pixels:
             image.pixels = np.concatenate([t.read() for t in self.targets], axis=1)
         for n, shown, img, samples, why in self.panel.refresh(r.n, self.clock, image, late, cause):
             if self.opt.frames is not None and self.ring.count >= self.opt.frames:
                 break          # --frames N: N vsyncs accounted for
+            if img is image and shown == REPEAT and image.pixels is not None:     # some bands late
+                img = dataclasses.replace(image, pixels=self._shown_pixels(image, r.band_late, self.panel.front))
             self._record(n, shown, img, samples, why, own if n == r.n else None, r.comp_time)
         self._feasibility_check()
         if self.metrics is not None:
             self.metrics.publish(r.comp_time, self._clients_now(), self.display.period_ns, self._feasible.feasible, self.counters)
         self._poll_tracker_events()
+
+    def _shown_pixels(self, image: Image, band_late: tuple[bool, ...], before: Image | None) -> np.ndarray:
+        """What the panel showed at a vsync whose late bands (``band_late``, scan order) were not
+        ready at their scanout: ``image``'s pixels, with the late bands' lines those of the image
+        on screen before (``before``; black when there was none)."""
+        out = image.pixels.copy()
+        w = self.spec.width_px
+        for b, is_late in enumerate(band_late):
+            if not is_late:
+                continue
+            group, _, band = self._bands[b]
+            x, y, bw, bh = band.rect
+            for e in group:
+                region = (slice(y, y + bh), slice(e * w + x, e * w + x + bw))
+                out[region] = before.pixels[region] if before is not None and before.pixels is not None else 0
+        return out
 
     def _record(self, n: int, shown: int, img: Image, samples: np.ndarray, why: int, own: dict | None, comp_time: int) -> None:
         """The row of vsync ``n``: what the panel showed (``img`` drawn from pose ``samples`` per
