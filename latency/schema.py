@@ -60,7 +60,7 @@ _PIPELINE: dict[str, Key] = {
     "warp.mode": _K("str", "none", "-", "`none`; `late`: late-scheduled time warp before each vsync; `continuous`: band by band just before scanout reaches each band.", choices=("none", "late", "continuous")),
     "warp.pacer": _K("str", "fixed", "-", "When each warp wakes: `fixed`: `warp.lead_ms` before its deadline; `adaptive`: the compositor daemon's own pacer (`warp.pacing.CompositorPacer`, as `warpd serve` builds it: calibrated on the first warps drawn, then told what each warp took), so the lead follows the warp times drawn and `warp.lead_ms` is not used.", choices=("fixed", "adaptive")),
     "warp.lead_ms": _K("float", 2.0, "ms", "The warp samples fresh input this long before the vsync (late) or before its band's scanout (continuous).", positive=True),
-    "warp.duration_ms": _K("dist", 1.0, "ms", "W: time one warp (or one band) takes; a warp that ends after its deadline is not shown (the previous image repeats).", positive=True),
+    "warp.duration_ms": _K("dist", 1.0, "ms", "W: time one warp (or one band) takes; a warp that ends after its deadline is not shown at it (the previous image repeats) but from the next deadline it was done by (warp/panel.py).", positive=True),
     "warp.interpolate_scanlines": _K("bool", False, "-", "Per-scanline interpolation between a top and a bottom warp matrix predicted from the same sample; it corrects the shear, not the sample age, so view latency is unchanged.", ),
     "warp.bands": _K("int", 16, "bands", "Continuous warp: bands per refresh, each warped with the newest sensor sample.", minimum=1, maximum=1024, why="one simulated warp per band per refresh"),
 }
