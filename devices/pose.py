@@ -72,6 +72,18 @@ class Pose:
         object.__setattr__(self, "orientation", tuple(float(v) for v in q))
         object.__setattr__(self, "position", tuple(float(v) for v in self.position))
 
+    @classmethod
+    def from_unit(cls, orientation, position) -> "Pose":
+        """A pose from values already checked: ``orientation`` a unit quaternion and ``position``
+        3 finite numbers (float rows of the pose history's own answer, say). It skips
+        :meth:`__post_init__`'s checks and normalisation (about 0.1 ms of numpy a pose on a busy
+        machine: a daemon answering a client's LOCATE or warping makes several); anything from
+        outside the process goes through ``Pose(...)``."""
+        pose = object.__new__(cls)
+        object.__setattr__(pose, "orientation", tuple(float(v) for v in orientation))
+        object.__setattr__(pose, "position", tuple(float(v) for v in position))
+        return pose
+
     @property
     def rotation(self) -> Rotation:
         from scipy.spatial.transform import Rotation  # imported here: scipy.spatial costs 0.3 s at start-up

@@ -340,7 +340,7 @@ class Daemon(ClientService):
                 q, p, _ = self.tracker.history.get_many(t)
         except M2PError:
             return [sample[1]] * len(times)
-        return [Pose(tuple(q[i].tolist()), tuple(p[i].tolist())) for i in range(len(times))]
+        return [Pose.from_unit(q[i].tolist(), p[i].tolist()) for i in range(len(times))]   # the history's own unit rows
 
     def _poses_for(self, times: list[int]) -> tuple[list[Pose], int]:
         """(head poses at ``times``, the time of the pose sample they come from); the time the
