@@ -4,7 +4,8 @@ on screen, warped for that refresh and on time."""
 
 import numpy as np
 
-from warp.daemon.records import NEW, REPEAT, REWARP, SAMPLED_LINES, Image, Panel
+from warp.daemon.records import NEW, REPEAT, REWARP, SAMPLED_LINES
+from warp.panel import Image, Panel
 from warp.pacing import VsyncClock
 
 CLOCK = VsyncClock(100)            # vsync n at n * 10 ms

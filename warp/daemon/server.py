@@ -17,6 +17,7 @@ scanline from warp.pacing.DisplayTiming, exactly as the model computes them.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import os
@@ -37,7 +38,7 @@ from devices.pose import IDENTITY, Pose
 from warp.compositor import Compositor
 from warp.continuous import BandView
 from warp.daemon.headset import VirtualDisplay
-from warp.daemon.records import BLACK, NEW, NONE, REPEAT, REWARP, SAMPLED_LINES, Image, Panel, RecordRing, miss_cause, summary
+from warp.daemon.records import BLACK, NEW, NONE, OTHER, REPEAT, REWARP, SAMPLED_LINES, Image, Panel, RecordRing, miss_cause, summary
 from warp.daemon.clients import ClientFrame, ClientService
 from warp.daemon.session import FrameGrant, Session
 from warp.daemon.trackers import PoseAgeLog
@@ -98,8 +99,8 @@ def _realtime() -> str:
 
     me = threading.get_native_id()
     for t in threading.enumerate():
-        if t.name == METRICS_THREAD_NAME:
-            continue   # HTTP requests stay ordinary: they read a published snapshot (metrics.py)
+        if t.name.startswith(METRICS_THREAD_NAME):
+            continue   # the HTTP server and its requests stay ordinary: they read a published snapshot (metrics.py)
         if t.native_id is not None and t.native_id != me:
             try:
                 os.sched_setscheduler(t.native_id, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(REALTIME_PRIORITY - 1))
@@ -158,7 +159,7 @@ class Daemon(ClientService):
         self.loop = RefreshLoop(self.pacer, lambda: self.clock, lambda: self.now(), _DaemonShow(self), band_pacer=self.band_pacer,
                                 band_deadlines=(lambda v, v_next: d.timing.band_starts_ns(v, v_next, options.bands).tolist()) if options.bands else None,
                                 first_band_ns=d.timing.vblank_ns)
-        self.panel = Panel()
+        self.panel = Panel(unexplained_cause=OTHER)
         self._feasible = None
         self._new = self._faded = False
         self._samples = np.zeros(SAMPLED_LINES, np.int64)
@@ -358,7 +359,7 @@ class Daemon(ClientService):
                 q, p, _ = self.tracker.history.get_many(t)
         except M2PError:
             return [sample[1]] * len(times)
-        return [Pose(tuple(q[i].tolist()), tuple(p[i].tolist())) for i in range(len(times))]
+        return [Pose.from_unit(q[i].tolist(), p[i].tolist()) for i in range(len(times))]   # the history's own unit rows
 
     def _poses_for(self, times: list[int]) -> tuple[list[Pose], int]:
         """(head poses at ``times``, the time of the pose sample they come from); the time the
@@ -590,12 +591,15 @@ class Daemon(ClientService):
         cause = miss_cause(r.pred.wake_up_ns, r.wake, self._served_until, r.work, r.budget, self._pose_read_ns) if r.missed else -1
         own = {"predict_at": r.predict_at, "wake_target": r.pred.wake_up_ns, "wake": r.wake, "warp_start": r.warp_start,
                "warp_end": r.warp_end, "warp_work": r.work, "warped": fid, "pose_read": self._pose_read_ns,
-               "served_until": self._served_until, "budget": r.budget}
+               "served_until": self._served_until, "budget": r.budget,
+               "late_bands": sum(1 << b for b, is_late in enumerate(r.band_late) if is_late)}
         if self.sink is not None and self.sink.needs_pixels:
             image.pixels = np.concatenate([t.read() for t in self.targets], axis=1)
         for n, shown, img, samples, why in self.panel.refresh(r.n, self.clock, image, late, cause):
             if self.opt.frames is not None and self.ring.count >= self.opt.frames:
                 break          # --frames N: N vsyncs accounted for
+            if img is image and shown == REPEAT and image.pixels is not None:     # some bands late
+                img = dataclasses.replace(image, pixels=self._shown_pixels(image, r.band_late, self.panel.front))
             self._record(n, shown, img, samples, why, own if n == r.n else None, r.comp_time)
         if self.stream is not None:
             self._offer_pose_up(r)
@@ -605,6 +609,22 @@ class Daemon(ClientService):
                 self.metrics.stream_counts(self.stream.counters)
             self.metrics.publish(r.comp_time, self._clients_now(), self.display.period_ns, self._feasible.feasible, self.counters)
         self._poll_tracker_events()
+
+    def _shown_pixels(self, image: Image, band_late: tuple[bool, ...], before: Image | None) -> np.ndarray:
+        """What the panel showed at a vsync whose late bands (``band_late``, scan order) were not
+        ready at their scanout: ``image``'s pixels, with the late bands' lines those of the image
+        on screen before (``before``; black when there was none)."""
+        out = image.pixels.copy()
+        w = self.spec.width_px
+        for b, is_late in enumerate(band_late):
+            if not is_late:
+                continue
+            group, _, band = self._bands[b]
+            x, y, bw, bh = band.rect
+            for e in group:
+                region = (slice(y, y + bh), slice(e * w + x, e * w + x + bw))
+                out[region] = before.pixels[region] if before is not None and before.pixels is not None else 0
+        return out
 
     def _record(self, n: int, shown: int, img: Image, samples: np.ndarray, why: int, own: dict | None, comp_time: int) -> None:
         """The row of vsync ``n``: what the panel showed (``img`` drawn from pose ``samples`` per
