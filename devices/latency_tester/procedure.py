@@ -13,9 +13,14 @@ when 10 black-to-white and 10 white-to-black have been counted. Result = the mea
 directions' mean elapsed + the mean round trip of the counted measurements.
 
 Where m2p differs from LibOVR, on purpose: command ids count up (LibOVR always sends 1), so an
-answer to an abandoned measurement is not taken for the current one; and ``max_timeouts``
+answer to an abandoned measurement is not taken for the current one; ``max_timeouts``
 consecutive timeouts end the test with an error (LibOVR retries for ever), so a tester that never
-answers is reported instead of waited for.
+answers is reported instead of waited for; and with ``display_feedback`` (a host that knows when
+the panel showed the colour, as warpd does: :meth:`LatencyProcedure.shown`) every settle counts
+from the photon time of the colour it waits on, not from the instant it was decided: LibOVR's
+settle from the decision assumes the panel shows the colour at once, and a host whose refresh
+runs late would calibrate "white" on a panel still black (the white level then equals the
+black one and no white flip is ever detected: a flip every 4 s timeout).
 """
 
 from __future__ import annotations
@@ -49,6 +54,8 @@ THRESHOLD: RGB = (128, 255, 255)
 """LibOVR's detection threshold: red within 128 of the target, green and blue ignored."""
 DISPLAY_IDLE = DisplayReport(2, 0x40400040)      # three dashes (raw segments)
 DISPLAY_MEASURING = DisplayReport(2, 0x40090040)
+SETTLES = ("settle_black", "calibrated_black", "settle_white", "calibrated_white", "settle")
+"""The states that wait a settle (the others wait a timeout: an answer from the tester)."""
 
 
 @dataclass(frozen=True)
@@ -145,10 +152,16 @@ class LatencyProcedure:
     ``feed(report, arrival_ns)`` for each input report. Each returns the feature reports to send,
     in order. :attr:`result` is set when a test completes, :attr:`error` when it gave up.
 
-    ``rng``: the randomised settle (one ``numpy.random.Generator`` per run)."""
+    ``rng``: the randomised settle (one ``numpy.random.Generator`` per run). ``display_feedback``:
+    the host calls :meth:`shown` when the colour reaches the panel, and each settle lasts its time
+    from then (see the module docstring); without it, from the step that set the colour
+    (LibOVR's)."""
 
-    def __init__(self, rng: np.random.Generator, timing: Timing = Timing()) -> None:
+    def __init__(self, rng: np.random.Generator, timing: Timing = Timing(), *, display_feedback: bool = False) -> None:
         self.rng, self.timing = rng, timing
+        self.display_feedback = bool(display_feedback)
+        self.shown_ns: int | None = None          # when the colour now drawn reached the panel (None: not yet)
+        self._settle_ns = 0                       # the running wait's length, when it is a settle
         self.state = "idle"
         self.color: RGB | None = None
         self.measurements: list[Measurement] = []
@@ -168,28 +181,34 @@ class LatencyProcedure:
         if self.state not in ("idle", "done", "failed"):
             return []
         self.measurements, self.result, self.error, self._timeouts_in_row = [], None, None, 0
-        self.color = BLACK
-        self._go("settle_black", now_ns + self.timing.settle_pre_calibration_ns)
+        self._show(BLACK)
+        self._wait("settle_black", now_ns, self.timing.settle_pre_calibration_ns)
         return []
+
+    def shown(self, at_ns: int) -> None:
+        """The colour now drawn reached the panel at ``at_ns`` (the photon time the tester sees;
+        the first call after a change counts)."""
+        if self.shown_ns is None and self.color is not None:
+            self.shown_ns = int(at_ns)
 
     def step(self, now_ns: int) -> list[bytes]:
         """Timers that expired by ``now_ns``, then the flip when one is due."""
         self.flipped = None
         out: list[bytes] = []
         t = self.timing
-        if self._deadline is not None and now_ns >= self._deadline:
+        if self._due(now_ns):
             s = self.state
             if s == "settle_black":
                 out.append(encode_calibrate(Calibrate(BLACK)))
-                self._go("calibrated_black", now_ns + t.settle_post_calibration_ns)
+                self._wait("calibrated_black", now_ns, t.settle_post_calibration_ns)
             elif s == "calibrated_black":
-                self.color = WHITE
-                self._go("settle_white", now_ns + t.settle_pre_calibration_ns)
+                self._show(WHITE)
+                self._wait("settle_white", now_ns, t.settle_pre_calibration_ns)
             elif s == "settle_white":
                 out.append(encode_calibrate(Calibrate(WHITE)))
-                self._go("calibrated_white", now_ns + t.settle_post_calibration_ns)
+                self._wait("calibrated_white", now_ns, t.settle_post_calibration_ns)
             elif s == "calibrated_white":
-                self.color = BLACK
+                self._show(BLACK)
                 self._settle(now_ns)
             elif s == "settle":
                 self._go("flip", None)
@@ -203,7 +222,7 @@ class LatencyProcedure:
                     return out + self._fail()
                 self._settle(now_ns)
         if self.state == "flip":
-            self.color = WHITE if self.color == BLACK else BLACK
+            self._show(WHITE if self.color == BLACK else BLACK)
             self._command = self._command % 0xFFFF + 1
             m = Measurement(self._command, self.color, now_ns)
             self.measurements.append(m)
@@ -233,7 +252,8 @@ class LatencyProcedure:
             result = result_of(self.measurements, self.timing)
             if result is not None:
                 self.result = result
-                self.color, self.state, self._deadline = None, "done", None
+                self.color, self.shown_ns = None, None
+                self._go("done", None)
                 return [encode_display(DisplayReport(1, int(result.latency_ms)))]
             self._settle(arrival_ns)
             return [encode_display(DISPLAY_IDLE)]
@@ -252,13 +272,31 @@ class LatencyProcedure:
 
     # -- internals
     def _go(self, state: str, deadline: int | None) -> None:
-        self.state, self._deadline = state, deadline
+        self.state, self._deadline, self._settle_ns = state, deadline, 0
+
+    def _wait(self, state: str, now_ns: int, settle_ns: int) -> None:
+        """A settle of ``settle_ns``: from ``now_ns``, and with display feedback from the
+        colour's photon time too."""
+        self._go(state, now_ns + settle_ns)
+        self._settle_ns = settle_ns
+
+    def _due(self, now_ns: int) -> bool:
+        if self._deadline is None or now_ns < self._deadline:
+            return False
+        if self.display_feedback and self.state in SETTLES:
+            return self.shown_ns is not None and now_ns >= self.shown_ns + self._settle_ns
+        return True
+
+    def _show(self, color: RGB) -> None:
+        if color != self.color:
+            self.color, self.shown_ns = color, None
 
     def _settle(self, now_ns: int) -> None:
         t = self.timing
         extra = int(self.rng.integers(0, max(1, t.settle_random_ns // MS))) * MS if t.settle_random_ns else 0
-        self._go("settle", now_ns + t.settle_post_measurement_ns + extra)
+        self._wait("settle", now_ns, t.settle_post_measurement_ns + extra)
 
     def _fail(self) -> list[bytes]:
-        self.color, self.state, self._deadline = None, "failed", None
+        self.color, self.shown_ns = None, None
+        self._go("failed", None)
         return [encode_display(DISPLAY_IDLE)]

@@ -158,9 +158,6 @@ def _against_truth(t, bus, sink):
     return early, t["measured_ms"] - (truth + IN_NS / 1e6 + 1.0 + host_delay), late, host_delay
 
 
-@pytest.mark.xfail(strict=False, reason="known intermittent defect, issue 14 left open: since the one "
-                   "refresh loop (issue 13) the procedure sometimes stalls at about one flip a second "
-                   "and no test completes; when it completes, every check below holds")
 def test_the_tester_recovers_the_daemons_latency():
     stats, daemon, hook, bus, display, sink = _run_test()
     lt = stats["latency_test"]
@@ -168,6 +165,7 @@ def test_the_tester_recovers_the_daemons_latency():
     t = lt["tests"][0]
     counted = [m for m in t["measurements"] if m["counted"]]
     assert len(counted) == 20 and t["black_to_white_ms"]["count"] == 10 == t["white_to_black_ms"]["count"]
+    assert bus.black[0] == 12.0 and bus.white[0] == 492.0       # calibrated on the panel's black and white
     # each flip's photon time is the daemon's own record: that refresh's vsync through the display timing
     rows = {int(r["refresh"]): r for r in daemon.ring.rows()}
     for m in counted:
@@ -200,6 +198,40 @@ def test_the_tester_recovers_the_daemons_latency():
     row = [x for x in _table(wire).splitlines() if "latency tester" in x][0]
     assert f"{t['measured_ms']:.1f} ms / daemon {t['daemon']['decision_to_photon_ms']:.1f} / model" in row and len(row) <= 80
     assert stats["refreshes"] > 100
+
+
+@pytest.mark.parametrize("feedback", [True, False])
+def test_calibration_waits_for_the_panel_to_show_the_colour(feedback):
+    """One refresh that takes longer than the settle (a loaded host): the white it draws reaches
+    the panel only at the next vsync the daemon records. The settle counts from that photon time,
+    so the tester calibrates on white. Negative control: LibOVR's settle from the decision
+    (no display feedback) calibrates "white" on the black panel, and then no white flip could
+    ever be detected (the stall this rule removes)."""
+    display = load_display("dk2", SETS)
+    geometry = patch_geometry(display, "middle")
+    sink = PhotodiodeSink(display, geometry["rects"])
+    bus = FakeTesterBus(sink.photodiode)
+    hook = Hook(open_tester("hid", device_factory=bus.device), display, rng=np.random.default_rng(7))
+    hook.procedure.display_feedback = feedback
+    draw, slowed = hook.draw, []
+
+    def slow_draw(targets, color):
+        draw(targets, color)
+        if color == (255, 255, 255) and not slowed:
+            slowed.append(time.monotonic_ns())
+            time.sleep(0.25)                     # this refresh's warp: 250 ms, past the 160 ms settle
+
+    hook.draw = slow_draw
+    calibrations = lambda: [t for t, d in bus.features if d[0] == 7]  # noqa: E731
+    _serve(display, hook, sink, stop_when=lambda d: len(calibrations()) >= 2, timeout_s=30)
+    assert slowed and len(calibrations()) == 2
+    rows = hook.procedure
+    if feedback:
+        assert bus.black[0] == 12.0 and bus.white[0] == 492.0
+        # the white was first on the panel after the slow refresh; calibrated 160 ms after that photon time
+        assert calibrations()[1] >= rows.shown_ns + 160 * MS and rows.shown_ns > slowed[0] + 200 * MS
+    else:
+        assert bus.black[0] == 12.0 and bus.white[0] == 12.0
 
 
 def test_negative_control_a_photodiode_that_ignores_the_scan_is_caught():

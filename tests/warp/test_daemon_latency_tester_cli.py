@@ -35,7 +35,11 @@ HEADER = struct.Struct("<4sIIQq36x")
 
 
 class ShmPhotodiode:
-    """Reads /dev/shm/NAME as the daemon writes it; light at the patch at host time t."""
+    """Reads /dev/shm/NAME as the daemon writes it; light at the patch at host time t. It watches
+    the panel all the time, as a real photodiode does (:meth:`watch`: a thread polling every
+    0.5 ms): the segment holds only the newest image, so a reader that looked only when the fake
+    tester asked would forget what was shown between two looks (an image not yet lit at the patch
+    then falls back to one seen long before: a calibration on white read as black)."""
 
     def __init__(self, name: str) -> None:
         self.path = Path("/dev/shm") / name
@@ -45,7 +49,20 @@ class ShmPhotodiode:
         scan = scanline_of(spec.width_px, spec.height_px, spec.scan_direction)
         self.pixels = [(e, r, self.display.eye_offset(e) + scan[r[1]:r[1] + r[3], r[0]:r[0] + r[2]].ravel()) for e, r in rects.items()]
         self.seq, self.frames, self.map = 0, [], None
+        self.skipped = 0                                # images written between two polls, never seen
         self.lock = threading.Lock()
+        self._stop = threading.Event()
+
+    def watch(self) -> "ShmPhotodiode":
+        def run():
+            while not self._stop.wait(0.0005):
+                with self.lock:
+                    self._poll()
+        threading.Thread(target=run, name="photodiode", daemon=True).start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
 
     def _poll(self) -> None:
         if self.map is None:
@@ -63,6 +80,7 @@ class ShmPhotodiode:
         img = np.frombuffer(self.map[HEADER.size:HEADER.size + w * h * 4], np.uint8).reshape(h, w, 4)
         if HEADER.unpack(self.map[:HEADER.size])[3] != seq:
             return                                      # torn: the next poll reads it
+        self.skipped += max(0, seq - self.seq - 1)
         self.seq = seq
         ew = self.display.spec.width_px
         times, light = [], []
@@ -89,17 +107,18 @@ def _warpd(capsys, *argv):
     return rc, out.out, out.err
 
 
-@pytest.mark.xfail(strict=False, reason="known intermittent defect, issue 14 left open: since the one "
-                   "refresh loop (issue 13) a test through warpd serve sometimes completes about one flip "
-                   "a second and does not finish in 700 vsyncs; on its branch it always passed")
 def test_serve_with_a_tester_reports_beside_the_daemon_and_the_model(capsys, monkeypatch):
     name = f"m2p-tester-{os.getpid()}"
-    bus = FakeTesterBus(ShmPhotodiode(name), out_ns=400_000, in_ns=600_000)
+    photodiode = ShmPhotodiode(name).watch()
+    bus = FakeTesterBus(photodiode, out_ns=400_000, in_ns=600_000)
     monkeypatch.setattr(driver, "_default_factory", bus.device)
     tmp = Path(tempfile.mkdtemp(prefix="m2p-tester-"))
     stats_path = tmp / "s.json"
-    rc, out, err = _warpd(capsys, "--latency-tester", "hid", "--sink", f"shm:{name}", "--frames", "700", *SETS,
-                          "--socket", str(tmp / "run" / "warpd.sock"), "--stats-out", str(stats_path))
+    try:
+        rc, out, err = _warpd(capsys, "--latency-tester", "hid", "--sink", f"shm:{name}", "--frames", "700", *SETS,
+                              "--socket", str(tmp / "run" / "warpd.sock"), "--stats-out", str(stats_path))
+    finally:
+        photodiode.stop()
     assert rc == 0, err
     s = json.loads(stats_path.read_text())["latency_test"]
     assert s["error"] is None and len(s["tests"]) >= 1, (s["error"], s["state"], s["tester"], err)

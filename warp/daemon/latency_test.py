@@ -104,11 +104,13 @@ class TesterHook:
         self.tester, self.display, self.model, self.log = tester, display, model, log
         self.patch = patch_geometry(display, at, size_px)
         self.line = self.patch["line"]
-        self.procedure = LatencyProcedure(rng, timing)
+        self.procedure = LatencyProcedure(rng, timing, display_feedback=True)
         self.tests: list[dict] = []
         self.errors: list[str] = []
         self._flips: dict[int, dict] = {}
-        self._pending = None
+        self._drawn = None                 # the colour the refresh draws (None: no patch)
+        self._change_ns: int | None = None  # when it was decided, until an image showing it is on the panel
+        self._pending = None               # the flip (measurement) that decision was, if it was one
         self._attached = False
         self._auto = auto_start
         self._reported = None
@@ -136,8 +138,8 @@ class TesterHook:
         for arrival, report in self.tester.take():
             self._send(p.feed(report, arrival))
         self._send(p.step(now_ns))
-        if p.flipped is not None:
-            self._pending = p.flipped
+        if p.color != self._drawn:
+            self._drawn, self._change_ns, self._pending = p.color, (now_ns if p.color is not None else None), p.flipped
         self._finish()
         return p.color
 
@@ -150,13 +152,18 @@ class TesterHook:
 
     def after_refresh(self, row: dict, photon_patch_ns: int, image_done_ns: int) -> None:
         """A vsync just recorded (the daemon's row: what the panel showed then), the photon time
-        of the patch line at it, and when the image it showed was complete (ns). A flip is shown
-        at the first vsync whose image was complete after the flip (the patch is drawn into every
-        image from then on); ``late``: that vsync is not the one the flip's refresh aimed at."""
-        m = self._pending
-        if m is None or image_done_ns < m.start_ns:
+        of the patch line at it, and when the image it showed was complete (ns). A colour change
+        (a flip, or a step of the calibration) is shown at the first vsync whose image was complete
+        after it (the patch is drawn into every image from then on): the procedure learns that
+        photon time (its settles count from it) and a flip records that refresh; ``late``: that
+        vsync is not the one the flip's refresh aimed at."""
+        if self._change_ns is None or image_done_ns < self._change_ns:
             return
-        self._pending = None
+        self._change_ns = None
+        self.procedure.shown(photon_patch_ns)
+        m, self._pending = self._pending, None
+        if m is None:
+            return
         self._flips[m.command_id] = {"refresh": int(row["refresh"]), "vsync_ns": int(row["vsync"]),
                                      "pose_sample_ns": int(row["pose_sample"]), "start_ns": int(m.start_ns),
                                      "photon_ns": int(photon_patch_ns),
