@@ -172,10 +172,11 @@ def test_the_tester_recovers_the_daemons_latency():
         r = rows[m["refresh"]]
         v = int(r["vsync"])
         assert abs(m["photon_ns"] - int(display.timing.photon_ns(v, v + int(round(display.period_ns)), hook.line))) <= 2
-        if int(r["warp_start"]) >= 0:          # the vsync its refresh aimed at
-            assert m["start_ns"] <= int(r["warp_start"]) + MS and not m["late"]
-        else:                                   # its refresh's image was late: shown at a later vsync
-            assert m["late"]
+        if not m["late"]:   # shown at the vsync its own refresh aimed at: decided within that row's warp
+            assert int(r["warp_start"]) <= m["start_ns"] <= int(r["warp_end"]), (m, r)
+        else:               # its refresh's image was late, shown at a later vsync: that vsync's own refresh
+            # (if one aimed at it) woke after the flip, and the image it showed is not its own
+            assert int(r["warp_start"]) < 0 or m["start_ns"] < int(r["wake"]), (m, r)
     implied = np.mean([m["photon_ns"] - m["start_ns"] for m in counted]) / 1e6
     assert t["daemon"]["decision_to_photon_ms"] == pytest.approx(implied, abs=1e-3)
     early, off, late, host_delay = _against_truth(t, bus, sink)
