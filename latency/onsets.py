@@ -128,9 +128,9 @@ def xcorr_lag_ns(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray,
     m -= m.mean()
     d -= d.mean()
     n = m.size
-    size = 1 << int(2 * n - 1).bit_length()
-    xc = np.fft.irfft(np.fft.rfft(d, size) * np.conj(np.fft.rfft(m, size)), size)
     k = min(int(max_lag_ns // step), n - 1)
+    size = 1 << int(n + k).bit_length()     # zero padding by the largest lag: no lag searched wraps
+    xc = np.fft.irfft(np.fft.rfft(d, size) * np.conj(np.fft.rfft(m, size)), size)
     lags = np.concatenate([np.arange(-k, 0), np.arange(0, k + 1)])
     values = np.concatenate([xc[size - k:], xc[: k + 1]])
     i = int(np.argmax(np.abs(values)))
@@ -150,22 +150,38 @@ def calibrate(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, lag_ns:
     if keep.sum() < 2:
         raise LatencyError("recording", "shorter than the lag between motion and display")
     x = np.interp(shifted[keep], t_ns, motion)
-    a = np.vstack([x, np.ones_like(x)]).T
-    (gain, offset), *_ = np.linalg.lstsq(a, display[keep], rcond=None)
+    y = display[keep]
+    xm, ym = float(x.mean()), float(y.mean())
+    x -= xm
+    sxx = float(np.dot(x, x))
+    gain = float(np.dot(x, y - ym)) / sxx if sxx > 0 else 0.0
+    offset = ym - gain * xm
     if not np.isfinite(gain) or gain == 0:
         raise LatencyError("recording", "the display does not follow the motion (calibration gain 0)")
     return float(gain), float(offset)
 
 
-def _residual(m: np.ndarray, d: np.ndarray, k: int) -> float:
-    """Mean squared residual of the least-squares fit ``d[i] ≈ g m[i - k] + c`` on one uniform grid."""
-    if k >= 0:
-        x, y = m[: m.size - k], d[k:]
-    else:
-        x, y = m[-k:], d[: d.size + k]
-    xm, ym = x.mean(), y.mean()
-    sxx, sxy, syy = np.dot(x - xm, x - xm), np.dot(x - xm, y - ym), np.dot(y - ym, y - ym)
-    return float((syy - (sxy * sxy / sxx if sxx > 0 else 0.0)) / x.size)
+class _Residuals:
+    """Mean squared residual of the least-squares fit ``d[i] ≈ g m[i - k] + c`` on one uniform
+    grid, for any lag k: the sums over each overlap from prefix sums, the cross term one dot
+    product (both signals centred first, so the sums keep their precision)."""
+
+    def __init__(self, m: np.ndarray, d: np.ndarray) -> None:
+        self.m, self.d = m - m.mean(), d - d.mean()
+        z = np.zeros(1)
+        self.cm, self.cd = np.concatenate([z, np.cumsum(self.m)]), np.concatenate([z, np.cumsum(self.d)])
+        self.cmm = np.concatenate([z, np.cumsum(self.m * self.m)])
+        self.cdd = np.concatenate([z, np.cumsum(self.d * self.d)])
+
+    def __call__(self, k: int) -> float:
+        n = self.m.size
+        (a, b), (c, e) = ((0, n - k), (k, n)) if k >= 0 else ((-k, n), (0, n + k))   # x = m[a:b], y = d[c:e]
+        size = b - a
+        sx, sy = self.cm[b] - self.cm[a], self.cd[e] - self.cd[c]
+        sxx = self.cmm[b] - self.cmm[a] - sx * sx / size
+        syy = self.cdd[e] - self.cdd[c] - sy * sy / size
+        sxy = float(np.dot(self.m[a:b], self.d[c:e])) - sx * sy / size
+        return float((syy - (sxy * sxy / sxx if sxx > 0 else 0.0)) / size)
 
 
 def refine_lag_ns(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, coarse_ns: float,
@@ -183,7 +199,8 @@ def refine_lag_ns(t_ns: np.ndarray, motion: np.ndarray, display: np.ndarray, coa
     ks = [k for k in range(k0 - span, k0 + span + 1) if abs(k) < grid.size // 2]
     if len(ks) < 3:
         return float(coarse_ns)
-    res = np.array([_residual(m, d, k) for k in ks])
+    residual = _Residuals(m, d)
+    res = np.array([residual(k) for k in ks])
     i = int(np.argmin(res))
     frac = _parabola(res[i - 1], res[i], res[i + 1]) if 0 < i < res.size - 1 else 0.0
     return float((ks[i] + frac) * step)
@@ -193,9 +210,10 @@ def _interp_at(t_ns: np.ndarray, x: np.ndarray, j: int, level: float) -> float:
     """The instant between samples j-1 and j at which ``x`` passes ``level`` (linear)."""
     if j == 0:
         return float(t_ns[0])
-    y0, y1 = x[j - 1] - level, x[j] - level
-    f = 0.0 if y1 == y0 else float(np.clip(-y0 / (y1 - y0), 0.0, 1.0))
-    return float(t_ns[j - 1] + f * (t_ns[j] - t_ns[j - 1]))
+    y0, y1 = float(x[j - 1]) - level, float(x[j]) - level
+    f = 0.0 if y1 == y0 else min(1.0, max(0.0, -y0 / (y1 - y0)))
+    t0 = int(t_ns[j - 1])
+    return float(t0 + f * (int(t_ns[j]) - t0))
 
 
 def _crossing(t_ns: np.ndarray, x: np.ndarray, start: int, stop: int, level: float, sign: int) -> float | None:
@@ -223,7 +241,7 @@ def _still(t_ns: np.ndarray, motion: np.ndarray) -> np.ndarray:
     across that span, so that noise averages out) is small."""
     step = max(1.0, float(np.median(np.diff(t_ns))))
     w = max(1, int(round(SMOOTH_NS / step)))
-    smooth = np.convolve(motion, np.ones(w) / w, mode="same") if w > 1 else motion
+    smooth = _moving_average(motion, w)
     h = max(1, w // 2)
     i = np.arange(t_ns.size)
     a, b = np.clip(i - h, 0, t_ns.size - 1), np.clip(i + h, 0, t_ns.size - 1)
@@ -237,6 +255,17 @@ def _still(t_ns: np.ndarray, motion: np.ndarray) -> np.ndarray:
     return _close_runs(_close_runs(still, w, True), w, False)
 
 
+def _moving_average(x: np.ndarray, w: int) -> np.ndarray:
+    """``np.convolve(x, ones(w) / w, mode="same")`` (zeros beyond the ends) from prefix sums."""
+    if w <= 1:
+        return x
+    if w > x.size:
+        return np.convolve(x, np.ones(w) / w, mode="same")
+    c = np.concatenate([np.zeros(1), np.cumsum(x)])
+    end = np.arange(x.size) + (w - 1) // 2 + 1          # x[end - w:end] is the window of each output
+    return (c[np.minimum(end, x.size)] - c[np.maximum(end - w, 0)]) / w
+
+
 def _close_runs(mask: np.ndarray, shortest: int, value: bool) -> np.ndarray:
     """``mask`` with every run of ``not value`` shorter than ``shortest`` samples, between runs of
     ``value``, set to ``value``."""
@@ -247,6 +276,32 @@ def _close_runs(mask: np.ndarray, shortest: int, value: bool) -> np.ndarray:
         if m[a] != value and b - a < shortest and a > 0 and b < m.size:
             m[a:b] = value
     return m
+
+
+def _medians(x: np.ndarray, windows: list[slice]) -> np.ndarray:
+    """The median of ``x`` over each window (slices of equal lengths are taken together)."""
+    out = np.empty(len(windows))
+    size = np.array([w.stop - w.start for w in windows])
+    for n in np.unique(size):
+        k = np.flatnonzero(size == n)
+        if n == 0:
+            out[k] = np.nan
+            continue
+        start = np.array([windows[i].start for i in k])
+        out[k] = np.median(x[start[:, None] + np.arange(n)[None, :]], axis=1)
+    return out
+
+
+def _segment_extremes(x: np.ndarray, start: np.ndarray, stop: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(max, min) of ``x[start:stop]`` per segment (``stop`` at most ``x.size``; NaN for an empty one)."""
+    hi, lo = np.full(start.size, np.nan), np.full(start.size, np.nan)
+    ok = stop > start
+    if ok.any():
+        bounds = np.stack([start[ok], stop[ok]], axis=1).ravel()
+        ext = np.concatenate([x, x[-1:]])               # reduceat's bounds must lie inside the array
+        hi[ok] = np.maximum.reduceat(ext, bounds)[::2]
+        lo[ok] = np.minimum.reduceat(ext, bounds)[::2]
+    return hi, lo
 
 
 def onsets(t_ns: np.ndarray, motion: np.ndarray, display_cal: np.ndarray, threshold: float | None = None,
@@ -273,16 +328,21 @@ def onsets(t_ns: np.ndarray, motion: np.ndarray, display_cal: np.ndarray, thresh
         moves.append((int(e), rest, stop))
     if not moves:
         return np.zeros(0), np.zeros(0), float(threshold or 0.0)
+    rests = [r for _, r, _ in moves]
+    m0s, d0s = _medians(motion, rests), _medians(display_cal, rests)
+    e_at = np.array([e for e, _, _ in moves])
+    stops = np.array([stop for _, _, stop in moves])
+    hi, lo = _segment_extremes(motion, e_at, stops)
+    up, down = hi - m0s, m0s - lo                     # the largest departure from rest either way
+    amps = np.maximum(up, down)
     if threshold is None:
-        amps = [np.max(np.abs(motion[e:stop] - np.median(motion[rest]))) for e, rest, stop in moves]
         threshold = DEFAULT_THRESHOLD_FRACTION * float(np.median(amps))
     m_on, d_on = [], []
     for k, (e, rest, stop) in enumerate(moves):
-        m0, d0 = float(np.median(motion[rest])), float(np.median(display_cal[rest]))
-        seg = motion[e:stop] - m0
-        if seg.size == 0 or np.max(np.abs(seg)) < threshold:
+        m0, d0 = float(m0s[k]), float(d0s[k])
+        if stop <= e or amps[k] < threshold:
             continue
-        sign = 1 if seg[int(np.argmax(np.abs(seg)))] > 0 else -1
+        sign = 1 if up[k] >= down[k] else -1
         tm = _crossing(t_ns, motion, max(e - 1, 0), stop, m0 + sign * threshold, sign)
         if tm is None:
             continue

@@ -137,16 +137,33 @@ def _fast_rows(body: bytes) -> np.ndarray | None:
     return np.column_stack([table.column(n).to_numpy().astype(np.float64) for n in names])
 
 
+def _without_comments(body: bytes) -> bytes:
+    """``body`` (lines ending in ``\\n``) without its comment lines (``#`` after blanks only),
+    found by searching for ``#`` (a rig's comments are a banner or a few: no pass of a regular
+    expression over an hour of samples); a ``#`` inside a line is left to the parser."""
+    out, pos, at = [], 0, 0
+    while (i := body.find(b"#", at)) != -1:
+        start = body.rfind(b"\n", 0, i) + 1
+        end = body.find(b"\n", i) + 1                   # the body ends with a line end
+        if not body[start:i].strip(b" \t"):
+            out.append(body[pos:start])
+            pos = end
+        at = end
+    out.append(body[pos:])
+    return b"".join(out)
+
+
 def parse_bytes(data: bytes, where: str) -> RigRecording:
     """The samples in ``data`` (a whole recording). Fast path: pyarrow's CSV reader over the
     whole text; anything that does not fit (a bad line, a value out of range, micros running
     back) goes to :func:`parse_lines`, which names the line as numbered in the file."""
-    if b"#" in data or b"\n\n" in data or data.startswith(b"\n") or b"\r" in data:
-        body = _COMMENT.sub(b"", data if data.endswith(b"\n") else data + b"\n")
+    body = data if data.endswith(b"\n") else data + b"\n"
+    if b"\n\n" in body or body.startswith(b"\n") or b"\r" in body:
+        body = _COMMENT.sub(b"", body)
         if b"\r" in body:
             body = body.replace(b"\r\n", b"\n")
-    else:
-        body = data
+    elif b"#" in body:
+        body = _without_comments(body)
     if not body.strip():
         return _build(np.zeros((0, 5)), np.zeros(0, np.int64), where)
     rows = _fast_rows(body)
