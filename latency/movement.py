@@ -40,11 +40,12 @@ from devices.pose import angles_between_deg
 from latency.config import PipelineConfig, load_pipeline
 from latency.errors import LatencyError
 from latency.measure_model import distribution, line_position
+from latency.onsets import stats_ms
 from latency.registration import Chunk, Loop, registration
 from latency.trace_input import TraceInput, load_input
 
 __all__ = ["OnsetRule", "Onsets", "find_onsets", "Movement", "movement", "onset_latencies", "effective_latencies",
-           "SINCE_MS", "LAG_RANGE_MS", "summary", "load_config"]
+           "SINCE_MS", "LAG_RANGE_MS", "load_config"]
 
 MS = 1_000_000
 GRID_NS = MS                   # onsets are looked for on a 1 ms grid of the true orientation
@@ -209,17 +210,6 @@ def effective_latencies(ti: TraceInput, onsets: Onsets, photon_ns: np.ndarray, d
     return out
 
 
-def summary(x_ns: np.ndarray) -> dict[str, float | None]:
-    """{p50, mean, std, min, max} ms of the finite values (numpy's percentile and population std;
-    None when there are none)."""
-    x = np.asarray(x_ns, dtype=np.float64)
-    x = x[np.isfinite(x)] / 1e6
-    if x.size == 0:
-        return {k: None for k in ("p50", "mean", "std", "min", "max")}
-    return {"p50": round(float(np.percentile(x, 50)), 4), "mean": round(float(x.mean()), 4),
-            "std": round(float(x.std()), 4), "min": round(float(x.min()), 4), "max": round(float(x.max()), 4)}
-
-
 @dataclass
 class Movement:
     """One strategy (pipeline and predictor) on one trace: the onsets used, their onset latency
@@ -254,9 +244,8 @@ class Movement:
     def effective_json(self) -> list[dict[str, float]]:
         out = []
         for s, col in zip(self.since_ms, self.effective_ns.T):
-            v = col[np.isfinite(col)] / 1e6
-            out.append({"since_onset_ms": float(s), "p50": round(float(np.percentile(v, 50)), 4) if v.size else None,
-                        "mean": round(float(v.mean()), 4) if v.size else None})
+            st = stats_ms(col, digits=4)
+            out.append({"since_onset_ms": float(s), "p50": st["p50"], "mean": st["mean"]})
         return out
 
     def to_json(self) -> dict:
@@ -264,7 +253,7 @@ class Movement:
         return {"pipeline": self.pipeline, "headset": self.cfg.headset or None, "predictor": self.predictor,
                 "line": "middle", "scan_position": self.scan_position, "onsets": int(self.onset_ns.size),
                 "onsets_found": self.found, "onsets_not_shown": int(np.isnan(self.onset_latency_ns).sum()),
-                "onset_latency_ms": summary(self.onset_latency_ns),
+                "onset_latency_ms": stats_ms(self.onset_latency_ns, digits=4),
                 "effective_latency_ms": self.effective_json(), "view_latency_ms": self.view_latency_ms,
                 "model_measured_latency_ms": self.model_ms}
 

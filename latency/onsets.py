@@ -90,13 +90,17 @@ class Alignment:
         return int(self.motion_onsets_ns.size)
 
 
-def stats_ms(x_ns: np.ndarray) -> dict[str, float | None]:
-    """``{p50, mean, std, min, max}`` of ``x_ns`` in ms, rounded to µs (None each when empty)."""
-    x = np.asarray(x_ns, dtype=np.float64) / 1e6
+def stats_ms(x_ns: np.ndarray, digits: int = 3) -> dict[str, float | None]:
+    """``{p50, mean, std, min, max}`` in ms of the finite values of ``x_ns`` (numpy's median and
+    population std), rounded to ``digits`` decimals (3: µs); None each when there are none. The
+    one summary of measured latencies: ``measure-rig``, ``measure-video`` and ``movement``
+    (which rounds to 4)."""
+    x = np.asarray(x_ns, dtype=np.float64)
+    x = x[np.isfinite(x)] / 1e6
     if x.size == 0:
         return {k: None for k in ("p50", "mean", "std", "min", "max")}
-    return {"p50": round(float(np.median(x)), 3), "mean": round(float(x.mean()), 3), "std": round(float(x.std()), 3),
-            "min": round(float(x.min()), 3), "max": round(float(x.max()), 3)}
+    return {"p50": round(float(np.median(x)), digits), "mean": round(float(x.mean()), digits),
+            "std": round(float(x.std()), digits), "min": round(float(x.min()), digits), "max": round(float(x.max()), digits)}
 
 
 def uniform_grid(t_ns: np.ndarray) -> tuple[np.ndarray, int]:

@@ -78,15 +78,22 @@ class VideoSignals:
 
 def _centroids(block: np.ndarray, level: int) -> tuple[float, float]:
     """(x, y) centroid of ``block``'s pixels above ``level``, weighted by luma - level; NaN when none.
-    (One pass in uint8 clamps to the level; the sums subtract it back: ``sum(max(v, l)) - n l``.)"""
-    clamped = np.maximum(block, np.uint8(level))
-    h, w = block.shape
+    Only the bounding box of the pixels above the level is summed (its rows' and columns' maxima
+    find it: two cheap passes; every pixel outside it weighs 0, so the centroid is the same), and
+    in it one pass in uint8 clamps to the level; the sums subtract it back:
+    ``sum(max(v, l)) - n l``."""
+    lv = np.uint8(level)
+    rows_lit = np.flatnonzero(block.max(axis=1) > lv)
+    if rows_lit.size == 0:
+        return np.nan, np.nan
+    cols_lit = np.flatnonzero(block.max(axis=0) > lv)
+    r0, r1, c0, c1 = int(rows_lit[0]), int(rows_lit[-1]) + 1, int(cols_lit[0]), int(cols_lit[-1]) + 1
+    clamped = np.maximum(block[r0:r1, c0:c1], lv)
+    h, w = clamped.shape
     cols = clamped.sum(axis=0, dtype=np.int64) - level * h
     total = int(cols.sum())
-    if total == 0:
-        return np.nan, np.nan
     rows = clamped.sum(axis=1, dtype=np.int64) - level * w
-    return float(cols @ np.arange(w)) / total, float(rows @ np.arange(h)) / total
+    return c0 + float(cols @ np.arange(w)) / total, r0 + float(rows @ np.arange(h)) / total
 
 
 def _fill(x: np.ndarray, name: str) -> np.ndarray:
