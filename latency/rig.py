@@ -93,7 +93,7 @@ def _check_line(fields: list[str], where: str, number: int, line: str) -> tuple[
     return us, g[0], g[1], g[2], b
 
 
-def _unwrap(us: np.ndarray, where: str, numbers: np.ndarray) -> np.ndarray:
+def _unwrap(us: np.ndarray, where: str, numbers: np.ndarray | None) -> np.ndarray:
     """Microseconds on the wrapping counter → int64 ns from the first sample; a step backwards
     that is not a wrap (the counter running back, a line out of order) is an error."""
     step = np.diff(us)
@@ -101,7 +101,8 @@ def _unwrap(us: np.ndarray, where: str, numbers: np.ndarray) -> np.ndarray:
     back = (step <= 0) & ~wrapped
     if back.any():
         i = int(np.flatnonzero(back)[0]) + 1
-        raise LatencyError(f"{where}: line {int(numbers[i])}", f"micros {int(us[i])} does not follow {int(us[i - 1])}")
+        line = int(numbers[i]) if numbers is not None else i + 1
+        raise LatencyError(f"{where}: line {line}", f"micros {int(us[i])} does not follow {int(us[i - 1])}")
     step = step + wrapped * WRAP_US
     t_us = np.concatenate([[0], np.cumsum(step)])
     return t_us.astype(np.int64) * 1000
@@ -117,9 +118,10 @@ def _build(rows: np.ndarray, numbers: np.ndarray, where: str) -> RigRecording:
 _COMMENT = re.compile(rb"^[ \t]*(#[^\n]*)?\r?\n", re.MULTILINE)
 
 
-def _fast_rows(body: bytes) -> np.ndarray | None:
-    """(N, 5) float64 of ``body`` (no comments, no blank lines) through pyarrow's CSV reader (C++,
-    threads), or None if any line does not parse as five numbers (micros an integer)."""
+def _fast_columns(body: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(micros int64, gyro (N, 3) float64, brightness float64) of ``body`` (no comments, no blank
+    lines) through pyarrow's CSV reader (C++, threads), or None if any line does not parse as
+    five numbers (micros an integer)."""
     import pyarrow as pa
     import pyarrow.csv as pcsv
 
@@ -134,7 +136,10 @@ def _fast_rows(body: bytes) -> np.ndarray | None:
         return None
     if table.num_rows == 0 or any(table.column(n).null_count for n in names):
         return None
-    return np.column_stack([table.column(n).to_numpy().astype(np.float64) for n in names])
+    gyro = np.empty((table.num_rows, 3))
+    for i, n in enumerate(names[1:4]):
+        gyro[:, i] = table.column(n).to_numpy()
+    return table.column("micros").to_numpy(), gyro, table.column("brightness").to_numpy()
 
 
 def _without_comments(body: bytes) -> bytes:
@@ -166,14 +171,14 @@ def parse_bytes(data: bytes, where: str) -> RigRecording:
         body = _without_comments(body)
     if not body.strip():
         return _build(np.zeros((0, 5)), np.zeros(0, np.int64), where)
-    rows = _fast_rows(body)
-    if rows is not None:
-        us, g, b = rows[:, 0], rows[:, 1:4], rows[:, 4]
+    cols = _fast_columns(body)
+    if cols is not None:
+        us, g, b = cols
         if np.all((us >= 0) & (us < WRAP_US)) and np.isfinite(g).all() and np.all((b >= 0) & (b <= ADC_MAX)):
             try:
-                return _build(rows, np.arange(1, rows.shape[0] + 1), where)
+                return RigRecording(_unwrap(us, where, None), g, b.astype(np.float64, copy=False))
             except LatencyError:
-                pass
+                pass                          # the line-by-line parser names the line
     return parse_lines(data.decode("utf-8", errors="replace").splitlines(), where)
 
 
