@@ -156,7 +156,7 @@ class TesterHook:
         (a flip, or a step of the calibration) is shown at the first vsync whose image was complete
         after it (the patch is drawn into every image from then on): the procedure learns that
         photon time (its settles count from it) and a flip records that refresh; ``late``: that
-        vsync is not the one the flip's refresh aimed at."""
+        vsync is not the one the flip's refresh aimed at (:meth:`_on_time`)."""
         if self._change_ns is None or image_done_ns < self._change_ns:
             return
         self._change_ns = None
@@ -167,7 +167,15 @@ class TesterHook:
         self._flips[m.command_id] = {"refresh": int(row["refresh"]), "vsync_ns": int(row["vsync"]),
                                      "pose_sample_ns": int(row["pose_sample"]), "start_ns": int(m.start_ns),
                                      "photon_ns": int(photon_patch_ns),
-                                     "late": int(row["warp_end"]) != int(image_done_ns)}
+                                     "late": not self._on_time(row, m.start_ns, image_done_ns)}
+
+    @staticmethod
+    def _on_time(row: dict, start_ns: int, image_done_ns: int) -> bool:
+        """The flip is shown at the vsync its own refresh aimed at: that vsync's refresh made the
+        flip (within its warp) and the image shown is that refresh's own (not a late one, nor one
+        replaced before it was shown)."""
+        a, b = int(row["warp_start"]), int(row["warp_end"])
+        return a >= 0 and a <= start_ns <= b and b == int(image_done_ns)
 
     # -- results
     def _send(self, reports) -> None:
