@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+import textwrap
 import time
 import tomllib
 from pathlib import Path
@@ -368,7 +369,12 @@ def _table(s: dict) -> str:
     if lt:
         rows.append(("latency tester", _tester_cell(lt)))
     w = max(len(r[0]) for r in rows)
-    return "warpd, last second\n" + "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
+    out = ["warpd, last second"]
+    for k, v in rows:                  # a long value (every miss cause at once) wraps within 80 columns
+        lines = textwrap.wrap(str(v), 80 - w - 4) or [""]
+        out.append(f"  {k:<{w}}  {lines[0]}")
+        out.extend(f"  {'':<{w}}  {line}" for line in lines[1:])
+    return "\n".join(out)
 
 
 def _tester_cell(lt: dict) -> str:

@@ -118,3 +118,16 @@ def test_serve_in_process_sets_lp_num_threads_and_the_fixture_restores_it(tmp_pa
     os.environ.pop("LP_NUM_THREADS", None)
     assert main(["serve", "--socket", str(tmp_path / "run" / "warpd.sock"), *SMALL, "--frames", "2"]) == 0
     assert os.environ.get("LP_NUM_THREADS") == "0"
+
+
+def test_stats_table_wraps_a_long_value_within_80_columns():
+    """Every miss cause at once (a loaded machine) is one long value: it wraps, nothing is cut."""
+    from warp.daemon_cli import _table
+
+    causes = {"late_wakeup": 300, "warp_overran": 4000, "client_slack": 10, "tracker": 20, "other": 50}
+    none = {"mean": None}
+    s = {"refreshes": 9, "new_frames": 1, "rewarped": 1, "missed": 4380, "miss_causes": causes, "faded": 0, "shown": {},
+         "clients_dropped": 0, "warp_ms": none, "wake_jitter_ms": none, "pose_to_photon_ms": none}
+    text = _table(s)
+    assert max(len(line) for line in text.splitlines()) <= 80
+    assert " ".join(text.split()).count("late_wakeup 300, warp_overran 4000, client_slack 10, tracker 20, other 50") == 1

@@ -125,6 +125,7 @@ def test_the_documented_sizes_are_the_implemented_ones():
     from pathlib import Path
 
     doc = (Path(__file__).resolve().parents[2] / "docs" / "warpd-protocol.md").read_text()
+    doc = doc.split("## The stream protocol")[0]           # the client protocol's part
     rows = re.findall(r"^\| (0x[0-9a-f]+|\d+) \| `([A-Z_]+)` \| ([^|]+) \|", doc, re.M)
     seen = {}
     for code, name, size in rows:
@@ -140,3 +141,28 @@ def test_the_documented_sizes_are_the_implemented_ones():
             assert (nums[0], nums[1]) == (lo, hi), name
         seen[name] = True
     assert set(seen) == {t.name for t in P.MessageType}
+
+
+def test_the_documented_stream_messages_are_the_implemented_ones():
+    """The stream protocol's table in docs/warpd-protocol.md (type, name, direction, payload
+    bytes) is warp/stream/wire.py's: its codes and its payload bounds."""
+    import re
+    from pathlib import Path
+
+    from warp.stream import wire
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "warpd-protocol.md").read_text()
+    part = doc.split("## The stream protocol")[1]
+    rows = re.findall(r"^\| (\d+) \| `([A-Z_]+)` \| [^|]+ \| ([^|]+) \|", part, re.M)
+    assert {name for _, name, _ in rows} == set(wire.NAMES.values())
+    for code, name, size in rows:
+        t = getattr(wire.MessageType, name)
+        assert int(code) == t, name
+        nums = [int(n) for n in re.findall(r"\d+", size.split(":")[0])]
+        lo, hi = wire.SIZES[t]
+        if name == "FRAME":       # "184 + n, 1 ≤ n ≤ 8 MiB"
+            assert (nums[0] + nums[1], nums[0] + (nums[2] << 20)) == (lo, hi)
+        elif len(nums) == 1:
+            assert (nums[0], nums[0]) == (lo, hi), name
+        else:
+            assert (nums[0], nums[1]) == (lo, hi), name
