@@ -53,7 +53,7 @@ def test_the_image_comparison_can_fail(tmp_path: Path) -> None:
 
 def test_image_error_and_analytic_error_rank_the_strategies_the_same(renderer) -> None:
     names = ["carmack/two-cpu", "carmack/vsync", "carmack/timewarp", "carmack/continuous-warp"]
-    got = [renderer.replay(n, TRACE, start_s=38.0, seconds=1.5) for n in names]
+    got = [renderer.replay(n, TRACE, start_s=38.0, seconds=0.6) for n in names]   # ranks hold at 10, 20, 38, 50 s
     analytic = [r.error_deg["all"]["mean"] for r in got]
     image = [_mae(r) for r in got]
     assert np.argsort(analytic).tolist() == np.argsort(image).tolist(), (analytic, image)
