@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import io
 from dataclasses import dataclass, field, replace
+from itertools import chain, repeat
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -80,27 +81,23 @@ class DistSpec:
 
 
 class Sampler:
-    """Draws integer nanoseconds from one :class:`DistSpec` with a shared generator."""
+    """Draws integer nanoseconds from one :class:`DistSpec` with a shared generator.
 
-    __slots__ = ("spec", "_rng", "_buf", "_i", "_fixed")
+    ``draw()`` gives one duration in ns (never negative). It is the ``__next__`` of an iterator
+    over the draws (a C call, no Python frame: the model calls it several times a refresh): a
+    fixed duration repeated, or the blocks of :meth:`_block` one after the other, each block
+    drawn from the generator when the draw that needs it is asked for (the first at the first
+    draw), so the generator is called at the same points of the run as one block at a time."""
+
+    __slots__ = ("spec", "_rng", "draw")
 
     def __init__(self, spec: DistSpec, rng: np.random.Generator) -> None:
         self.spec = spec
         self._rng = rng
-        self._buf: list[int] = []
-        self._i = 0
-        self._fixed = int(round(spec.a)) if spec.kind == "fixed" else None
-
-    def draw(self) -> int:
-        """One duration in ns (never negative)."""
-        if self._fixed is not None:
-            return self._fixed
-        if self._i >= len(self._buf):
-            self._buf = self._block()
-            self._i = 0
-        v = self._buf[self._i]
-        self._i += 1
-        return v
+        if spec.kind == "fixed":
+            self.draw: Callable[[], int] = repeat(int(round(spec.a))).__next__
+        else:
+            self.draw = chain.from_iterable(iter(self._block, None)).__next__
 
     def _block(self) -> list[int]:
         s, rng = self.spec, self._rng

@@ -29,7 +29,7 @@ import numpy as np
 import simpy
 
 from latency.channel import Channel
-from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_pacer, calibrated_work_ns, frame_pacer, late_warp_start_ns, band_calibration_ns
+from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_edges, band_pacer, calibrated_work_ns, frame_pacer, late_warp_start_ns, band_calibration_ns
 from warp.refresh import RefreshLoop
 from latency.config import PipelineConfig
 from latency.records import EventLog, FrameRecord, WarpRecord, no_cyclic_gc
@@ -78,49 +78,54 @@ class Model:
     # -- CPU ---------------------------------------------------------------------------------
     def _main_thread(self) -> Proc:
         env, cfg, clock, sensor = self.env, self.cfg, self.clock, self.sensor
-        frames = self.log.frames
+        # this body runs once a frame: the config's choices and the bound methods are read once
+        append_frame, render_q = self.log.frames.append, self._render_q
         late = cfg.input.late_lead_ns
-        view = cfg.input.view
+        render_view = cfg.input.view == "render"
+        vsync_paced = cfg.cpu.pacing == "vsync"
+        next_vsync, measured_at, timeout = clock.next, sensor.measured_at, env.timeout
+        draw_input, draw_sim = self._input.draw, self._sim.draw
         prev_late: tuple[int, int] | None = None
         k = 0
         while True:
             now = env.now
-            start = clock.next(now) if cfg.cpu.pacing == "vsync" else now
+            start = next_vsync(now) if vsync_paced else now
             f = FrameRecord(k)
-            frames.append(f)
+            append_frame(f)
             f.cpu_start = t = start
             if late is None:
                 f.action_read = t
-                f.action_measured = f.view_measured = sensor.measured_at(t)
+                f.action_measured = f.view_measured = measured_at(t)
                 f.view_read = t
                 f.input_start = t
-                t += self._input.draw()
+                t += draw_input()
                 f.input_end = t
             f.sim_start = t
-            t += self._sim.draw()
+            t += draw_sim()
             f.sim_end = t
             if late is not None:
-                boundary = clock.next(start + 1)
+                boundary = next_vsync(start + 1)
                 while boundary - late < t:
-                    boundary = clock.next(boundary + 1)
+                    boundary = next_vsync(boundary + 1)
                 read = boundary - late
                 f.busy_wait = read - t
-                measured = sensor.measured_at(read)
+                measured = measured_at(read)
                 f.late_start = f.view_read = read
                 f.view_measured = measured
-                t = read + self._input.draw()
+                t = read + draw_input()
                 f.late_end = t
                 # the simulation consumed the input sampled late in the previous frame
                 f.action_read, f.action_measured = prev_late if prev_late else (read, measured)
                 prev_late = (read, measured)
-            if self._render_q is None:
-                if view == "render":
+            if render_q is None:
+                if render_view:
                     t = self._render_input(f, t)
                 yield from self._submit(f, t)
             else:
                 if t > now:
-                    yield env.timeout(t - now)
-                yield from self._render_q.put(f)
+                    yield timeout(t - now)
+                if not render_q.try_put(f):       # what put() does first; it waits only when full
+                    yield from render_q.put(f)
             k += 1
 
     def _render_input(self, f: FrameRecord, t: int) -> int:
@@ -134,13 +139,18 @@ class Model:
         env, cfg, clock = self.env, self.cfg, self.clock
         assert self._render_q is not None
         q = self._render_q
+        vsync_start, offset = cfg.cpu.render_start == "vsync", cfg.cpu.render_offset_ns
+        render_view = cfg.input.view == "render"
+        next_vsync, submit = clock.next, self._submit
         while True:
-            f = yield from q.get()
+            f = q.try_get()                       # what get() does first; it waits only when empty
+            if f is None:
+                f = yield from q.get()
             now = env.now
-            t = (clock.next(now) if cfg.cpu.render_start == "vsync" else now) + cfg.cpu.render_offset_ns
-            if cfg.input.view == "render":
+            t = (next_vsync(now) if vsync_start else now) + offset
+            if render_view:
                 t = self._render_input(f, t)
-            yield from self._submit(f, t)
+            yield from submit(f, t)
 
     def _submit(self, f: FrameRecord, t: int) -> Proc:
         """Render submission (R) of frame ``f`` from ``t`` on the calling thread, into its GPU's queue."""
@@ -151,13 +161,16 @@ class Model:
         if cfg.gpu.start == "streaming":
             # the GPU may take the frame now: it will not start before render_start + lag. This
             # thread is the queue's only producer, so room now is room at t.
-            yield from q.put(f)     # blocks while the driver queue is full
-            if env.now > t:
-                f.render_start, f.render_end = env.now, env.now + dur
-            yield env.timeout(f.render_end - env.now)
+            if not q.try_put(f):
+                yield from q.put(f)     # blocks while the driver queue is full
+            now = env.now
+            if now > t:
+                f.render_start, f.render_end = now, now + dur
+            yield env.timeout(f.render_end - now)
         else:
             yield env.timeout(f.render_end - env.now)
-            yield from q.put(f)
+            if not q.try_put(f):
+                yield from q.put(f)
         if cfg.gpu.sync_after_swap and f.gpu_end < 0:
             ev = self._finish_wait[f.id] = env.event()
             yield ev
@@ -176,41 +189,50 @@ class Model:
         frames = log.frames
         chain = cfg.present.swap_chain - 1
         back_pressure = cfg.warp.mode == "none" and cfg.present.mode == "vsync"
+        # this body runs once a frame: the config's choices and the bound methods are read once
+        streaming, vsync_start, lag = cfg.gpu.start == "streaming", cfg.gpu.start == "vsync", cfg.gpu.stream_lag_ns
+        gpu_view, count = cfg.input.view == "gpu-start", cfg.gpu.count
+        timeout, draw, finished = env.timeout, self._draw.draw, self._finished
         k = index                                  # the next frame id this GPU draws
         while True:
-            j = k - chain
-            base = log.frame_base                  # records before it were measured and dropped: on screen long ago
-            if back_pressure and j >= base:
-                if j - base >= len(frames) or frames[j - base].present < 0:
-                    ev = self._waiting.setdefault(j, env.event())   # fired when frame j's flip is known
-                    yield ev
-                    base = log.frame_base
-                present = frames[j - base].present
-                if present > env.now:                                # the flip is at a later vsync
-                    yield env.timeout(present - env.now)
-            f = yield from q.get()
-            k += cfg.gpu.count
+            if back_pressure:
+                j = k - chain
+                base = log.frame_base              # records before it were measured and dropped: on screen long ago
+                if j >= base:
+                    if j - base >= len(frames) or frames[j - base].present < 0:
+                        ev = self._waiting.setdefault(j, env.event())   # fired when frame j's flip is known
+                        yield ev
+                        base = log.frame_base
+                    present = frames[j - base].present
+                    if present > env.now:                                # the flip is at a later vsync
+                        yield timeout(present - env.now)
+            f = q.try_get()                        # what get() does first; it waits only when empty
+            if f is None:
+                f = yield from q.get()
+            k += count
             now = env.now
-            if cfg.gpu.start == "streaming":
-                start = max(now, f.render_start + cfg.gpu.stream_lag_ns)
-            elif cfg.gpu.start == "vsync":
+            if streaming:
+                start = max(now, f.render_start + lag)
+            elif vsync_start:
                 start = clock.next(now)
             else:
                 start = now
             f.gpu = index
             t = start
-            if cfg.input.view == "gpu-start":
+            if gpu_view:
                 f.ginput_start = f.view_read = t
                 f.view_measured = self.sensor.measured_at(t)
                 t += self._input.draw()
                 f.ginput_end = t
             f.gpu_start = t
-            end = t + self._draw.draw()
-            yield env.timeout(end - now)
-            if f.render_end > env.now:       # streaming: not done before the last command arrives
-                yield env.timeout(f.render_end - env.now)
-            f.gpu_end = env.now
-            self._finished(f)
+            end = t + draw()
+            yield timeout(end - now)
+            now = env.now
+            if f.render_end > now:           # streaming: not done before the last command arrives
+                yield timeout(f.render_end - now)
+                now = env.now
+            f.gpu_end = now
+            finished(f)
 
     def _finished(self, f: FrameRecord) -> None:
         cfg = self.cfg
@@ -240,16 +262,17 @@ class Model:
             yield from self._paced_late_warp()
             return
         env, clock, lead = self.env, self.clock, self.cfg.warp.lead_ns
-        warps, timeout, peek, draw, measured_at = self.log.warps, env.timeout, env.peek, self._warp.draw, self.sensor.measured_at
+        append_warp, timeout, peek, draw, measured_at = self.log.warps.append, env.timeout, env.peek, self._warp.draw, self.sensor.measured_at
+        vsync_time = clock.time
         n = 1
         while True:
-            v = clock.time(n)
+            v = vsync_time(n)
             t = late_warp_start_ns(v, lead)
             now = env.now
             if t > now and peek() <= t:        # else nothing happens before t: see _continuous_warp
                 yield timeout(t - now)
             w = t + draw()
-            warps.append(WarpRecord(n, 0, t, measured_at(t), t, w, v, self._latest, w <= v))
+            append_warp(WarpRecord(n, 0, t, measured_at(t), t, w, v, self._latest, w <= v))
             n += 1
 
     def _calibrated_ns(self, draws_per_warp: int) -> int:
@@ -302,11 +325,24 @@ class Model:
             return
         env, clock, cfg = self.env, self.clock, self.cfg
         lead, bands, timing = cfg.warp.lead_ns, cfg.warp.bands, cfg.timing
-        warps, timeout, peek, draw, measured_at = self.log.warps, env.timeout, env.peek, self._warp.draw, self.sensor.measured_at
+        append_warp, timeout, peek, draw, measured_at = self.log.warps.append, env.timeout, env.peek, self._warp.draw, self.sensor.measured_at
+        # Each band's deadline is DisplayTiming.band_starts_ns, the scanout of its first line:
+        # the vsync plus an offset that depends on the refresh's length only (scan_ns is linear
+        # in the vsync), and the vsync clock's rounding gives a refresh one of two lengths. So
+        # the offsets are computed once per length, in Python ints: the same integers, without
+        # a numpy round trip per refresh.
+        scan_ns, first_lines = timing.scan_ns, band_edges(timing.lines, bands)[:-1].tolist()
+        offsets: dict[int, list[int]] = {}    # refresh length (ns) -> each band's deadline - vsync
         n = 1
+        v_next = clock.time(n)
         while True:
-            v = clock.time(n)
-            for b, deadline in enumerate(timing.band_starts_ns(v, clock.time(n + 1), bands).tolist()):
+            v, v_next = v_next, clock.time(n + 1)
+            length = v_next - v
+            band_offsets = offsets.get(length)
+            if band_offsets is None:
+                band_offsets = offsets[length] = [scan_ns(0, length, p) for p in first_lines]
+            for b, offset in enumerate(band_offsets):
+                deadline = v + offset
                 t = late_warp_start_ns(deadline, lead)
                 now = env.now
                 # No event due until after t: no process runs before then, so the state at t is the
@@ -316,7 +352,7 @@ class Model:
                 if t > now and peek() <= t:
                     yield timeout(t - now)
                 w = t + draw()
-                warps.append(WarpRecord(n, b, t, measured_at(t), t, w, deadline, self._latest, w <= deadline))
+                append_warp(WarpRecord(n, b, t, measured_at(t), t, w, deadline, self._latest, w <= deadline))
             n += 1
 
     # -- running ----------------------------------------------------------------------------
