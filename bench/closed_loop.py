@@ -20,7 +20,13 @@ second next to the compositor alone (per eye per refresh: the eye buffer's uploa
 uploads each frame from shared memory, one warp and the read-back) on the same GL
 context; the issue's target is at most 3x, the scene renders and the comparison included.
 
-Usage: ``.venv/bin/python bench/closed_loop.py [--seconds S] [--render]`` (default 3600 s; 2 s with --render).
+``--against TREE``: the hour (without the memory run) also run with the code of another checkout
+(``git archive COMMIT latency warp devices configs | tar -x -C TREE``), each in its own process,
+alternating with this tree, so before and after are timed in the same run; CPU seconds are
+printed beside the wall times, and the load average beside every figure (a shared machine).
+
+Usage: ``.venv/bin/python bench/closed_loop.py [--seconds S] [--render] [--against TREE]``
+(default 3600 s; 2 s with --render).
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+if "--tree" in sys.argv:      # --against's child: that checkout's packages first (the data stays this tree's)
+    sys.path.insert(0, str(Path(sys.argv[sys.argv.index("--tree") + 1]).resolve()))
 
 from devices.readers import load_trace  # noqa: E402
 from devices.trace_format import Trace, empty_rows  # noqa: E402
@@ -123,22 +131,57 @@ def render_bench(seconds: float) -> int:
     return 0
 
 
+def load() -> str:
+    return f"load average {os.getloadavg()[0]:.1f}"
+
+
+def against(tree: str, seconds: float, repeat: int) -> int:
+    """--against: this bench without the memory run, in child processes alternating between
+    ``tree`` and this checkout; the best of each, and the speed-up."""
+    import subprocess
+
+    runs: dict[str, list[tuple[float, ...]]] = {tree: [], "this tree": []}
+    for _ in range(repeat):
+        for name in runs:
+            argv = [sys.executable, __file__, "--seconds", str(seconds), "--no-memory"]
+            if name == tree:
+                argv += ["--tree", tree]
+            out = subprocess.run(argv, capture_output=True, text=True, check=True).stdout
+            print(f"--- {name}:\n{out}", end="", flush=True)
+            runs[name].append(tuple(float(x) for x in out.rsplit("RESULT", 1)[1].split()))
+    print(f"best of {repeat} ({load()} at the end):")
+    best = {name: min(r, key=lambda x: x[1]) for name, r in runs.items()}
+    for name, (bare_s, loop_s, bare_cpu, loop_cpu) in best.items():
+        print(f"  {name + ':':12} closed loop {loop_s:7.2f} s wall ({loop_cpu:6.2f} s CPU), bare model {bare_s:7.2f} s wall "
+              f"({bare_cpu:6.2f} s CPU)" + (f"; goal under 60 s: {'met' if loop_s < 60 else 'NOT met'}" if seconds >= 3600 else ""))
+    (b0, l0, bc0, lc0), (b1, l1, bc1, lc1) = best[tree], best["this tree"]
+    print(f"  speed-up:    closed loop {l0 / l1:.2f}x wall, {lc0 / lc1:.2f}x CPU; bare model {b0 / b1:.2f}x wall, {bc0 / bc1:.2f}x CPU")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=None, help="simulated seconds (default one hour; --render: 2 s)")
     ap.add_argument("--render", action="store_true", help="benchmark --render (the compositor in the loop) instead")
+    ap.add_argument("--against", metavar="TREE", help="also time the hour with the code of this checkout, alternating")
+    ap.add_argument("--repeat", type=int, default=1, help="with --against: runs per tree (best reported)")
+    ap.add_argument("--no-memory", action="store_true", help="skip the memory run")
+    ap.add_argument("--tree", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.render:
         return render_bench(args.seconds or 2.0)
     args.seconds = args.seconds or 3600.0
+    if args.against:
+        return against(args.against, args.seconds, args.repeat)
     ti = TraceInput(hour_trace(args.seconds))
     # the bare model: the same config and refresh count the closed loop runs
     probe = registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=1.0)
     frames = int(args.seconds * float(probe.cfg.display.refresh_hz))
     cfg = load_pipeline(PIPELINE, headset=HEADSET, sets=SETS, frames=frames)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     Model(cfg).run()
-    bare_s = time.perf_counter() - t0
+    bare_s, bare_cpu = time.perf_counter() - t0, time.process_time() - c0
+    bare_load = load()
     del cfg
     gc.collect()          # the bare run's model (simpy processes hold cycles) goes before the timed loop starts
 
@@ -148,10 +191,26 @@ def main() -> int:
         if fraction >= 1.0:
             model_end.append(time.perf_counter())
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=args.seconds, progress=note)
-    loop_s = time.perf_counter() - t0
+    loop_s, loop_cpu = time.perf_counter() - t0, time.process_time() - c0
     model_s = model_end[0] - t0
+    loop_load = load()
+    n = r.refreshes
+    print(f"closed loop: {r.pipeline} on {HEADSET}, {r.cfg.warp.bands} bands, {len(r.positions)} sampled lines, "
+          f"{args.seconds:g} s of {ti.path} ({os.cpu_count()} CPUs, shared)")
+    print(f"  bare model      {frames:>9,} refreshes in {bare_s:7.2f} s: {frames / bare_s:9,.0f} refreshes/s "
+          f"({bare_cpu:.2f} s CPU; {bare_load})")
+    print(f"  closed loop     {n:>9,} refreshes in {loop_s:7.2f} s: {n / loop_s:9,.0f} refreshes/s "
+          f"(model + registration of {n * len(r.positions):,} line-refreshes; {loop_cpu:.2f} s CPU; {loop_load})")
+    print(f"    of which      config + model run {model_s:7.2f} s, then the analysis {loop_s - model_s:7.2f} s "
+          f"({(loop_s - model_s) / n * 1e6:.1f} us per refresh)")
+    ratio = (loop_s / n) / (bare_s / frames)
+    print(f"  cost ratio      {ratio:.2f}x the bare model per refresh (target <= 3x)")
+    print(f"  registration error, all lines: p50 {r.error_deg['all']['p50']:.4f} deg, p99 {r.error_deg['all']['p99']:.4f} deg")
+    if args.no_memory:
+        print(f"RESULT {bare_s} {loop_s} {bare_cpu} {loop_cpu}")
+        return 0
 
     # memory, in a second run (tracemalloc slows numpy down, so it is not on during the timing)
     marks: dict[str, int] = {}
@@ -171,19 +230,8 @@ def main() -> int:
     registration(PIPELINE, ti, headset=HEADSET, sets=SETS, seconds=mem_s, on_chunk=watch)
     marks["rest"] = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    n = r.refreshes
-    print(f"closed loop: {r.pipeline} on {HEADSET}, {r.cfg.warp.bands} bands, {len(r.positions)} sampled lines, "
-          f"{args.seconds:g} s of {ti.path} ({os.cpu_count()} CPUs, shared)")
-    print(f"  bare model      {frames:>9,} refreshes in {bare_s:7.2f} s: {frames / bare_s:9,.0f} refreshes/s")
-    print(f"  closed loop     {n:>9,} refreshes in {loop_s:7.2f} s: {n / loop_s:9,.0f} refreshes/s "
-          f"(model + registration of {n * len(r.positions):,} line-refreshes)")
-    print(f"    of which      config + model run {model_s:7.2f} s, then the analysis {loop_s - model_s:7.2f} s "
-          f"({(loop_s - model_s) / n * 1e6:.1f} us per refresh)")
-    ratio = (loop_s / n) / (bare_s / frames)
-    print(f"  cost ratio      {ratio:.2f}x the bare model per refresh (target <= 3x)")
     print(f"  analysis memory peak ({mem_s:g} s run, tracemalloc): first tenth {marks.get('first tenth', 0) / 2**20:.1f} MiB, "
           f"the other nine tenths {marks['rest'] / 2**20:.1f} MiB (bounded by the chunk, not the run)")
-    print(f"  registration error, all lines: p50 {r.error_deg['all']['p50']:.4f} deg, p99 {r.error_deg['all']['p99']:.4f} deg")
     return 0
 
 

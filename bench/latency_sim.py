@@ -36,8 +36,9 @@ SETS = [
 ]
 
 
-def raw_timeout_rate(n: int = 500_000) -> float:
-    """Bare simpy timeouts per wall second (one process, ``n`` timeouts)."""
+def raw_timeout_rate(n: int = 500_000, clock=time.perf_counter) -> float:
+    """Bare simpy timeouts per wall second (one process, ``n`` timeouts); per CPU second with
+    ``clock=time.process_time``."""
     env = simpy.Environment()
 
     def ticker(env: simpy.Environment):
@@ -45,9 +46,9 @@ def raw_timeout_rate(n: int = 500_000) -> float:
             yield env.timeout(1)
 
     env.process(ticker(env))
-    t = time.perf_counter()
+    t = clock()
     env.run()
-    return n / (time.perf_counter() - t)
+    return n / (clock() - t)
 
 
 def events_per_frame(seconds: float = 10.0) -> float:
