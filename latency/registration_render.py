@@ -158,12 +158,15 @@ def _source(display: DisplaySpec) -> tuple[Fov, int, int]:
 
 
 def image_error(shown: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    """(mean absolute error of RGB in 0..255, PSNR in dB) between two uint8 images."""
+    """(mean absolute error of RGB in 0..255, PSNR in dB: :func:`warp.codec.psnr_of_mse`) between
+    two uint8 images."""
+    from warp.codec import psnr_of_mse
+
     d = shown[..., :3].astype(np.int32) - truth[..., :3].astype(np.int32)
     n = d.size
     flat = d.reshape(-1).astype(np.float32)
     mse = float(np.dot(flat, flat)) / n           # BLAS sum of squares
-    return float(np.abs(d).sum(dtype=np.int64)) / n, 10.0 * math.log10(255.0 ** 2 / max(mse, 1e-10))
+    return float(np.abs(d).sum(dtype=np.int64)) / n, psnr_of_mse(mse)
 
 
 def _yaw(q: np.ndarray, deg: float) -> np.ndarray:

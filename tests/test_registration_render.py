@@ -133,3 +133,18 @@ def test_a_streamed_pipeline_renders_through_a_real_codec(renderer) -> None:
     assert good > 30 and good > bad + 5, (good, bad)
     assert _mae(warped) * 3 < _mae(plain), (_mae(warped), _mae(plain))
     assert _mae(starved) > _mae(warped), (_mae(starved), _mae(warped))
+
+
+def test_the_image_error_psnr_is_the_codecs() -> None:
+    """One PSNR: the closed loop's image error and the codec's agree (closed form: a uniform
+    error of 5 on every channel is 10 log10(255² / 25) dB), identical images are capped alike."""
+    from latency.registration_render import image_error
+    from warp.codec import psnr_db
+
+    rng = np.random.default_rng(3)
+    a = rng.integers(0, 256, (30, 40, 4), dtype=np.uint8)
+    b = np.clip(a.astype(int) + rng.integers(-9, 10, a.shape), 0, 255).astype(np.uint8)
+    assert image_error(a, b)[1] == pytest.approx(psnr_db(a, b), abs=1e-4)
+    flat = np.full((8, 8, 3), 100, np.uint8)
+    assert image_error(flat, flat + 5)[1] == pytest.approx(10 * np.log10(255.0 ** 2 / 25), abs=1e-9)
+    assert image_error(a, a)[1] == psnr_db(a, a) == 100.0

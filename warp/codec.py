@@ -26,7 +26,7 @@ import numpy as np
 
 from warp.errors import WarpError
 
-__all__ = ["CodecError", "Encoder", "Decoder", "EncodedFrame", "DecodedFrame", "psnr_db", "slice_count"]
+__all__ = ["CodecError", "Encoder", "Decoder", "EncodedFrame", "DecodedFrame", "psnr_db", "psnr_of_mse", "slice_count"]
 
 Clock = Callable[[], int]
 """A monotonic clock in int nanoseconds (``time.monotonic_ns`` or a test's fake)."""
@@ -176,7 +176,12 @@ def psnr_db(a: np.ndarray, b: np.ndarray) -> float:
     if a.shape[:2] != b.shape[:2]:
         raise CodecError("psnr", f"sizes differ: {a.shape[:2]} and {b.shape[:2]}")
     d = a[..., :3].astype(np.float64) - b[..., :3].astype(np.float64)
-    mse = float(np.mean(d * d))
+    return psnr_of_mse(float(np.mean(d * d)))
+
+
+def psnr_of_mse(mse: float) -> float:
+    """PSNR in dB of a mean squared error of 8-bit values: 10 log10(255² / mse), capped at 100 dB
+    (identical images): the one PSNR of m2p (the codec's and the closed loop's image error)."""
     return 100.0 if mse <= 1e-10 else min(100.0, 10.0 * math.log10(255.0 ** 2 / mse))
 
 
