@@ -9,8 +9,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from devices.atomic import atomic_write
 from latency.errors import LatencyError
+from latency.plot import save_png
 from latency.onsets import Alignment
 
 __all__ = ["write_measure_plot"]
@@ -47,7 +47,4 @@ def write_measure_plot(a: Alignment, path: str, title: str, unit: str) -> None:
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    try:
-        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True, error=LatencyError)
-    finally:
-        plt.close(fig)
+    save_png(fig, path)

@@ -175,15 +175,10 @@ def figure(results: list[Movement], sets: list[str] | tuple[str, ...] = ()):
 def write_plot(results: list[Movement], path: str, sets: list[str] | tuple[str, ...] = ()) -> None:
     """Effective latency (mean over onsets, solid; p50 dashed) against time since onset, one
     colour per strategy, the view latency dotted, to a PNG written atomically."""
-    import matplotlib.pyplot as plt
-
-    from devices.atomic import atomic_write
+    from latency.plot import save_png      # matplotlib only when a plot is asked for
 
     fig = figure(results, sets)
-    try:
-        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True, error=LatencyError)
-    finally:
-        plt.close(fig)
+    save_png(fig, path)
 
 
 def run(args: argparse.Namespace, names: list[str], progress_factory) -> int:

@@ -24,6 +24,15 @@ _COLOURS = {"I": "tab:purple", "S": "tab:blue", "R": "tab:green", "G": "tab:oran
 _LETTERS = {"I": "input", "S": "simulation", "R": "render", "G": "GPU", "W": "warp", "V": "scanout (first to last line showing it)"}
 
 
+def save_png(fig, path: str, dpi: int = 90) -> None:
+    """Write matplotlib figure ``fig`` to ``path`` as a PNG (atomically: a failure leaves no
+    partial file; LatencyError names the path), then close it: every plot of vr-latency."""
+    try:
+        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi), binary=True, error=LatencyError)
+    finally:
+        plt.close(fig)
+
+
 def write_plot(budgets: list, path: str, gantt_frames: int = 3) -> None:
     """Write the figure for each budget (a :class:`Figures`, or a :class:`Budget`), one row of two
     panels per pipeline: the view latency per group of sampled lines, and a Gantt chart of the
@@ -45,10 +54,7 @@ def write_plot(budgets: list, path: str, gantt_frames: int = 3) -> None:
         if f.head is not None:
             _gantt(ax_g, f.head, gantt_frames)
     fig.tight_layout()
-    try:
-        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True, error=LatencyError)
-    finally:
-        plt.close(fig)
+    save_png(fig, path)
 
 
 def _gantt(ax, b: Budget, count: int) -> None:
@@ -153,7 +159,4 @@ def write_sweep_plot(rows: list[dict], keys, path: str, figure: str = "view_late
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    try:
-        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=90), binary=True, error=LatencyError)
-    finally:
-        plt.close(fig)
+    save_png(fig, path)

@@ -17,8 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from devices.atomic import atomic_write  # noqa: E402
-from latency.errors import LatencyError  # noqa: E402
+from latency.plot import save_png  # noqa: E402
 from latency.registration import Result  # noqa: E402
 
 __all__ = ["write_plot"]
@@ -114,7 +113,4 @@ def write_plot(results: list[Result], path: str, sets: list[str] | tuple[str, ..
     head = r0.cfg.headset or "each pipeline's own display"
     fig.suptitle(f"Registration error on {Path(r0.trace).name} ({r0.start_s:.1f}–{r0.end_s:.1f} s), {head}, "
                  f"predictor {r0.predictor}{over}", fontsize=11)
-    try:
-        atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=80), binary=True, error=LatencyError)
-    finally:
-        plt.close(fig)
+    save_png(fig, path, dpi=80)
