@@ -4,10 +4,16 @@
 in another (both at the same headset and size).
 
 Goal: with ``--net-delay-ms 20`` content age grows by 40 +- 5 ms against ``--net-delay-ms 0``
-while pose-to-photon (the client's warp) stays within 1.5 ms. Printed per run: refreshes, missed
-(with causes), what the panel showed, content age and pose-to-photon (mean, p50, p99), ALVR's
-stage times per frame (game, encoder, network, decode, decoder queue), the stream's counters,
-and the load average before and after (this machine is shared: say so).
+while pose-to-photon (the client's warp) stays within 1.5 ms, and the model of that
+configuration (``configs/pipelines/streaming/warpd-stream.toml``) predicts the measured content
+age and pose-to-photon means within 2 ms. Printed per run: refreshes, missed (with causes), what
+the panel showed, content age and pose-to-photon (mean, p50, p99), ALVR's stage times per frame
+(game, encoder, network, decode, decoder queue), the stream's counters, the load average before
+and after (this machine is shared: say so), and the model's figures beside the measured ones:
+``vr-latency budget streaming/warpd-stream`` run as a user runs it, fed the run's own measured
+stage times, replayed in their order (its ``RUN-stages.csv``: render, encode, the decoder's own
+time; its ``RUN.csv``: the warp times) and the emulated link's delay, the same refreshes; what the model leaves to itself is the server's
+queueing, the link's order, which frame each refresh takes and when the pacer wakes.
 
     .venv/bin/python bench/warpd_stream.py                      # 10,000 refreshes a run
     .venv/bin/python bench/warpd_stream.py --refreshes 600      # a quick look
@@ -19,6 +25,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -79,7 +86,37 @@ def _run(port: int, key: Path, sets: list[str], delay_ms: float, refreshes: int,
     }
     for k in STAGES:
         res[k] = s[k]
+    res["model"] = _model(stats_path, delay_ms, sets, refreshes)
     return res
+
+
+MODEL = "streaming/warpd-stream"
+LOOPBACK_MS = 0.1
+"""One way over loopback TCP and the stream thread's wake-up, added to the emulated delay: the
+config's assumed figure (the measured network stage also holds the server's queueing, which the
+model makes itself)."""
+
+
+def _model(stats_path: Path, delay_ms: float, sets: list[str], refreshes: int) -> dict:
+    """``vr-latency budget streaming/warpd-stream`` fed this run's measured stage times and the
+    link's delay: its content age (first line, mean) and view latency (every sampled line, mean:
+    what the daemon calls pose-to-photon), and ALVR's network figure."""
+    stages = stats_path.with_name(stats_path.stem + "-stages.csv")
+    col = {"cpu.render_ms": "game_ms", "encoder.ms": "encoder_ms", "decoder.ms": "decode_work_ms"}
+    args = [sys.executable, "-m", "latency", "budget", MODEL, "--json", "--frames", str(refreshes),
+            "--set", f"network.one_way_ms={delay_ms + LOOPBACK_MS:g}",
+            "--set", f'client.compositor_ms={{dist = "replay", csv = "{stats_path.with_suffix(".csv")}"}}']
+    for key, column in col.items():     # replayed in order: the run's slow stretches stay together
+        args += ["--set", f'{key}={{dist = "replay", csv = "{stages}", column = "{column}"}}']
+    for i in range(0, len(sets), 2):
+        args += ["--set", sets[i + 1]]
+    done = subprocess.run(args, capture_output=True, text=True)
+    if done.returncode != 0:          # the run's own figures are kept; the model's failure is said beside them
+        return {"error": done.stderr.strip(), "command": " ".join(args[1:])}
+    b = json.loads(done.stdout)
+    return {"content_age_ms": b["content_age_ms"]["first"]["mean"], "pose_to_photon_ms": b["view_latency_ms"]["all"]["mean"],
+            "network_ms": b["alvr"]["network_ms"], "decoder_queue_ms": b["alvr"]["decoder_queue_ms"],
+            "max_warp_share": b["stream"]["stale_share"], "command": " ".join(args[1:])}
 
 
 def _line(r: dict) -> str:
@@ -87,11 +124,18 @@ def _line(r: dict) -> str:
         return "-" if not d or d.get(k) is None else f"{d[k]:.2f}"
 
     stages = ", ".join(f"{k.removesuffix('_ms')} {ms(r[k], 'p50')}/{ms(r[k], 'p99')}" for k in STAGES)
+    m = r["model"]
+    if "error" in m:
+        model = f"  model: failed: {m['error']}\n"
+    else:
+        model = (f"  model: content age mean {m['content_age_ms']:.2f} ms ({m['content_age_ms'] - r['content_age_ms']['mean']:+.2f}), "
+                 f"pose-to-photon mean {m['pose_to_photon_ms']:.2f} ms ({m['pose_to_photon_ms'] - r['pose_to_photon_ms']['mean']:+.2f}); "
+                 f"network (ALVR's) mean {m['network_ms']:.2f} ms, measured {ms(r['network_ms'])}\n")
     return (f"--net-delay-ms {r['net_delay_ms']:g}: {r['refreshes']} refreshes, {r['missed']} missed {r['miss_causes']}, shown {r['shown']}\n"
             f"  content age mean {ms(r['content_age_ms'])} p50 {ms(r['content_age_ms'], 'p50')} ms; at each frame's first showing "
             f"p50 {ms(r['content_age_first_showing_ms'], 'p50')} ms\n"
             f"  pose-to-photon mean {ms(r['pose_to_photon_ms'])} p50 {ms(r['pose_to_photon_ms'], 'p50')} ms (new frames: mean "
-            f"{ms(r['pose_to_photon_new_ms'])})\n  stages p50/p99 ms: {stages}\n  stream {r['stream']}; "
+            f"{ms(r['pose_to_photon_new_ms'])})\n  stages p50/p99 ms: {stages}\n{model}  stream {r['stream']}; "
             f"{r['scheduling']}; {r['wall_s']} s; load average {r['load_before']} -> {r['load_after']}")
 
 
@@ -105,6 +149,7 @@ def main() -> int:
     ap.add_argument("--slices", type=int, default=1, help="stream-server --slices (default 1), e.g. --slices 4")
     ap.add_argument("--no-realtime", action="store_true", help="serve without --realtime (default: with it, as bench/warpd_daemon.py)")
     ap.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    ap.add_argument("--keep", type=Path, help="keep each run's stats files in this folder, e.g. --keep /tmp/runs")
     a = ap.parse_args()
     w, h = (int(x) for x in a.size.split("x"))
     sets = ["--set", f"display.width_px={w}", "--set", f"display.height_px={h}"]
@@ -118,6 +163,10 @@ def main() -> int:
         finally:
             proc.terminate()
             proc.wait(30)
+        if a.keep is not None:
+            a.keep.mkdir(parents=True, exist_ok=True)
+            for f in out.glob("delay*"):
+                shutil.copy(f, a.keep / f.name)
     base = runs[0]
     goal = []
     for r in runs[1:]:
@@ -126,7 +175,13 @@ def main() -> int:
         want = 2 * (r["net_delay_ms"] - base["net_delay_ms"])
         goal.append({"net_delay_ms": r["net_delay_ms"], "content_age_growth_ms": round(d_age, 3), "expected_ms": want,
                      "content_age_ok": abs(d_age - want) <= 5, "pose_to_photon_change_ms": round(d_p2p, 3), "pose_to_photon_ok": abs(d_p2p) <= 1.5})
-    result = {"size": [w, h], "bitrate_mbps": a.bitrate, "slices": a.slices, "runs": runs, "goal": goal}
+    model = [{"net_delay_ms": r["net_delay_ms"],
+              "content_age_error_ms": round(r["model"]["content_age_ms"] - r["content_age_ms"]["mean"], 3),
+              "pose_to_photon_error_ms": round(r["model"]["pose_to_photon_ms"] - r["pose_to_photon_ms"]["mean"], 3)}
+             for r in runs if "error" not in r["model"]]
+    for m in model:
+        m["ok"] = abs(m["content_age_error_ms"]) <= 2 and abs(m["pose_to_photon_error_ms"]) <= 2
+    result = {"size": [w, h], "bitrate_mbps": a.bitrate, "slices": a.slices, "runs": runs, "goal": goal, "model": model}
     if a.json:
         print(json.dumps(result, indent=2))
     else:
@@ -137,6 +192,9 @@ def main() -> int:
             print(f"goal at --net-delay-ms {g['net_delay_ms']:g}: content age grew {g['content_age_growth_ms']:+.2f} ms "
                   f"(want {g['expected_ms']:g} +- 5: {'met' if g['content_age_ok'] else 'MISSED'}); pose-to-photon changed "
                   f"{g['pose_to_photon_change_ms']:+.2f} ms (want within 1.5: {'met' if g['pose_to_photon_ok'] else 'MISSED'})")
+        for m in model:
+            print(f"model at --net-delay-ms {m['net_delay_ms']:g}: content age {m['content_age_error_ms']:+.2f} ms, pose-to-photon "
+                  f"{m['pose_to_photon_error_ms']:+.2f} ms off the measured means (want within 2: {'met' if m['ok'] else 'MISSED'})")
     return 0
 
 

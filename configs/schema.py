@@ -32,7 +32,7 @@ MAX_RATE_HZ = 10_000.0
 MIN_RATE_HZ = 1000.0 / MAX_DURATION_MS
 RATE_WHY = "faster than any display, IMU or 8 kHz USB poll; an hour of samples must fit in memory"
 
-DIST_KINDS = ("fixed", "uniform", "normal", "lognormal", "empirical")
+DIST_KINDS = ("fixed", "uniform", "normal", "lognormal", "empirical", "replay")
 """The kinds of duration distribution a ``dist`` table may name (latency.distributions)."""
 
 DistParser = Callable[[Any, str, bool, "Path | None"], Any]

@@ -172,6 +172,8 @@ class StreamConfig:
     client_warp: str
     max_warp_ns: int
     on_stale: str
+    pacing: str = "vsync"            # server.pacing
+    pose_up: str = "predicted"       # client.pose_up
 
     def frame_bits(self, refresh_hz: Fraction) -> float:
         """Bits one frame carries: the bitrate over the frame rate."""
@@ -381,8 +383,14 @@ def _check_pairs(v: dict[str, Any], src: _Sources, period_ns: float) -> None:
         if v["warp.mode"] != "none":
             raise LatencyConfigError(src.at("warp.mode"), "a streamed pipeline's compositors are server.warp and "
                                      "client.warp: leave warp.mode = \"none\"")
-        shorter_than_period("client.lead_ms", _ns(v["client.lead_ms"]))
+        if v["client.pacer"] == "fixed":
+            shorter_than_period("client.lead_ms", _ns(v["client.lead_ms"]))
         shorter_than_period("server.phase_ms", _ns(v["server.phase_ms"]))
+        if v["server.pacing"] == "pose":
+            for k, ok, why in (("cpu.threads", v["cpu.threads"] == 1, "1 (the server renders and encodes each pose in turn)"),
+                               ("input.late_lead_ms", v["input.late_lead_ms"] == "off", "\"off\" (the pose's arrival starts the frame)")):
+                if not ok:
+                    raise LatencyConfigError(src.at(k), f"server.pacing = \"pose\" needs {k} = {why}")
         if v["encoder.bitrate_mbps"] >= v["network.bandwidth_mbps"]:
             late = "encoder.bitrate_mbps" if src.rank("encoder.bitrate_mbps") >= src.rank("network.bandwidth_mbps") else "network.bandwidth_mbps"
             raise LatencyConfigError(src.at(late), f"the video ({v['encoder.bitrate_mbps']:g} Mbit/s) must take less than the "
@@ -422,9 +430,9 @@ def _build(v: dict[str, Any], src: _Sources, refresh: Fraction) -> PipelineConfi
         stream = StreamConfig(v["server.warp"], _ns(v["server.phase_ms"]), v["server.compositor_ms"], v["encoder.ms"], v["encoder.slices"],
                               v["encoder.bitrate_mbps"] * 1e6, v["network.one_way_ms"], v["network.bandwidth_mbps"] * 1e6,
                               v["network.loss"], v["network.on_loss"], v["decoder.ms"], v["client.warp"],
-                              _ns(v["client.max_warp_ms"]), v["client.on_stale"])
+                              _ns(v["client.max_warp_ms"]), v["client.on_stale"], v["server.pacing"], v["client.pose_up"])
         # the client compositor runs once per refresh like a late warp (latency/streaming.py)
-        warp = WarpConfig("late", _ns(v["client.lead_ms"]), v["client.compositor_ms"], False, 1, "fixed")
+        warp = WarpConfig("late", _ns(v["client.lead_ms"]), v["client.compositor_ms"], False, 1, v["client.pacer"])
         if v["server.warp"] == "view-bypass" and view == "simulation":
             view = "render"
     return PipelineConfig(

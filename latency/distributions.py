@@ -11,6 +11,9 @@ A config value is either a number (a fixed duration) or a table with ``dist``:
   run's per-refresh CSV (``--stats-out RUN.json`` writes ``RUN.csv``) gives its warp times: the
   ``warp_work`` (ns) of the refreshes whose warp drew a client frame (``warped`` >= 0; idle
   clear-only refreshes are not warp times); any other CSV its ``frame_ms`` column.
+* ``{ dist = "replay", csv = "RUN-stages.csv", column = "game_ms" }``: the same values in their
+  order, from the first row (again from the first when they run out), so the slow stretches of
+  a measured run stay together as they happened, which draws with replacement break up.
 
 :class:`DistSpec` is the parsed, validated form; :meth:`DistSpec.bind` ties it to the run's one
 generator. Draws come in blocks (one generator call per block), in the order the simulation asks,
@@ -22,7 +25,7 @@ from __future__ import annotations
 import csv
 import io
 from dataclasses import dataclass, field, replace
-from itertools import chain, repeat
+from itertools import chain, cycle, repeat
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -50,6 +53,7 @@ _PARAMS = {
     "normal": ("mean_ms", "sd_ms"),
     "lognormal": ("median_ms", "sigma"),
     "empirical": ("csv", "column"),
+    "replay": ("csv", "column"),
 }
 
 
@@ -96,6 +100,8 @@ class Sampler:
         self._rng = rng
         if spec.kind == "fixed":
             self.draw: Callable[[], int] = repeat(int(round(spec.a))).__next__
+        elif spec.kind == "replay":
+            self.draw = cycle(spec.values_ns).__next__
         else:
             self.draw = chain.from_iterable(iter(self._block, None)).__next__
 
@@ -195,7 +201,7 @@ def _parse(value: Any, where: str, positive: bool, base: Path | None,
     extra = sorted(set(value) - {"dist", *params})
     if extra:
         raise LatencyConfigError(where, f"unknown key {extra[0]!r} for a {kind} distribution (keys: {', '.join(params)})")
-    missing = [p for p in params if p not in value and not (kind == "empirical" and p == "column")]
+    missing = [p for p in params if p not in value and not (kind in ("empirical", "replay") and p == "column")]
     if missing:
         raise LatencyConfigError(where, f"a {kind} distribution needs {', '.join(missing)}")
     if kind == "fixed":
@@ -240,9 +246,9 @@ def _parse(value: Any, where: str, positive: bool, base: Path | None,
     if column is None:
         warpd = _read_warpd_run(path, where, positive)
         if warpd is not None:
-            return DistSpec("empirical", values_ns=warpd)
+            return DistSpec(kind, values_ns=warpd)
         column = "frame_ms"
-    return DistSpec("empirical", values_ns=_read_csv(path, column, where, positive))
+    return DistSpec(kind, values_ns=_read_csv(path, column, where, positive))
 
 
 WARPD_RUN_COLUMNS = ("warp_work", "warped")

@@ -8,7 +8,8 @@ For every measured refresh n and sampled scanline k:
 * *view latency* = photon time - when the sensor measured the sample that set the line's view
   (the frame's view sample; the warp's; the band's);
 * *action latency* = photon time - when the input the shown frame's simulation consumed was measured;
-* *content age* = photon time - the start of the shown frame's simulation step.
+* *content age* = photon time - the start of the shown frame's simulation step (streamed: the
+  instant the pose the server's game used left the client, as ``warpd serve --source`` counts it).
 
 The view latency is split into stages along the path from the sample to the photon (sensor,
 input, simulation, render, gpu, warp, wait, scanout, display); for every line the stage values
@@ -437,7 +438,7 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
     photon = sh.photon
     view = photon - measured
     action = photon - log.frame_array("action_measured")[fr]
-    age = photon - log.frame_array("sim_start")[fr]
+    age = photon - log.frame_array("game_sent" if cfg.stream is not None else "sim_start")[fr]
 
     fl = _per_refresh(f)
     f_min = int(fl.min())

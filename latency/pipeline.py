@@ -304,7 +304,11 @@ class Model:
         before the first frame, does not train the pacer)."""
         pacer = frame_pacer(self.clock.period_ns, self.cfg.timing.delay_ns)
         pacer.observe_work(self._calibrated_ns(1))
-        yield from self._paced(RefreshLoop(pacer, self.clock, lambda: self.env.now, _ModelShow(self)))
+        yield from self._paced(RefreshLoop(pacer, self.clock, lambda: self.env.now, self._show()))
+
+    def _show(self) -> "_ModelShow":
+        """What the paced late warp shows and records (a streamed client's own, in latency/streaming.py)."""
+        return _ModelShow(self)
 
     def _paced_continuous_warp(self) -> Proc:
         """Band by band, woken by the daemon's band pacer in the daemon's own loop: it picks the

@@ -57,9 +57,11 @@ class FrameRecord:
     view_read: int = -1
     view_measured: int = -1
     # streamed pipelines only (latency/streaming.py): the client time the view's pose left the
-    # client; the game's own view sample (before a server time warp replaced it); the server
-    # compositor, encoder, link (first slice sent, last slice in), decoder; lost: 1 when skipped
+    # client, and the display time it was predicted to (-1: sent as sampled); the game's own view
+    # sample (before a server time warp replaced it); the server compositor, encoder, link (first
+    # slice sent, last slice in), decoder; lost: 1 when skipped
     view_sent: int = -1
+    view_target: int = -1
     game_read: int = -1
     game_sent: int = -1
     game_measured: int = -1

@@ -248,8 +248,13 @@ class Loop:
         a0, a1 = ph0 - t_render, ph1 - t_render
         if self.stream is not None:
             # a streamed client limits what the model flagged (client.on_stale = "clamp"), by the age
-            # the model judged: photon time - the instant the frame's view sample was measured
-            t_src = log.frame_array("view_measured")[log.warp_array("frame")[uw]]
+            # the model judged: photon time - the display time the frame's pose was predicted to
+            # (client.pose_up = "predicted"), else the instant its view sample was measured
+            wf = log.warp_array("frame")[uw]
+            t_src = log.frame_array("view_measured")[wf]
+            if self.stream.pose_up == "predicted":
+                t_target = log.frame_array("view_target")[wf]
+                t_src = np.where(t_target >= 0, t_target, t_src)
             code = log.warp_array("stale")[uw]
             clamp = (code == 2) | (code == 3)     # (a black one is left out of the error; the compositor blacks it)
             a0 = np.where(clamp, ph0 - t_src, 0)

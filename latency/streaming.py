@@ -30,6 +30,7 @@ total leaves out up to the photons (``beyond_alvr``), and the counts (``stream``
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections import deque
 from collections.abc import Generator
 from typing import Any
@@ -38,8 +39,8 @@ import numpy as np
 import simpy
 
 from latency.config import PipelineConfig
-from latency.pipeline import Model, model_for, register_streamed
-from latency.records import EventLog, WarpRecord
+from latency.pipeline import Model, _ModelShow, model_for, register_streamed
+from latency.records import EventLog, FrameRecord, WarpRecord
 from latency.sensor import Sensor
 from warp.limits import WarpLimits
 from warp.pacing import VsyncClock, late_warp_start_ns
@@ -65,19 +66,87 @@ def pipelined_ns(encode_ns: int, serialise_ns: int, decode_ns: int, one_way_ns: 
     return int(round(e + x + d + (slices - 1) * max(e, x, d) + one_way_ns))
 
 
-class _Uplink:
-    """The server's view of the client's sensor: a read at ``t`` sees the sample the client read
-    when the newest pose that has arrived left it, ``t - one_way`` (one draw per read). Remembers
-    when each read's pose left (``sent``), for the frame to record."""
+class _Lead:
+    """The lead the client has learned (int ns): when a refresh shows a new frame, photon time of
+    the panel's middle line - the instant that frame's pose left the client, folded into a running
+    mean (0.9 old + 0.1 new; the first one as it is): the daemon's rule (``warpd serve --source``,
+    ``_offer_pose_up``). :meth:`at` gives the value at a past instant (a pose sent then was
+    predicted with it)."""
 
-    def __init__(self, local: Sensor, one_way) -> None:
-        self.local, self._up = local, one_way
-        self.sent: dict[int, int] = {}
+    def __init__(self) -> None:
+        self.times: list[int] = [-(1 << 62)]
+        self.values: list[int] = [0]
+
+    def learn(self, t_ns: int, lead_ns: int) -> None:
+        old = self.values[-1]
+        self.values.append(int(lead_ns) if len(self.values) == 1 else int(0.9 * old + 0.1 * lead_ns))
+        self.times.append(int(t_ns))
+        if len(self.times) > 8192:             # a pose is read within a second of leaving: keep the recent half
+            del self.times[:4096], self.values[:4096]
+
+    def at(self, t_ns: int) -> int:
+        return self.values[max(bisect_right(self.times, t_ns) - 1, 0)]
+
+
+class _Uplink:
+    """The server's view of the client's sensor, read whenever the game asks (``server.pacing =
+    "vsync"``): a read at ``t`` sees the sample the client read when the newest pose that has
+    arrived left it, ``t - one_way`` (one draw per read), predicted (``client.pose_up``) to then
+    plus the client's lead. Remembers each read's (sent, target) in ``reads`` for the frame."""
+
+    def __init__(self, local: Sensor, one_way, lead: _Lead, predicted: bool) -> None:
+        self.local, self._up, self.lead, self.predicted = local, one_way, lead, predicted
+        self.reads: dict[int, tuple[int, int]] = {}
 
     def measured_at(self, read_ns: int) -> int:
         sent = read_ns - self._up.draw()
-        self.sent[read_ns] = sent
+        self.reads[read_ns] = (sent, sent + self.lead.at(sent) if self.predicted else -1)
         return self.local.measured_at(sent)
+
+
+class _PoseUplink:
+    """The client's poses as they reach the server one by one (``server.pacing = "pose"``): the
+    client posts one a refresh (:meth:`post`), each arriving one draw of ``network.one_way_ms`` later and
+    never before the one ahead of it (the link keeps order); a read at ``t`` sees the newest that
+    has arrived. :meth:`fresh` says whether one arrived that no frame has taken yet."""
+
+    def __init__(self, env: simpy.Environment, one_way) -> None:
+        self.env, self._up = env, one_way
+        self._pending: deque[tuple[int, int, int, int]] = deque()   # (arrives, sent, measured, target), in order
+        self._newest: tuple[int, int, int, int] | None = None
+        self._taken: tuple[int, int, int, int] | None = None
+        self._last_arrival = -(1 << 62)
+        self.reads: dict[int, tuple[int, int]] = {}
+        self.posted: simpy.Event | None = None      # fired by the next post (the server waiting on an empty link)
+
+    def post(self, sent_ns: int, measured_ns: int, target_ns: int) -> None:
+        arrives = self._last_arrival = max(sent_ns + self._up.draw(), self._last_arrival)
+        self._pending.append((arrives, sent_ns, measured_ns, target_ns))
+        if self.posted is not None and not self.posted.triggered:
+            self.posted.succeed()
+
+    def _arrive(self, t_ns: int) -> None:
+        q = self._pending
+        while q and q[0][0] <= t_ns:
+            self._newest = q.popleft()
+
+    def fresh(self, t_ns: int) -> bool:
+        self._arrive(t_ns)
+        return self._newest is not None and self._newest is not self._taken
+
+    def next_arrival(self) -> int | None:
+        return self._pending[0][0] if self._pending else None
+
+    def take(self, t_ns: int) -> int:
+        """The newest arrived pose for a new frame read at ``t_ns``: its measured instant."""
+        self._taken = self._newest
+        return self.measured_at(t_ns)
+
+    def measured_at(self, read_ns: int) -> int:
+        self._arrive(read_ns)
+        _, sent, measured, target = self._newest
+        self.reads[read_ns] = (sent, target)
+        return measured
 
 
 class StreamModel(Model):
@@ -90,7 +159,13 @@ class StreamModel(Model):
         rng_ = self.rng
         self.server_clock = VsyncClock(cfg.display.refresh_hz, s.phase_ns)   # paces the game (server.phase_ms)
         self.local = self.sensor                  # the client's own sensor
-        self.sensor = self.uplink = _Uplink(self.local, s.one_way.bind(rng_))   # what the server reads
+        self.lead = _Lead()
+        self._predicted = s.pose_up == "predicted"
+        if s.pacing == "pose":
+            self.uplink: _Uplink | _PoseUplink = _PoseUplink(self.env, s.one_way.bind(rng_))
+        else:
+            self.uplink = _Uplink(self.local, s.one_way.bind(rng_), self.lead, self._predicted)
+        self.sensor = self.uplink                 # what the server reads
         self._sc = s.server_compositor.bind(rng_)
         self._enc = s.encoder.bind(rng_)
         self._down = s.one_way.bind(rng_)
@@ -99,19 +174,53 @@ class StreamModel(Model):
         self._sc_free = self._enc_free = self._link_free = self._dec_free = self._arrived = 0
         self._decoded: deque[tuple[int, int]] = deque()     # (decoded at, frame id), in time order
         self._newest = -1                                   # newest frame the client has decoded
+        self._shown_last = -1                               # the frame the client's last refresh showed
 
-    # -- server, link, decoder -------------------------------------------------------------
+    # -- server ------------------------------------------------------------------------------
+    def _main_thread(self) -> Proc:
+        if self.cfg.stream.pacing != "pose":
+            yield from super()._main_thread()
+            return
+        env, up, log = self.env, self.uplink, self.log
+        draw_input, draw_sim = self._input.draw, self._sim.draw
+        k = 0
+        while True:
+            while not up.fresh(env.now):
+                t = up.next_arrival()
+                if t is None:
+                    up.posted = env.event()
+                    yield up.posted
+                    up.posted = None
+                else:
+                    yield env.timeout(t - env.now)
+            f = FrameRecord(k)
+            log.frames.append(f)
+            f.cpu_start = f.action_read = f.view_read = f.input_start = t = env.now
+            f.action_measured = f.view_measured = up.take(t)
+            t += draw_input()
+            f.input_end = f.sim_start = t
+            t += draw_sim()
+            f.sim_end = t
+            yield from self._submit(f, t)
+            if f.gpu_end < 0:                  # the server takes the next pose once this one is encoded
+                ev = self._finish_wait[f.id] = env.event()
+                yield ev
+            if f.enc_end > env.now:
+                yield env.timeout(f.enc_end - env.now)
+            k += 1
+
+    # -- server compositor, encoder, link, decoder ---------------------------------------------
     def _finished(self, f) -> None:
         """Frame ``f`` is done on the server's GPU: its path to the client's decoded frames."""
         s, up = self.cfg.stream, self.uplink
-        f.view_sent = up.sent.get(f.view_read, f.view_read)
-        for t in [t for t in up.sent if t <= f.view_read]:     # reads of this frame and older ones
-            del up.sent[t]
+        f.view_sent, f.view_target = up.reads.get(f.view_read, (f.view_read, -1))
+        for t in [t for t in up.reads if t <= f.view_read]:     # reads of this frame and older ones
+            del up.reads[t]
         f.game_read, f.game_sent, f.game_measured = f.view_read, f.view_sent, f.view_measured
         t = f.sc_start = max(f.gpu_end, self._sc_free)
         if s.server_warp == "timewarp":                      # the frame now shows the newest pose the server has
             f.view_read, f.view_measured = t, up.measured_at(t)
-            f.view_sent = up.sent.pop(t)
+            f.view_sent, f.view_target = up.reads.pop(t)
         t = f.sc_end = self._sc_free = t + self._sc.draw()
         n = s.slices
         enc = self._enc.draw()
@@ -152,40 +261,79 @@ class StreamModel(Model):
 
     # -- client compositor ---------------------------------------------------------------------
     def _late_warp(self) -> Proc:
-        """The client compositor, once per refresh: wake ``client.lead_ms`` before the vsync,
-        take the newest decoded frame, show it (``client.warp``), log one WarpRecord."""
-        env, clock, cfg, log = self.env, self.clock, self.cfg, self.log
-        s, lead, timing = cfg.stream, cfg.warp.lead_ns, cfg.timing
-        warps, draw, local = log.warps, self._warp.draw, self.local
-        decoded = self._decoded
-        warped = s.client_warp != "none"
-        stale_code = STALE[s.on_stale]
+        """The client compositor, once per refresh: woken ``client.lead_ms`` before the vsync, or
+        by the daemon's pacer (``client.pacer = "adaptive"``); see :meth:`_client_warp`."""
+        if self.cfg.warp.pacer == "adaptive":
+            yield from self._paced_late_warp()
+            return
+        env, clock, lead = self.env, self.clock, self.cfg.warp.lead_ns
         n = 1
         while True:
             v = clock.time(n)
             t = late_warp_start_ns(v, lead)
             if t > env.now:
                 yield env.timeout(t - env.now)
-            while decoded and decoded[0][0] <= t:
-                self._newest = max(self._newest, decoded.popleft()[1])
-            fid = self._newest
-            w = t + draw()
-            stale = 0
-            if fid < 0:
-                rec = WarpRecord(n, 0, t, local.measured_at(t), t, w, v, -1, w <= v)
-            else:
-                f = log.frames[fid - log.frame_base]
-                if not warped:
-                    read, measured = f.view_sent, f.view_measured
-                else:
-                    read, measured = t, local.measured_at(t)
-                    if int(timing.photon_ns(v, clock.time(n + 1), 0)) - f.view_measured > s.max_warp_ns:
-                        stale = stale_code
-                        if stale == 1:              # hold: the frame stays at the view it was rendered for
-                            read, measured = f.view_sent, f.view_measured
-                rec = WarpRecord(n, 0, read, measured, t, w, v, fid, w <= v, stale)
-            warps.append(rec)
+            self._client_warp(n, t, v, clock.time(n + 1), self._take(t))
             n += 1
+
+    def _show(self) -> "_ClientShow":
+        return _ClientShow(self)
+
+    def _take(self, t: int) -> int:
+        """The newest frame decoded by ``t`` (-1: none yet)."""
+        decoded = self._decoded
+        while decoded and decoded[0][0] <= t:
+            self._newest = max(self._newest, decoded.popleft()[1])
+        return self._newest
+
+    def _client_warp(self, n: int, t: int, v: int, v_next: int, fid: int) -> int:
+        """The refresh at ``v``'s warp from ``t`` of frame ``fid`` (-1: none), logged as one
+        WarpRecord; returns its end. ``client.warp = none`` shows the frame with the view it was
+        rendered with; ``rotation``/``depth`` re-warp it to the client's sample at ``t``, unless its
+        warp age at the first photon (from its pose's predicted display time, or its sample:
+        ``client.pose_up``) is past ``client.max_warp_ms``: then ``client.on_stale`` holds it at
+        its own view, clamps it (the view's sample moved only ``max / age`` of the way, as
+        :func:`warp.limits.limit_pose` moves the pose) or blacks it. A new frame teaches the
+        client's lead; with ``server.pacing = "pose"`` the sample goes up when the warp ends."""
+        s, log, timing = self.cfg.stream, self.log, self.cfg.timing
+        w = t + self._warp.draw()
+        sample = self.local.measured_at(t)
+        stale = 0
+        if fid < 0:
+            rec = WarpRecord(n, 0, t, sample, t, w, v, -1, w <= v)
+        else:
+            f = log.frames[fid - log.frame_base]
+            if fid != self._shown_last:
+                self._shown_last = fid
+                self.lead.learn(w, int(timing.photon_ns(v, v_next, timing.lines // 2)) - f.view_sent)
+            if s.client_warp == "none":
+                read, measured = f.view_sent, f.view_measured
+            else:
+                read, measured = t, sample
+                base = f.view_target if self._predicted and f.view_target >= 0 else f.view_measured
+                age = int(timing.photon_ns(v, v_next, 0)) - base
+                if age > s.max_warp_ns:
+                    stale = STALE[s.on_stale]
+                    if stale == 1:              # hold: the frame stays at the view it was rendered for
+                        read, measured = f.view_sent, f.view_measured
+                    elif stale == 2:
+                        measured = f.view_measured + (sample - f.view_measured) * s.max_warp_ns // age
+            rec = WarpRecord(n, 0, read, measured, t, w, v, fid, w <= v, stale)
+        log.warps.append(rec)
+        if s.pacing == "pose":
+            self.uplink.post(w, sample, w + self.lead.at(w) if self._predicted else -1)
+        return w
+
+
+class _ClientShow(_ModelShow):
+    """The streamed client's side of the daemon's refresh loop (``client.pacer = "adaptive"``)."""
+
+    def take(self) -> int | None:
+        fid = self.m._take(self.m.env.now)
+        return fid if fid >= 0 else None
+
+    def warp(self, frame, n: int, vsync_ns: int, next_vsync_ns: int) -> int:
+        return self.m._client_warp(n, self.m.env.now, vsync_ns, next_vsync_ns, -1 if frame is None else frame)
 
 
 register_streamed(StreamModel)

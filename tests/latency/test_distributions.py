@@ -46,6 +46,21 @@ def test_empirical_draws_only_measured_values(tmp_path):
     assert set(np.unique(_draws(spec))) == {8_000_000, 9_500_000, 11_000_000}
 
 
+def test_replay_gives_the_measured_values_in_their_order_and_wraps(tmp_path):
+    """A replay keeps the rows' order (the file is its own truth) and starts again after the last;
+    negative control: an empirical draw of the same file does not keep the order."""
+    values = [8.0, 30.0, 31.0, 29.0, 9.0, 8.5, 7.0]
+    (tmp_path / "r.csv").write_text("game_ms\n" + "".join(f"{v}\n" for v in values))
+    spec = parse_dist({"dist": "replay", "csv": "r.csv", "column": "game_ms"}, "t: k", positive=True, base=tmp_path)
+    s = spec.bind(np.random.default_rng(1))
+    got = [s.draw() for _ in range(2 * len(values) + 3)]
+    assert got == [round(v * 1e6) for v in (values * 3)[:len(got)]]
+    assert spec.mean_ns == pytest.approx(np.mean(values) * 1e6)
+    e = parse_dist({"dist": "empirical", "csv": "r.csv", "column": "game_ms"}, "t: k", positive=True, base=tmp_path)
+    d = e.bind(np.random.default_rng(1))
+    assert [d.draw() for _ in range(len(values))] != got[:len(values)]
+
+
 def test_zero_delay_allowed_zero_duration_not():
     assert parse_dist(0.0, "t: k", positive=False).a == 0
     with pytest.raises(Exception, match="t: k: duration must be > 0 ms"):

@@ -71,13 +71,13 @@ def _means(f):
 
 def test_network_delay_without_client_warp_adds_its_round_trip_to_view_latency(base):
     """10 ms each way = one refresh down: the pose is 10 ms older when the game reads it and the
-    frame is shown one refresh later, so view and action latency grow by 20 ms, content age by
-    the 10 ms down only (the game's simulation starts when it did)."""
+    frame is shown one refresh later, so view and action latency grow by 20 ms, and so does the
+    content age (counted from the instant the game's pose left the client: the round trip)."""
     v0, a0, c0 = _means(run_budget(base()))
     v1, a1, c1 = _means(run_budget(base("network.one_way_ms=10.0")))
     assert v1 - v0 == pytest.approx(20.0, abs=1e-3)
     assert a1 - a0 == pytest.approx(20.0, abs=1e-3)
-    assert c1 - c0 == pytest.approx(10.0, abs=1e-3)
+    assert c1 - c0 == pytest.approx(20.0, abs=1e-3)
     # negative control: 4 ms each way still makes the same refresh's compositor (0.4 ms margin
     # less 4 ms would not: it does not), so only the uplink shows, and the frames come a refresh
     # later: a check of "+ 2 x one way" would fail here
@@ -89,7 +89,7 @@ def test_with_client_rotation_warp_view_latency_does_not_change_and_content_age_
     v0, a0, c0 = _means(run_budget(base("client.warp=rotation", "client.max_warp_ms=1000")))
     v1, a1, c1 = _means(run_budget(base("client.warp=rotation", "client.max_warp_ms=1000", "network.one_way_ms=10.0")))
     assert v1 == pytest.approx(v0, abs=1e-6)
-    assert c1 - c0 == pytest.approx(10.0, abs=1e-3) and a1 - a0 == pytest.approx(20.0, abs=1e-3)
+    assert c1 - c0 == pytest.approx(20.0, abs=1e-3) and a1 - a0 == pytest.approx(20.0, abs=1e-3)
     # the client's view latency is its own: the warp's lead and scanout, 0.5 ms + half of 10 ms
     assert v0 == pytest.approx(0.5 + 5.0, abs=0.1)
     # negative control: without the client warp the same network does change the view latency
@@ -163,23 +163,50 @@ def test_loss_with_retransmit_sends_slices_again_as_often_as_a_geometric_count(b
 
 
 def test_max_warp_share_is_the_refreshes_whose_frame_is_older_than_the_limit(base):
-    """The frame's age at a refresh's first photon, with a new frame every refresh, is the
-    no-warp pipeline's view latency at the first line: a limit just under it is hit by every
-    refresh, just over it by none; held frames show the view they were rendered for."""
+    """Poses sent as sampled: the frame's age at a refresh's first photon, with a new frame every
+    refresh, is the no-warp pipeline's view latency at the first line: a limit just under it is
+    hit by every refresh, just over it by none; held frames show the view they were rendered for."""
+    sampled = "client.pose_up=sampled"
     plain = run_budget(base("network.one_way_ms=10.0"))
     age = plain.view["first"]["mean"]
     assert plain.view["first"]["min"] == plain.view["first"]["max"] == age
-    under = run_budget(base("network.one_way_ms=10.0", "client.warp=rotation", f"client.max_warp_ms={age - 0.5}"))
-    over = run_budget(base("network.one_way_ms=10.0", "client.warp=rotation", f"client.max_warp_ms={age + 0.5}"))
+    under = run_budget(base("network.one_way_ms=10.0", "client.warp=rotation", f"client.max_warp_ms={age - 0.5}", sampled))
+    over = run_budget(base("network.one_way_ms=10.0", "client.warp=rotation", f"client.max_warp_ms={age + 0.5}", sampled))
     assert under.stream["stream"]["stale_share"] == 1.0 and over.stream["stream"]["stale_share"] == 0.0
     held = run_budget(base("network.one_way_ms=10.0", "client.warp=rotation", f"client.max_warp_ms={age - 0.5}",
-                           "client.on_stale=hold"))
+                           "client.on_stale=hold", sampled))
     assert held.view["all"]["mean"] == pytest.approx(plain.view["all"]["mean"], abs=1e-6)
     assert over.view["all"]["mean"] < plain.view["all"]["mean"] - 20      # negative control: warped, not held
+    # clamped: the view's sample goes max/age of the way from the frame's to the warp's (as the
+    # pose does in warp.limits.limit_pose), so at the first line the view latency is
+    # age - (age - own) * max / age, own being the warp's own view latency there
+    limit = age - 4.0
+    clamped = run_budget(base("network.one_way_ms=10.0", "client.warp=rotation", f"client.max_warp_ms={limit}", sampled))
+    own = over.view["first"]["mean"]
+    assert clamped.view["first"]["mean"] == pytest.approx(age - (age - own) * limit / age, abs=1e-3)
+    assert clamped.view["first"]["mean"] > own + 1       # negative control: a clamp that warped all the way
     # with jitter, some refreshes: between the two
     mixed = run_budget(base('network.one_way_ms={dist="uniform", low_ms=9.0, high_ms=11.0}', "client.warp=rotation",
-                            f"client.max_warp_ms={age}", frames=200))
+                            f"client.max_warp_ms={age}", sampled, frames=200))
     assert 0.05 < mixed.stream["stream"]["stale_share"] < 0.95
+
+
+def test_a_predicted_pose_ages_from_the_display_time_it_was_predicted_to(base):
+    """client.pose_up = predicted (the default): the pose goes up predicted to its send time plus
+    the lead the client learned (photon time of the middle line - send time, a new frame every
+    refresh here, so the lead is that constant), and a frame's warp age counts from there: at the
+    first line it is minus half the scan, so no limit over zero is hit, however old the frame."""
+    cfg = base("network.one_way_ms=10.0", "client.warp=rotation", "client.max_warp_ms=0.5")
+    f = run_budget(cfg)
+    assert f.stream["stream"]["stale_share"] == 0.0
+    log = model_for(cfg).run()
+    shown = log.frame_array("dec_end") >= 0
+    target, sent = log.frame_array("view_target")[shown], log.frame_array("view_sent")[shown]
+    lead = target[20:] - sent[20:]
+    assert np.all(lead == lead[0]) and lead[0] > 20e6       # the round trip and more, learned, constant
+    # negative control: the same pose sent as sampled is past the limit at every refresh
+    s = run_budget(base("network.one_way_ms=10.0", "client.warp=rotation", "client.max_warp_ms=0.5", "client.pose_up=sampled"))
+    assert s.stream["stream"]["stale_share"] == 1.0
 
 
 def test_alvr_statistics_add_up_and_what_they_leave_out_reaches_the_photons(base):
@@ -251,7 +278,7 @@ def test_a_streaming_key_in_a_local_pipeline_is_an_error_and_false_plays_a_strea
 def test_every_shipped_streaming_config_budgets_and_cites_its_numbers():
     import configs
     names = [n for n in configs.names("pipelines") if n.startswith("streaming/")]
-    assert len(names) == 7
+    assert len(names) == 8         # wigig, wifi6 and cloud with their variants, and the daemon's own (warpd-stream)
     for name in names:
         path, _ = configs.load("pipelines", name)
         for line in path.read_text().splitlines():
@@ -271,10 +298,61 @@ def test_registration_on_a_streamed_pipeline_client_warp_server_warp_and_the_lim
     off, rot, srv = (res[n] for n in ("cloud-15ms-no-client-warp", "cloud-15ms", "cloud-15ms-server-timewarp"))
     e = {n: r["registration_error_deg"]["all"]["mean"] for n, r in res.items()}
     assert e["cloud-15ms"] < e["cloud-15ms-server-timewarp"] < e["cloud-15ms-no-client-warp"]
-    assert rot["stream"]["max_warp_share"] == 1.0 and off["stream"]["max_warp_share"] == 0.0
+    # the pose goes up predicted to when its frame is shown (client.pose_up's default), so the
+    # warp ages from there: a frame older than the limit is warped in full, never clamped
+    assert rot["stream"]["max_warp_share"] == 0.0 and off["stream"]["max_warp_share"] == 0.0
     assert srv["stream"]["server_warp"] == "timewarp"
-    # with a limit no frame reaches, the client warp sees the head at its own sample: smaller still
-    assert main(["registration", "streaming/cloud-15ms"] + args[4:] + ["--set", "client.max_warp_ms=500"]) == 0
+    # sent as sampled, the same frame is past the 35 ms limit at every refresh: clamped, its error larger
+    assert main(["registration", "streaming/cloud-15ms"] + args[4:] + ["--set", "client.pose_up=sampled"]) == 0
+    clamped = json.loads(capsys.readouterr().out)["pipelines"][0]
+    assert clamped["stream"]["max_warp_share"] == 1.0
+    assert clamped["registration_error_deg"]["all"]["mean"] > 2 * e["cloud-15ms"]
+    # ... and with a limit no frame reaches, the client warp sees the head at its own sample again
+    assert main(["registration", "streaming/cloud-15ms"] + args[4:] + ["--set", "client.pose_up=sampled",
+                                                                       "--set", "client.max_warp_ms=500"]) == 0
     free = json.loads(capsys.readouterr().out)["pipelines"][0]
     assert free["stream"]["max_warp_share"] == 0.0
-    assert free["registration_error_deg"]["all"]["mean"] < 0.5 * e["cloud-15ms"]
+    assert free["registration_error_deg"]["all"]["mean"] < 0.5 * clamped["registration_error_deg"]["all"]["mean"]
+
+
+def test_a_pose_paced_server_renders_each_pose_on_arrival_and_content_age_grows_by_the_round_trip(base):
+    """server.pacing = "pose" (warpd stream-server): the client sends its sample when its warp
+    ends (0.25 ms before the vsync), the server renders it on arrival, the frame is decoded 9.1 ms
+    after it left plus the link both ways. One way 0 ms: decoded at +8.85 ms after the vsync,
+    shown a refresh later; 10 ms: +28.85 ms, three refreshes later: content age +20 ms exactly
+    (the round trip), and the game reads each pose exactly one way after it left."""
+    pose = ("server.pacing=pose", "client.warp=rotation", "client.max_warp_ms=1000")
+    f0, f10 = run_budget(base(*pose)), run_budget(base(*pose, "network.one_way_ms=10.0"))
+    assert f10.age["first"]["mean"] - f0.age["first"]["mean"] == pytest.approx(20.0, abs=1e-6)
+    assert f10.view["all"]["mean"] == pytest.approx(f0.view["all"]["mean"], abs=1e-6)   # the client's own warp
+    log = model_for(base(*pose, "network.one_way_ms=10.0")).run()
+    got = log.frame_array("game_read") >= 0
+    assert np.all((log.frame_array("game_read") - log.frame_array("game_sent"))[got][1:] == 10_000_000)
+    # 2 ms each way: decoded at +12.85 ms, just after the next refresh's compositor: one refresh later
+    f2 = run_budget(base(*pose, "network.one_way_ms=2.0"))
+    assert f2.age["first"]["mean"] - f0.age["first"]["mean"] == pytest.approx(10.0, abs=1e-6)
+    # a server busier than a refresh (encoder 12 ms) takes the next pose (the newest, arrived
+    # meanwhile) only once it has encoded: a frame every 18 ms (input 0.5 + simulation 2 + the GPU
+    # to 5.5 + server compositor 0.5 + encoder 12); negative control: paced by its own vsync, a
+    # frame every refresh (they queue at the encoder)
+    slow = model_for(base(*pose, "encoder.ms=12.0", "network.bandwidth_mbps=100000")).run()
+    clocked = model_for(base("client.warp=rotation", "encoder.ms=12.0", "network.bandwidth_mbps=100000")).run()
+    span = slice(20, 40)
+    assert np.all(np.diff(slow.frame_array("cpu_start")[span]) == 18_000_000)
+    assert np.all(np.diff(clocked.frame_array("cpu_start")[span]) == 10_000_000)
+
+
+def test_an_adaptive_client_wakes_as_the_daemon_model_does(base, tmp_path):
+    """client.pacer = "adaptive": the streamed client's compositor is woken by the daemon's own
+    pacer, so with the same warp times its view latency is the local daemon model's (warp.pacer =
+    "adaptive", the same panel), and not the fixed lead's (negative control)."""
+    streamed = run_budget(base("client.warp=rotation", "client.max_warp_ms=1000", "client.pacer=adaptive",
+                               "client.compositor_ms=0.25"))
+    local = tmp_path / "local.toml"
+    local.write_text(BASE.replace("[stream]\nenabled = true\n", "").split("[server]")[0]
+                     + '[warp]\nmode = "late"\npacer = "adaptive"\nduration_ms = 0.25\n'
+                     + "[display]\nrefresh_hz = 100.0\nwidth_px = 640\nheight_px = 480\n")
+    daemon = run_budget(load_pipeline(str(local)))
+    assert streamed.view["all"]["mean"] == pytest.approx(daemon.view["all"]["mean"], abs=1e-6)
+    fixed = run_budget(base("client.warp=rotation", "client.max_warp_ms=1000", "client.compositor_ms=0.25"))
+    assert abs(fixed.view["all"]["mean"] - daemon.view["all"]["mean"]) > 0.5

@@ -175,12 +175,32 @@ def _finish(d):
     assert _metric(text, "warpd_stream_frames_received_total") == stats["stream"]["frames_received"]
     assert page["stream_fields"] == ["game_ms", "encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms"]
     assert len(page["stream"]) == min(taken, 300)
+    _stages_csv_is_the_stats(d.stats_path, stats)
     r = d.records()
     shown = r["frame"] >= 0
     assert shown.sum() >= 5, (stats["shown"], stats["stream"], d.lines)
     _, first = np.unique(r["frame"][shown], return_index=True)   # each frame's first showing, on time or late
     p2p = (r["photon_first"] - r["pose_sample"])[shown]
     return stats, r["content_age"][shown][first] / 1e6, float(np.percentile(p2p, 10)) / 1e6
+
+
+def _stages_csv_is_the_stats(stats_path, stats):
+    """RUN-stages.csv (the model's input, configs/pipelines/streaming/warpd-stream.toml) holds a
+    row per frame taken whose column means are the stats JSON's, read back through the model's
+    own reader; the decoder's own time is within ALVR's decode (received to decoded)."""
+    from latency.distributions import parse_dist
+    from warp.daemon.stages import CSV_COLUMNS
+
+    path = stats_path.with_name(stats_path.stem + "-stages.csv")
+    lines = path.read_text().splitlines()
+    assert lines[0].split(",") == list(CSV_COLUMNS)
+    assert len(lines) - 1 == stats["stream"]["frames_taken"]
+    for column in ("game_ms", "encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms"):
+        spec = parse_dist({"dist": "replay", "csv": str(path), "column": column}, "test", positive=False)
+        assert spec.mean_ns / 1e6 == pytest.approx(stats[column]["mean"], abs=2e-3), column
+    work = parse_dist({"dist": "replay", "csv": str(path), "column": "decode_work_ms"}, "test", positive=False)
+    alvr = parse_dist({"dist": "replay", "csv": str(path), "column": "decode_ms"}, "test", positive=False)
+    assert all(w <= a for w, a in zip(work.values_ns, alvr.values_ns))
 
 
 def test_content_age_grows_with_the_link_delay_and_pose_to_photon_does_not(tmp_path, server):

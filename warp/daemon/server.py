@@ -50,7 +50,7 @@ from warp.limits import fade_gain
 from warp.pacing import CALIBRATION_WARPS, VsyncClock, band_calibration_ns, band_of, band_pacer, calibrated_work_ns, feasibility, frame_pacer
 from warp.refresh import RefreshLoop, drive_blocking
 from warp.scan import bands as scan_bands
-from warp.daemon.stages import StageLog, stage_times_ns
+from warp.daemon.stages import STAGES, StageLog, stage_times_ns
 
 __all__ = ["Daemon", "ServeOptions", "IPD_M", "eye_pose"]
 
@@ -307,7 +307,11 @@ class Daemon(ClientService):
         out = Path(self.opt.stats_out)
         csv_path = out.with_suffix(".csv")
         text, rows = json.dumps(self.stats(), indent=2) + "\n", self.ring.csv_text()
-        atomic_write_many([(out, lambda f: f.write(text), False), (csv_path, lambda f: f.write(rows), False)], error=WarpError)
+        files = [(out, lambda f: f.write(text), False), (csv_path, lambda f: f.write(rows), False)]
+        if self.stream is not None:     # RUN-stages.csv: each streamed frame's stage times (the model's --set inputs)
+            stages = self.stages.csv_text()
+            files.append((out.with_name(out.stem + "-stages.csv"), lambda f: f.write(stages), False))
+        atomic_write_many(files, error=WarpError)
 
     def _pose_sample(self) -> tuple[int, Pose]:
         """(time, pose) of the newest tracker sample; the last one held when the tracker fails.
@@ -441,7 +445,7 @@ class Daemon(ClientService):
                 times = stage_times_ns(self.current.stream, self.now())
                 self.stages.add(times)
                 if self.metrics is not None:
-                    self.metrics.stream_frame(times)
+                    self.metrics.stream_frame(times[:len(STAGES)])
         return self.current
 
     def _stream_ready(self) -> None:

@@ -6,12 +6,15 @@
 * ``network_ms``: what is left of the round trip, both directions, as ALVR infers it: (frame
   arrived − pose sent, daemon clock) − (frame sent − pose arrived, server clock); the emulated
   link's delay in both directions is in it;
-* ``decode_ms``: decode end − decode start (daemon clock);
+* ``decode_ms``: decoded − received (the frame's release from the emulated link, daemon
+  clock): ALVR's "video packet received" to "decoded", the wait for the decoder thread in it;
 * ``decoder_queue_ms``: from decoded to taken by the refresh loop (daemon clock): ALVR's
   decoded → dequeued.
 
 Each is one entry per frame taken (frames superseded before a refresh took them are not shown
-and not counted). :meth:`StageLog.summary` gives each as {p50, p99, max, mean} (ms).
+and not counted). :meth:`StageLog.summary` gives each as {p50, p99, max, mean} (ms);
+:meth:`StageLog.csv_text` every kept frame's, one row each (ms), with ``decode_work_ms`` (decode
+end − decode start: the decoder's own time, what the model's ``decoder.ms`` is) after them.
 """
 
 from __future__ import annotations
@@ -20,29 +23,44 @@ import numpy as np
 
 from warp.daemon.records import percentiles_ms
 
-__all__ = ["StageLog", "STAGES", "stage_times_ns"]
+__all__ = ["StageLog", "STAGES", "CSV_COLUMNS", "stage_times_ns"]
 
 STAGES = ("game_ms", "encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms")
+CSV_COLUMNS = STAGES + ("decode_work_ms",)
 
 
 def stage_times_ns(frame, taken_ns: int) -> tuple[int, ...]:
-    """The :data:`STAGES` of a :class:`warp.stream.source.StreamedFrame` taken at ``taken_ns``."""
+    """The :data:`CSV_COLUMNS` of a :class:`warp.stream.source.StreamedFrame` taken at
+    ``taken_ns`` (the first five: :data:`STAGES`)."""
     m = frame.msg
     network = (frame.received_ns - m.sent_client) - (m.sent - m.pose_received)
     return (m.render_end - m.render_start, m.encode_end - m.encode_start, network,
-            frame.decode_end_ns - frame.decode_start_ns, taken_ns - frame.decode_end_ns)
+            frame.decode_end_ns - frame.received_ns, taken_ns - frame.decode_end_ns,
+            frame.decode_end_ns - frame.decode_start_ns)
 
 
 class StageLog:
     """The last ``capacity`` frames' stage times (ns)."""
 
     def __init__(self, capacity: int = 65536) -> None:
-        self._t = np.zeros((int(capacity), len(STAGES)), np.int64)
+        self._t = np.zeros((int(capacity), len(CSV_COLUMNS)), np.int64)
         self.count = 0
 
     def add(self, times_ns: tuple[int, ...]) -> None:
+        """One frame's :data:`CSV_COLUMNS` (ns)."""
         self._t[self.count % len(self._t)] = times_ns
         self.count += 1
+
+    def _kept(self) -> np.ndarray:
+        n = min(self.count, len(self._t))
+        return self._t[(self.count - n + np.arange(n)) % len(self._t)]
+
+    def csv_text(self) -> str:
+        """The kept frames' stage times, oldest first: a header of :data:`CSV_COLUMNS`, then one
+        row of ms per frame taken (``warpd serve --source --stats-out RUN.json`` writes it as
+        ``RUN-stages.csv``; ``vr-latency`` reads a column as an empirical distribution)."""
+        rows = "".join(",".join(f"{x / 1e6:.6f}" for x in row) + "\n" for row in self._kept().tolist())
+        return ",".join(CSV_COLUMNS) + "\n" + rows
 
     def summary(self, last: int | None = None) -> dict:
         n = min(self.count, len(self._t))

@@ -2,7 +2,9 @@
 own connects to a ``warpd stream-server``, proves the key, sends the head poses the refresh
 loop offers, receives and decodes frames, and publishes the newest; the loop never waits on it.
 
-The loop's side is two calls that never block: :meth:`NetworkSource.offer_pose` (once a refresh:
+Two threads per connection: the stream thread relays poses up and frames down through the
+emulated link, releasing each at its time; the decoder thread decodes the released frames in
+order and publishes the newest. The loop's side is two calls that never block: :meth:`NetworkSource.offer_pose` (once a refresh:
 the newest pose, predicted to when its frame should be shown) and :meth:`NetworkSource.newest`
 (the newest decoded frame not yet taken, or None); :attr:`NetworkSource.wake_fd` becomes
 readable when a frame is published, so the loop's wait serves it like a client's END_FRAME.
@@ -18,6 +20,7 @@ last frame meanwhile.
 from __future__ import annotations
 
 import os
+import queue
 import select
 import socket
 import threading
@@ -113,11 +116,7 @@ class NetworkSource:
 
     def newest(self) -> StreamedFrame | None:
         """The newest decoded frame not taken yet (taking it), else None; drains :attr:`wake_fd`."""
-        try:
-            while os.read(self.wake_fd, 4096):
-                pass
-        except (BlockingIOError, OSError):
-            pass
+        _drain(self.wake_fd)
         with self._lock:
             f, self._newest = self._newest, None
         return f
@@ -206,27 +205,37 @@ class NetworkSource:
         hs.on_ok()
 
     def _serve(self, ch: Channel) -> None:
-        decoder = Decoder(clock=self.now)
-        want_key = True                     # a new connection's first frame is a keyframe anyway
-        last_id = None
+        """The connection's loop: poses up and frames down through the emulated link, each
+        released at its time; decoding is the decoder thread's (:meth:`_decode_frames`), so a
+        frame being decoded never holds a release back."""
+        self._want_key = True               # a new connection's first frame is a keyframe anyway
+        self._decode_error: M2PError | None = None
+        frames: queue.SimpleQueue = queue.SimpleQueue()
+        decoding = threading.Thread(target=self._decode_frames, args=(frames, ch.peer), name="warpd-stream-decode", daemon=True)
+        decoding.start()
+        try:
+            self._relay(ch, frames)
+        finally:
+            frames.put(None)
+            decoding.join(timeout=5)
+
+    def _relay(self, ch: Channel, frames: queue.SimpleQueue) -> None:
         allowed = {W.MessageType.FRAME, W.MessageType.ERROR}
         while not self._stop.is_set():
+            if self._decode_error is not None:
+                raise self._decode_error
             now = self.now()
             waits = [t for t in (self.up.next_release_ns(), self.down.next_release_ns()) if t is not None]
             timeout = 0.05 if not waits else max(0.0, min(0.05, (min(waits) - now) / 1e9))
             ready, _, _ = select.select([ch, self._pose_r], [], [], timeout)
             if self._pose_r in ready:
-                try:
-                    while os.read(self._pose_r, 4096):
-                        pass
-                except (BlockingIOError, OSError):
-                    pass
+                _drain(self._pose_r)
                 with self._lock:
                     offered, self._pose = self._pose, None
                 if offered is not None:
                     sampled, target, pose = offered
                     self._pose_id += 1
-                    flags = W.FLAG_WANT_KEYFRAME if want_key else 0
+                    flags = W.FLAG_WANT_KEYFRAME if self._want_key else 0
                     msg = W.PoseMessage(self._pose_id, sampled, self.now(), target, tuple(pose.orientation), tuple(pose.position), flags)
                     if self.up.send(msg.sent_client, W.pack_pose(msg)) is None:
                         self.counters["poses_lost"] += 1
@@ -248,42 +257,65 @@ class NetworkSource:
                 ch.send(data)
                 self.counters["poses_sent"] += 1
             for released, body in self.down.due(now):
-                key = bool(body.flags & W.FLAG_KEYFRAME)
-                gap = last_id is not None and body.frame_id != last_id + 1
-                last_id = body.frame_id
-                if gap and not key:
-                    if not want_key:
-                        self.counters["keyframes_requested"] += 1
-                    want_key = True
-                if want_key and not key:
-                    self.counters["frames_skipped_for_keyframe"] += 1
-                    continue
-                if key:
-                    want_key = False
-                try:
-                    d = decoder.decode(body.data)
-                except CodecError:
-                    self.counters["frames_undecodable"] += 1
-                    if not want_key:
-                        self.counters["keyframes_requested"] += 1
-                    want_key = True
-                    continue
-                w, h = self.size
-                if d.image.shape[0] < h or d.image.shape[1] != 2 * w:
-                    raise W.StreamError(f"{ch.peer}: FRAME.data", f"decoded {d.image.shape[1]}x{d.image.shape[0]}, expected {2 * w}x{h}")
-                rgba = np.empty((h, 2 * w, 4), np.uint8)
-                rgba[..., :3] = d.image[:h]
-                rgba[..., 3] = 255
-                self.counters["frames_decoded"] += 1
-                f = StreamedFrame(rgba, _without_data(body), released, d.start_ns, d.end_ns)
-                with self._lock:
-                    if self._newest is not None:
-                        self.counters["frames_superseded"] += 1
-                    self._newest = f
-                try:
-                    os.write(self._wake_w, b"f")
-                except (BlockingIOError, OSError):
-                    pass
+                frames.put((released, body))
+
+    def _decode_frames(self, frames: queue.SimpleQueue, peer: str) -> None:
+        """The decoder thread of one connection: each released frame in order (None ends it),
+        skipped until a keyframe after a gap or an undecodable one (the next pose asks for one),
+        decoded, published as the newest; a decoded image of the wrong size ends the connection
+        (the stream thread raises it)."""
+        decoder = Decoder(clock=self.now)
+        last_id = None
+        while (item := frames.get()) is not None:
+            if self._decode_error is not None:
+                continue
+            released, body = item
+            key = bool(body.flags & W.FLAG_KEYFRAME)
+            gap = last_id is not None and body.frame_id != last_id + 1
+            last_id = body.frame_id
+            if gap and not key:
+                if not self._want_key:
+                    self.counters["keyframes_requested"] += 1
+                self._want_key = True
+            if self._want_key and not key:
+                self.counters["frames_skipped_for_keyframe"] += 1
+                continue
+            if key:
+                self._want_key = False
+            try:
+                d = decoder.decode(body.data)
+            except CodecError:
+                self.counters["frames_undecodable"] += 1
+                if not self._want_key:
+                    self.counters["keyframes_requested"] += 1
+                self._want_key = True
+                continue
+            w, h = self.size
+            if d.image.shape[0] < h or d.image.shape[1] != 2 * w:
+                self._decode_error = W.StreamError(f"{peer}: FRAME.data", f"decoded {d.image.shape[1]}x{d.image.shape[0]}, expected {2 * w}x{h}")
+                continue
+            rgba = np.empty((h, 2 * w, 4), np.uint8)
+            rgba[..., :3] = d.image[:h]
+            rgba[..., 3] = 255
+            self.counters["frames_decoded"] += 1
+            f = StreamedFrame(rgba, _without_data(body), released, d.start_ns, d.end_ns)
+            with self._lock:
+                if self._newest is not None:
+                    self.counters["frames_superseded"] += 1
+                self._newest = f
+            try:
+                os.write(self._wake_w, b"f")
+            except (BlockingIOError, OSError):
+                pass
+
+
+def _drain(fd: int) -> None:
+    """Read a non-blocking pipe empty (its bytes only wake a select)."""
+    try:
+        while os.read(fd, 4096):
+            pass
+    except (BlockingIOError, OSError):
+        pass
 
 
 def _without_data(m: W.FrameMessage) -> W.FrameMessage:
