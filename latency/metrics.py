@@ -31,7 +31,7 @@ from collections.abc import Callable
 
 from latency.config import CHUNK_CELLS, PipelineConfig
 from latency.pipeline import Model, model_for
-from latency.streaming import StreamTap, unwarped_parts
+from latency.streaming import StreamTap, clamped_view_measured, unwarped_parts
 from latency.records import FRAME_STAGES, EventLog
 from latency.shown import Showing, Shown, scan_positions
 
@@ -426,6 +426,8 @@ def _budget(cfg: PipelineConfig, log: EventLog, sh: Shown, warps_missed: int) ->
         parts = unwarped_parts(log, rows(sh.warp), fr, seg, parts)
     else:
         w = rows(sh.warp)
+        if cfg.stream is not None:          # a clamped refresh's view stands for less than its sample
+            measured = clamped_view_measured(cfg, log, w, measured)
         w_start, w_end = log.warp_array("start")[w], log.warp_array("end")[w]
         zero = np.zeros(w.shape, dtype=np.int64)
         parts = {name: zero for name in STAGES}

@@ -45,7 +45,8 @@ from latency.sensor import Sensor
 from warp.limits import WarpLimits
 from warp.pacing import VsyncClock, late_warp_start_ns
 
-__all__ = ["StreamModel", "model_for", "StreamTap", "unwarped_parts", "ALVR_KEYS", "STALE", "pipelined_ns", "limits_of"]
+__all__ = ["StreamModel", "model_for", "StreamTap", "unwarped_parts", "clamped_view_measured", "ALVR_KEYS", "STALE",
+           "pipelined_ns", "limits_of"]
 
 Proc = Generator[simpy.Event, Any, None]
 
@@ -292,8 +293,8 @@ class StreamModel(Model):
         rendered with; ``rotation``/``depth`` re-warp it to the client's sample at ``t``, unless its
         warp age at the first photon (from its pose's predicted display time, or its sample:
         ``client.pose_up``) is past ``client.max_warp_ms``: then ``client.on_stale`` holds it at
-        its own view, clamps it (the view's sample moved only ``max / age`` of the way, as
-        :func:`warp.limits.limit_pose` moves the pose) or blacks it. A new frame teaches the
+        its own view, clamps it or blacks it (the record says which; it keeps the sample the warp
+        read: :func:`clamped_view_measured` gives a clamped view's). A new frame teaches the
         client's lead; with ``server.pacing = "pose"`` the sample goes up when the warp ends."""
         s, log, timing = self.cfg.stream, self.log, self.cfg.timing
         w = t + self._warp.draw()
@@ -316,8 +317,6 @@ class StreamModel(Model):
                     stale = STALE[s.on_stale]
                     if stale == 1:              # hold: the frame stays at the view it was rendered for
                         read, measured = f.view_sent, f.view_measured
-                    elif stale == 2:
-                        measured = f.view_measured + (sample - f.view_measured) * s.max_warp_ns // age
             rec = WarpRecord(n, 0, read, measured, t, w, v, fid, w <= v, stale)
         log.warps.append(rec)
         if s.pacing == "pose":
@@ -337,6 +336,28 @@ class _ClientShow(_ModelShow):
 
 
 register_streamed(StreamModel)
+
+
+def clamped_view_measured(cfg: PipelineConfig, log: EventLog, warp: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    """The instant the view of each warp (positions ``warp`` in ``log``) stands for, its sample
+    ``measured`` (ns), except at a refresh clamped at ``client.max_warp_ms`` (stale code 2): its
+    pose went only ``max / age`` of the way from the frame's view to the sample
+    (:func:`warp.limits.limit_pose`), and its view's sample goes as far."""
+    clamp = log.warp_array("stale")[warp] == STALE["clamp"]
+    if not clamp.any():
+        return measured
+    s = cfg.stream
+    f = log.warp_array("frame")[warp]
+    vm = log.frame_array("view_measured")[f]
+    base = vm
+    if s.pose_up == "predicted":
+        target = log.frame_array("view_target")[f]
+        base = np.where(target >= 0, target, vm)
+    r = log.warp_array("refresh")[warp]
+    clock = VsyncClock(cfg.display.refresh_hz)
+    age = np.maximum(cfg.timing.photon_ns(clock.times(r), clock.times(r + 1), 0).astype(np.int64) - base, 1)
+    moved = vm + (measured - vm) * s.max_warp_ns // age
+    return np.where(clamp, moved, measured)
 
 
 def limits_of(s) -> WarpLimits:

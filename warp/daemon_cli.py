@@ -84,6 +84,8 @@ def serve(a: argparse.Namespace) -> int:
     if o["pattern"] is not None and o["pattern"] != "rig":
         raise WarpError("--pattern", f"must be rig, got {o['pattern']!r}")
     display = load_display(o["headset"], o["set"])
+    o["net_given"] = any(getattr(a, k, None) is not None for k in ("net_delay_ms", "net_jitter_ms", "loss"))
+    o["realtime"] = bool(getattr(a, "realtime", False))
     stream_args = _stream_options(o, display)
     metrics_addr = parse_metrics_address(o["metrics"]) if o["metrics"] else None
     stats_out = Path(o["stats_out"]) if o["stats_out"] else None
@@ -171,8 +173,10 @@ def _stream_options(o: dict, display) -> dict | None:
         raise WarpError("--key", "a stream needs the shared key file (--key FILE; make one with warpd stream-key FILE)")
     key = load_key(o["key"])
     link = LinkSpec.from_ms(o["net_delay_ms"], o["net_jitter_ms"], o["loss"])
+    # any --net-* option (0 too: the like-for-like baseline) runs the connection through the relay
+    emulated = link if o.get("net_given") or link.active else None
     return {"host": host, "port": port, "key": key, "size": (display.spec.width_px, display.spec.height_px),
-            "uplink": link, "downlink": link, "seed": o["seed"]}
+            "uplink": emulated, "downlink": emulated, "seed": o["seed"], "realtime": bool(o.get("realtime"))}
 
 
 def stream_server(a: argparse.Namespace) -> int:

@@ -9,7 +9,7 @@ datagram link like ALVR's (the frame or pose never arrives; the receiver asks fo
 not a retransmission.
 
 Pure bookkeeping: *now* is passed in, the draws come from the ``numpy.random.Generator`` given;
-the daemon's stream thread holds released messages until their time.
+the relay process (warp.stream.relay) holds the messages until their time.
 """
 
 from __future__ import annotations
@@ -58,11 +58,12 @@ class Link:
         self._last_release = -(1 << 62)
         self.sent = self.lost = 0
 
-    def send(self, now_ns: int, message: object) -> int | None:
-        """Hand ``message`` over at ``now_ns``; returns its release time, or None when lost."""
+    def send(self, now_ns: int, message: object, lossy: bool = True) -> int | None:
+        """Hand ``message`` over at ``now_ns``; returns its release time, or None when lost
+        (never when not ``lossy``)."""
         s = self.spec
         self.sent += 1
-        if s.loss and self._rng.random() < s.loss:
+        if lossy and s.loss and self._rng.random() < s.loss:
             self.lost += 1
             return None
         jitter = int(round(self._rng.uniform(-s.jitter_ns, s.jitter_ns))) if s.jitter_ns else 0

@@ -9,9 +9,9 @@ the newest pose, predicted to when its frame should be shown) and :meth:`Network
 (the newest decoded frame not yet taken, or None); :attr:`NetworkSource.wake_fd` becomes
 readable when a frame is published, so the loop's wait serves it like a client's END_FRAME.
 
-The emulated link (warp.stream.link) sits on this end, both directions: poses are held in the
-uplink before they are written to the socket, frames in the downlink after they are read, so a
-test needs no root. A lost frame makes the decoder wait for a keyframe, which the next pose asks
+With an emulated link (``--net-*``) the connection runs through a relay process of its own
+(warp.stream.relay: the link of warp.stream.link, both directions, so a test needs no root and a
+warp holding the interpreter lock never holds a release back). A lost frame makes the decoder wait for a keyframe, which the next pose asks
 for. A connection that breaks the protocol (or fails the key, or stalls inside a message) is
 dropped with one line, then connected again after :data:`RECONNECT_S`; the display re-warps the
 last frame meanwhile.
@@ -37,7 +37,8 @@ from warp.errors import WarpError
 from warp.stream import wire as W
 from warp.stream.auth import ClientHandshake
 from warp.stream.channel import MESSAGE_TIMEOUT_NS, Channel
-from warp.stream.link import Link, LinkSpec
+from warp.stream.link import LinkSpec
+from warp.stream.relay import Relay
 
 __all__ = ["NetworkSource", "StreamedFrame", "parse_source", "RECONNECT_S", "AUTH_TIMEOUT_S"]
 
@@ -79,15 +80,16 @@ class NetworkSource:
     """See the module docstring. ``size`` is the per-eye (width, height) the display expects;
     ``now`` the clock (int ns) every timestamp is taken with; ``log`` gets one line per event."""
 
-    def __init__(self, host: str, port: int, key: bytes, size: tuple[int, int], *, uplink: LinkSpec = LinkSpec(),
-                 downlink: LinkSpec = LinkSpec(), seed: int = 1, log: Callable[[str], None] | None = None,
+    def __init__(self, host: str, port: int, key: bytes, size: tuple[int, int], *, uplink: LinkSpec | None = None,
+                 downlink: LinkSpec | None = None, seed: int = 1, realtime: bool = False, log: Callable[[str], None] | None = None,
                  now: Callable[[], int] = time.monotonic_ns, reconnect_s: float = RECONNECT_S,
                  auth_timeout_s: float = AUTH_TIMEOUT_S, message_timeout_ns: int = MESSAGE_TIMEOUT_NS) -> None:
         self.host, self.port, self._key, self.size = host, port, key, size
         self.now, self._log = now, log or (lambda s: None)
-        rng = np.random.default_rng(seed)
-        self.up, self.down = Link(uplink, rng), Link(downlink, rng)
-        self.uplink, self.downlink = uplink, downlink
+        self.emulated = uplink is not None or downlink is not None      # through the relay process
+        self.uplink, self.downlink = uplink or LinkSpec(), downlink or LinkSpec()
+        self.seed, self.realtime = seed, realtime
+        self._relay: Relay | None = None      # the emulated link's process (started with the thread)
         self.reconnect_s, self.auth_timeout_s, self.message_timeout_ns = reconnect_s, auth_timeout_s, int(message_timeout_ns)
         self.wake_fd, self._wake_w = os.pipe()
         self._pose_r, self._pose_w = os.pipe()
@@ -123,6 +125,8 @@ class NetworkSource:
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> "NetworkSource":
+        if self.emulated:
+            self._relay = Relay(self.uplink, self.downlink, self.seed, self.realtime)
         self._thread = threading.Thread(target=self._run, name="warpd-stream", daemon=True)
         self._thread.start()
         return self
@@ -135,6 +139,9 @@ class NetworkSource:
             pass
         if self._thread is not None:
             self._thread.join(timeout=5)
+        if self._relay is not None:
+            self._relay.close()
+            self._relay = None
         for fd in (self.wake_fd, self._wake_w, self._pose_r, self._pose_w):
             try:
                 os.close(fd)
@@ -161,6 +168,8 @@ class NetworkSource:
             ch = None
             try:
                 s = socket.create_connection((self.host, self.port), timeout=CONNECT_TIMEOUT_S)
+                if self._relay is not None:
+                    s = self._relay.attach(s)
                 ch = Channel(s, f"stream-server {self.host}:{self.port}", message_timeout_ns=self.message_timeout_ns)
                 self._handshake(ch)
                 failing = False
@@ -180,7 +189,18 @@ class NetworkSource:
                 self.counters["connected"] = False
                 if ch is not None:
                     ch.close()
+                if self._relay is not None:
+                    self._count_losses(self._relay.status)
             self._stop.wait(self.reconnect_s)
+
+    def _count_losses(self, status: int) -> None:
+        """The relay's status bytes: one per message its link lost."""
+        try:
+            while data := os.read(status, 4096):
+                self.counters["poses_lost"] += data.count(b"p")
+                self.counters["frames_lost"] += data.count(b"f")
+        except (BlockingIOError, OSError):
+            pass
 
     def _wait_message(self, ch: Channel, allowed: set[int], deadline_ns: int, what: str):
         """One message of ``allowed`` types before ``deadline_ns`` (on :attr:`now`'s clock)."""
@@ -211,23 +231,25 @@ class NetworkSource:
         self._want_key = True               # a new connection's first frame is a keyframe anyway
         self._decode_error: M2PError | None = None
         frames: queue.SimpleQueue = queue.SimpleQueue()
-        decoding = threading.Thread(target=self._decode_frames, args=(frames, ch.peer), name="warpd-stream-decode", daemon=True)
+        decoding = threading.Thread(target=self._decode_frames, args=(frames, ch.peer, _scheduling()), name="warpd-stream-decode",
+                                    daemon=True)
         decoding.start()
         try:
-            self._relay(ch, frames)
+            self._carry(ch, frames)
         finally:
             frames.put(None)
             decoding.join(timeout=5)
 
-    def _relay(self, ch: Channel, frames: queue.SimpleQueue) -> None:
+    def _carry(self, ch: Channel, frames: queue.SimpleQueue) -> None:
         allowed = {W.MessageType.FRAME, W.MessageType.ERROR}
+        status = self._relay.status if self._relay is not None else None
+        watch = [ch, self._pose_r] + ([status] if status is not None else [])
         while not self._stop.is_set():
             if self._decode_error is not None:
                 raise self._decode_error
-            now = self.now()
-            waits = [t for t in (self.up.next_release_ns(), self.down.next_release_ns()) if t is not None]
-            timeout = 0.05 if not waits else max(0.0, min(0.05, (min(waits) - now) / 1e9))
-            ready, _, _ = select.select([ch, self._pose_r], [], [], timeout)
+            ready, _, _ = select.select(watch, [], [], 0.05)
+            if status is not None and status in ready:
+                self._count_losses(status)
             if self._pose_r in ready:
                 _drain(self._pose_r)
                 with self._lock:
@@ -237,8 +259,8 @@ class NetworkSource:
                     self._pose_id += 1
                     flags = W.FLAG_WANT_KEYFRAME if self._want_key else 0
                     msg = W.PoseMessage(self._pose_id, sampled, self.now(), target, tuple(pose.orientation), tuple(pose.position), flags)
-                    if self.up.send(msg.sent_client, W.pack_pose(msg)) is None:
-                        self.counters["poses_lost"] += 1
+                    ch.send(W.pack_pose(msg))
+                    self.counters["poses_sent"] += 1
             if ch in ready:
                 while (m := ch.read(allowed, self.now())) is not None:
                     mtype, body = m
@@ -249,21 +271,21 @@ class NetworkSource:
                         raise W.StreamError(f"{ch.peer}: FRAME.size", f"{body.width}x{body.height} per eye, this display is {w}x{h}: "
                                                                        "give the server the same --headset and --set")
                     self.counters["frames_received"] += 1
-                    if self.down.send(self.now(), body) is None:
-                        self.counters["frames_lost"] += 1
+                    frames.put((self.now(), body))
             ch.check_deadline(self.now())
-            now = self.now()
-            for _, data in self.up.due(now):
-                ch.send(data)
-                self.counters["poses_sent"] += 1
-            for released, body in self.down.due(now):
-                frames.put((released, body))
 
-    def _decode_frames(self, frames: queue.SimpleQueue, peer: str) -> None:
+    def _decode_frames(self, frames: queue.SimpleQueue, peer: str, scheduling: tuple[int, int] | None) -> None:
         """The decoder thread of one connection: each released frame in order (None ends it),
         skipped until a keyframe after a gap or an undecodable one (the next pose asks for one),
         decoded, published as the newest; a decoded image of the wrong size ends the connection
-        (the stream thread raises it)."""
+        (the stream thread raises it). It runs under the stream thread's ``scheduling`` (policy,
+        priority): under ``--realtime`` both are SCHED_FIFO, as every thread sharing the
+        interpreter lock with the refresh loop must be (warp.daemon.server._realtime)."""
+        if scheduling is not None:
+            try:
+                os.sched_setscheduler(0, scheduling[0] | os.SCHED_RESET_ON_FORK, os.sched_param(scheduling[1]))
+            except OSError:
+                pass
         decoder = Decoder(clock=self.now)
         last_id = None
         while (item := frames.get()) is not None:
@@ -307,6 +329,15 @@ class NetworkSource:
                 os.write(self._wake_w, b"f")
             except (BlockingIOError, OSError):
                 pass
+
+
+def _scheduling() -> tuple[int, int] | None:
+    """The calling thread's (policy, priority) when it is real-time, else None."""
+    try:
+        policy = os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK
+        return (policy, os.sched_getparam(0).sched_priority) if policy in (os.SCHED_FIFO, os.SCHED_RR) else None
+    except (OSError, AttributeError):
+        return None
 
 
 def _drain(fd: int) -> None:
