@@ -11,8 +11,9 @@ the panel showed, content age and pose-to-photon (mean, p50, p99), ALVR's stage 
 (game, encoder, network, decode, decoder queue), the stream's counters, the load average before
 and after (this machine is shared: say so), and the model's figures beside the measured ones:
 ``vr-latency budget streaming/warpd-stream`` run as a user runs it, fed the run's own measured
-stage times, replayed in their order (its ``RUN-stages.csv``: render, encode, the decoder's own
-time; its ``RUN.csv``: the warp times) and the emulated link's delay, the same refreshes; what the model leaves to itself is the server's
+stage times, replayed in their order (its ``RUN-stages.csv``: render, encode, the server's other
+work, the decoder's own time, the frames' one-way time over the emulated link; its ``RUN.csv``:
+the warp times), the same refreshes; what the model leaves to itself is the server's
 queueing, the link's order, which frame each refresh takes and when the pacer wakes.
 
     .venv/bin/python bench/warpd_stream.py                      # 10,000 refreshes a run
@@ -86,25 +87,22 @@ def _run(port: int, key: Path, sets: list[str], delay_ms: float, refreshes: int,
     }
     for k in STAGES:
         res[k] = s[k]
-    res["model"] = _model(stats_path, delay_ms, sets, refreshes)
+    res["model"] = _model(stats_path, sets, refreshes)
     return res
 
 
 MODEL = "streaming/warpd-stream"
-LOOPBACK_MS = 0.1
-"""One way over loopback TCP and the stream thread's wake-up, added to the emulated delay: the
-config's assumed figure (the measured network stage also holds the server's queueing, which the
-model makes itself)."""
-
-
-def _model(stats_path: Path, delay_ms: float, sets: list[str], refreshes: int) -> dict:
-    """``vr-latency budget streaming/warpd-stream`` fed this run's measured stage times and the
-    link's delay: its content age (first line, mean) and view latency (every sampled line, mean:
-    what the daemon calls pose-to-photon), and ALVR's network figure."""
+def _model(stats_path: Path, sets: list[str], refreshes: int) -> dict:
+    """``vr-latency budget streaming/warpd-stream`` fed this run's measured stage times, replayed
+    in order, and the link's one-way time as the frames measured it (``downlink_ms``: sent by the
+    server to read by the daemon, the emulated delay in it; one clock, as both run here), for
+    the poses going up too: its content age (first line, mean) and view latency (every sampled
+    line, mean: what the daemon calls pose-to-photon), and ALVR's network figure."""
     stages = stats_path.with_name(stats_path.stem + "-stages.csv")
-    col = {"cpu.render_ms": "game_ms", "encoder.ms": "encoder_ms", "decoder.ms": "decode_work_ms"}
+    col = {"cpu.render_ms": "game_ms", "encoder.ms": "encoder_ms", "decoder.ms": "decode_work_ms",
+           "server.compositor_ms": "server_other_ms"}
     args = [sys.executable, "-m", "latency", "budget", MODEL, "--json", "--frames", str(refreshes),
-            "--set", f"network.one_way_ms={delay_ms + LOOPBACK_MS:g}",
+            "--set", f'network.one_way_ms={{dist = "replay", csv = "{stages}", column = "downlink_ms"}}',
             "--set", f'client.compositor_ms={{dist = "replay", csv = "{stats_path.with_suffix(".csv")}"}}']
     for key, column in col.items():     # replayed in order: the run's slow stretches stay together
         args += ["--set", f'{key}={{dist = "replay", csv = "{stages}", column = "{column}"}}']

@@ -14,7 +14,12 @@
 Each is one entry per frame taken (frames superseded before a refresh took them are not shown
 and not counted). :meth:`StageLog.summary` gives each as {p50, p99, max, mean} (ms);
 :meth:`StageLog.csv_text` every kept frame's, one row each (ms), with ``decode_work_ms`` (decode
-end − decode start: the decoder's own time, what the model's ``decoder.ms`` is) after them.
+end − decode start: the decoder's own time, what the model's ``decoder.ms`` is) and
+``server_other_ms`` (the server's time from the pose read to the frame sent that is neither
+render nor encode: reading, converting, packing; the model's ``server.compositor_ms``) and
+``downlink_ms`` (frame read by the daemon − frame sent by the server: a difference across the two
+clocks, meaningful only where they are one, as on the one machine bench/warpd_stream.py runs
+both on; the model's ``network.one_way_ms`` there) after them.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from warp.daemon.records import percentiles_ms
 __all__ = ["StageLog", "STAGES", "CSV_COLUMNS", "stage_times_ns"]
 
 STAGES = ("game_ms", "encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms")
-CSV_COLUMNS = STAGES + ("decode_work_ms",)
+CSV_COLUMNS = STAGES + ("decode_work_ms", "server_other_ms", "downlink_ms")
 
 
 def stage_times_ns(frame, taken_ns: int) -> tuple[int, ...]:
@@ -34,9 +39,10 @@ def stage_times_ns(frame, taken_ns: int) -> tuple[int, ...]:
     ``taken_ns`` (the first five: :data:`STAGES`)."""
     m = frame.msg
     network = (frame.received_ns - m.sent_client) - (m.sent - m.pose_received)
-    return (m.render_end - m.render_start, m.encode_end - m.encode_start, network,
-            frame.decode_end_ns - frame.received_ns, taken_ns - frame.decode_end_ns,
-            frame.decode_end_ns - frame.decode_start_ns)
+    game, encoder = m.render_end - m.render_start, m.encode_end - m.encode_start
+    return (game, encoder, network, frame.decode_end_ns - frame.received_ns, taken_ns - frame.decode_end_ns,
+            frame.decode_end_ns - frame.decode_start_ns, max(1, (m.sent - m.pose_received) - game - encoder),
+            frame.received_ns - m.sent)
 
 
 class StageLog:
