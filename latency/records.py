@@ -14,7 +14,7 @@ from operator import attrgetter
 
 import numpy as np
 
-__all__ = ["FrameRecord", "WarpRecord", "EventLog", "FRAME_STAGES", "FRAME_FIELDS", "WARP_FIELDS", "no_cyclic_gc"]
+__all__ = ["FrameRecord", "WarpRecord", "EventLog", "FRAME_STAGES", "STREAM_STAGES", "FRAME_FIELDS", "WARP_FIELDS", "no_cyclic_gc"]
 
 # each stage a frame goes through, in order: its name, lane, diagram letter, start and end fields
 FRAME_STAGES: tuple[tuple[str, str, str, str, str], ...] = (  # (stage, lane, letter, start, end)
@@ -25,6 +25,16 @@ FRAME_STAGES: tuple[tuple[str, str, str, str, str], ...] = (  # (stage, lane, le
     ("render", "render", "R", "render_start", "render_end"),
     ("input", "gpu", "I", "ginput_start", "ginput_end"),
     ("gpu", "gpu", "G", "gpu_start", "gpu_end"),
+)
+
+# a streamed frame's stages outside the server's CPU and GPU, in pipeline order, same columns:
+# the pose that set its view going up, then the server compositor, encoder, link down, decoder
+STREAM_STAGES: tuple[tuple[str, str, str, str, str], ...] = (  # (stage, lane, letter, start, end)
+    ("uplink", "up", "U", "view_sent", "view_read"),
+    ("server_compositor", "srv", "C", "sc_start", "sc_end"),
+    ("encoder", "enc", "E", "enc_start", "enc_end"),
+    ("downlink", "net", "N", "net_start", "net_end"),
+    ("decoder", "dec", "D", "dec_start", "dec_end"),
 )
 
 

@@ -8,6 +8,17 @@ it works. A character shows a stage when the stage covers its middle, or lies wh
 Under the lanes, dots span from the sensor sample that set the first scanline's view to that
 scanline's photon time; the figure after them (under them when the line would pass ``width``)
 is that frame's, not the run's.
+
+A streamed pipeline (latency/streaming.py) draws its lanes in pipeline order: ``UP`` (U: the
+pose that set the frame's view, from leaving the client, ``view_sent``, to the server's read,
+``view_read``; with ``server.warp = "timewarp"`` the pose its server compositor sampled), the
+server's game in ``CPU1``/``CPU2``/``GPU``, ``SRV`` (C: server compositor), ``ENC`` (E:
+encoder), ``NET`` (N: the link down, from the first slice sent to the last slice in, so with
+``encoder.slices`` > 1 it starts before ``ENC`` ends), ``DEC`` (D: first slice's decode start to
+the frame decoded), then the client compositor in ``WARP`` and ``VID``. Columns follow the
+client's vsync clock; each direction of the link has its own lane because one frame's pose going
+up and the previous frame's image coming down overlap in time. The diagram starts at the vsync
+at or before the earliest time it draws (a CPU start, a pose sent, the sensor sample).
 """
 
 from __future__ import annotations
@@ -18,7 +29,7 @@ import numpy as np
 
 from warp.pacing import VsyncClock
 from latency.metrics import Budget
-from latency.records import FRAME_STAGES
+from latency.records import FRAME_STAGES, STREAM_STAGES
 from latency.textable import wrap
 
 __all__ = ["render_timeline", "frames_shown", "MAX_TIMELINE_FRAMES"]
@@ -26,6 +37,8 @@ __all__ = ["render_timeline", "frames_shown", "MAX_TIMELINE_FRAMES"]
 _MS = 1_000_000
 #: The most frames one diagram draws: at 60 Hz, a line of about 17,000 characters.
 MAX_TIMELINE_FRAMES = 1000
+#: a streamed pipeline's lanes of :data:`~latency.records.STREAM_STAGES`, by lane key
+_STREAM_LANES = {"up": "UP  ", "srv": "SRV ", "enc": "ENC ", "net": "NET ", "dec": "DEC "}
 
 
 class _Grid:
@@ -116,17 +129,23 @@ def render_timeline(b: Budget, frames: int = 1, width: int | None = None) -> str
     photon0 = int(b.photon[n0, k0])
     sample0 = photon0 - int(b.view[n0, k0])
     lat = b.view[b.frame == first] if immediate else b.view[n0][b.frame[n0] == first]
-    start = min([f.cpu_start for f in fr] + [sample0])
+    streamed = cfg.stream is not None
+    sent = [f.view_sent for f in fr if f.view_sent >= 0] if streamed else []
+    start = min([f.cpu_start for f in fr] + [sample0] + sent)
     grid = _Grid(clock, max(0, clock.index_at_or_after(start + 1) - 1))
     two = cfg.cpu.threads == 2
     lanes = {"cpu1": _Lane("CPU1"), "render": _Lane("CPU2" if two else "CPU1")}
     gpus = [_Lane("GPU " if cfg.gpu.count == 1 else f"GPU{i + 1}") for i in range(cfg.gpu.count)]
     warp, vid = _Lane("WARP"), _Lane("VID ")
+    link = {key: _Lane(name) for key, name in _STREAM_LANES.items()} if streamed else {}
     for f in fr:
         for _stage, lane, letter, a_name, b_name in FRAME_STAGES:
             a, e = getattr(f, a_name), getattr(f, b_name)
             target = gpus[f.gpu] if lane == "gpu" else (lanes["cpu1"] if lane == "render" and not two else lanes[lane])
             target.add(grid, letter, a, e)
+        if streamed:
+            for _stage, lane, letter, a_name, b_name in STREAM_STAGES:
+                link[lane].add(grid, letter, getattr(f, a_name), getattr(f, b_name))
     scan = b.photon - (b.stages["display"] if "display" in b.stages else 0)
     first_refs = set()
     for i in ids:
@@ -142,7 +161,9 @@ def render_timeline(b: Budget, frames: int = 1, width: int | None = None) -> str
         if w.refresh in first_refs:
             warp.add(grid, "W", w.start, w.end)
     out = []
-    for lane in [lanes["cpu1"]] + ([lanes["render"]] if two else []) + gpus + [warp, vid]:
+    up = [link["up"]] if streamed else []
+    server = [link[k] for k in ("srv", "enc", "net", "dec")] if streamed else []
+    for lane in up + [lanes["cpu1"]] + ([lanes["render"]] if two else []) + gpus + server + [warp, vid]:
         text = lane.text(grid)
         if text:
             out.append(f"{lane.name}:{text}".rstrip())
