@@ -177,11 +177,15 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("timeline", help="ASCII diagram of a pipeline in the article's style", formatter_class=raw,
                        description=_wrap("Lanes CPU1, CPU2, GPU, WARP and VID; letters I (input), S (simulation), R (render), "
                                    "G (GPU), W (warp), V (scanout). One character is one millisecond, | is a vsync, "
-                                   "- a wait; the dots under the lanes span from the sensor sample to the photon."),
+                                   "- a wait; the dots under the lanes span from the sensor sample to the photon. "
+                                   "A streamed pipeline adds, in pipeline order, UP (U: the pose going up to the "
+                                   "server's game in CPU and GPU), SRV (C: server compositor), ENC (E: encoder), "
+                                   "NET (N: the frame coming down) and DEC (D: decoder) before the client's WARP."),
                        epilog=_epilog("""
                            vr-latency timeline vsync
                            vr-latency timeline pipelined --frames 3
                            vr-latency timeline timewarp --headset dk2
+                           vr-latency timeline streaming/wifi6-alvr --frames 2
                        """))
     t.add_argument("pipeline", metavar="PIPELINE", help="pipeline name or TOML file")
     _common(t, frames=False)
