@@ -113,7 +113,7 @@ def _stream_lanes(b, frames: int) -> tuple[dict[str, set[int]], dict[str, set[in
         drawn[name] = {c for c, ch in enumerate(text) if ch == letter}
         want[name] = set()
         for f in fr:
-            want[name] |= _expected_columns(hz, n0, refreshes, getattr(f, a_name), getattr(f, b_name))
+            want[name] |= _expected_columns(hz, n0, 20, getattr(f, a_name), getattr(f, b_name))   # 278 ms
         assert want[name], name          # every lane has something to check
     return drawn, want
 
