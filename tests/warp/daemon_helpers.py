@@ -108,17 +108,23 @@ def max_vsync_gap_ms(records: dict[str, np.ndarray]) -> float:
 class InProcessDaemon:
     """A real :class:`warp.daemon.Daemon` on a thread of this process (its own EGL context, the
     synthetic tracker, a real socket), so a test can reach into it: ``prepare(daemon)`` runs before
-    ``run()`` (to patch it), ``metrics=True`` serves /metrics on a free port."""
+    ``run()`` (to patch it), ``metrics=True`` serves /metrics on a free port.
+
+    ``display``: a loaded display (default: a DK2 with ``sets``, 64 x 72 px per eye without);
+    ``tracker``: a spec started as ``warpd serve`` does and stopped after the run, or a running
+    tracker (a driver on a fake bus) the caller stops; ``sink``, ``latency_test``: the Daemon's.
+    After the run, ``policy`` is the daemon thread's scheduling policy."""
 
     def __init__(self, tmp: Path, *, frames: int, sets: list[str] | None = None, metrics: bool = False, prepare=None,
-                 tracker: str = "synthetic", **options) -> None:
+                 tracker="synthetic", display=None, sink=None, latency_test=None, **options) -> None:
         import threading
 
         from warp.daemon import ServeOptions, load_display
 
         self.sock = Path(tmp) / "run" / "warpd.sock"
         self.stats_path = Path(tmp) / "stats.json"
-        self.display = load_display("dk2", sets if sets is not None else ["display.width_px=64", "display.height_px=72"])
+        self.display = display if display is not None else \
+            load_display("dk2", sets if sets is not None else ["display.width_px=64", "display.height_px=72"])
         self.options = ServeOptions(self.sock, frames=frames, stats_out=self.stats_path, **options)
         self.metrics = None
         if metrics:
@@ -126,7 +132,8 @@ class InProcessDaemon:
 
             self.metrics = MetricsServer("127.0.0.1", 0, period_ms=self.display.period_ns / 1e6)
         self.tracker_spec = tracker
-        self.prepare, self.daemon, self.result, self.error = prepare, None, None, None
+        self.sink, self.latency_test = sink, latency_test
+        self.prepare, self.daemon, self.result, self.error, self.policy = prepare, None, None, None, None
         self.lines: list[str] = []
         self.options.log = self.lines.append
         self._thread = threading.Thread(target=self._serve, name="test-daemon")
@@ -137,17 +144,20 @@ class InProcessDaemon:
         from warp.daemon_cli import _start_tracker
 
         ctx = create_context()
-        tracker = None
+        tracker, owned = None, isinstance(self.tracker_spec, str)
         try:
-            tracker, _ = _start_tracker(self.tracker_spec, realtime=False)   # as `warpd serve` does
-            self.daemon = Daemon(ctx, self.display, tracker, self.options, metrics=self.metrics)
+            # a spec is started as `warpd serve` does; a running tracker is the caller's
+            tracker = _start_tracker(self.tracker_spec, realtime=False)[0] if owned else self.tracker_spec
+            self.daemon = Daemon(ctx, self.display, tracker, self.options, sink=self.sink, metrics=self.metrics,
+                                 latency_test=self.latency_test)
             if self.prepare is not None:
                 self.prepare(self.daemon)
             self.result = self.daemon.run()
+            self.policy = os.sched_getscheduler(0)
         except BaseException as err:  # noqa: BLE001 - reported by join()
             self.error = err
         finally:
-            if tracker is not None:
+            if owned and tracker is not None:
                 tracker.stop()
             ctx.release()
 
@@ -159,6 +169,24 @@ class InProcessDaemon:
                 raise AssertionError(f"the daemon did not start: {self.error!r}")
             time.sleep(0.02)
         return self
+
+    def wait_for(self, ready, timeout_s: float = 60.0) -> bool:
+        """Poll ``ready(daemon)`` every 10 ms: True once it holds, False when the daemon's thread
+        ends or ``timeout_s`` passes first."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and self._thread.is_alive():
+            if self.daemon is not None and ready(self.daemon):
+                return True
+            time.sleep(0.01)
+        return False
+
+    def stop_when(self, done, timeout_s: float = 60.0, join_s: float = 120.0) -> dict:
+        """Stop the daemon once ``done(daemon)`` holds, or after ``timeout_s`` (the test's own
+        checks then say what did not happen); its stats, as :meth:`join`."""
+        self.wait_for(done, timeout_s)
+        if self._thread.is_alive() and self.daemon is not None:
+            self.daemon.request_stop("test")
+        return self.join(join_s)
 
     def join(self, timeout_s: float = 120.0) -> dict:
         self._thread.join(timeout_s)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -19,14 +18,15 @@ import pytest
 from devices.latency_tester import Timing, open_tester
 from warp.color import srgb_to_linear
 from warp.protocol import MAX_STATS_BYTES
-from warp.context import create_context
-from warp.daemon import Daemon, ServeOptions, load_display
+from warp.daemon import load_display
 from warp.daemon.latency_test import TesterHook as Hook
 from warp.daemon.latency_test import model_prediction, patch_geometry
 from warp.daemon.trackers import open_tracker_source, start_tracker
 from warp.scan import scanline_of
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "devices"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from daemon_helpers import InProcessDaemon  # noqa: E402
 from tester_fake import FakeTesterBus  # noqa: E402
 
 SETS = ["display.width_px=64", "display.height_px=72"]
@@ -94,44 +94,28 @@ class PhotodiodeSink:
         pass
 
 
-def _serve(display, hook, sink, frames=3000, stop_when=None, timeout_s=60.0):
+def _serve(tmp, display, hook, sink, frames=3000, stop_when=None, timeout_s=60.0):
+    """The daemon on a thread (tests/warp/daemon_helpers.py) with the synthetic tracker on a thread
+    of this process; stopped once ``stop_when(daemon)`` holds or after ``timeout_s``. (stats, daemon)."""
     source, _ = open_tracker_source("synthetic")
     tracker = start_tracker(source)
-    result = {}
-
-    def serve():
-        ctx = create_context()
-        try:
-            d = result["daemon"] = Daemon(ctx, display, tracker, ServeOptions(Path(tempfile.mkdtemp(prefix="m2p-tester-")) / "run" / "warpd.sock", frames=frames),
-                                          sink=sink, latency_test=hook)
-            result["stats"] = d.run()
-        except BaseException as err:  # noqa: BLE001
-            result["error"] = err
-        finally:
-            ctx.release()
-
-    t = threading.Thread(target=serve)
-    t.start()
-    end = time.monotonic() + timeout_s
-    while t.is_alive() and time.monotonic() < end:
-        if stop_when is not None and "daemon" in result and stop_when(result["daemon"]):
-            result["daemon"].request_stop("test")
-            break
-        time.sleep(0.02)
-    t.join(timeout_s)
-    tracker.stop()
-    assert "error" not in result, result.get("error")
-    return result["stats"], result["daemon"]
+    d = InProcessDaemon(tmp, frames=frames, display=display, tracker=tracker, sink=sink, latency_test=hook)
+    try:
+        d.start()
+        stats = d.join(2 * timeout_s) if stop_when is None else d.stop_when(stop_when, timeout_s)
+    finally:
+        tracker.stop()
+    return stats, d.daemon
 
 
-def _run_test(at_vsync=False):
+def _run_test(tmp, at_vsync=False):
     display = load_display("dk2", SETS)
     geometry = patch_geometry(display, "middle")
     sink = PhotodiodeSink(display, geometry["rects"], at_vsync=at_vsync)
     bus = FakeTesterBus(sink.photodiode, out_ns=400_000, in_ns=IN_NS)
     tester = open_tester("hid", device_factory=bus.device)
     hook = Hook(tester, display, rng=np.random.default_rng(7), at="middle", log=None)
-    stats, daemon = _serve(display, hook, sink, stop_when=lambda d: bool(hook.tests) or hook.procedure.state == "failed")
+    stats, daemon = _serve(tmp, display, hook, sink, stop_when=lambda d: bool(hook.tests) or hook.procedure.state == "failed")
     return stats, daemon, hook, bus, display, sink
 
 
@@ -158,8 +142,8 @@ def _against_truth(t, bus, sink):
     return early, t["measured_ms"] - (truth + IN_NS / 1e6 + 1.0 + host_delay), late, host_delay
 
 
-def test_the_tester_recovers_the_daemons_latency():
-    stats, daemon, hook, bus, display, sink = _run_test()
+def test_the_tester_recovers_the_daemons_latency(tmp_path):
+    stats, daemon, hook, bus, display, sink = _run_test(tmp_path)
     lt = stats["latency_test"]
     assert lt["error"] is None and len(lt["tests"]) == 1, lt
     t = lt["tests"][0]
@@ -202,7 +186,7 @@ def test_the_tester_recovers_the_daemons_latency():
 
 
 @pytest.mark.parametrize("feedback", [True, False])
-def test_calibration_waits_for_the_panel_to_show_the_colour(feedback):
+def test_calibration_waits_for_the_panel_to_show_the_colour(tmp_path, feedback):
     """One refresh that takes longer than the settle (a loaded host): the white it draws reaches
     the panel only at the next vsync the daemon records. The settle counts from that photon time,
     so the tester calibrates on white. Negative control: LibOVR's settle from the decision
@@ -224,7 +208,7 @@ def test_calibration_waits_for_the_panel_to_show_the_colour(feedback):
 
     hook.draw = slow_draw
     calibrations = lambda: [t for t, d in bus.features if d[0] == 7]  # noqa: E731
-    _serve(display, hook, sink, stop_when=lambda d: len(calibrations()) >= 2, timeout_s=30)
+    _serve(tmp_path, display, hook, sink, stop_when=lambda d: len(calibrations()) >= 2, timeout_s=30)
     assert slowed and len(calibrations()) == 2
     rows = hook.procedure
     if feedback:
@@ -235,8 +219,8 @@ def test_calibration_waits_for_the_panel_to_show_the_colour(feedback):
         assert bus.black[0] == 12.0 and bus.white[0] == 12.0
 
 
-def test_negative_control_a_photodiode_that_ignores_the_scan_is_caught():
-    stats, daemon, hook, bus, display, sink = _run_test(at_vsync=True)
+def test_negative_control_a_photodiode_that_ignores_the_scan_is_caught(tmp_path):
+    stats, daemon, hook, bus, display, sink = _run_test(tmp_path, at_vsync=True)
     t = stats["latency_test"]["tests"][0]
     early, off, late, host_delay = _against_truth(t, bus, sink)
     # the per-flip check of the test above fails for every flip whose image reached the sink, and
@@ -252,7 +236,7 @@ def test_negative_control_a_photodiode_that_ignores_the_scan_is_caught():
 
 
 @pytest.mark.parametrize("case", ["never answers", "junk", "unplugged"])
-def test_broken_testers_are_one_line_and_the_display_goes_on(case):
+def test_broken_testers_are_one_line_and_the_display_goes_on(tmp_path, case):
     display = load_display("dk2", SETS)
     bus = FakeTesterBus(lambda t: 0.0, answer=case != "never answers", junk=[b"\x02\x01\x00"] if case == "junk" else None)
     tester = open_tester("hid", device_factory=bus.device)
@@ -261,7 +245,7 @@ def test_broken_testers_are_one_line_and_the_display_goes_on(case):
     hook = Hook(tester, display, rng=np.random.default_rng(1), log=logs.append, timing=timing)
     if case == "unplugged":
         threading.Timer(0.5, bus.unplug).start()
-    stats, daemon = _serve(display, hook, None, frames=120)
+    stats, daemon = _serve(tmp_path, display, hook, None, frames=120)
     lt = stats["latency_test"]
     assert stats["refreshes"] == 120 and lt["state"] == "failed" and lt["tests"] == []
     assert len(lt["errors"]) == 1 and "\n" not in lt["error"]
@@ -299,7 +283,7 @@ def test_patch_covers_the_scan_positions_it_claims(direction, eyes, at):
     assert a <= want < b
 
 
-def test_the_testers_button_starts_a_test():
+def test_the_testers_button_starts_a_test(tmp_path):
     display = load_display("dk2", SETS)
     bus = FakeTesterBus(lambda t: 0.0)
     hook = Hook(open_tester("hid", device_factory=bus.device), display, rng=np.random.default_rng(1), auto_start=False)
@@ -312,5 +296,5 @@ def test_the_testers_button_starts_a_test():
             pressed.append(d.ring.count)
         return any(r[0] == 7 for _, r in bus.features)      # calibrating: the test runs
 
-    stats, daemon = _serve(display, hook, None, stop_when=stop_when, timeout_s=30)
+    stats, daemon = _serve(tmp_path, display, hook, None, stop_when=stop_when, timeout_s=30)
     assert pressed and stats["latency_test"]["state"] in ("calibrated_black", "settle_white")

@@ -4,16 +4,15 @@ can be handed to it; the display keeps its refreshes and the stats count the eve
 
 import os
 import sys
-import threading
 import time
 from pathlib import Path
 
 from devices.rift import open_tracker
 from devices.tracker import Tracker
-from warp.context import create_context
-from warp.daemon import Daemon, ServeOptions, load_display
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "devices"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from daemon_helpers import InProcessDaemon, ServeProcess  # noqa: E402
 from hid_fake import FakeRiftBus, RawSample, encode_dk2  # noqa: E402
 
 FAST = dict(keepalive_period_s=0.05, read_timeout_s=0.01, reopen_interval_s=0.01, anchor_reports=4)
@@ -29,36 +28,20 @@ def test_unplug_and_replug_while_displaying(tmp_path):
     bus.push(*_reports(300), period_s=0.001)
     source = open_tracker("dk2", device_factory=bus.device, **FAST)
     tracker = Tracker(source, stale_after_ns=50_000_000).start()
-    display = load_display("dk2", ["display.width_px=48", "display.height_px=54"])
-    result = {}
-
-    def serve():
-        ctx = create_context()
-        try:
-            d = result["daemon"] = Daemon(ctx, display, tracker, ServeOptions(tmp_path / "run" / "warpd.sock", frames=300))
-            result["stats"] = d.run()
-            result["policy"] = os.sched_getscheduler(0)
-        except BaseException as err:  # noqa: BLE001
-            result["error"] = err
-        finally:
-            ctx.release()
-
-    t = threading.Thread(target=serve)
-    t.start()
-    end = time.monotonic() + 60
-    while time.monotonic() < end and not ("daemon" in result and result["daemon"].ring.count >= 30) and t.is_alive():
-        time.sleep(0.01)      # until the display runs
-    bus.unplug()
-    time.sleep(0.5)
-    bus.replug()
-    bus.push(*_reports(300, start=5000), period_s=0.001)
-    t.join(60)
-    tracker.stop()
-    assert "error" not in result, result.get("error")
-    s = result["stats"]
+    d = InProcessDaemon(tmp_path, frames=300, sets=["display.width_px=48", "display.height_px=54"], tracker=tracker)
+    try:
+        d.start()
+        d.wait_for(lambda daemon: daemon.ring.count >= 30)     # until the display runs
+        bus.unplug()
+        time.sleep(0.5)
+        bus.replug()
+        bus.push(*_reports(300, start=5000), period_s=0.001)
+        s = d.join(60)
+    finally:
+        tracker.stop()
     assert s["refreshes"] == 300
     # without --realtime the loop leaves its (here: pytest's) threads' scheduling alone
-    assert result["policy"] == os.SCHED_OTHER and os.sched_getscheduler(0) == os.SCHED_OTHER
+    assert d.policy == os.SCHED_OTHER and os.sched_getscheduler(0) == os.SCHED_OTHER
     assert s["tracker_events"].get("unplugged") == 1 and s["tracker_events"].get("reconnected") == 1
     assert s["tracker_stale_refreshes"] > 0      # while it was away the pose was held, flagged stale
     assert s["tracker_error"] is None and s["tracker_samples"] > 300
@@ -68,9 +51,6 @@ def test_serve_reads_its_poses_from_the_tracker_process(tmp_path):
     """`warpd serve` (its own process) with the default synthetic 1 kHz tracker, which runs in a
     child process: every pose the loop used is a sample of that source (on its 1 ms grid), the
     stats say how old it was when read, and no process or shared memory is left behind."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from daemon_helpers import ServeProcess
-
     d = ServeProcess(tmp_path, frames=150)
     assert d.wait(180) == 0, d.stderr
     s, r = d.stats(), d.records()
