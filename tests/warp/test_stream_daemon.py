@@ -225,3 +225,27 @@ def test_content_age_grows_with_the_link_delay_and_pose_to_photon_does_not(tmp_p
     for s in (near, far):
         for key in ("encoder_ms", "network_ms", "decode_ms", "decoder_queue_ms", "game_ms"):
             assert s[key]["p50"] is not None and s[key]["p50"] >= 0, (key, s[key])
+
+
+def test_drain_empties_a_wake_pipe_without_waiting():
+    """The source's one way to empty its wake pipes: more bytes than one read takes are all
+    gone, and an empty pipe returns at once."""
+    import os
+
+    from warp.stream.source import _drain
+
+    r, w = os.pipe()
+    os.set_blocking(r, False)
+    try:
+        os.write(w, b"f" * 10_000)
+        _drain(r)
+        with pytest.raises(BlockingIOError):
+            os.read(r, 1)
+        _drain(r)                                   # empty: returns
+        os.write(w, b"p")
+        _drain(r)
+        with pytest.raises(BlockingIOError):
+            os.read(r, 1)
+    finally:
+        os.close(r)
+        os.close(w)

@@ -113,11 +113,7 @@ class NetworkSource:
 
     def newest(self) -> StreamedFrame | None:
         """The newest decoded frame not taken yet (taking it), else None; drains :attr:`wake_fd`."""
-        try:
-            while os.read(self.wake_fd, 4096):
-                pass
-        except (BlockingIOError, OSError):
-            pass
+        _drain(self.wake_fd)
         with self._lock:
             f, self._newest = self._newest, None
         return f
@@ -216,11 +212,7 @@ class NetworkSource:
             timeout = 0.05 if not waits else max(0.0, min(0.05, (min(waits) - now) / 1e9))
             ready, _, _ = select.select([ch, self._pose_r], [], [], timeout)
             if self._pose_r in ready:
-                try:
-                    while os.read(self._pose_r, 4096):
-                        pass
-                except (BlockingIOError, OSError):
-                    pass
+                _drain(self._pose_r)
                 with self._lock:
                     offered, self._pose = self._pose, None
                 if offered is not None:
@@ -284,6 +276,17 @@ class NetworkSource:
                     os.write(self._wake_w, b"f")
                 except (BlockingIOError, OSError):
                     pass
+
+
+def _drain(fd: int) -> None:
+    """Read the non-blocking pipe ``fd`` empty, never waiting: its bytes only say "look" (a frame
+    published, a pose offered), so they are dropped. An empty pipe (BlockingIOError) or one
+    already closed by :meth:`NetworkSource.stop` (OSError) ends it."""
+    try:
+        while os.read(fd, 4096):
+            pass
+    except OSError:                 # BlockingIOError included: the pipe is empty
+        pass
 
 
 def _without_data(m: W.FrameMessage) -> W.FrameMessage:
