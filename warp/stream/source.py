@@ -349,6 +349,17 @@ def _drain(fd: int) -> None:
         pass
 
 
+def _drain(fd: int) -> None:
+    """Read the non-blocking pipe ``fd`` empty, never waiting: its bytes only say "look" (a frame
+    published, a pose offered), so they are dropped. An empty pipe (BlockingIOError) or one
+    already closed by :meth:`NetworkSource.stop` (OSError) ends it."""
+    try:
+        while os.read(fd, 4096):
+            pass
+    except OSError:                 # BlockingIOError included: the pipe is empty
+        pass
+
+
 def _without_data(m: W.FrameMessage) -> W.FrameMessage:
     from dataclasses import replace
 
