@@ -341,15 +341,6 @@ def _scheduling() -> tuple[int, int] | None:
 
 
 def _drain(fd: int) -> None:
-    """Read a non-blocking pipe empty (its bytes only wake a select)."""
-    try:
-        while os.read(fd, 4096):
-            pass
-    except (BlockingIOError, OSError):
-        pass
-
-
-def _drain(fd: int) -> None:
     """Read the non-blocking pipe ``fd`` empty, never waiting: its bytes only say "look" (a frame
     published, a pose offered), so they are dropped. An empty pipe (BlockingIOError) or one
     already closed by :meth:`NetworkSource.stop` (OSError) ends it."""
