@@ -2,19 +2,19 @@
 own connects to a ``warpd stream-server``, proves the key, sends the head poses the refresh
 loop offers, receives and decodes frames, and publishes the newest; the loop never waits on it.
 
-Two threads per connection: the stream thread relays poses up and frames down through the
-emulated link, releasing each at its time; the decoder thread decodes the released frames in
-order and publishes the newest. The loop's side is two calls that never block: :meth:`NetworkSource.offer_pose` (once a refresh:
-the newest pose, predicted to when its frame should be shown) and :meth:`NetworkSource.newest`
-(the newest decoded frame not yet taken, or None); :attr:`NetworkSource.wake_fd` becomes
-readable when a frame is published, so the loop's wait serves it like a client's END_FRAME.
+Two threads per connection: the stream thread sends the poses up and reads the frames; the
+decoder thread decodes them in order and publishes the newest. The loop's side is two calls that
+never block: :meth:`NetworkSource.offer_pose` (once a refresh: the newest pose, predicted to
+when its frame should be shown) and :meth:`NetworkSource.newest` (the newest decoded frame not
+yet taken, or None); :attr:`NetworkSource.wake_fd` becomes readable when a frame is published,
+so the loop's wait serves it like a client's END_FRAME.
 
 With an emulated link (``--net-*``) the connection runs through a relay process of its own
 (warp.stream.relay: the link of warp.stream.link, both directions, so a test needs no root and a
-warp holding the interpreter lock never holds a release back). A lost frame makes the decoder wait for a keyframe, which the next pose asks
-for. A connection that breaks the protocol (or fails the key, or stalls inside a message) is
-dropped with one line, then connected again after :data:`RECONNECT_S`; the display re-warps the
-last frame meanwhile.
+warp holding the interpreter lock never holds a release back). A lost frame makes the decoder
+wait for a keyframe, which the next pose asks for. A connection that breaks the protocol (or
+fails the key, or stalls inside a message) is dropped with one line, then connected again after
+:data:`RECONNECT_S`; the display re-warps the last frame meanwhile.
 """
 
 from __future__ import annotations
