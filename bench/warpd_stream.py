@@ -92,6 +92,9 @@ def _run(port: int, key: Path, sets: list[str], delay_ms: float, refreshes: int,
 
 
 MODEL = "streaming/warpd-stream"
+"""The model of the pair (configs/pipelines/streaming/warpd-stream.toml)."""
+
+
 def _model(stats_path: Path, sets: list[str], refreshes: int) -> dict:
     """``vr-latency budget streaming/warpd-stream`` fed this run's measured stage times, replayed
     in order, and the link's one-way time as the frames measured it (``downlink_ms``: sent by the
