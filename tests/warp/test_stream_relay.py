@@ -169,10 +169,11 @@ def test_releases_on_time_while_this_process_holds_the_interpreter_lock():
 
 
 def test_one_relay_carries_each_new_connection_and_exits_when_closed():
-    """A reconnect hands the relay a new pair (the one before is closed); closing the relay's
-    control ends its process."""
+    """The relay says when it runs; a reconnect hands it a new pair (the one before is closed);
+    closing the relay's control ends its process."""
     relay = Relay(LinkSpec.from_ms(5, 0, 0), LinkSpec.from_ms(5, 0, 0), 1, realtime=False)
     try:
+        assert relay.wait_ready(30)          # it says so before any connection is made through it
         for i in range(2):
             listener = socket.create_server(("127.0.0.1", 0))
             client_side = socket.create_connection(listener.getsockname())

@@ -270,6 +270,10 @@ class Daemon(ClientService):
             self.sink.close()
         if self.latency_test is not None:
             self.latency_test.close()
+        self._end_stream()
+
+    def _end_stream(self) -> None:
+        """Stop the network source (its counters are final from here on)."""
         if self.stream is not None:
             try:
                 self._sel.unregister(self.stream.wake_fd)
@@ -301,12 +305,14 @@ class Daemon(ClientService):
             c.update(self.stages.summary(last))
         return summary(self.ring.rows(last), self.ring.lines(last), c)
 
-    def write_stats(self) -> None:
+    def write_stats(self, stats: dict | None = None) -> None:
+        """``--stats-out``: ``stats`` (default: :meth:`stats` now), the per-refresh CSV and, with a
+        network source, the stage times, all or none."""
         if self.opt.stats_out is None:
             return
         out = Path(self.opt.stats_out)
         csv_path = out.with_suffix(".csv")
-        text, rows = json.dumps(self.stats(), indent=2) + "\n", self.ring.csv_text()
+        text, rows = json.dumps(stats if stats is not None else self.stats(), indent=2) + "\n", self.ring.csv_text()
         files = [(out, lambda f: f.write(text), False), (csv_path, lambda f: f.write(rows), False)]
         if self.stream is not None:     # RUN-stages.csv: each streamed frame's stage times (the model's --set inputs)
             stages = self.stages.csv_text()
@@ -744,8 +750,15 @@ class Daemon(ClientService):
                 self._refresh()
                 self._collect_in_slack()
             self.counters["stopped_by"] = self._stop
+            # the stream thread counts on after the last refresh: stopped first, so the stats, the
+            # file and a last publish of the metrics give the same counts
+            self._end_stream()
+            if self.metrics is not None and self.stream is not None and self._feasible is not None:
+                self.metrics.stream_counts(self.stream.counters)
+                self.metrics.publish(self._pacer().comp_time_ns, self._clients_now(), self.display.period_ns,
+                                     self._feasible.feasible, self.counters)
             stats = self.stats()
-            self.write_stats()
+            self.write_stats(stats)
             return stats
         finally:
             gc.enable()

@@ -37,6 +37,8 @@ __all__ = ["Relay", "serve", "MAX_MESSAGE"]
 
 MAX_MESSAGE = W.HEADER.size + 184 + W.MAX_FRAME_BYTES
 """The largest message of the protocol (a FRAME of :data:`~warp.stream.wire.MAX_FRAME_BYTES`)."""
+READY = b"r"
+"""What the relay sends on its control socket once it runs."""
 HOLD_BYTES = 64 << 20
 """A direction stops reading while it holds this much for a peer that is not taking it."""
 
@@ -194,6 +196,18 @@ class Relay:
             theirs.close()
             os.close(status_w)
         os.set_blocking(self.status, False)
+        self.ready = False
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Whether the relay has started (it says so once, on the control socket), waiting at
+        most ``timeout_s``: a connection made before it runs would spend its handshake's
+        deadline on the relay's start-up."""
+        if self.ready:
+            return True
+        r, _, _ = select.select([self._control], [], [], timeout_s)
+        if r:
+            self.ready = self._control.recv(1) == READY
+        return self.ready
 
     def attach(self, server: socket.socket) -> socket.socket:
         """Relay ``server`` (connected; the caller's copy is closed): the daemon's end."""
@@ -232,7 +246,9 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.realtime:          # the network is not the daemon's machine: its releases come first
         _realtime(9)
-    serve(socket.socket(fileno=a.control_fd), a.up, a.down, a.seed, a.status_fd)
+    control = socket.socket(fileno=a.control_fd)
+    control.sendall(READY)
+    serve(control, a.up, a.down, a.seed, a.status_fd)
     return 0
 
 

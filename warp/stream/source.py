@@ -47,6 +47,8 @@ RECONNECT_S = 0.5
 AUTH_TIMEOUT_S = 2.0
 """The server must complete the handshake within this long (s)."""
 CONNECT_TIMEOUT_S = 2.0
+RELAY_START_S = 30.0
+"""The emulated link's relay process must be running within this long (s) before a connect."""
 
 
 def parse_source(text: str) -> tuple[str, int]:
@@ -99,6 +101,7 @@ class NetworkSource:
         self._newest: StreamedFrame | None = None
         self._lock = threading.Lock()       # guards the two slots only: held for a reference swap
         self._stop = threading.Event()
+        self._stopped = False
         self._thread: threading.Thread | None = None
         self.counters = {"source": f"tcp://{host}:{port}", "connected": False, "connects": 0, "drops": 0, "errors": [],
                          "poses_sent": 0, "poses_lost": 0, "frames_received": 0, "frames_lost": 0, "frames_decoded": 0,
@@ -132,6 +135,11 @@ class NetworkSource:
         return self
 
     def stop(self) -> None:
+        """Stop the thread and the relay, close the pipes; once (a second call does nothing: the
+        pipes' numbers may belong to other files by then)."""
+        if self._stopped:
+            return
+        self._stopped = True
         self._stop.set()
         try:
             os.write(self._pose_w, b"q")
@@ -167,6 +175,8 @@ class NetworkSource:
         while not self._stop.is_set():
             ch = None
             try:
+                if self._relay is not None and not self._relay.wait_ready(RELAY_START_S):
+                    raise OSError(f"the link's relay process did not start within {RELAY_START_S:g} s")
                 s = socket.create_connection((self.host, self.port), timeout=CONNECT_TIMEOUT_S)
                 if self._relay is not None:
                     s = self._relay.attach(s)
